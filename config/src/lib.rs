@@ -1,0 +1,58 @@
+//! Typed, validated configuration for ndap.
+//!
+//! A config is read from TOML into [`Config`] (unknown fields are refused by
+//! serde), then [`Config::validate`] checks every value and reports *all*
+//! problems at once, each with its field path and the allowed range, so an
+//! operator fixes a file in one pass and a bad file never starts half a
+//! daemon.
+
+mod error;
+mod schema;
+mod validate;
+
+pub use error::{ConfigError, FieldProblem};
+pub use schema::*;
+
+use std::path::Path;
+
+impl Config {
+    /// Reads, parses and validates a config file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.display().to_string(),
+            source,
+        })?;
+        Config::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates TOML text; `origin` names the source in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate().map_err(|problems| ConfigError::Invalid {
+            file: origin.to_string(),
+            problems,
+        })?;
+        Ok(config)
+    }
+
+    /// The shipped default config (`config/ndap.toml`), compiled in so tools
+    /// and tests always have a known-good starting point.
+    pub fn shipped_default() -> Config {
+        Config::from_toml_str(SHIPPED_NDAP_TOML, "config/ndap.toml")
+            .expect("the shipped config/ndap.toml is valid (tested)")
+    }
+
+    /// Serialises back to TOML (used to write derived configs for tests).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("every config value is representable in TOML")
+    }
+}
+
+/// Text of the shipped `config/ndap.toml` (panda7, push-t, 1 kHz).
+pub const SHIPPED_NDAP_TOML: &str = include_str!("../ndap.toml");
+/// Text of the shipped `config/gantry2.toml`.
+pub const SHIPPED_GANTRY2_TOML: &str = include_str!("../gantry2.toml");

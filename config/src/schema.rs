@@ -1,0 +1,283 @@
+//! The config schema. Field names carry their unit (`_hz`, `_mm`, `_deg`,
+//! `_s`) because an operator edits these files by hand and a bare number
+//! invites unit mistakes. Internally ndap works in SI units (m, rad, s).
+
+use serde::{Deserialize, Serialize};
+
+/// The whole config file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(rename = "loop", default)]
+    pub servo_loop: LoopConfig,
+    #[serde(default)]
+    pub robot: RobotConfig,
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    #[serde(default)]
+    pub sim: SimConfig,
+    #[serde(default)]
+    pub task: TaskConfig,
+    #[serde(default)]
+    pub safety: SafetyConfig,
+}
+
+/// What wakes the servo loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Trigger {
+    /// Absolute deadlines on CLOCK_MONOTONIC (`clock_nanosleep`, TIMER_ABSTIME).
+    Clock,
+    /// Wake on each new state message (ros2_control's blocking read mode).
+    State,
+    /// One cycle per simulator tick; used by deterministic evaluation.
+    Lockstep,
+}
+
+/// `[loop]`: the servo loop and its real-time settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Servo rate, 10..=10000 Hz (1 kHz matches a Franka's control interface).
+    pub rate_hz: u32,
+    pub trigger: Trigger,
+    /// SCHED_FIFO priority, 1..=99.
+    pub priority: u8,
+    /// CPU the servo thread is pinned to; `None` leaves placement to the kernel.
+    pub cpu: Option<u32>,
+    /// Refuse to start when mlockall, SCHED_FIFO or the affinity cannot be had.
+    pub require_rt: bool,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000,
+            trigger: Trigger::Clock,
+            priority: 80,
+            cpu: None,
+            require_rt: false,
+        }
+    }
+}
+
+/// The robot the daemon drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotProfile {
+    /// 7-DoF Franka-Panda-like arm with a parallel gripper (0–80 mm).
+    Panda7,
+    /// 2-axis planar XY stage (the pusher of the classic Push-T setup).
+    Gantry2,
+}
+
+impl RobotProfile {
+    pub fn n_joints(self) -> usize {
+        match self {
+            RobotProfile::Panda7 => 7,
+            RobotProfile::Gantry2 => 2,
+        }
+    }
+    pub fn has_gripper(self) -> bool {
+        matches!(self, RobotProfile::Panda7)
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            RobotProfile::Panda7 => "panda7",
+            RobotProfile::Gantry2 => "gantry2",
+        }
+    }
+}
+
+/// `[robot]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    pub profile: RobotProfile,
+    /// Fraction of the hardware velocity/acceleration/jerk limits the daemon
+    /// plans with, 0.05..=1.0. Below 1 it leaves headroom so a command never
+    /// grazes the arm's reflex thresholds.
+    pub limit_scale: f64,
+    /// Height of the pusher (flange) above the table, 0..=100 mm.
+    pub pusher_height_mm: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            profile: RobotProfile::Panda7,
+            limit_scale: 0.5,
+            pusher_height_mm: 10.0,
+        }
+    }
+}
+
+/// `[ipc]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Instance name; services are `ndap/<instance>/state`, `…/command`,
+    /// `…/control`, `…/sim`. 1..=32 characters of `[A-Za-z0-9_-]`.
+    pub instance: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            instance: "default".to_string(),
+        }
+    }
+}
+
+impl IpcConfig {
+    pub fn service(&self, leaf: &str) -> String {
+        format!("ndap/{}/{}", self.instance, leaf)
+    }
+}
+
+/// How ndap-sim advances time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimMode {
+    /// Ticks on absolute wall-clock deadlines.
+    Realtime,
+    /// Waits for one command per tick: deterministic, faster than real time.
+    Lockstep,
+}
+
+/// `[sim]`: the simulator harness.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Arm emulation rate, 100..=10000 Hz.
+    pub rate_hz: u32,
+    pub mode: SimMode,
+    pub seed: u64,
+    /// Consecutive missed commands after which the arm stops, 1..=1000
+    /// (a Franka stops after 20).
+    pub missed_command_limit: u32,
+    /// Joint servo bandwidth: how fast the joints follow the commanded
+    /// positions, 1..=1000 Hz.
+    pub servo_bandwidth_hz: f64,
+    /// Gripper speed, 1..=200 mm/s.
+    pub gripper_speed_mm_s: f64,
+    /// Reproduce the reference Push-T's centre-of-gravity and inertia quirks.
+    pub reference_quirks: bool,
+    /// In lockstep, how long a tick waits for its command before counting a
+    /// miss, 1..=60000 ms.
+    pub lockstep_timeout_ms: u32,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000,
+            mode: SimMode::Realtime,
+            seed: 0,
+            missed_command_limit: 20,
+            servo_bandwidth_hz: 60.0,
+            gripper_speed_mm_s: 50.0,
+            reference_quirks: true,
+            lockstep_timeout_ms: 1000,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskName {
+    PushT,
+}
+
+impl TaskName {
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskName::PushT => "push-t",
+        }
+    }
+}
+
+/// Where episode resets draw the object's initial pose from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResetDistribution {
+    /// The reference Push-T distribution (block xy in 100..400 mm, uniform angle).
+    Reference,
+    /// Uniform inside `[task.region]` (the few-shot support region).
+    Region,
+}
+
+/// `[task.region]`: a box in (x, y, θ) around a centre pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegionConfig {
+    pub x_mm: f64,
+    pub y_mm: f64,
+    pub theta_deg: f64,
+    pub half_width_x_mm: f64,
+    pub half_width_y_mm: f64,
+    pub half_width_theta_deg: f64,
+}
+
+impl Default for RegionConfig {
+    fn default() -> Self {
+        // Close to the goal, but not on it, so the policy has work to do.
+        Self {
+            x_mm: 200.0,
+            y_mm: 300.0,
+            theta_deg: 0.0,
+            half_width_x_mm: 25.0,
+            half_width_y_mm: 25.0,
+            half_width_theta_deg: 20.0,
+        }
+    }
+}
+
+/// `[task]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    pub name: TaskName,
+    /// Episode length, 1..=600 s (the reference uses 30 s).
+    pub max_seconds: f64,
+    /// Coverage above which an episode succeeds, 0.5..=1.0.
+    pub success_coverage: f64,
+    pub reset: ResetDistribution,
+    pub region: RegionConfig,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self {
+            name: TaskName::PushT,
+            max_seconds: 30.0,
+            success_coverage: 0.95,
+            reset: ResetDistribution::Reference,
+            region: RegionConfig::default(),
+        }
+    }
+}
+
+/// `[safety]`
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Cycles without a new state sequence number before the daemon brakes
+    /// and faults, 1..=10000.
+    pub stale_cycles: u32,
+    /// Leave FAULT for IDLE by itself once fresh, valid state returns.
+    pub auto_recover: bool,
+    /// Largest accepted |joint velocity| in a state, as a multiple of the
+    /// hardware limit, 1.0..=10.0; beyond it a state is rejected as corrupt.
+    pub state_velocity_tolerance: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            stale_cycles: 50,
+            auto_recover: false,
+            state_velocity_tolerance: 1.5,
+        }
+    }
+}

@@ -1,0 +1,113 @@
+//! Value checks. Each check appends to one list, so a file with several
+//! mistakes reports all of them at once.
+
+use crate::{Config, FieldProblem};
+use std::fmt::Display;
+use std::ops::RangeInclusive;
+
+struct Checker {
+    problems: Vec<FieldProblem>,
+}
+
+impl Checker {
+    fn range<T: PartialOrd + Display + Copy>(
+        &mut self,
+        path: &str,
+        value: T,
+        allowed: RangeInclusive<T>,
+    ) {
+        // `contains` is false for NaN, so NaN is reported too.
+        if !allowed.contains(&value) {
+            self.problems.push(FieldProblem {
+                path: path.to_string(),
+                value: value.to_string(),
+                rule: format!("must be in {}..={}", allowed.start(), allowed.end()),
+            });
+        }
+    }
+
+    fn problem(&mut self, path: &str, value: impl Display, rule: impl Into<String>) {
+        self.problems.push(FieldProblem {
+            path: path.to_string(),
+            value: value.to_string(),
+            rule: rule.into(),
+        });
+    }
+}
+
+impl Config {
+    /// Checks every value; returns all problems found.
+    pub fn validate(&self) -> Result<(), Vec<FieldProblem>> {
+        let mut c = Checker {
+            problems: Vec::new(),
+        };
+        let l = &self.servo_loop;
+        c.range("loop.rate_hz", l.rate_hz, 10..=10_000);
+        c.range("loop.priority", l.priority, 1..=99);
+        if let Some(cpu) = l.cpu {
+            c.range("loop.cpu", cpu, 0..=1023);
+        }
+
+        let r = &self.robot;
+        c.range("robot.limit_scale", r.limit_scale, 0.05..=1.0);
+        c.range("robot.pusher_height_mm", r.pusher_height_mm, 0.0..=100.0);
+
+        let name = &self.ipc.instance;
+        let valid_chars = name
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-');
+        if name.is_empty() || name.len() > 32 || !valid_chars {
+            c.problem(
+                "ipc.instance",
+                format!("{name:?}"),
+                "must be 1..=32 characters of [A-Za-z0-9_-]",
+            );
+        }
+
+        let s = &self.sim;
+        c.range("sim.rate_hz", s.rate_hz, 100..=10_000);
+        c.range("sim.missed_command_limit", s.missed_command_limit, 1..=1000);
+        c.range("sim.servo_bandwidth_hz", s.servo_bandwidth_hz, 1.0..=1000.0);
+        c.range("sim.gripper_speed_mm_s", s.gripper_speed_mm_s, 1.0..=200.0);
+        c.range("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 1..=60_000);
+        if s.servo_bandwidth_hz * 2.0 > f64::from(s.rate_hz) {
+            c.problem(
+                "sim.servo_bandwidth_hz",
+                s.servo_bandwidth_hz,
+                format!(
+                    "must be at most half of sim.rate_hz ({}) for a stable servo",
+                    s.rate_hz
+                ),
+            );
+        }
+
+        let t = &self.task;
+        c.range("task.max_seconds", t.max_seconds, 1.0..=600.0);
+        c.range("task.success_coverage", t.success_coverage, 0.5..=1.0);
+        let g = &t.region;
+        c.range("task.region.x_mm", g.x_mm, 0.0..=512.0);
+        c.range("task.region.y_mm", g.y_mm, 0.0..=512.0);
+        c.range("task.region.theta_deg", g.theta_deg, -180.0..=180.0);
+        c.range("task.region.half_width_x_mm", g.half_width_x_mm, 0.0..=256.0);
+        c.range("task.region.half_width_y_mm", g.half_width_y_mm, 0.0..=256.0);
+        c.range(
+            "task.region.half_width_theta_deg",
+            g.half_width_theta_deg,
+            0.0..=180.0,
+        );
+
+        let f = &self.safety;
+        c.range("safety.stale_cycles", f.stale_cycles, 1..=10_000);
+        c.range(
+            "safety.state_velocity_tolerance",
+            f.state_velocity_tolerance,
+            1.0..=10.0,
+        );
+
+        if c.problems.is_empty() {
+            Ok(())
+        } else {
+            Err(c.problems)
+        }
+    }
+}

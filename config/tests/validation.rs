@@ -1,0 +1,104 @@
+//! Config errors, each kind, with the messages an operator sees.
+
+use ndap_config::{Config, ConfigError, RobotProfile, SHIPPED_GANTRY2_TOML, Trigger};
+
+fn invalid(text: &str) -> Vec<String> {
+    match Config::from_toml_str(text, "test.toml") {
+        Err(ConfigError::Invalid { problems, .. }) => {
+            problems.iter().map(|p| p.to_string()).collect()
+        }
+        other => panic!("expected an Invalid error, got {other:?}"),
+    }
+}
+
+#[test]
+fn shipped_configs_are_valid() {
+    let c = Config::shipped_default();
+    assert_eq!(c.robot.profile, RobotProfile::Panda7);
+    assert_eq!(c.servo_loop.rate_hz, 1000);
+    assert_eq!(c.servo_loop.trigger, Trigger::Clock);
+    let g = Config::from_toml_str(SHIPPED_GANTRY2_TOML, "gantry2.toml").unwrap();
+    assert_eq!(g.robot.profile, RobotProfile::Gantry2);
+    // The files on disk are the ones compiled in.
+    let on_disk = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/ndap.toml")).unwrap();
+    assert_eq!(on_disk, c);
+}
+
+#[test]
+fn empty_file_takes_the_defaults() {
+    let c = Config::from_toml_str("", "empty.toml").unwrap();
+    assert_eq!(c, Config::from_toml_str(&c.to_toml_string(), "x").unwrap());
+    assert_eq!(c.ipc.instance, "default");
+}
+
+#[test]
+fn out_of_range_names_field_value_and_range() {
+    let msgs = invalid("[loop]\nrate_hz = 0\n");
+    assert_eq!(msgs, vec!["loop.rate_hz = 0: must be in 10..=10000"]);
+}
+
+#[test]
+fn every_problem_is_reported_at_once() {
+    let msgs = invalid(
+        "[loop]\nrate_hz = 20000\npriority = 0\n[robot]\nlimit_scale = 2.0\n\
+         [safety]\nstale_cycles = 0\n[task.region]\nhalf_width_theta_deg = -1.0\n",
+    );
+    assert_eq!(msgs.len(), 5, "{msgs:#?}");
+    assert!(msgs.contains(&"loop.priority = 0: must be in 1..=99".to_string()));
+    assert!(msgs.contains(&"robot.limit_scale = 2: must be in 0.05..=1".to_string()));
+    assert!(msgs.contains(&"safety.stale_cycles = 0: must be in 1..=10000".to_string()));
+    assert!(msgs.iter().any(|m| m.starts_with("task.region.half_width_theta_deg")));
+}
+
+#[test]
+fn nan_is_out_of_range() {
+    let msgs = invalid("[robot]\nlimit_scale = nan\n");
+    assert_eq!(msgs, vec!["robot.limit_scale = NaN: must be in 0.05..=1"]);
+}
+
+#[test]
+fn cross_field_rule_names_both_fields() {
+    let msgs = invalid("[sim]\nrate_hz = 100\nservo_bandwidth_hz = 80.0\n");
+    assert_eq!(msgs.len(), 1);
+    assert!(msgs[0].contains("sim.servo_bandwidth_hz") && msgs[0].contains("sim.rate_hz"));
+}
+
+#[test]
+fn bad_instance_name() {
+    let msgs = invalid("[ipc]\ninstance = \"a/b\"\n");
+    assert_eq!(
+        msgs,
+        vec!["ipc.instance = \"a/b\": must be 1..=32 characters of [A-Za-z0-9_-]"]
+    );
+}
+
+#[test]
+fn unknown_field_is_refused_with_its_name() {
+    let err = Config::from_toml_str("[loop]\nrate = 5\n", "t.toml").unwrap_err();
+    let msg = err.to_string();
+    assert!(matches!(err, ConfigError::Parse { .. }));
+    assert!(msg.contains("t.toml") && msg.contains("rate"), "{msg}");
+    assert!(msg.contains("rate_hz"), "should list the valid fields: {msg}");
+}
+
+#[test]
+fn unknown_enum_value_lists_valid_ones() {
+    let msg = Config::from_toml_str("[robot]\nprofile = \"ur5\"\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("ur5") && msg.contains("panda7") && msg.contains("gantry2"), "{msg}");
+}
+
+#[test]
+fn wrong_type_names_the_field() {
+    let msg = Config::from_toml_str("[loop]\nrate_hz = \"fast\"\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("rate_hz"), "{msg}");
+}
+
+#[test]
+fn missing_file_names_the_file() {
+    let msg = Config::load("/nonexistent/ndap.toml").unwrap_err().to_string();
+    assert!(msg.contains("/nonexistent/ndap.toml"), "{msg}");
+}

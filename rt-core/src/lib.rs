@@ -1,0 +1,14 @@
+//! ndap real-time core: everything on the real-time path that is not a neural
+//! network.
+//!
+//! - [`wire`]: the `#[repr(C)]` messages exchanged over iceoryx2 and their validation.
+//! - [`task`]: task geometry (the Push-T block, keypoints, exact coverage).
+//! - [`kinematics`]: forward/inverse kinematics for the robot profiles.
+//! - [`smoothing`]: allocation-free jerk-limited smoothing over ruckig's C++ core.
+//! - [`alloc_count`]: a counting allocator that tests use to prove zero allocations.
+
+pub mod alloc_count;
+pub mod kinematics;
+pub mod smoothing;
+pub mod task;
+pub mod wire;

@@ -1,0 +1,604 @@
+//! Allocation-free jerk-limited smoothing over ruckig's C++ core.
+//!
+//! Every command goes through ruckig before it is published, so that the arm
+//! never sees a velocity, acceleration or jerk limit violation. The `ruckig`
+//! crate's own wrapper allocates about 15 times per update (it uses the
+//! dynamic-DoF core and converts Vec <-> std::vector on each call), which the
+//! real-time rules forbid. This module instead drives ruckig's fixed-DoF core
+//! (`ruckig::Ruckig<7>` and `ruckig::Ruckig<2>`, std::array) through a small C
+//! ABI of our own (`cpp/ruckig_shim.cpp`, built by `build.rs`).
+//!
+//! The API follows ruckig's input → update → output shape:
+//!
+//! ```no_run
+//! use ndap_rt::smoothing::{Smoother, SmoothingInput, SmoothingOutput, SmoothingStatus};
+//!
+//! let mut smoother = Smoother::<2>::new(0.001)?; // allocates once, at start-up
+//! let mut input = SmoothingInput::at_rest([0.0; 2], [0.5; 2], [2.0; 2], [20.0; 2]);
+//! input.target_position = [0.1, -0.05];
+//! let mut output = SmoothingOutput::default();
+//! loop {
+//!     // never allocates
+//!     let status = smoother.update(&input, &mut output)?;
+//!     // ... publish output.new_position / output.new_velocity ...
+//!     output.pass_to_input(&mut input);
+//!     if status == SmoothingStatus::Finished {
+//!         break;
+//!     }
+//! }
+//! # Ok::<(), ndap_rt::smoothing::SmoothingError>(())
+//! ```
+//!
+//! # Stateless per call
+//! The caller passes the whole current state every cycle (normally the
+//! previous output, via [`SmoothingOutput::pass_to_input`]). The servo loop
+//! owns the truth about the arm, can re-synchronise to measured joints at any
+//! cycle without a separate "set state" call, and a recorded episode replays
+//! from exactly these inputs. It costs nothing: ruckig caches the last input
+//! and its trajectory, and only recalculates when the input changed, so
+//! feeding back the previous output just samples the cached trajectory. For a
+//! bit-exact replay, start from the first cycle of the episode (or call
+//! [`Smoother::reset`] at the same cycles), because a cache hit and a fresh
+//! calculation from the same state can differ in the last bits.
+//!
+//! # Braking
+//! [`Smoother::brake`] stops within the acceleration and jerk limits using
+//! ruckig's velocity-control interface with target velocity 0 and target
+//! acceleration 0. That is the shortest admissible stop; a position target
+//! equal to the current position would overshoot and come back instead. Call
+//! it every cycle, feeding its output back, until it returns
+//! [`SmoothingStatus::Finished`] (velocity and acceleration are then zero).
+//!
+//! # Threads
+//! [`Smoother`] is `Send` (the C++ object has no thread affinity) but not
+//! `Sync` (an update mutates it); it is owned by the servo thread.
+
+mod ffi;
+
+use std::ptr::NonNull;
+
+/// Marker type that carries a DoF count; see [`SupportedDofs`].
+pub struct Dofs<const N: usize>;
+
+mod sealed {
+    pub trait Sealed {
+        const OPS: super::ffi::Ops;
+    }
+}
+
+/// DoF counts for which the shim instantiates ruckig: 7 (the `panda7` arm) and
+/// 2 (the `gantry2` XY stage). Sealed, because each count needs its own
+/// compiled C++ instantiation.
+pub trait SupportedDofs: sealed::Sealed {}
+
+impl sealed::Sealed for Dofs<7> {
+    const OPS: ffi::Ops = ffi::OPS7;
+}
+impl SupportedDofs for Dofs<7> {}
+
+impl sealed::Sealed for Dofs<2> {
+    const OPS: ffi::Ops = ffi::OPS2;
+}
+impl SupportedDofs for Dofs<2> {}
+
+/// One control cycle's input, in the units of the caller (for joints: rad,
+/// rad/s, rad/s², rad/s³; for the gantry: m, m/s, …).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothingInput<const N: usize> {
+    pub current_position: [f64; N],
+    pub current_velocity: [f64; N],
+    pub current_acceleration: [f64; N],
+    pub target_position: [f64; N],
+    pub target_velocity: [f64; N],
+    pub target_acceleration: [f64; N],
+    /// Must be finite and > 0.
+    pub max_velocity: [f64; N],
+    /// Must be finite and > 0.
+    pub max_acceleration: [f64; N],
+    /// Must be finite and > 0.
+    pub max_jerk: [f64; N],
+    /// `None` means `-max_velocity`; otherwise finite and < 0.
+    pub min_velocity: Option<[f64; N]>,
+    /// `None` means `-max_acceleration`; otherwise finite and < 0.
+    pub min_acceleration: Option<[f64; N]>,
+}
+
+impl<const N: usize> SmoothingInput<N> {
+    /// At rest at `position`, with the target equal to it and symmetric limits.
+    pub fn at_rest(
+        position: [f64; N],
+        max_velocity: [f64; N],
+        max_acceleration: [f64; N],
+        max_jerk: [f64; N],
+    ) -> Self {
+        Self {
+            current_position: position,
+            current_velocity: [0.0; N],
+            current_acceleration: [0.0; N],
+            target_position: position,
+            target_velocity: [0.0; N],
+            target_acceleration: [0.0; N],
+            max_velocity,
+            max_acceleration,
+            max_jerk,
+            min_velocity: None,
+            min_acceleration: None,
+        }
+    }
+
+    /// Checks everything ruckig would otherwise turn into NaN or a vague
+    /// `ErrorInvalidInput`, naming the field and the DoF. O(N), no allocation.
+    /// Whether the target velocity/acceleration are reachable within the
+    /// limits is left to ruckig (it reports [`SmoothingError::InvalidInput`]).
+    pub fn validate(&self) -> Result<(), SmoothingError> {
+        finite("current_position", &self.current_position)?;
+        finite("current_velocity", &self.current_velocity)?;
+        finite("current_acceleration", &self.current_acceleration)?;
+        finite("target_position", &self.target_position)?;
+        finite("target_velocity", &self.target_velocity)?;
+        finite("target_acceleration", &self.target_acceleration)?;
+        positive_limit("max_velocity", &self.max_velocity)?;
+        positive_limit("max_acceleration", &self.max_acceleration)?;
+        positive_limit("max_jerk", &self.max_jerk)?;
+        if let Some(v) = &self.min_velocity {
+            negative_limit("min_velocity", v)?;
+        }
+        if let Some(a) = &self.min_acceleration {
+            negative_limit("min_acceleration", a)?;
+        }
+        Ok(())
+    }
+
+    /// The subset of [`Self::validate`] that [`Smoother::brake`] depends on.
+    fn validate_for_brake(&self) -> Result<(), SmoothingError> {
+        finite("current_position", &self.current_position)?;
+        finite("current_velocity", &self.current_velocity)?;
+        finite("current_acceleration", &self.current_acceleration)?;
+        positive_limit("max_acceleration", &self.max_acceleration)?;
+        positive_limit("max_jerk", &self.max_jerk)?;
+        if let Some(a) = &self.min_acceleration {
+            negative_limit("min_acceleration", a)?;
+        }
+        Ok(())
+    }
+}
+
+fn finite(field: &'static str, values: &[f64]) -> Result<(), SmoothingError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(dof) => Err(SmoothingError::NonFinite {
+            field,
+            dof,
+            value: values[dof],
+        }),
+    }
+}
+
+// Zero or infinite limits are rejected even though ruckig accepts some of
+// them: a zero limit freezes a joint (ruckig then fails with ErrorZeroLimits
+// or never finishes), and an infinite one silently drops the jerk or
+// acceleration bound that protects the arm.
+fn positive_limit(field: &'static str, values: &[f64]) -> Result<(), SmoothingError> {
+    match values.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+        None => Ok(()),
+        Some(dof) => Err(SmoothingError::InvalidLimit {
+            field,
+            dof,
+            value: values[dof],
+            requirement: "finite and > 0",
+        }),
+    }
+}
+
+fn negative_limit(field: &'static str, values: &[f64]) -> Result<(), SmoothingError> {
+    match values.iter().position(|v| !(v.is_finite() && *v < 0.0)) {
+        None => Ok(()),
+        Some(dof) => Err(SmoothingError::InvalidLimit {
+            field,
+            dof,
+            value: values[dof],
+            requirement: "finite and < 0",
+        }),
+    }
+}
+
+/// One control cycle's output: the state to command for the next cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmoothingOutput<const N: usize> {
+    pub new_position: [f64; N],
+    pub new_velocity: [f64; N],
+    pub new_acceleration: [f64; N],
+    /// Duration of the trajectory being followed [s].
+    pub trajectory_duration: f64,
+    /// Time along that trajectory after this cycle [s].
+    pub time: f64,
+    /// This cycle computed a new trajectory (the input changed).
+    pub new_calculation: bool,
+}
+
+impl<const N: usize> Default for SmoothingOutput<N> {
+    fn default() -> Self {
+        Self {
+            new_position: [0.0; N],
+            new_velocity: [0.0; N],
+            new_acceleration: [0.0; N],
+            trajectory_duration: 0.0,
+            time: 0.0,
+            new_calculation: false,
+        }
+    }
+}
+
+impl<const N: usize> SmoothingOutput<N> {
+    /// ruckig's `pass_to_input`: the new state becomes the next cycle's
+    /// current state.
+    pub fn pass_to_input(&self, input: &mut SmoothingInput<N>) {
+        input.current_position = self.new_position;
+        input.current_velocity = self.new_velocity;
+        input.current_acceleration = self.new_acceleration;
+    }
+}
+
+/// The trajectory is still running, or has reached its target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SmoothingStatus {
+    /// ruckig's `Result::Working`.
+    Working,
+    /// ruckig's `Result::Finished`: the target state has been reached (the
+    /// output then continues from the target state, so with zero target
+    /// velocity and acceleration it holds the target).
+    Finished,
+}
+
+/// Why a smoothing step produced no output. The output is left untouched on
+/// every error, so a caller can never forward a half-computed command.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum SmoothingError {
+    #[error("control cycle delta_time = {0} s must be finite and > 0")]
+    InvalidDeltaTime(f64),
+    #[error("could not create the ruckig instance (out of memory)")]
+    CreateFailed,
+    #[error("{field}[{dof}] = {value} is not a finite number")]
+    NonFinite {
+        field: &'static str,
+        dof: usize,
+        value: f64,
+    },
+    #[error("{field}[{dof}] = {value} is not a valid limit: it must be {requirement}")]
+    InvalidLimit {
+        field: &'static str,
+        dof: usize,
+        value: f64,
+        requirement: &'static str,
+    },
+    #[error("ruckig rejected the input (ErrorInvalidInput, -100), e.g. a target velocity or acceleration outside the limits")]
+    InvalidInput,
+    #[error("ruckig: the trajectory duration exceeds its numerical limits (ErrorTrajectoryDuration, -101)")]
+    TrajectoryDuration,
+    #[error("ruckig: the trajectory exceeds the positional limits (ErrorPositionalLimits, -102)")]
+    PositionalLimits,
+    #[error("ruckig: conflict with zero limits (ErrorZeroLimits, -104)")]
+    ZeroLimits,
+    #[error("ruckig: error in the execution time calculation, step 1 (ErrorExecutionTimeCalculation, -110)")]
+    ExecutionTimeCalculation,
+    #[error("ruckig: error in the synchronization calculation, step 2 (ErrorSynchronizationCalculation, -111)")]
+    SynchronizationCalculation,
+    #[error("ruckig: unclassified error (Error, -1)")]
+    Unclassified,
+    #[error("ruckig threw a C++ exception (caught in the shim)")]
+    Exception,
+    #[error("ruckig shim returned unknown code {0}")]
+    UnknownCode(i32),
+}
+
+impl SmoothingError {
+    /// ruckig's `Result` value for errors that came from ruckig.
+    pub fn ruckig_code(&self) -> Option<i32> {
+        match self {
+            Self::InvalidInput => Some(ffi::ERROR_INVALID_INPUT),
+            Self::TrajectoryDuration => Some(ffi::ERROR_TRAJECTORY_DURATION),
+            Self::PositionalLimits => Some(ffi::ERROR_POSITIONAL_LIMITS),
+            Self::ZeroLimits => Some(ffi::ERROR_ZERO_LIMITS),
+            Self::ExecutionTimeCalculation => Some(ffi::ERROR_EXECUTION_TIME_CALCULATION),
+            Self::SynchronizationCalculation => Some(ffi::ERROR_SYNCHRONIZATION_CALCULATION),
+            Self::Unclassified => Some(ffi::ERROR),
+            _ => None,
+        }
+    }
+}
+
+fn status_from_code(code: i32) -> Result<SmoothingStatus, SmoothingError> {
+    match code {
+        ffi::WORKING => Ok(SmoothingStatus::Working),
+        ffi::FINISHED => Ok(SmoothingStatus::Finished),
+        ffi::ERROR => Err(SmoothingError::Unclassified),
+        ffi::ERROR_INVALID_INPUT => Err(SmoothingError::InvalidInput),
+        ffi::ERROR_TRAJECTORY_DURATION => Err(SmoothingError::TrajectoryDuration),
+        ffi::ERROR_POSITIONAL_LIMITS => Err(SmoothingError::PositionalLimits),
+        ffi::ERROR_ZERO_LIMITS => Err(SmoothingError::ZeroLimits),
+        ffi::ERROR_EXECUTION_TIME_CALCULATION => Err(SmoothingError::ExecutionTimeCalculation),
+        ffi::ERROR_SYNCHRONIZATION_CALCULATION => Err(SmoothingError::SynchronizationCalculation),
+        ffi::EXCEPTION => Err(SmoothingError::Exception),
+        // NULL_ARGUMENT cannot happen from the safe layer (it passes only
+        // references), so it lands here with any other surprise.
+        other => Err(SmoothingError::UnknownCode(other)),
+    }
+}
+
+/// A ruckig instance for N DoFs with a fixed control cycle.
+///
+/// Construction allocates the C++ object once; [`Self::update`],
+/// [`Self::brake`] and [`Self::reset`] never allocate.
+pub struct Smoother<const N: usize>
+where
+    Dofs<N>: SupportedDofs,
+{
+    handle: NonNull<ffi::Handle>,
+    delta_time: f64,
+}
+
+/// The `panda7` arm.
+pub type Smoother7 = Smoother<7>;
+/// The `gantry2` XY stage.
+pub type Smoother2 = Smoother<2>;
+
+// SAFETY: the handle is uniquely owned by this value and the C++ object it
+// points to has no thread affinity (no thread-locals, no locks), so moving it
+// to another thread is sound. It is deliberately not `Sync`: update() mutates
+// the C++ object, and `&mut self` already prevents concurrent use.
+unsafe impl<const N: usize> Send for Smoother<N> where Dofs<N>: SupportedDofs {}
+
+impl<const N: usize> Smoother<N>
+where
+    Dofs<N>: SupportedDofs,
+{
+    const OPS: ffi::Ops = <Dofs<N> as sealed::Sealed>::OPS;
+
+    /// Creates the instance for a control cycle of `delta_time` seconds.
+    /// Call at start-up: this allocates.
+    pub fn new(delta_time: f64) -> Result<Self, SmoothingError> {
+        if !(delta_time.is_finite() && delta_time > 0.0) {
+            return Err(SmoothingError::InvalidDeltaTime(delta_time));
+        }
+        // SAFETY: plain call; the shim returns NULL on failure.
+        let raw = unsafe { (Self::OPS.create)(delta_time) };
+        let handle = NonNull::new(raw).ok_or(SmoothingError::CreateFailed)?;
+        Ok(Self { handle, delta_time })
+    }
+
+    /// The control cycle [s] this instance was created with.
+    pub fn delta_time(&self) -> f64 {
+        self.delta_time
+    }
+
+    /// Forgets the cached trajectory: the next update recalculates from its
+    /// input even if the input did not change.
+    pub fn reset(&mut self) {
+        // SAFETY: the handle is live and exclusively borrowed.
+        unsafe { (Self::OPS.reset)(self.handle.as_ptr()) }
+    }
+
+    /// One control cycle towards `input`'s target state.
+    ///
+    /// On success `output` holds the state to command for the next cycle; on
+    /// error it is left untouched.
+    pub fn update(
+        &mut self,
+        input: &SmoothingInput<N>,
+        output: &mut SmoothingOutput<N>,
+    ) -> Result<SmoothingStatus, SmoothingError> {
+        input.validate()?;
+        let mut info = ffi::Info::default();
+        // SAFETY: the handle is live and exclusively borrowed; every array
+        // pointer refers to an [f64; N] that outlives the call, and N matches
+        // the DoF count of OPS (both come from the same `Dofs<N>` impl).
+        let code = unsafe {
+            (Self::OPS.update)(
+                self.handle.as_ptr(),
+                input.current_position.as_ptr(),
+                input.current_velocity.as_ptr(),
+                input.current_acceleration.as_ptr(),
+                input.target_position.as_ptr(),
+                input.target_velocity.as_ptr(),
+                input.target_acceleration.as_ptr(),
+                input.max_velocity.as_ptr(),
+                input.max_acceleration.as_ptr(),
+                input.max_jerk.as_ptr(),
+                opt_ptr(&input.min_velocity),
+                opt_ptr(&input.min_acceleration),
+                output.new_position.as_mut_ptr(),
+                output.new_velocity.as_mut_ptr(),
+                output.new_acceleration.as_mut_ptr(),
+                &mut info,
+            )
+        };
+        let status = status_from_code(code)?;
+        output.apply_info(&info);
+        Ok(status)
+    }
+
+    /// One control cycle of a stop within limits, from `input`'s current
+    /// state, using only its `max_acceleration`, `max_jerk` and
+    /// `min_acceleration` (targets and velocity limits are ignored).
+    ///
+    /// Returns [`SmoothingStatus::Finished`] once velocity and acceleration
+    /// are zero. On error `output` is left untouched.
+    pub fn brake(
+        &mut self,
+        input: &SmoothingInput<N>,
+        output: &mut SmoothingOutput<N>,
+    ) -> Result<SmoothingStatus, SmoothingError> {
+        input.validate_for_brake()?;
+        let mut info = ffi::Info::default();
+        // SAFETY: as in `update`.
+        let code = unsafe {
+            (Self::OPS.brake)(
+                self.handle.as_ptr(),
+                input.current_position.as_ptr(),
+                input.current_velocity.as_ptr(),
+                input.current_acceleration.as_ptr(),
+                input.max_acceleration.as_ptr(),
+                input.max_jerk.as_ptr(),
+                opt_ptr(&input.min_acceleration),
+                output.new_position.as_mut_ptr(),
+                output.new_velocity.as_mut_ptr(),
+                output.new_acceleration.as_mut_ptr(),
+                &mut info,
+            )
+        };
+        let status = status_from_code(code)?;
+        output.apply_info(&info);
+        Ok(status)
+    }
+}
+
+impl<const N: usize> SmoothingOutput<N> {
+    fn apply_info(&mut self, info: &ffi::Info) {
+        self.trajectory_duration = info.trajectory_duration;
+        self.time = info.time;
+        self.new_calculation = info.new_calculation != 0;
+    }
+}
+
+impl<const N: usize> Drop for Smoother<N>
+where
+    Dofs<N>: SupportedDofs,
+{
+    fn drop(&mut self) {
+        // SAFETY: the handle came from OPS.create and is destroyed only here.
+        unsafe { (Self::OPS.destroy)(self.handle.as_ptr()) }
+    }
+}
+
+impl<const N: usize> std::fmt::Debug for Smoother<N>
+where
+    Dofs<N>: SupportedDofs,
+{
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Smoother")
+            .field("dofs", &N)
+            .field("delta_time", &self.delta_time)
+            .finish_non_exhaustive()
+    }
+}
+
+/// NULL for `None`, which the shim reads as "use the negated maximum".
+fn opt_ptr<const N: usize>(v: &Option<[f64; N]>) -> *const f64 {
+    v.as_ref().map_or(std::ptr::null(), |a| a.as_ptr())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input2() -> SmoothingInput<2> {
+        let mut i = SmoothingInput::at_rest([0.0; 2], [1.0; 2], [2.0; 2], [10.0; 2]);
+        i.target_position = [0.3, -0.2];
+        i
+    }
+
+    #[test]
+    fn rejects_bad_delta_time() {
+        for dt in [0.0, -1e-3, f64::NAN, f64::INFINITY] {
+            assert!(matches!(
+                Smoother::<7>::new(dt),
+                Err(SmoothingError::InvalidDeltaTime(_))
+            ));
+        }
+    }
+
+    #[test]
+    fn reaches_target_and_finishes() {
+        let mut s = Smoother2::new(0.001).unwrap();
+        let mut input = input2();
+        let mut out = SmoothingOutput::default();
+        let mut cycles = 0;
+        while s.update(&input, &mut out).unwrap() == SmoothingStatus::Working {
+            out.pass_to_input(&mut input);
+            cycles += 1;
+            assert!(cycles < 100_000);
+        }
+        for d in 0..2 {
+            assert!((out.new_position[d] - input.target_position[d]).abs() < 1e-9);
+            assert!(out.new_velocity[d].abs() < 1e-9);
+        }
+        assert!(out.trajectory_duration > 0.0);
+    }
+
+    #[test]
+    fn names_the_bad_field() {
+        let mut s = Smoother2::new(0.001).unwrap();
+        let mut out = SmoothingOutput::default();
+        let mut input = input2();
+        input.target_velocity[1] = f64::NAN;
+        let err = s.update(&input, &mut out).unwrap_err();
+        assert!(matches!(
+            err,
+            SmoothingError::NonFinite {
+                field: "target_velocity",
+                dof: 1,
+                ..
+            }
+        ));
+        assert_eq!(out, SmoothingOutput::default(), "output untouched on error");
+
+        let mut input = input2();
+        input.max_jerk[0] = 0.0;
+        assert!(matches!(
+            s.update(&input, &mut out),
+            Err(SmoothingError::InvalidLimit {
+                field: "max_jerk",
+                dof: 0,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn ruckig_rejects_unreachable_target_velocity() {
+        let mut s = Smoother2::new(0.001).unwrap();
+        let mut out = SmoothingOutput::default();
+        let mut input = input2();
+        input.target_velocity = [5.0, 0.0]; // above max_velocity = 1
+        let err = s.update(&input, &mut out).unwrap_err();
+        assert_eq!(err, SmoothingError::InvalidInput);
+        assert_eq!(err.ruckig_code(), Some(-100));
+    }
+
+    #[test]
+    fn brake_stops_within_limits() {
+        let mut s = Smoother7::new(0.001).unwrap();
+        let mut input = SmoothingInput::at_rest([0.0; 7], [2.0; 7], [5.0; 7], [50.0; 7]);
+        input.current_velocity = [1.5, -1.0, 0.5, 0.0, 0.2, -0.3, 1.9];
+        input.current_acceleration = [1.0, 0.0, -2.0, 0.0, 0.0, 4.0, 0.0];
+        let mut out = SmoothingOutput::default();
+        let mut prev_acc = input.current_acceleration;
+        let mut cycles = 0;
+        loop {
+            let status = s.brake(&input, &mut out).unwrap();
+            for d in 0..7 {
+                assert!(out.new_acceleration[d].abs() <= 5.0 + 1e-9);
+                let jerk = (out.new_acceleration[d] - prev_acc[d]) / 0.001;
+                assert!(jerk.abs() <= 50.0 + 1e-6, "jerk {jerk}");
+            }
+            prev_acc = out.new_acceleration;
+            out.pass_to_input(&mut input);
+            cycles += 1;
+            if status == SmoothingStatus::Finished {
+                break;
+            }
+            assert!(cycles < 10_000);
+        }
+        for d in 0..7 {
+            assert!(out.new_velocity[d].abs() < 1e-9);
+            assert!(out.new_acceleration[d].abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn smoother_is_send() {
+        fn assert_send<T: Send>() {}
+        assert_send::<Smoother7>();
+        assert_send::<Smoother2>();
+    }
+}

@@ -1,0 +1,133 @@
+use super::{ABI_VERSION, FixedText};
+use iceoryx2::prelude::ZeroCopySend;
+
+/// What a [`ControlRequest`] asks the daemon to do.
+pub mod control_op {
+    pub const STATUS: u32 = 1;
+    pub const STATS: u32 = 2;
+    /// Move the pusher to (`x`, `y`) in the table frame, m.
+    pub const GOTO: u32 = 3;
+    pub const HOLD: u32 = 4;
+    /// Run the policy on task `text`.
+    pub const START: u32 = 5;
+    pub const STOP: u32 = 6;
+    /// Leave FAULT for IDLE once the state stream is healthy.
+    pub const RESET: u32 = 7;
+    /// Write the flight recorder to a file.
+    pub const DUMP: u32 = 8;
+}
+
+/// Result codes of a [`ControlResponse`].
+pub mod control_result {
+    pub const OK: u32 = 0;
+    /// The request was well formed but not allowed now (e.g. GOTO in FAULT).
+    pub const REFUSED: u32 = 1;
+    /// A field was invalid; `message` names it.
+    pub const INVALID_ARGUMENT: u32 = 2;
+    /// The ABI version or operation is unknown.
+    pub const UNSUPPORTED: u32 = 3;
+}
+
+/// ndapctl → daemon, on `ndap/<instance>/control` (request-response).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("ndap::ControlRequest")]
+#[repr(C)]
+pub struct ControlRequest {
+    pub abi_version: u32,
+    /// See [`control_op`].
+    pub op: u32,
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// GOTO target in the table frame, m.
+    pub x: f64,
+    pub y: f64,
+    /// START: task or method name.
+    pub text: FixedText<32>,
+}
+
+impl ControlRequest {
+    pub fn new(op: u32) -> Self {
+        Self {
+            abi_version: ABI_VERSION,
+            op,
+            seq: 0,
+            stamp_ns: super::monotonic_ns(),
+            x: 0.0,
+            y: 0.0,
+            text: FixedText::EMPTY,
+        }
+    }
+}
+
+/// Percentiles of one fixed-bucket histogram, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct LatencySummary {
+    pub count: u64,
+    pub p50_ns: u64,
+    pub p99_ns: u64,
+    pub p999_ns: u64,
+    pub max_ns: u64,
+}
+
+/// The daemon's state at a glance: what `ndapctl status` prints.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct StatusSnapshot {
+    /// Supervisor state code (INIT, IDLE, GOTO, HOLD, RUN, BRAKING, FAULT).
+    pub supervisor_state: u32,
+    /// Active planner mode code.
+    pub mode: u32,
+    pub uptime_ns: u64,
+    pub cycles: u64,
+    /// Cycles per second over the last reporting window.
+    pub achieved_rate_hz: f64,
+    pub configured_rate_hz: f64,
+    pub wakeup_latency: LatencySummary,
+    pub cycle_time: LatencySummary,
+    pub planner_latency: LatencySummary,
+    /// Overrun events, and the cycles they skipped.
+    pub overruns: u64,
+    pub missed_cycles: u64,
+    pub rejected_states: u64,
+    pub stale_events: u64,
+    /// Age of the newest accepted state at snapshot time, ns (u64::MAX: none yet).
+    pub state_age_ns: u64,
+    pub commands_published: u64,
+    pub last_fault: u32,
+    pub robot_fault_code: u32,
+    /// Pusher position and the current target, table frame, m.
+    pub ee_xy: [f64; 2],
+    pub target_xy: [f64; 2],
+    pub mode_switches: u64,
+    pub last_fault_reason: FixedText<64>,
+}
+
+/// daemon → ndapctl.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("ndap::ControlResponse")]
+#[repr(C)]
+pub struct ControlResponse {
+    pub abi_version: u32,
+    /// See [`control_result`].
+    pub result: u32,
+    /// `seq` of the request this answers.
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub status: StatusSnapshot,
+    /// Human-readable detail: what was refused and why.
+    pub message: FixedText<128>,
+}
+
+impl ControlResponse {
+    pub fn new(seq: u64, result: u32, message: &str, status: StatusSnapshot) -> Self {
+        Self {
+            abi_version: ABI_VERSION,
+            result,
+            seq,
+            stamp_ns: super::monotonic_ns(),
+            status,
+            message: FixedText::new(message),
+        }
+    }
+}

@@ -117,7 +117,10 @@ fn check_layout(dir: PathBuf) -> Result<PathBuf, String> {
     if header.is_file() {
         Ok(dir)
     } else {
-        Err(format!("{} has no include/ruckig/ruckig.hpp", dir.display()))
+        Err(format!(
+            "{} has no include/ruckig/ruckig.hpp",
+            dir.display()
+        ))
     }
 }
 
@@ -129,7 +132,8 @@ fn check_layout(dir: PathBuf) -> Result<PathBuf, String> {
 /// (which, inside a build, is most of them).
 fn from_cargo_metadata() -> Result<PathBuf, String> {
     let cargo = env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-    let manifest_dir = PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").ok_or("no CARGO_MANIFEST_DIR")?);
+    let manifest_dir =
+        PathBuf::from(env::var_os("CARGO_MANIFEST_DIR").ok_or("no CARGO_MANIFEST_DIR")?);
     let output = Command::new(cargo)
         .arg("metadata")
         .arg("--format-version")
@@ -146,7 +150,9 @@ fn from_cargo_metadata() -> Result<PathBuf, String> {
     }
     let meta: serde_json::Value = serde_json::from_slice(&output.stdout)
         .map_err(|e| format!("cargo metadata printed invalid JSON: {e}"))?;
-    let packages = meta["packages"].as_array().ok_or("cargo metadata: no packages")?;
+    let packages = meta["packages"]
+        .as_array()
+        .ok_or("cargo metadata: no packages")?;
 
     // Prefer the exact package our resolve node depends on; otherwise any
     // ruckig of the expected version.

@@ -19,7 +19,7 @@ impl fmt::Display for FieldProblem {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config file {file}: {source}")]
+    #[error("cannot read config file {file}")]
     Read {
         file: String,
         #[source]

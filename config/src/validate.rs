@@ -70,12 +70,12 @@ impl Config {
         c.range("sim.servo_bandwidth_hz", s.servo_bandwidth_hz, 1.0..=1000.0);
         c.range("sim.gripper_speed_mm_s", s.gripper_speed_mm_s, 1.0..=200.0);
         c.range("sim.lockstep_timeout_ms", s.lockstep_timeout_ms, 1..=60_000);
-        if s.servo_bandwidth_hz * 2.0 > f64::from(s.rate_hz) {
+        if s.servo_bandwidth_hz * 10.0 > f64::from(s.rate_hz) {
             c.problem(
                 "sim.servo_bandwidth_hz",
                 s.servo_bandwidth_hz,
                 format!(
-                    "must be at most half of sim.rate_hz ({}) for a stable servo",
+                    "must be at most a tenth of sim.rate_hz ({}) for a stable discrete servo",
                     s.rate_hz
                 ),
             );
@@ -88,8 +88,16 @@ impl Config {
         c.range("task.region.x_mm", g.x_mm, 0.0..=512.0);
         c.range("task.region.y_mm", g.y_mm, 0.0..=512.0);
         c.range("task.region.theta_deg", g.theta_deg, -180.0..=180.0);
-        c.range("task.region.half_width_x_mm", g.half_width_x_mm, 0.0..=256.0);
-        c.range("task.region.half_width_y_mm", g.half_width_y_mm, 0.0..=256.0);
+        c.range(
+            "task.region.half_width_x_mm",
+            g.half_width_x_mm,
+            0.0..=256.0,
+        );
+        c.range(
+            "task.region.half_width_y_mm",
+            g.half_width_y_mm,
+            0.0..=256.0,
+        );
         c.range(
             "task.region.half_width_theta_deg",
             g.half_width_theta_deg,

@@ -47,7 +47,10 @@ fn every_problem_is_reported_at_once() {
     assert!(msgs.contains(&"loop.priority = 0: must be in 1..=99".to_string()));
     assert!(msgs.contains(&"robot.limit_scale = 2: must be in 0.05..=1".to_string()));
     assert!(msgs.contains(&"safety.stale_cycles = 0: must be in 1..=10000".to_string()));
-    assert!(msgs.iter().any(|m| m.starts_with("task.region.half_width_theta_deg")));
+    assert!(
+        msgs.iter()
+            .any(|m| m.starts_with("task.region.half_width_theta_deg"))
+    );
 }
 
 #[test]
@@ -58,7 +61,7 @@ fn nan_is_out_of_range() {
 
 #[test]
 fn cross_field_rule_names_both_fields() {
-    let msgs = invalid("[sim]\nrate_hz = 100\nservo_bandwidth_hz = 80.0\n");
+    let msgs = invalid("[sim]\nrate_hz = 100\nservo_bandwidth_hz = 20.0\n");
     assert_eq!(msgs.len(), 1);
     assert!(msgs[0].contains("sim.servo_bandwidth_hz") && msgs[0].contains("sim.rate_hz"));
 }
@@ -78,7 +81,10 @@ fn unknown_field_is_refused_with_its_name() {
     let msg = err.to_string();
     assert!(matches!(err, ConfigError::Parse { .. }));
     assert!(msg.contains("t.toml") && msg.contains("rate"), "{msg}");
-    assert!(msg.contains("rate_hz"), "should list the valid fields: {msg}");
+    assert!(
+        msg.contains("rate_hz"),
+        "should list the valid fields: {msg}"
+    );
 }
 
 #[test]
@@ -86,7 +92,10 @@ fn unknown_enum_value_lists_valid_ones() {
     let msg = Config::from_toml_str("[robot]\nprofile = \"ur5\"\n", "t.toml")
         .unwrap_err()
         .to_string();
-    assert!(msg.contains("ur5") && msg.contains("panda7") && msg.contains("gantry2"), "{msg}");
+    assert!(
+        msg.contains("ur5") && msg.contains("panda7") && msg.contains("gantry2"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -99,6 +108,8 @@ fn wrong_type_names_the_field() {
 
 #[test]
 fn missing_file_names_the_file() {
-    let msg = Config::load("/nonexistent/ndap.toml").unwrap_err().to_string();
+    let msg = Config::load("/nonexistent/ndap.toml")
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("/nonexistent/ndap.toml"), "{msg}");
 }

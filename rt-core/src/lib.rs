@@ -8,7 +8,12 @@
 //! - [`alloc_count`]: a counting allocator that tests use to prove zero allocations.
 
 pub mod alloc_count;
+pub mod clock;
+pub mod ipc;
 pub mod kinematics;
+pub mod profile;
+pub mod signals;
 pub mod smoothing;
+pub mod stats;
 pub mod task;
 pub mod wire;

@@ -4,8 +4,7 @@
 
 use ndap_rt::alloc_count::{CountingAllocator, thread_allocations};
 use ndap_rt::smoothing::{
-    Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput, SmoothingStatus,
-    SupportedDofs,
+    Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput, SmoothingStatus, SupportedDofs,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -138,7 +137,9 @@ fn code(r: &Result<SmoothingStatus, SmoothingError>) -> i32 {
     match r {
         Ok(SmoothingStatus::Working) => 0,
         Ok(SmoothingStatus::Finished) => 1,
-        Err(e) => e.ruckig_code().unwrap_or_else(|| panic!("shim-side error {e}")),
+        Err(e) => e
+            .ruckig_code()
+            .unwrap_or_else(|| panic!("shim-side error {e}")),
     }
 }
 
@@ -349,9 +350,16 @@ fn zero_allocations_per_update() {
         after.0 - before.0,
         after.1 - before.1
     );
-    assert!(recalculations >= cycles / 250, "the recalculation path was not exercised");
+    assert!(
+        recalculations >= cycles / 250,
+        "the recalculation path was not exercised"
+    );
     assert_eq!(after.0 - before.0, 0, "Rust allocations during updates");
-    assert_eq!(after.1 - before.1, 0, "malloc calls (C++ included) during updates");
+    assert_eq!(
+        after.1 - before.1,
+        0,
+        "malloc calls (C++ included) during updates"
+    );
 }
 
 /// Runs random trajectories and checks every cycle against the limits:
@@ -383,7 +391,9 @@ where
             input.min_acceleration = Some(a_min);
         }
         let v_lo = input.min_velocity.unwrap_or(input.max_velocity.map(|v| -v));
-        let a_lo = input.min_acceleration.unwrap_or(input.max_acceleration.map(|a| -a));
+        let a_lo = input
+            .min_acceleration
+            .unwrap_or(input.max_acceleration.map(|a| -a));
         let mut out = SmoothingOutput::default();
         let mut prev_acc = input.current_acceleration;
         for cycle in 0..20_000 {
@@ -445,12 +455,13 @@ fn brake_stops_within_limits_from_random_states() {
         let mut out = SmoothingOutput::default();
         let mut prev_acc = input.current_acceleration;
         let mut finished = false;
+        let mut recalculations = 0;
         for _ in 0..20_000 {
             let status = s.brake(&input, &mut out).unwrap();
-            for d in 0..7 {
-                let a = out.new_acceleration[d];
+            recalculations += out.new_calculation as usize;
+            for (d, (a, a_prev)) in out.new_acceleration.iter().zip(prev_acc).enumerate() {
                 assert!(a.abs() <= input.max_acceleration[d] * (1.0 + 1e-9));
-                let jerk = (a - prev_acc[d]) / dt;
+                let jerk = (a - a_prev) / dt;
                 assert!(jerk.abs() <= input.max_jerk[d] * (1.0 + 1e-6) + 1e-6);
             }
             prev_acc = out.new_acceleration;
@@ -461,6 +472,8 @@ fn brake_stops_within_limits_from_random_states() {
             }
         }
         assert!(finished);
+        // Feeding back the output keeps ruckig on its cached stop trajectory.
+        assert_eq!(recalculations, 1, "brake recalculated mid-stop");
         for d in 0..7 {
             assert!(out.new_velocity[d].abs() < 1e-9, "still moving: {out:?}");
             assert!(out.new_acceleration[d].abs() < 1e-9);
@@ -468,8 +481,8 @@ fn brake_stops_within_limits_from_random_states() {
         // Once stopped, braking holds still.
         let held = out.new_position;
         s.brake(&input, &mut out).unwrap();
-        for d in 0..7 {
-            assert!((out.new_position[d] - held[d]).abs() < 1e-12);
+        for (p, p_held) in out.new_position.iter().zip(held) {
+            assert!((p - p_held).abs() < 1e-12);
         }
     }
 }
@@ -489,9 +502,13 @@ fn errors_are_reported_not_nan_output() {
     let cases: [(&str, Mutation); 12] = [
         ("NaN current position", |i| i.current_position[0] = f64::NAN),
         ("NaN current velocity", |i| i.current_velocity[6] = f64::NAN),
-        ("Inf current acceleration", |i| i.current_acceleration[2] = f64::INFINITY),
+        ("Inf current acceleration", |i| {
+            i.current_acceleration[2] = f64::INFINITY
+        }),
         ("NaN target position", |i| i.target_position[5] = f64::NAN),
-        ("-Inf target velocity", |i| i.target_velocity[1] = f64::NEG_INFINITY),
+        ("-Inf target velocity", |i| {
+            i.target_velocity[1] = f64::NEG_INFINITY
+        }),
         ("zero velocity limit", |i| i.max_velocity[3] = 0.0),
         ("zero acceleration limit", |i| i.max_acceleration[0] = 0.0),
         ("zero jerk limit", |i| i.max_jerk[4] = 0.0),
@@ -538,7 +555,10 @@ fn errors_are_reported_not_nan_output() {
     let mut out = sentinel;
     assert!(matches!(
         s.brake(&bad, &mut out),
-        Err(SmoothingError::InvalidLimit { field: "max_jerk", .. })
+        Err(SmoothingError::InvalidLimit {
+            field: "max_jerk",
+            ..
+        })
     ));
     assert_eq!(out, sentinel);
 

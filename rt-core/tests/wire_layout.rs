@@ -26,30 +26,114 @@ type Layout = (&'static str, usize, Vec<(&'static str, usize, usize)>);
 fn code_layouts() -> Vec<Layout> {
     vec![
         layout!(RobotState {
-            abi_version, n_joints, seq, stamp_ns, sim_time_ns, q, dq, tau, gripper_width,
-            gripper_force, ee_xy, object_pose, coverage, last_command_seq, rejected_commands,
-            missed_commands, total_missed_commands, object_valid, status_flags, fault_code,
-            episode, reserved
+            abi_version,
+            n_joints,
+            seq,
+            stamp_ns,
+            sim_time_ns,
+            q,
+            dq,
+            tau,
+            gripper_width,
+            gripper_force,
+            ee_xy,
+            object_pose,
+            coverage,
+            last_command_seq,
+            rejected_commands,
+            missed_commands,
+            total_missed_commands,
+            object_valid,
+            status_flags,
+            fault_code,
+            episode,
+            reserved
         }),
         layout!(JointCommand {
-            abi_version, n_joints, seq, stamp_ns, state_seq, q, dq, gripper_width,
-            gripper_speed, mode_flags, reserved
+            abi_version,
+            n_joints,
+            seq,
+            stamp_ns,
+            state_seq,
+            q,
+            dq,
+            gripper_width,
+            gripper_speed,
+            mode_flags,
+            reserved
         }),
-        layout!(ControlRequest { abi_version, op, seq, stamp_ns, x, y, text }),
-        layout!(LatencySummary { count, p50_ns, p99_ns, p999_ns, max_ns }),
+        layout!(ControlRequest {
+            abi_version,
+            op,
+            seq,
+            stamp_ns,
+            x,
+            y,
+            text
+        }),
+        layout!(LatencySummary {
+            count,
+            p50_ns,
+            p99_ns,
+            p999_ns,
+            max_ns
+        }),
         layout!(StatusSnapshot {
-            supervisor_state, mode, uptime_ns, cycles, achieved_rate_hz, configured_rate_hz,
-            wakeup_latency, cycle_time, planner_latency, overruns, missed_cycles,
-            rejected_states, stale_events, state_age_ns, commands_published, last_fault,
-            robot_fault_code, ee_xy, target_xy, mode_switches, last_fault_reason
+            supervisor_state,
+            mode,
+            uptime_ns,
+            cycles,
+            achieved_rate_hz,
+            configured_rate_hz,
+            wakeup_latency,
+            cycle_time,
+            planner_latency,
+            overruns,
+            missed_cycles,
+            rejected_states,
+            stale_events,
+            state_age_ns,
+            commands_published,
+            last_fault,
+            robot_fault_code,
+            ee_xy,
+            target_xy,
+            mode_switches,
+            last_fault_reason
         }),
-        layout!(ControlResponse { abi_version, result, seq, stamp_ns, status, message }),
+        layout!(ControlResponse {
+            abi_version,
+            result,
+            seq,
+            stamp_ns,
+            status,
+            message
+        }),
         layout!(SimRequest {
-            abi_version, op, seq, stamp_ns, seed, pose, pusher_xy, use_pose, fault, fault_count
+            abi_version,
+            op,
+            seq,
+            stamp_ns,
+            seed,
+            pose,
+            pusher_xy,
+            use_pose,
+            fault,
+            fault_count
         }),
         layout!(SimResponse {
-            abi_version, result, seq, stamp_ns, tick, sim_time_ns, object_pose, coverage,
-            max_coverage, episode, success, message
+            abi_version,
+            result,
+            seq,
+            stamp_ns,
+            tick,
+            sim_time_ns,
+            object_pose,
+            coverage,
+            max_coverage,
+            episode,
+            success,
+            message
         }),
     ]
 }
@@ -69,7 +153,8 @@ fn doc_layouts(doc: &str) -> Vec<(String, usize, Vec<(String, usize)>)> {
         let cells: Vec<&str> = line.split('|').map(str::trim).collect();
         if cells.len() > 3 && cells[0].is_empty() {
             if let (Ok(offset), Some(last)) = (cells[1].parse::<usize>(), out.last_mut()) {
-                last.2.push((cells[2].trim_matches('`').to_string(), offset));
+                last.2
+                    .push((cells[2].trim_matches('`').to_string(), offset));
             }
         }
     }

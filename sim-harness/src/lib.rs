@@ -1,1 +1,19 @@
-//! see Cargo.toml description
+//! ndap-sim: the simulator harness.
+//!
+//! - [`arm`]: joint-position interface emulation with Franka-like reflexes.
+//! - [`gripper`]: the parallel gripper.
+//! - [`physics`]: the Push-T block in rapier2d.
+//! - [`episode`]: seeded resets, coverage and success.
+//! - [`faults`]: fault injection on the state stream.
+//! - [`simulator`]: the I/O-free core that ticks all of the above.
+//! - [`ports`]: its iceoryx2 ports.
+
+pub mod arm;
+pub mod episode;
+pub mod faults;
+pub mod gripper;
+pub mod physics;
+pub mod ports;
+pub mod simulator;
+
+pub use simulator::Simulator;

@@ -45,8 +45,15 @@ impl Gantry2 {
         target_xy_table_m: [f64; 2],
         out: &mut [f64; GANTRY2_DOF],
     ) -> IkReport {
-        if !q_seed.iter().chain(target_xy_table_m.iter()).all(|v| v.is_finite()) {
-            return IkReport { input_valid: false, ..IkReport::default() };
+        if !q_seed
+            .iter()
+            .chain(target_xy_table_m.iter())
+            .all(|v| v.is_finite())
+        {
+            return IkReport {
+                input_valid: false,
+                ..IkReport::default()
+            };
         }
         let (xy, target_clamped) = self.table.clamp_xy(target_xy_table_m);
         let mut joints_at_limit = 0u8;

@@ -36,8 +36,9 @@ pub mod limits {
     pub const GANTRY2_DOF: usize = 2;
 
     /// Panda joint position lower limits (rad), libfranka / Franka datasheet.
-    pub const PANDA7_Q_MIN: [f64; PANDA7_DOF] =
-        [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+    pub const PANDA7_Q_MIN: [f64; PANDA7_DOF] = [
+        -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+    ];
     /// Panda joint position upper limits (rad).
     pub const PANDA7_Q_MAX: [f64; PANDA7_DOF] =
         [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
@@ -84,7 +85,10 @@ pub struct TableFrame {
 impl Default for TableFrame {
     /// The Push-T table: 512 × 512 mm (1 px of the reference env = 1 mm).
     fn default() -> Self {
-        Self { size_x_m: 0.512, size_y_m: 0.512 }
+        Self {
+            size_x_m: 0.512,
+            size_y_m: 0.512,
+        }
     }
 }
 
@@ -94,7 +98,10 @@ impl TableFrame {
     /// here; callers check finiteness first).
     #[inline]
     pub fn clamp_xy(&self, xy: [f64; 2]) -> ([f64; 2], bool) {
-        let c = [xy[0].clamp(0.0, self.size_x_m), xy[1].clamp(0.0, self.size_y_m)];
+        let c = [
+            xy[0].clamp(0.0, self.size_x_m),
+            xy[1].clamp(0.0, self.size_y_m),
+        ];
         (c, c != xy)
     }
 
@@ -197,6 +204,10 @@ impl JointLimits {
 /// `[f64; MAX_DOF]` with [`Kinematics::n_joints`] valid entries, the same
 /// layout as the wire messages.
 #[derive(Debug, Clone)]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "held by value on purpose: boxing the panda7 solver would allocate, and there is one per process"
+)]
 pub enum Kinematics {
     Panda7(Panda7Ik),
     Gantry2(Gantry2),
@@ -207,6 +218,18 @@ impl Kinematics {
     pub fn for_profile(profile: ndap_config::RobotProfile) -> Self {
         match profile {
             ndap_config::RobotProfile::Panda7 => Kinematics::Panda7(Panda7Ik::default()),
+            ndap_config::RobotProfile::Gantry2 => Kinematics::Gantry2(Gantry2::default()),
+        }
+    }
+
+    /// The profile's kinematics for a `[robot]` config section: panda7 holds
+    /// the pusher `robot.pusher_height_mm` above the table.
+    pub fn from_config(robot: &ndap_config::RobotConfig) -> Self {
+        match robot.profile {
+            ndap_config::RobotProfile::Panda7 => Kinematics::Panda7(Panda7Ik::new(
+                Panda7Mount::default().with_pusher_height_m(robot.pusher_height_mm * 1e-3),
+                Panda7IkConfig::default(),
+            )),
             ndap_config::RobotProfile::Gantry2 => Kinematics::Gantry2(Gantry2::default()),
         }
     }

@@ -27,7 +27,11 @@
 //! by [`Panda7IkConfig::max_iters`]. Nothing allocates: the task Jacobian is
 //! a 5×7 `SMatrix` and the normal equations a 5×5 Cholesky.
 
-use nalgebra::{Cholesky, IsometryMatrix3, Matrix3, Point3, Rotation3, SMatrix, Translation3, Vector3};
+use nalgebra::{
+    Cholesky, IsometryMatrix3, Matrix3, Point3, Rotation3, SMatrix, Translation3, Vector3,
+};
+
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 
 use super::limits::{PANDA7_DOF, PANDA7_Q_MAX, PANDA7_Q_MIN};
 use super::{IkReport, TableFrame};
@@ -53,17 +57,43 @@ pub struct DhRow {
     pub alpha: f64,
 }
 
-const FRAC_PI_2: f64 = std::f64::consts::FRAC_PI_2;
-
 /// Franka Panda DH parameters (Craig convention), joints 1–7.
 pub const PANDA7_DH: [DhRow; PANDA7_DOF] = [
-    DhRow { a: 0.0, d: 0.333, alpha: 0.0 },
-    DhRow { a: 0.0, d: 0.0, alpha: -FRAC_PI_2 },
-    DhRow { a: 0.0, d: 0.316, alpha: FRAC_PI_2 },
-    DhRow { a: 0.0825, d: 0.0, alpha: FRAC_PI_2 },
-    DhRow { a: -0.0825, d: 0.384, alpha: -FRAC_PI_2 },
-    DhRow { a: 0.0, d: 0.0, alpha: FRAC_PI_2 },
-    DhRow { a: 0.088, d: 0.0, alpha: FRAC_PI_2 },
+    DhRow {
+        a: 0.0,
+        d: 0.333,
+        alpha: 0.0,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.0,
+        alpha: -FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.316,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0825,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: -0.0825,
+        d: 0.384,
+        alpha: -FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.0,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
+    DhRow {
+        a: 0.088,
+        d: 0.0,
+        alpha: FRAC_PI_2,
+    },
 ];
 /// Flange offset along joint 7's axis (m).
 pub const PANDA7_FLANGE_D: f64 = 0.107;
@@ -110,7 +140,10 @@ pub fn fk_frames(q: &Joints) -> Panda7Frames {
         joints[i] = pose(&r, &p);
     }
     let flange_p = p + r.column(2) * PANDA7_FLANGE_D;
-    Panda7Frames { joints, flange: pose(&r, &flange_p) }
+    Panda7Frames {
+        joints,
+        flange: pose(&r, &flange_p),
+    }
 }
 
 #[inline]
@@ -164,31 +197,55 @@ pub struct Panda7Mount {
 }
 
 impl Default for Panda7Mount {
-    /// The base stands 0.15 m outside the middle of the table's y = 0 edge,
-    /// facing +y, with its base plate 0.30 m below the table surface; the
+    /// The base stands 0.12 m outside the middle of the table's y = 0 edge,
+    /// facing +y, with its base plate 0.32 m below the table surface; the
     /// flange is held 0.20 m above the table (0.19 m tool + 10 mm pusher
     /// clearance). Why these numbers is in `docs/frames.md`: in short, a
-    /// Panda holding its flange vertical covers a ring around its base only
-    /// about 0.45 m deep, and a 512 mm square seen from outside its edge needs
-    /// a ring 0.55 m deep; mounting the base low puts the wrist *above* the
-    /// shoulder over the near edge (the folded, ready-like posture) and keeps
-    /// the arm well short of full stretch over the far corners.
+    /// Panda holding its flange vertical reaches a ring around its base that
+    /// is only about 0.4 m deep when the wrist works at shoulder height, and
+    /// a 512 mm square seen from outside one edge needs a ring 0.55 m deep.
+    /// Mounting the base low puts the wrist 0.29 m *above* the shoulder (the
+    /// folded, ready-like posture), which widens the ring enough and keeps
+    /// the arm short of full stretch over the far corners.
     fn default() -> Self {
         Self {
             table: TableFrame::default(),
-            base_xyz_table_m: [0.256, -0.15, -0.30],
+            base_xyz_table_m: [0.256, -0.12, -0.32],
             base_yaw_rad: FRAC_PI_2,
             flange_height_m: PANDA7_PUSHER_TOOL_LENGTH_M + 0.010,
-            q_ready: [0.0, -0.35, 0.0, -2.3, 0.0, 1.95, std::f64::consts::FRAC_PI_4],
+            // Solved for the table centre with this mount: joints 1, 3, 5 = 0
+            // keep the arm in its vertical plane of symmetry, q6 = q2 − q4
+            // points the flange down, q7 = π/4 aligns the hand's fingers with
+            // table x.
+            q_ready: [0.0, -0.580942, 0.0, -2.402676, 0.0, 1.821734, FRAC_PI_4],
         }
     }
 }
 
 impl Panda7Mount {
     /// The same mount with the pusher disk `h` metres above the table (the
-    /// config's `robot.pusher_height_mm`): the flange goes `h` + tool length up.
+    /// config's `robot.pusher_height_mm`): the flange goes `h` + tool length
+    /// up, and `q_ready` is re-solved so it stays flange-down over the table
+    /// centre at the new height (a start-up computation, not for the servo
+    /// loop).
     pub fn with_pusher_height_m(mut self, h: f64) -> Self {
         self.flange_height_m = PANDA7_PUSHER_TOOL_LENGTH_M + h;
+        // Pure task solve (no posture pull) from the old ready pose: the
+        // target stays in the arm's plane of symmetry, so joints 1, 3, 5
+        // stay 0 and q7 stays π/4.
+        let config = Panda7IkConfig {
+            max_iters: 200,
+            min_iters: 3,
+            pos_tol_m: 1e-9,
+            tilt_tol_rad: 1e-9,
+            posture_gain: 0.0,
+            ..Panda7IkConfig::default()
+        };
+        let mut ik = Panda7Ik::new(self, config);
+        let mut q = self.q_ready;
+        if ik.solve_cold(self.table.centre(), &mut q).is_ok() {
+            self.q_ready = q;
+        }
         self
     }
 
@@ -230,8 +287,10 @@ pub fn ee_xy_table(q: &Joints) -> [f64; 2] {
 /// cycle is bounded too.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Panda7IkConfig {
-    /// Hard bound on iterations per call. Tracking a servo-rate target needs
-    /// one or two; a cold start across the table needs a few dozen.
+    /// Hard bound on iterations per call, hence on a call's worst-case time.
+    /// Tracking a servo-rate target needs one; a cold start from the ready
+    /// pose to anywhere on the table at most 10. The default leaves headroom
+    /// for odd seeds and still bounds a call to a few tens of µs.
     pub max_iters: u32,
     /// Iterations run even when the seed already meets the tolerances, so the
     /// nullspace posture keeps improving while the target stands still.
@@ -250,7 +309,9 @@ pub struct Panda7IkConfig {
     /// `sqrt(det(J Jᵀ))` drops below `manipulability_threshold`, so a seed near
     /// a singularity (e.g. the straight-up zero pose) gives a bounded step.
     pub damping_singular: f64,
-    /// See `damping_singular`. Below the smallest value seen over the workspace.
+    /// See `damping_singular`. About 1/5 of the smallest value over the
+    /// workspace (1.1e-3 with the default mount and weights), so the extra
+    /// damping never slows the solver on the table.
     pub manipulability_threshold: f64,
     /// Largest joint step per iteration (rad); larger steps are scaled down
     /// as a whole, keeping their direction.
@@ -277,7 +338,7 @@ impl Default for Panda7IkConfig {
             tilt_weight_m: PANDA7_PUSHER_TOOL_LENGTH_M,
             damping: 1e-3,
             damping_singular: 0.05,
-            manipulability_threshold: 1e-3,
+            manipulability_threshold: 2e-4,
             max_step_rad: 0.2,
             posture_gain: 0.02,
             limit_gain: 0.05,
@@ -322,7 +383,14 @@ impl Panda7Ik {
             lo[i] += config.clamp_margin_rad;
             hi[i] -= config.clamp_margin_rad;
         }
-        Self { mount, config, down_base, horiz_base, lo, hi }
+        Self {
+            mount,
+            config,
+            down_base,
+            horiz_base,
+            lo,
+            hi,
+        }
     }
 
     pub fn mount(&self) -> &Panda7Mount {
@@ -339,18 +407,28 @@ impl Panda7Ik {
     /// workspace), and write the result to `out`. The report's errors are
     /// measured at `out`. If the seed or the target is not finite, `out` is
     /// left untouched and `input_valid` is false.
-    pub fn solve(&mut self, q_seed: &Joints, target_xy_table_m: [f64; 2], out: &mut Joints) -> IkReport {
-        if !q_seed.iter().chain(target_xy_table_m.iter()).all(|v| v.is_finite()) {
-            return IkReport { input_valid: false, ..IkReport::default() };
+    pub fn solve(
+        &mut self,
+        q_seed: &Joints,
+        target_xy_table_m: [f64; 2],
+        out: &mut Joints,
+    ) -> IkReport {
+        if !q_seed
+            .iter()
+            .chain(target_xy_table_m.iter())
+            .all(|v| v.is_finite())
+        {
+            return IkReport {
+                input_valid: false,
+                ..IkReport::default()
+            };
         }
         let c = self.config;
         let (xy, target_clamped) = self.mount.table.clamp_xy(target_xy_table_m);
         let p_des = self.mount.flange_target_base(xy);
 
-        let mut q = *q_seed;
-        for i in 0..PANDA7_DOF {
-            q[i] = q[i].clamp(self.lo[i], self.hi[i]);
-        }
+        let q_seed = *q_seed;
+        let mut q: Joints = std::array::from_fn(|i| q_seed[i].clamp(self.lo[i], self.hi[i]));
 
         let mut iterations = 0u32;
         let (pos_err, tilt_err, converged) = loop {
@@ -370,7 +448,8 @@ impl Panda7Ik {
 
             let j = jacobian_from_frames(&frames);
             let mut jt = TaskJacobian::zeros();
-            jt.fixed_view_mut::<3, PANDA7_DOF>(0, 0).copy_from(&j.fixed_view::<3, PANDA7_DOF>(0, 0));
+            jt.fixed_view_mut::<3, PANDA7_DOF>(0, 0)
+                .copy_from(&j.fixed_view::<3, PANDA7_DOF>(0, 0));
             let jw = j.fixed_view::<3, PANDA7_DOF>(3, 0);
             let mut e = Task::zeros();
             e.fixed_view_mut::<3, 1>(0, 0).copy_from(&e_pos);
@@ -391,12 +470,9 @@ impl Panda7Ik {
             iterations += 1;
         };
 
-        let mut joints_at_limit = 0u8;
-        for i in 0..PANDA7_DOF {
-            if q[i] <= self.lo[i] || q[i] >= self.hi[i] {
-                joints_at_limit |= 1 << i;
-            }
-        }
+        let joints_at_limit = (0..PANDA7_DOF)
+            .filter(|&i| q[i] <= self.lo[i] || q[i] >= self.hi[i])
+            .fold(0u8, |m, i| m | (1 << i));
         *out = q;
         IkReport {
             converged,
@@ -407,6 +483,15 @@ impl Panda7Ik {
             tilt_err_rad: tilt_err,
             joints_at_limit,
         }
+    }
+
+    /// A solve seeded with [`Panda7Mount::q_ready`]. DLS is a local method:
+    /// from an arbitrary seed (say, a hyper-extended elbow resting on its q4
+    /// limit) it can stall, so start-up and recovery paths solve from the
+    /// ready pose, which reaches every table point within 10 iterations.
+    pub fn solve_cold(&mut self, target_xy_table_m: [f64; 2], out: &mut Joints) -> IkReport {
+        let seed = self.mount.q_ready;
+        self.solve(&seed, target_xy_table_m, out)
     }
 
     /// Secondary objective for the nullspace (a joint-space velocity per
@@ -464,7 +549,8 @@ impl Panda7Ik {
                     dq[i] = 0.0;
                     continue;
                 }
-                let pushes_out = (q[i] <= self.lo[i] && dq[i] < 0.0) || (q[i] >= self.hi[i] && dq[i] > 0.0);
+                let pushes_out =
+                    (q[i] <= self.lo[i] && dq[i] < 0.0) || (q[i] >= self.hi[i] && dq[i] > 0.0);
                 if pushes_out {
                     locked[i] = true;
                     newly_locked = true;
@@ -481,5 +567,40 @@ impl Panda7Ik {
             }
         }
         dq
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_alpha_tables_match_dh() {
+        for (i, row) in PANDA7_DH.iter().enumerate() {
+            assert!(
+                (row.alpha.cos() - COS_ALPHA[i]).abs() < 1e-15,
+                "cos α{}",
+                i + 1
+            );
+            assert!(
+                (row.alpha.sin() - SIN_ALPHA[i]).abs() < 1e-15,
+                "sin α{}",
+                i + 1
+            );
+        }
+    }
+
+    #[test]
+    fn ready_pose_is_flange_down_over_table_centre() {
+        let m = Panda7Mount::default();
+        let f = m.flange_in_table(&m.q_ready);
+        let c = m.table.centre();
+        let p = f.translation.vector;
+        assert!(
+            (p.x - c[0]).abs() < 1e-5 && (p.y - c[1]).abs() < 1e-5,
+            "{p:?}"
+        );
+        assert!((p.z - m.flange_height_m).abs() < 1e-5, "{p:?}");
+        assert!((f.rotation.matrix()[(2, 2)] + 1.0).abs() < 1e-9);
     }
 }

@@ -271,17 +271,25 @@ pub enum SmoothingError {
         value: f64,
         requirement: &'static str,
     },
-    #[error("ruckig rejected the input (ErrorInvalidInput, -100), e.g. a target velocity or acceleration outside the limits")]
+    #[error(
+        "ruckig rejected the input (ErrorInvalidInput, -100), e.g. a target velocity or acceleration outside the limits"
+    )]
     InvalidInput,
-    #[error("ruckig: the trajectory duration exceeds its numerical limits (ErrorTrajectoryDuration, -101)")]
+    #[error(
+        "ruckig: the trajectory duration exceeds its numerical limits (ErrorTrajectoryDuration, -101)"
+    )]
     TrajectoryDuration,
     #[error("ruckig: the trajectory exceeds the positional limits (ErrorPositionalLimits, -102)")]
     PositionalLimits,
     #[error("ruckig: conflict with zero limits (ErrorZeroLimits, -104)")]
     ZeroLimits,
-    #[error("ruckig: error in the execution time calculation, step 1 (ErrorExecutionTimeCalculation, -110)")]
+    #[error(
+        "ruckig: error in the execution time calculation, step 1 (ErrorExecutionTimeCalculation, -110)"
+    )]
     ExecutionTimeCalculation,
-    #[error("ruckig: error in the synchronization calculation, step 2 (ErrorSynchronizationCalculation, -111)")]
+    #[error(
+        "ruckig: error in the synchronization calculation, step 2 (ErrorSynchronizationCalculation, -111)"
+    )]
     SynchronizationCalculation,
     #[error("ruckig: unclassified error (Error, -1)")]
     Unclassified,
@@ -576,9 +584,9 @@ mod tests {
         let mut cycles = 0;
         loop {
             let status = s.brake(&input, &mut out).unwrap();
-            for d in 0..7 {
-                assert!(out.new_acceleration[d].abs() <= 5.0 + 1e-9);
-                let jerk = (out.new_acceleration[d] - prev_acc[d]) / 0.001;
+            for (a, a_prev) in out.new_acceleration.iter().zip(prev_acc) {
+                assert!(a.abs() <= 5.0 + 1e-9);
+                let jerk = (a - a_prev) / 0.001;
                 assert!(jerk.abs() <= 50.0 + 1e-6, "jerk {jerk}");
             }
             prev_acc = out.new_acceleration;

@@ -131,7 +131,11 @@ mod tests {
     fn transform_of_known_point() {
         let p = Pose2::new(1.0, 2.0, PI / 2.0);
         assert!(close(p.transform_point([1.0, 0.0]), [1.0, 3.0], 1e-15));
-        assert!(close(p.inverse_transform_point([1.0, 3.0]), [1.0, 0.0], 1e-15));
+        assert!(close(
+            p.inverse_transform_point([1.0, 3.0]),
+            [1.0, 0.0],
+            1e-15
+        ));
     }
 
     #[test]

@@ -155,8 +155,9 @@ pub const REFERENCE_INERTIA: f64 = 2.0 * rect_inertia_about(&BAR, BLOCK_MASS, [0
 
 /// The true moment of inertia of a uniform T of mass [`BLOCK_MASS`] about
 /// [`TRUE_COM`], kg·m² (≈ 1931.5 mm²·kg).
-pub const TRUE_INERTIA: f64 = rect_inertia_about(&BAR, BLOCK_MASS * BAR.area() / BLOCK_AREA, TRUE_COM)
-    + rect_inertia_about(&STEM, BLOCK_MASS * STEM.area() / BLOCK_AREA, TRUE_COM);
+pub const TRUE_INERTIA: f64 =
+    rect_inertia_about(&BAR, BLOCK_MASS * BAR.area() / BLOCK_AREA, TRUE_COM)
+        + rect_inertia_about(&STEM, BLOCK_MASS * STEM.area() / BLOCK_AREA, TRUE_COM);
 
 /// Radius of the reference's static wall segments, m.
 pub const WALL_RADIUS: f64 = 2.0 * MM;
@@ -307,7 +308,11 @@ mod tests {
         let yc: f64 = 256.5 / 6.3; // mm
         let hand = 4.0 / 7.0 * (15300.0 / 12.0 + (yc - 15.0).powi(2))
             + 3.0 / 7.0 * (9000.0 / 12.0 + (75.0 - yc).powi(2));
-        assert!((TRUE_INERTIA * 1e6 - hand).abs() < 1e-9, "{}", TRUE_INERTIA * 1e6);
+        assert!(
+            (TRUE_INERTIA * 1e6 - hand).abs() < 1e-9,
+            "{}",
+            TRUE_INERTIA * 1e6
+        );
     }
 
     #[test]

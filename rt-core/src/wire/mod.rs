@@ -45,6 +45,9 @@ pub mod service {
     /// Event service the simulator notifies after each published state, so
     /// a daemon with `loop.trigger = "state"` wakes without polling.
     pub const STATE_EVENT: &str = "state-event";
+    /// Event service the daemon notifies after each published command, so a
+    /// lockstep simulator waits for it without spinning.
+    pub const COMMAND_EVENT: &str = "command-event";
 
     /// Full service name for `instance`, e.g. `ndap/default/state`.
     pub fn name(instance: &str, leaf: &str) -> String {

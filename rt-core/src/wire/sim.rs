@@ -11,6 +11,9 @@ pub mod sim_op {
     pub const QUERY: u32 = 2;
     /// Change fault injection (see [`super::SimRequest::fault`]).
     pub const INJECT_FAULT: u32 = 3;
+    /// Error recovery on the emulated arm: clears a reflex or communication
+    /// stop (libfranka's `automaticErrorRecovery`).
+    pub const RECOVER: u32 = 4;
 }
 
 /// Fault injection kinds for [`sim_op::INJECT_FAULT`].

@@ -102,7 +102,13 @@ fn check_finite(field: &'static str, values: &[f64]) -> Result<(), WireError> {
     Ok(())
 }
 
-fn check_range(field: &'static str, index: usize, value: f64, min: f64, max: f64) -> Result<(), WireError> {
+fn check_range(
+    field: &'static str,
+    index: usize,
+    value: f64,
+    min: f64,
+    max: f64,
+) -> Result<(), WireError> {
     if (min..=max).contains(&value) {
         Ok(())
     } else {
@@ -166,7 +172,13 @@ pub fn validate_command(
         check_range("dq", i, c.dq[i], -bounds.dq_max[i], bounds.dq_max[i])?;
     }
     if c.mode_flags & super::mode::GRIPPER != 0 {
-        check_range("gripper_width", 0, c.gripper_width, gripper_range.0, gripper_range.1)?;
+        check_range(
+            "gripper_width",
+            0,
+            c.gripper_width,
+            gripper_range.0,
+            gripper_range.1,
+        )?;
         check_range("gripper_speed", 0, c.gripper_speed, 0.0, 1.0)?;
     }
     Ok(())
@@ -205,17 +217,36 @@ mod tests {
         s.abi_version = 99;
         assert_eq!(
             validate_state(&s, &b),
-            Err(WireError::AbiVersion { got: 99, expected: ABI_VERSION })
+            Err(WireError::AbiVersion {
+                got: 99,
+                expected: ABI_VERSION
+            })
         );
         let mut s = good_state();
         s.n_joints = 7;
-        assert!(matches!(validate_state(&s, &b), Err(WireError::JointCount { got: 7, .. })));
+        assert!(matches!(
+            validate_state(&s, &b),
+            Err(WireError::JointCount { got: 7, .. })
+        ));
         let mut s = good_state();
         s.dq[1] = f64::NAN;
-        assert_eq!(validate_state(&s, &b), Err(WireError::NonFinite { field: "dq", index: 1 }));
+        assert_eq!(
+            validate_state(&s, &b),
+            Err(WireError::NonFinite {
+                field: "dq",
+                index: 1
+            })
+        );
         let mut s = good_state();
         s.q[0] = 1e300;
-        assert!(matches!(validate_state(&s, &b), Err(WireError::OutOfRange { field: "q", index: 0, .. })));
+        assert!(matches!(
+            validate_state(&s, &b),
+            Err(WireError::OutOfRange {
+                field: "q",
+                index: 0,
+                ..
+            })
+        ));
         // Joints beyond n_joints are ignored, whatever they hold.
         let mut s = good_state();
         s.q[5] = f64::INFINITY;
@@ -249,7 +280,10 @@ mod tests {
         c.mode_flags = super::super::mode::GRIPPER;
         assert!(matches!(
             validate_command(&c, &b, (0.0, 0.08)),
-            Err(WireError::OutOfRange { field: "gripper_width", .. })
+            Err(WireError::OutOfRange {
+                field: "gripper_width",
+                ..
+            })
         ));
         c.gripper_width = 0.04;
         c.gripper_speed = 0.05;

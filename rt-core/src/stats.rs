@@ -1,0 +1,200 @@
+//! Fixed-bucket latency histograms: percentiles without allocation.
+//!
+//! Buckets are log-linear (HdrHistogram-style): each power of two is split
+//! into 16 linear sub-buckets, so any recorded value is placed within about
+//! 6 % of its true value, from 1 ns up to 2^40 ns (~18 min), in 41 × 16
+//! fixed slots. Recording is a handful of integer operations.
+
+use crate::wire::LatencySummary;
+
+const SUB_BITS: u32 = 4;
+const SUB: usize = 1 << SUB_BITS;
+const OCTAVES: usize = 41;
+const BUCKETS: usize = OCTAVES * SUB;
+
+#[derive(Clone)]
+pub struct Histogram {
+    counts: [u64; BUCKETS],
+    total: u64,
+    max: u64,
+    min: u64,
+    sum: u128,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl core::fmt::Debug for Histogram {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "Histogram({:?})", self.summary())
+    }
+}
+
+fn bucket_of(v: u64) -> usize {
+    if v < SUB as u64 {
+        return v as usize;
+    }
+    let msb = 63 - v.leading_zeros(); // >= SUB_BITS
+    let octave = (msb - SUB_BITS + 1) as usize;
+    let sub = ((v >> (msb - SUB_BITS)) as usize) & (SUB - 1);
+    (octave * SUB + sub).min(BUCKETS - 1)
+}
+
+/// Largest value that falls in bucket `b`.
+fn bucket_upper(b: usize) -> u64 {
+    let octave = b / SUB;
+    let sub = (b % SUB) as u64;
+    if octave == 0 {
+        return sub;
+    }
+    let shift = octave as u32 - 1;
+    (((SUB as u64) + sub + 1) << shift) - 1
+}
+
+impl Histogram {
+    pub const fn new() -> Self {
+        Self {
+            counts: [0; BUCKETS],
+            total: 0,
+            max: 0,
+            min: u64::MAX,
+            sum: 0,
+        }
+    }
+
+    #[inline]
+    pub fn record(&mut self, v: u64) {
+        self.counts[bucket_of(v)] += 1;
+        self.total += 1;
+        self.max = self.max.max(v);
+        self.min = self.min.min(v);
+        self.sum += u128::from(v);
+    }
+
+    pub fn reset(&mut self) {
+        *self = Self::new();
+    }
+
+    pub fn count(&self) -> u64 {
+        self.total
+    }
+
+    pub fn max(&self) -> u64 {
+        self.max
+    }
+
+    pub fn min(&self) -> Option<u64> {
+        (self.total > 0).then_some(self.min)
+    }
+
+    pub fn mean(&self) -> f64 {
+        if self.total == 0 {
+            0.0
+        } else {
+            self.sum as f64 / self.total as f64
+        }
+    }
+
+    /// The value below which a fraction `q` (0..=1) of samples fall, reported
+    /// as the upper edge of its bucket (never under-reports), capped at the
+    /// exact maximum.
+    pub fn quantile(&self, q: f64) -> u64 {
+        if self.total == 0 {
+            return 0;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * self.total as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (b, &c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return bucket_upper(b).min(self.max);
+            }
+        }
+        self.max
+    }
+
+    pub fn merge(&mut self, other: &Histogram) {
+        for (a, b) in self.counts.iter_mut().zip(other.counts.iter()) {
+            *a += b;
+        }
+        self.total += other.total;
+        self.max = self.max.max(other.max);
+        self.min = self.min.min(other.min);
+        self.sum += other.sum;
+    }
+
+    pub fn summary(&self) -> LatencySummary {
+        LatencySummary {
+            count: self.total,
+            p50_ns: self.quantile(0.5),
+            p99_ns: self.quantile(0.99),
+            p999_ns: self.quantile(0.999),
+            max_ns: self.max,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_bound_values_within_resolution() {
+        for v in [
+            0u64,
+            1,
+            15,
+            16,
+            17,
+            31,
+            32,
+            1000,
+            27_000,
+            1_600_000,
+            123_456_789,
+        ] {
+            let b = bucket_of(v);
+            assert!(bucket_upper(b) >= v, "v={v}");
+            if v >= 16 {
+                assert!(
+                    (bucket_upper(b) - v) as f64 <= v as f64 / 16.0 + 1.0,
+                    "v={v}"
+                );
+            }
+            if b > 0 {
+                assert!(bucket_upper(b - 1) < v, "v={v}");
+            }
+        }
+    }
+
+    #[test]
+    fn percentiles_of_a_uniform_ramp() {
+        let mut h = Histogram::new();
+        for v in 1..=10_000u64 {
+            h.record(v);
+        }
+        let s = h.summary();
+        assert_eq!(s.count, 10_000);
+        assert_eq!(s.max_ns, 10_000);
+        let within = |got: u64, want: f64| (got as f64 - want).abs() <= want / 16.0 + 1.0;
+        assert!(within(s.p50_ns, 5000.0), "{s:?}");
+        assert!(within(s.p99_ns, 9900.0), "{s:?}");
+        assert!(within(s.p999_ns, 9990.0), "{s:?}");
+        assert_eq!(h.min(), Some(1));
+        assert!((h.mean() - 5000.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn empty_and_merge() {
+        let mut a = Histogram::new();
+        assert_eq!(a.quantile(0.5), 0);
+        let mut b = Histogram::new();
+        b.record(100);
+        a.merge(&b);
+        assert_eq!(a.count(), 1);
+        assert_eq!(a.quantile(0.99), 100);
+    }
+}

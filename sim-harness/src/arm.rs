@@ -1,0 +1,405 @@
+//! Emulation of an arm's joint-position interface, as a Franka exposes it.
+//!
+//! Every tick the arm receives (or misses) a joint-position set-point. Like a
+//! Franka it checks the *commanded* trajectory, not its own motion: the
+//! finite-difference velocity, acceleration and jerk of consecutive
+//! set-points must stay within the hardware limits, or the arm performs a
+//! reflex stop and ignores commands until error recovery. Differences are
+//! taken over command time (the command `seq` spacing times the tick), so a
+//! command that arrives one tick late is not mistaken for a jump. Missing
+//! commands are extrapolated at the last commanded velocity; after
+//! `missed_command_limit` consecutive misses the arm stops
+//! (`communication_constraints_violation`).
+//!
+//! The joints follow the set-point through a critically damped second-order
+//! servo of bandwidth `servo_bandwidth_hz`, which stands in for the real
+//! arm's joint controllers.
+
+use ndap_rt::kinematics::{JointLimits, MAX_DOF};
+use ndap_rt::wire::fault;
+
+/// Commands may exceed a limit by this factor before a reflex fires, to
+/// absorb floating-point noise in finite differences of a trajectory that
+/// sits exactly on a limit (ruckig's time-optimal profiles do).
+pub const REFLEX_TOLERANCE: f64 = 1.02;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// A limit was broken; the code is one of [`ndap_rt::wire::fault`].
+    Reflex(u32),
+    /// Too many consecutive commands were missed.
+    Communication,
+}
+
+impl StopReason {
+    pub fn fault_code(self) -> u32 {
+        match self {
+            StopReason::Reflex(code) => code,
+            StopReason::Communication => fault::COMMUNICATION_CONSTRAINTS,
+        }
+    }
+}
+
+/// One set-point handed to the arm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SetPoint {
+    pub seq: u64,
+    pub q: [f64; MAX_DOF],
+    pub dq: [f64; MAX_DOF],
+}
+
+#[derive(Debug, Clone)]
+pub struct ArmEmulator {
+    limits: JointLimits,
+    dt: f64,
+    omega: f64,
+    miss_limit: u32,
+    /// Measured joint state.
+    q: [f64; MAX_DOF],
+    dq: [f64; MAX_DOF],
+    ddq: [f64; MAX_DOF],
+    /// The set-point being tracked (the last command, or its extrapolation).
+    cmd_q: [f64; MAX_DOF],
+    cmd_v: [f64; MAX_DOF],
+    cmd_a: [f64; MAX_DOF],
+    last_seq: Option<u64>,
+    /// How many consecutive real commands back the derivative history goes
+    /// (0..=3): acceleration needs 2, jerk needs 3. Extrapolated ticks and
+    /// gaps in `seq` shorten it, so no check uses a made-up sample.
+    history: u8,
+    missed: u32,
+    total_missed: u32,
+    stopped: Option<StopReason>,
+}
+
+impl ArmEmulator {
+    pub fn new(
+        limits: JointLimits,
+        tick_dt: f64,
+        servo_bandwidth_hz: f64,
+        miss_limit: u32,
+    ) -> Self {
+        Self {
+            limits,
+            dt: tick_dt,
+            omega: 2.0 * core::f64::consts::PI * servo_bandwidth_hz,
+            miss_limit,
+            q: [0.0; MAX_DOF],
+            dq: [0.0; MAX_DOF],
+            ddq: [0.0; MAX_DOF],
+            cmd_q: [0.0; MAX_DOF],
+            cmd_v: [0.0; MAX_DOF],
+            cmd_a: [0.0; MAX_DOF],
+            last_seq: None,
+            history: 0,
+            missed: 0,
+            total_missed: 0,
+            stopped: None,
+        }
+    }
+
+    pub fn n_joints(&self) -> usize {
+        self.limits.n_joints
+    }
+
+    pub fn limits(&self) -> &JointLimits {
+        &self.limits
+    }
+
+    /// Places the arm at rest at `q` (episode reset, error recovery).
+    pub fn teleport(&mut self, q: [f64; MAX_DOF]) {
+        self.q = q;
+        self.dq = [0.0; MAX_DOF];
+        self.ddq = [0.0; MAX_DOF];
+        self.recover();
+    }
+
+    /// Error recovery (libfranka's `automaticErrorRecovery`): clears a stop
+    /// and restarts command checking from the arm's current position.
+    pub fn recover(&mut self) {
+        self.cmd_q = self.q;
+        self.cmd_v = [0.0; MAX_DOF];
+        self.cmd_a = [0.0; MAX_DOF];
+        self.history = 0;
+        self.missed = 0;
+        self.stopped = None;
+    }
+
+    /// A new command source (e.g. a restarted daemon) numbers its commands
+    /// from scratch; forget the old sequence.
+    pub fn forget_sequence(&mut self) {
+        self.last_seq = None;
+        self.history = 0;
+    }
+
+    pub fn q(&self) -> &[f64; MAX_DOF] {
+        &self.q
+    }
+    pub fn dq(&self) -> &[f64; MAX_DOF] {
+        &self.dq
+    }
+    /// Effort proxy: the servo's acceleration times a unit link inertia
+    /// (N·m per rad/s²). The emulator has no dynamics model; this field only
+    /// shows that the servo is working.
+    pub fn tau(&self) -> [f64; MAX_DOF] {
+        self.ddq
+    }
+    pub fn stopped(&self) -> Option<StopReason> {
+        self.stopped
+    }
+    pub fn missed(&self) -> u32 {
+        self.missed
+    }
+    pub fn total_missed(&self) -> u32 {
+        self.total_missed
+    }
+    pub fn last_seq(&self) -> Option<u64> {
+        self.last_seq
+    }
+
+    /// Checks a set-point against the commanded-trajectory limits; returns
+    /// the reflex code of the first violation.
+    fn check(
+        &self,
+        sp: &SetPoint,
+        span: f64,
+        consecutive: bool,
+    ) -> Result<([f64; MAX_DOF], [f64; MAX_DOF]), u32> {
+        let l = &self.limits;
+        let mut v = [0.0; MAX_DOF];
+        let mut a = [0.0; MAX_DOF];
+        for i in 0..l.n_joints {
+            if sp.q[i] < l.q_min[i] || sp.q[i] > l.q_max[i] {
+                return Err(fault::JOINT_POSITION_LIMIT);
+            }
+            v[i] = (sp.q[i] - self.cmd_q[i]) / span;
+            if v[i].abs() > l.dq_max[i] * REFLEX_TOLERANCE {
+                return Err(fault::JOINT_VELOCITY_LIMIT);
+            }
+            if self.history >= 1 && consecutive {
+                a[i] = (v[i] - self.cmd_v[i]) / span;
+                if a[i].abs() > l.ddq_max[i] * REFLEX_TOLERANCE {
+                    return Err(fault::JOINT_ACCELERATION_LIMIT);
+                }
+                if self.history >= 2 {
+                    let j = (a[i] - self.cmd_a[i]) / span;
+                    if j.abs() > l.dddq_max[i] * REFLEX_TOLERANCE {
+                        return Err(fault::JOINT_JERK_LIMIT);
+                    }
+                }
+            }
+        }
+        Ok((v, a))
+    }
+
+    /// Advances one tick with the new command, if one arrived.
+    /// Returns whether the command was applied.
+    pub fn step(&mut self, command: Option<&SetPoint>) -> bool {
+        let mut applied = false;
+        match (self.stopped, command) {
+            (Some(_), _) => {}
+            (None, Some(sp)) => {
+                let gap = match self.last_seq {
+                    Some(last) if sp.seq > last => sp.seq - last,
+                    _ => 1,
+                };
+                let span = self.dt * gap as f64;
+                match self.check(sp, span, gap == 1) {
+                    Ok((v, a)) => {
+                        self.history = if gap == 1 {
+                            (self.history + 1).min(2)
+                        } else {
+                            1
+                        };
+                        self.cmd_q = sp.q;
+                        self.cmd_v = v;
+                        self.cmd_a = a;
+                        self.missed = 0;
+                        applied = true;
+                    }
+                    Err(code) => self.stopped = Some(StopReason::Reflex(code)),
+                }
+                self.last_seq = Some(sp.seq);
+            }
+            (None, None) => {
+                self.missed += 1;
+                self.total_missed = self.total_missed.saturating_add(1);
+                if self.missed >= self.miss_limit {
+                    self.stopped = Some(StopReason::Communication);
+                } else {
+                    // Extrapolate the set-point at constant velocity, and
+                    // count the extrapolated sample as a command tick so the
+                    // next real command is differenced against it.
+                    for i in 0..self.n_joints() {
+                        self.cmd_q[i] = (self.cmd_q[i] + self.cmd_v[i] * self.dt)
+                            .clamp(self.limits.q_min[i], self.limits.q_max[i]);
+                    }
+                    self.cmd_a = [0.0; MAX_DOF];
+                    self.history = self.history.min(1);
+                    if let Some(s) = self.last_seq.as_mut() {
+                        *s += 1;
+                    }
+                }
+            }
+        }
+        if self.stopped.is_some() {
+            self.brake();
+        } else {
+            self.servo();
+        }
+        applied
+    }
+
+    /// Joint servo: critically damped tracking of the set-point
+    /// (semi-implicit Euler; stable for ω·dt ≤ 0.63, which the config's
+    /// bandwidth ≤ rate/10 rule guarantees).
+    fn servo(&mut self) {
+        let (w, dt) = (self.omega, self.dt);
+        for i in 0..self.n_joints() {
+            let e = self.cmd_q[i] - self.q[i];
+            let de = self.cmd_v[i] - self.dq[i];
+            self.ddq[i] = w * w * e + 2.0 * w * de;
+            self.dq[i] += self.ddq[i] * dt;
+            self.q[i] += self.dq[i] * dt;
+        }
+    }
+
+    /// A stopped arm decelerates each joint at its acceleration limit and
+    /// then holds position.
+    fn brake(&mut self) {
+        for i in 0..self.n_joints() {
+            let dv = self.limits.ddq_max[i] * self.dt;
+            let v = self.dq[i];
+            let new_v = if v.abs() <= dv {
+                0.0
+            } else {
+                v - dv * v.signum()
+            };
+            self.ddq[i] = (new_v - v) / self.dt;
+            self.dq[i] = new_v;
+            self.q[i] =
+                (self.q[i] + new_v * self.dt).clamp(self.limits.q_min[i], self.limits.q_max[i]);
+        }
+        self.cmd_q = self.q;
+        self.cmd_v = [0.0; MAX_DOF];
+        self.cmd_a = [0.0; MAX_DOF];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arm() -> ArmEmulator {
+        let mut a = ArmEmulator::new(JointLimits::GANTRY2, 1e-3, 60.0, 20);
+        let mut q = [0.0; MAX_DOF];
+        q[0] = 0.2;
+        q[1] = 0.2;
+        a.teleport(q);
+        a
+    }
+
+    fn sp(seq: u64, x: f64, y: f64) -> SetPoint {
+        let mut q = [0.0; MAX_DOF];
+        q[0] = x;
+        q[1] = y;
+        SetPoint {
+            seq,
+            q,
+            dq: [0.0; MAX_DOF],
+        }
+    }
+
+    #[test]
+    fn a_position_step_triggers_a_velocity_reflex() {
+        let mut a = arm();
+        assert!(a.step(Some(&sp(0, 0.2, 0.2))));
+        // 5 cm in one millisecond is 50 m/s.
+        assert!(!a.step(Some(&sp(1, 0.25, 0.2))));
+        assert_eq!(
+            a.stopped(),
+            Some(StopReason::Reflex(fault::JOINT_VELOCITY_LIMIT))
+        );
+        // Stopped arms ignore further commands and hold still.
+        let q = *a.q();
+        for s in 2..100 {
+            assert!(!a.step(Some(&sp(s, 0.2, 0.2))));
+        }
+        assert!((a.q()[0] - q[0]).abs() < 1e-3);
+        assert_eq!(a.dq()[0], 0.0);
+    }
+
+    #[test]
+    fn a_velocity_step_within_speed_triggers_an_acceleration_reflex() {
+        let mut a = arm();
+        a.step(Some(&sp(0, 0.2, 0.2)));
+        a.step(Some(&sp(1, 0.2, 0.2)));
+        // 0.5 m/s from rest in one tick: 500 m/s², limit 10.
+        a.step(Some(&sp(2, 0.2005, 0.2)));
+        assert_eq!(
+            a.stopped(),
+            Some(StopReason::Reflex(fault::JOINT_ACCELERATION_LIMIT))
+        );
+    }
+
+    #[test]
+    fn a_smooth_trajectory_is_followed() {
+        let mut a = arm();
+        // A cosine ramp of 5 cm over 1 s: peak velocity 0.0785 m/s,
+        // acceleration 0.25 m/s², jerk 0.78 m/s³ — all well inside limits.
+        for k in 0..=1000u64 {
+            let s = k as f64 / 1000.0;
+            let x = 0.2 + 0.025 * (1.0 - (core::f64::consts::PI * s).cos());
+            assert!(a.step(Some(&sp(k, x, 0.2))), "tick {k}: {:?}", a.stopped());
+        }
+        for k in 1001..1200 {
+            a.step(Some(&sp(k, 0.25, 0.2)));
+        }
+        assert!((a.q()[0] - 0.25).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_late_command_is_not_a_jump() {
+        let mut a = arm();
+        let v = 0.1; // m/s
+        let mut x = 0.2;
+        for k in 0..200u64 {
+            x += v * 1e-3;
+            let cmd = sp(k, x, 0.2);
+            // Every 10th tick the command is missed and the next arrives
+            // with seq + 2 (two command periods of motion in one tick).
+            if k % 10 == 5 {
+                a.step(None);
+                continue;
+            }
+            assert!(a.step(Some(&cmd)) || k == 0, "tick {k}: {:?}", a.stopped());
+        }
+        assert_eq!(a.stopped(), None);
+    }
+
+    #[test]
+    fn stops_after_the_missed_command_limit() {
+        let mut a = arm();
+        a.step(Some(&sp(0, 0.2, 0.2)));
+        for _ in 0..19 {
+            a.step(None);
+            assert_eq!(a.stopped(), None);
+        }
+        a.step(None);
+        assert_eq!(a.stopped(), Some(StopReason::Communication));
+        assert_eq!(a.total_missed(), 20);
+        a.recover();
+        assert_eq!(a.stopped(), None);
+    }
+
+    #[test]
+    fn out_of_range_position_is_a_position_reflex() {
+        let mut a = arm();
+        a.step(Some(&sp(0, 0.2, 0.2)));
+        a.step(Some(&sp(1, 0.2, 0.6)));
+        assert_eq!(
+            a.stopped(),
+            Some(StopReason::Reflex(fault::JOINT_POSITION_LIMIT))
+        );
+    }
+}

@@ -1,0 +1,156 @@
+//! Episodes of the push-t task: seeded resets, coverage and success.
+
+use ndap_config::{RegionConfig, ResetDistribution, TaskConfig};
+use ndap_rt::task::pusht::{self, PUSHER_RADIUS, RESET_BLOCK_RANGE, RESET_PUSHER_RANGE};
+use ndap_rt::task::{Pose2, wrap_angle};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Where an episode starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InitialState {
+    pub block: Pose2,
+    pub pusher_xy: [f64; 2],
+}
+
+/// Clearance kept between the pusher and the block at reset, m, so an
+/// episode never starts with the pusher inside the block.
+const RESET_CLEARANCE: f64 = 0.005;
+
+/// Draws an initial state from the task's reset distribution.
+///
+/// `Reference` follows the reference Push-T environment: pusher xy from
+/// randint(50, 450) mm, block xy from randint(100, 400) mm (integers, as
+/// there), angle uniform in [−π, π). `Region` draws the block uniformly from
+/// `[task.region]`. In both, a pusher that would overlap the block is drawn
+/// again (the reference does not bother; a real arm cannot start inside the
+/// object).
+pub fn sample_initial_state(task: &TaskConfig, seed: u64) -> InitialState {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let block = match task.reset {
+        ResetDistribution::Reference => {
+            let mm = |rng: &mut ChaCha8Rng, r: [f64; 2]| {
+                let lo = (r[0] * 1000.0).round() as i64;
+                let hi = (r[1] * 1000.0).round() as i64;
+                rng.random_range(lo..hi) as f64 * 1e-3
+            };
+            let x = mm(&mut rng, RESET_BLOCK_RANGE);
+            let y = mm(&mut rng, RESET_BLOCK_RANGE);
+            let theta = rng.random_range(-core::f64::consts::PI..core::f64::consts::PI);
+            Pose2::new(x, y, theta)
+        }
+        ResetDistribution::Region => sample_region(&task.region, &mut rng),
+    };
+    let pusher_xy = loop {
+        let lo = (RESET_PUSHER_RANGE[0] * 1000.0) as i64;
+        let hi = (RESET_PUSHER_RANGE[1] * 1000.0) as i64;
+        let p = [
+            rng.random_range(lo..hi) as f64 * 1e-3,
+            rng.random_range(lo..hi) as f64 * 1e-3,
+        ];
+        if pusht::distance_to_block(&block, p) > PUSHER_RADIUS + RESET_CLEARANCE {
+            break p;
+        }
+    };
+    InitialState { block, pusher_xy }
+}
+
+fn sample_region(r: &RegionConfig, rng: &mut ChaCha8Rng) -> Pose2 {
+    let u = |rng: &mut ChaCha8Rng, c: f64, h: f64| {
+        if h > 0.0 {
+            rng.random_range(c - h..=c + h)
+        } else {
+            c
+        }
+    };
+    Pose2::new(
+        u(rng, r.x_mm, r.half_width_x_mm) * 1e-3,
+        u(rng, r.y_mm, r.half_width_y_mm) * 1e-3,
+        wrap_angle(u(rng, r.theta_deg, r.half_width_theta_deg).to_radians()),
+    )
+}
+
+/// Progress of the current episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Episode {
+    pub index: u32,
+    pub ticks: u64,
+    pub max_ticks: u64,
+    pub coverage: f64,
+    pub max_coverage: f64,
+    pub success: bool,
+    success_coverage: f64,
+}
+
+impl Episode {
+    pub fn new(index: u32, task: &TaskConfig, tick_dt: f64) -> Self {
+        Self {
+            index,
+            ticks: 0,
+            max_ticks: (task.max_seconds / tick_dt).round() as u64,
+            coverage: 0.0,
+            max_coverage: 0.0,
+            success: false,
+            success_coverage: task.success_coverage,
+        }
+    }
+
+    /// Records one tick with the block at `block`.
+    pub fn observe(&mut self, block: &Pose2) {
+        self.coverage = pusht::coverage(block);
+        self.max_coverage = self.max_coverage.max(self.coverage);
+        if self.coverage > self.success_coverage {
+            self.success = true;
+        }
+    }
+
+    pub fn advance(&mut self) {
+        self.ticks += 1;
+    }
+
+    pub fn done(&self) -> bool {
+        self.success || self.ticks >= self.max_ticks
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resets_are_seeded_and_inside_the_reference_ranges() {
+        let task = TaskConfig::default();
+        for seed in 0..200 {
+            let a = sample_initial_state(&task, seed);
+            assert_eq!(a, sample_initial_state(&task, seed));
+            assert!((0.1..0.4).contains(&a.block.x) && (0.1..0.4).contains(&a.block.y));
+            assert!((-core::f64::consts::PI..core::f64::consts::PI).contains(&a.block.theta));
+            assert!((0.05..0.45).contains(&a.pusher_xy[0]));
+            assert!(pusht::distance_to_block(&a.block, a.pusher_xy) > PUSHER_RADIUS);
+        }
+        assert_ne!(
+            sample_initial_state(&task, 1),
+            sample_initial_state(&task, 2)
+        );
+    }
+
+    #[test]
+    fn region_resets_stay_in_the_region() {
+        let task = TaskConfig {
+            reset: ResetDistribution::Region,
+            ..TaskConfig::default()
+        };
+        let r = &task.region;
+        for seed in 0..200 {
+            let s = sample_initial_state(&task, seed).block;
+            assert!((s.x * 1e3 - r.x_mm).abs() <= r.half_width_x_mm + 1e-9);
+            assert!((s.y * 1e3 - r.y_mm).abs() <= r.half_width_y_mm + 1e-9);
+            assert!(
+                wrap_angle(s.theta - r.theta_deg.to_radians())
+                    .abs()
+                    .to_degrees()
+                    <= r.half_width_theta_deg + 1e-9
+            );
+        }
+    }
+}

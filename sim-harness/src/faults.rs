@@ -1,0 +1,160 @@
+//! Fault injection on the simulator's outgoing state stream, for tests of
+//! the daemon's safety behaviour.
+
+use ndap_rt::wire::{RobotState, sim_fault};
+
+/// What to do with one outgoing state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Outgoing {
+    /// Publish this state (possibly corrupted, or a frozen copy).
+    Publish(RobotState),
+    /// Publish nothing this tick.
+    Drop,
+    /// Kill the process now, like a crash.
+    Crash,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct FaultInjector {
+    drop: u64,
+    freeze: u64,
+    frozen: Option<RobotState>,
+    nan: u64,
+    out_of_range: u64,
+    bad_abi: u64,
+    delay_us: u64,
+    delay_ticks: u64,
+    crash: bool,
+    /// Faults take effect from this tick on (for CLI flags).
+    start_tick: u64,
+}
+
+/// Ticks a `DELAY` fault lasts.
+pub const DELAY_TICKS: u64 = 1000;
+
+impl FaultInjector {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Faults armed from the command line start at `tick`.
+    pub fn start_at(&mut self, tick: u64) {
+        self.start_tick = tick;
+    }
+
+    /// Arms a fault (`ndap_rt::wire::sim_fault` kind, count or µs). Returns
+    /// false for an unknown kind.
+    pub fn arm(&mut self, kind: u32, count: u64) -> bool {
+        match kind {
+            sim_fault::NONE => *self = Self::default(),
+            sim_fault::DROP => self.drop = count,
+            sim_fault::FREEZE => {
+                self.freeze = count;
+                self.frozen = None;
+            }
+            sim_fault::DELAY => {
+                self.delay_us = count;
+                self.delay_ticks = DELAY_TICKS;
+            }
+            sim_fault::NAN => self.nan = count,
+            sim_fault::OUT_OF_RANGE => self.out_of_range = count,
+            sim_fault::CRASH => self.crash = true,
+            sim_fault::BAD_ABI => self.bad_abi = count,
+            _ => return false,
+        }
+        true
+    }
+
+    /// Microseconds to wait before publishing this tick's state.
+    pub fn delay_us(&mut self, tick: u64) -> u64 {
+        if tick < self.start_tick || self.delay_ticks == 0 {
+            return 0;
+        }
+        self.delay_ticks -= 1;
+        self.delay_us
+    }
+
+    /// Applies the armed faults to this tick's state.
+    pub fn apply(&mut self, tick: u64, state: &RobotState) -> Outgoing {
+        if tick < self.start_tick {
+            return Outgoing::Publish(*state);
+        }
+        if self.crash {
+            return Outgoing::Crash;
+        }
+        if self.drop > 0 {
+            self.drop -= 1;
+            return Outgoing::Drop;
+        }
+        if self.freeze > 0 {
+            self.freeze -= 1;
+            let frozen = *self.frozen.get_or_insert(*state);
+            return Outgoing::Publish(frozen);
+        }
+        let mut s = *state;
+        if self.nan > 0 {
+            self.nan -= 1;
+            s.q[0] = f64::NAN;
+        } else if self.out_of_range > 0 {
+            self.out_of_range -= 1;
+            s.q[0] = 1e9;
+        } else if self.bad_abi > 0 {
+            self.bad_abi -= 1;
+            s.abi_version = s.abi_version.wrapping_add(1000);
+        }
+        Outgoing::Publish(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn st(seq: u64) -> RobotState {
+        RobotState {
+            seq,
+            n_joints: 2,
+            ..RobotState::zeroed()
+        }
+    }
+
+    #[test]
+    fn each_fault_does_what_it_says_then_ends() {
+        let mut f = FaultInjector::new();
+        f.arm(sim_fault::DROP, 2);
+        assert_eq!(f.apply(0, &st(0)), Outgoing::Drop);
+        assert_eq!(f.apply(1, &st(1)), Outgoing::Drop);
+        assert_eq!(f.apply(2, &st(2)), Outgoing::Publish(st(2)));
+
+        f.arm(sim_fault::FREEZE, 3);
+        for k in 3..6 {
+            assert_eq!(f.apply(k, &st(k)), Outgoing::Publish(st(3)));
+        }
+        assert_eq!(f.apply(6, &st(6)), Outgoing::Publish(st(6)));
+
+        f.arm(sim_fault::NAN, 1);
+        let Outgoing::Publish(s) = f.apply(7, &st(7)) else {
+            panic!()
+        };
+        assert!(s.q[0].is_nan());
+
+        f.arm(sim_fault::BAD_ABI, 1);
+        let Outgoing::Publish(s) = f.apply(8, &st(8)) else {
+            panic!()
+        };
+        assert_ne!(s.abi_version, ndap_rt::wire::ABI_VERSION);
+
+        f.arm(sim_fault::CRASH, 0);
+        assert_eq!(f.apply(9, &st(9)), Outgoing::Crash);
+        assert!(!f.arm(99, 0));
+    }
+
+    #[test]
+    fn faults_wait_for_their_start_tick() {
+        let mut f = FaultInjector::new();
+        f.start_at(10);
+        f.arm(sim_fault::DROP, 1);
+        assert_eq!(f.apply(9, &st(9)), Outgoing::Publish(st(9)));
+        assert_eq!(f.apply(10, &st(10)), Outgoing::Drop);
+    }
+}

@@ -1,0 +1,158 @@
+//! Physics knobs for [`super::PushTWorld`], with defaults that match the
+//! reference Push-T environment.
+//!
+//! # How the reference gets quasi-static contact
+//! Read from gym-pusht 0.1.8 `gym_pusht/envs/pusht.py` and pymunk 6
+//! (Chipmunk 7.0.3), and checked on the installed package:
+//! - `space.damping = 0`. Chipmunk integrates a dynamic body's velocity as
+//!   `v ← v·damping^dt + (g + F/m)·dt`, and `0^dt = 0`, so **every substep
+//!   starts with the block at rest**: its velocity is wiped before the
+//!   contact solver runs, and the only motion it gets in a substep is what
+//!   the contact impulses give it. That is the whole quasi-static mechanism:
+//!   no floor friction, no damping constraint, no forces.
+//! - Gravity 0; every shape's friction is **0** (the env writes
+//!   `body.friction = 1`, a plain Python attribute on the *body* that pymunk
+//!   never reads; shapes keep their default 0), elasticity 0. Contacts are
+//!   therefore frictionless and inelastic: pusher–block and block–wall.
+//! - The agent is a kinematic circle (radius 15) whose velocity the env sets
+//!   by PD at 100 Hz, `v += (100·(target − pos) + 20·(0 − v))·dt`, 10
+//!   substeps per 10 Hz action. ndap replaces that PD loop by the arm: the
+//!   pusher here just follows the end-effector position it is given.
+//! - Block: mass 1, centre of gravity (0, 45), moment 3000 (twice the bar's
+//!   moment about the origin: the reference passes the bar's vertices for
+//!   both shapes). With velocities wiped, the mass scale is irrelevant; the
+//!   CoG and inertia decide how a push splits into translation and rotation.
+//! - Solver: 10 iterations, collision slop 0.1 px, bias `(1 − 0.1)^60`,
+//!   i.e. 6.1 % of the penetration beyond the slop corrected per 10 ms step.
+//!
+//! ndap reproduces this by zeroing the block's velocity before every rapier
+//! step ([`PhysicsParams::wipe_velocity`]), frictionless multiplicative
+//! friction, the reference's mass properties ([`PhysicsParams::reference_quirks`]),
+//! and contact tolerances scaled to the 120 mm block.
+
+use ndap_rt::task::pusht::{BLOCK_MASS, REFERENCE_COG, REFERENCE_INERTIA, TRUE_COM, TRUE_INERTIA};
+
+/// Physics parameters of [`super::PushTWorld`]. `Default` is the setting
+/// that matches gym-pusht best (see `docs/sim-fidelity.md`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PhysicsParams {
+    /// The simulator tick that one [`super::PushTWorld::step`] advances, s.
+    pub tick_dt: f64,
+    /// Rapier runs once every this many ticks, with `dt = tick_dt × n`.
+    /// 1 (rapier every tick) keeps the pusher's contact motion at the arm's
+    /// rate; 10 reproduces the reference's 100 Hz physics rate.
+    pub ticks_per_step: u32,
+    /// Use the reference's mass properties: centre of gravity (0, 45) mm and
+    /// inertia 0.003 kg·m² (twice the bar's moment). `false` uses the true
+    /// uniform-T values: centre of mass (0, 40.71) mm, 0.00193 kg·m².
+    pub reference_quirks: bool,
+    /// Zero the block's velocity before every rapier step: the reference's
+    /// `space.damping = 0` (see the module docs). `false` keeps momentum,
+    /// so the block slides after a push (not Push-T).
+    pub wipe_velocity: bool,
+    /// Pusher–block friction coefficient (the reference: 0). Combined by
+    /// product, as Chipmunk does.
+    pub pusher_friction: f64,
+    /// Block–wall friction coefficient (the reference: 0). Combined by product.
+    pub wall_friction: f64,
+    /// Rapier solver substeps per step (`num_solver_iterations`).
+    pub solver_iterations: usize,
+    /// Penetration tolerated without correction, m (rapier's
+    /// `allowed_linear_error`; the reference's collision slop is 0.1 mm).
+    pub allowed_linear_error: f64,
+    /// Speculative contact distance, m (rapier's `prediction_distance`).
+    pub prediction_distance: f64,
+    /// Natural frequency of rapier's soft contact (penetration recovery), Hz.
+    pub contact_natural_frequency: f64,
+    /// Damping ratio of rapier's soft contact.
+    pub contact_damping_ratio: f64,
+    /// Cap on the velocity rapier uses to push penetrating bodies apart, m/s.
+    pub max_corrective_velocity: f64,
+}
+
+impl Default for PhysicsParams {
+    fn default() -> Self {
+        Self {
+            tick_dt: 1e-3,
+            ticks_per_step: 1,
+            reference_quirks: true,
+            wipe_velocity: true,
+            pusher_friction: 0.0,
+            wall_friction: 0.0,
+            solver_iterations: 4,
+            allowed_linear_error: 1e-4,
+            prediction_distance: 2e-3,
+            contact_natural_frequency: 30.0,
+            contact_damping_ratio: 10.0,
+            max_corrective_velocity: 1.0,
+        }
+    }
+}
+
+/// Mass properties of the block in its body frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BlockMassProps {
+    /// Mass, kg.
+    pub mass: f64,
+    /// Centre of mass in the body frame, m.
+    pub com: [f64; 2],
+    /// Moment of inertia about `com`, kg·m².
+    pub inertia: f64,
+}
+
+impl PhysicsParams {
+    /// Physics step length, s.
+    pub fn physics_dt(&self) -> f64 {
+        self.tick_dt * f64::from(self.ticks_per_step.max(1))
+    }
+
+    /// The block's mass properties under [`Self::reference_quirks`].
+    pub fn block_mass_props(&self) -> BlockMassProps {
+        if self.reference_quirks {
+            BlockMassProps {
+                mass: BLOCK_MASS,
+                com: REFERENCE_COG,
+                inertia: REFERENCE_INERTIA,
+            }
+        } else {
+            BlockMassProps {
+                mass: BLOCK_MASS,
+                com: TRUE_COM,
+                inertia: TRUE_INERTIA,
+            }
+        }
+    }
+
+    /// Applies one `name=value` override (the fidelity example's `--set`).
+    /// Names are the field names.
+    pub fn set(&mut self, name: &str, value: &str) -> Result<(), String> {
+        fn num<T: core::str::FromStr>(name: &str, v: &str) -> Result<T, String> {
+            v.parse()
+                .map_err(|_| format!("{name}: cannot parse {v:?} as a number"))
+        }
+        match name {
+            "tick_dt" => self.tick_dt = num(name, value)?,
+            "ticks_per_step" => self.ticks_per_step = num(name, value)?,
+            "reference_quirks" => self.reference_quirks = parse_bool(name, value)?,
+            "wipe_velocity" => self.wipe_velocity = parse_bool(name, value)?,
+            "pusher_friction" => self.pusher_friction = num(name, value)?,
+            "wall_friction" => self.wall_friction = num(name, value)?,
+            "solver_iterations" => self.solver_iterations = num(name, value)?,
+            "allowed_linear_error" => self.allowed_linear_error = num(name, value)?,
+            "prediction_distance" => self.prediction_distance = num(name, value)?,
+            "contact_natural_frequency" => self.contact_natural_frequency = num(name, value)?,
+            "contact_damping_ratio" => self.contact_damping_ratio = num(name, value)?,
+            "max_corrective_velocity" => self.max_corrective_velocity = num(name, value)?,
+            _ => return Err(format!("unknown physics parameter {name:?}")),
+        }
+        Ok(())
+    }
+}
+
+fn parse_bool(name: &str, v: &str) -> Result<bool, String> {
+    match v {
+        "true" | "1" | "on" => Ok(true),
+        "false" | "0" | "off" => Ok(false),
+        _ => Err(format!("{name}: expected true/false, got {v:?}")),
+    }
+}

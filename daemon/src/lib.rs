@@ -1,1 +1,20 @@
+//! ndap-daemon: the ndapd daemon, the ndapctl control CLI and the ndap tool.
+//!
+//! - [`controller`]: the servo cycle's logic, free of I/O.
+//! - [`servo`]: the real-time thread around it (ports, clock, statistics).
+//! - [`control`]: the non-real-time thread (ndapctl service, logging, systemd).
+//! - [`handoff`]: lock-free hand-offs between the two.
+//! - [`rt_setup`]: mlockall, SCHED_FIFO, affinity, prefaulting.
+//! - [`notify`]: sd_notify.
+//! - [`daemon`]: start-up and shutdown of the whole daemon.
+//! - [`status_text`]: how ndapctl prints a status.
 
+pub mod client;
+pub mod control;
+pub mod controller;
+pub mod daemon;
+pub mod handoff;
+pub mod notify;
+pub mod rt_setup;
+pub mod servo;
+pub mod status_text;

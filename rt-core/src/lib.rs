@@ -17,3 +17,4 @@ pub mod smoothing;
 pub mod stats;
 pub mod task;
 pub mod wire;
+pub mod rt_alloc;

@@ -66,24 +66,48 @@ pub struct PhysicsParams {
     pub contact_natural_frequency: f64,
     /// Damping ratio of rapier's soft contact.
     pub contact_damping_ratio: f64,
+    /// Natural frequency of rapier's soft contact against fixed bodies
+    /// (block–wall), Hz; same damping ratio.
+    pub wall_contact_natural_frequency: f64,
     /// Cap on the velocity rapier uses to push penetrating bodies apart, m/s.
     pub max_corrective_velocity: f64,
 }
 
 impl Default for PhysicsParams {
+    /// Tuned against gym-pusht on `sim-harness/fidelity/reference_rollouts.json`
+    /// and checked on the held-out `reference_rollouts_heldout.json` (see
+    /// `docs/sim-fidelity.md`). What mattered, in order:
+    /// 1. `contact_recycling` off (set in the world, not a knob): rapier's
+    ///    default reuses a contact's normal until the pair moves 5 cm, which
+    ///    glued the pusher to corners it should slide round (70 mm errors).
+    /// 2. `reference_quirks = true`: the true CoM and inertia double the error.
+    /// 3. Stiff contacts: rapier's default softness (30 Hz, ratio 10) lets the
+    ///    velocity-wiped block lag the pusher by millimetres at a 1 ms step;
+    ///    the reference's contact is a rigid velocity constraint. 200 Hz for
+    ///    the pusher and 1000 Hz against the walls bring the median error at
+    ///    1 s from 1.8 mm to 0.2 mm; anything from 100 Hz up is within 0.1 mm.
+    /// Slop, prediction distance, corrective-velocity cap and solver
+    /// iterations (1–8) changed the results by less than 0.05 mm.
     fn default() -> Self {
         Self {
             tick_dt: 1e-3,
+            // Rapier every tick: the pusher follows the arm at its own rate
+            // and the object pose in the 1 kHz state stream moves every tick.
+            // Matching the reference's 100 Hz (10) is as accurate (see docs).
             ticks_per_step: 1,
             reference_quirks: true,
             wipe_velocity: true,
             pusher_friction: 0.0,
             wall_friction: 0.0,
             solver_iterations: 4,
+            // The reference's collision slop (0.1 px = 0.1 mm).
             allowed_linear_error: 1e-4,
+            // Above the pusher's travel in one tick (1 mm at 1 m/s), so a
+            // contact exists before the disk reaches the block.
             prediction_distance: 2e-3,
-            contact_natural_frequency: 30.0,
+            contact_natural_frequency: 200.0,
             contact_damping_ratio: 10.0,
+            wall_contact_natural_frequency: 1000.0,
             max_corrective_velocity: 1.0,
         }
     }
@@ -142,6 +166,9 @@ impl PhysicsParams {
             "prediction_distance" => self.prediction_distance = num(name, value)?,
             "contact_natural_frequency" => self.contact_natural_frequency = num(name, value)?,
             "contact_damping_ratio" => self.contact_damping_ratio = num(name, value)?,
+            "wall_contact_natural_frequency" => {
+                self.wall_contact_natural_frequency = num(name, value)?
+            }
             "max_corrective_velocity" => self.max_corrective_velocity = num(name, value)?,
             _ => return Err(format!("unknown physics parameter {name:?}")),
         }

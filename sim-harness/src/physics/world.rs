@@ -103,6 +103,10 @@ impl PushTWorld {
                 p.contact_natural_frequency as f32,
                 p.contact_damping_ratio as f32,
             ),
+            static_contact_softness: SpringCoefficients::new(
+                p.wall_contact_natural_frequency as f32,
+                p.contact_damping_ratio as f32,
+            ),
             ..IntegrationParameters::default()
         };
 

@@ -1,0 +1,74 @@
+//! A client for ndapd's control service (used by ndapctl, ndap and tests).
+
+use iceoryx2::port::client::Client;
+use iceoryx2::prelude::*;
+use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::wire::{self, ControlRequest, ControlResponse};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    #[error("no ndapd instance '{0}' running")]
+    NoDaemon(String),
+    #[error("ndapd '{instance}' did not answer within {ms} ms")]
+    Timeout { instance: String, ms: u128 },
+    #[error("--instance {0:?}: not a valid instance name")]
+    BadInstance(String),
+    #[error("iceoryx2: {0}")]
+    Ipc(String),
+}
+
+pub struct ControlClient {
+    instance: String,
+    client: Client<Ipc, ControlRequest, (), ControlResponse, ()>,
+    _node: Node<Ipc>,
+    next_seq: u64,
+}
+
+impl ControlClient {
+    /// Connects to a running daemon; fails fast if none serves the instance.
+    pub fn connect(instance: &str) -> Result<Self, ClientError> {
+        let name = wire::service::name(instance, wire::service::CONTROL);
+        let service_name = ServiceName::new(&name).map_err(|_| ClientError::BadInstance(instance.into()))?;
+        match Ipc::does_exist(&service_name, Config::global_config(), MessagingPattern::RequestResponse) {
+            Ok(true) => {}
+            _ => return Err(ClientError::NoDaemon(instance.into())),
+        }
+        let node = ipc::node("ndapctl").map_err(|e| ClientError::Ipc(e.to_string()))?;
+        let service = ipc::control_service(&node, instance).map_err(|_| ClientError::NoDaemon(instance.into()))?;
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(|e| ClientError::Ipc(format!("cannot create a control client: {e:?}")))?;
+        Ok(Self {
+            instance: instance.into(),
+            client,
+            _node: node,
+            next_seq: 1,
+        })
+    }
+
+    pub fn call(&mut self, request: &ControlRequest, timeout: Duration) -> Result<ControlResponse, ClientError> {
+        let mut request = *request;
+        request.seq = self.next_seq;
+        self.next_seq += 1;
+        let pending = self
+            .client
+            .send_copy(request)
+            .map_err(|e| ClientError::Ipc(format!("cannot send the request: {e:?}")))?;
+        let started = Instant::now();
+        while started.elapsed() < timeout {
+            if let Ok(Some(response)) = pending.receive() {
+                return Ok(*response.payload());
+            }
+            if pending.number_of_server_connections() == 0 && started.elapsed() > Duration::from_millis(200) {
+                return Err(ClientError::NoDaemon(self.instance.clone()));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        Err(ClientError::Timeout {
+            instance: self.instance.clone(),
+            ms: timeout.as_millis(),
+        })
+    }
+}

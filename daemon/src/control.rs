@@ -1,0 +1,206 @@
+//! The non-real-time thread: serves ndapctl's control service, turns the
+//! servo thread's events into `tracing` output, talks to systemd, and
+//! handles SIGTERM and SIGHUP.
+
+use crate::controller::Event;
+use crate::notify::Notifier;
+use crate::servo::{ControlChannels, Shared, Tagged};
+use ndap_config::Config;
+use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::supervisor::{Request, SupervisorState};
+use ndap_rt::wire::{
+    ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op, control_result, fault,
+    monotonic_ns,
+};
+use iceoryx2::port::server::Server;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+pub struct ControlThread {
+    server: Server<Ipc, ControlRequest, (), ControlResponse, ()>,
+    _node: iceoryx2::prelude::Node<Ipc>,
+    channels: ControlChannels,
+    notifier: Notifier,
+    config_path: Option<PathBuf>,
+    next_id: u64,
+}
+
+impl ControlThread {
+    pub fn open(
+        instance: &str,
+        channels: ControlChannels,
+        config_path: Option<PathBuf>,
+    ) -> anyhow::Result<Self> {
+        let node = ipc::node("ndapd-control")?;
+        let server = ipc::control_service(&node, instance)?
+            .server_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("cannot serve ndap/{instance}/control: {e:?}"))?;
+        Ok(Self {
+            server,
+            _node: node,
+            channels,
+            notifier: Notifier::from_env(),
+            config_path,
+            next_id: 1,
+        })
+    }
+
+    /// Runs until the servo thread has finished (`servo_done` returns true).
+    pub fn run(&mut self, shared: &Shared, servo_done: impl Fn() -> bool) {
+        let mut ready_sent = false;
+        let mut last_watchdog = Instant::now();
+        let watchdog = self.notifier.watchdog_interval();
+        let mut terminating = false;
+        while !servo_done() {
+            if ndap_rt::signals::terminate_requested() && !terminating {
+                terminating = true;
+                tracing::info!("termination requested: braking to a stop, then exiting");
+                let _ = self.notifier.notify("STOPPING=1");
+                shared.exit.store(true, Ordering::SeqCst);
+            }
+            if ndap_rt::signals::take_reload_request() {
+                self.reload();
+            }
+            if !ready_sent && shared.first_good_cycle.load(Ordering::Relaxed) {
+                ready_sent = true;
+                tracing::info!("first good cycle: ready");
+                let _ = self.notifier.notify("READY=1");
+            }
+            if let Some(interval) = watchdog {
+                if last_watchdog.elapsed() >= interval {
+                    // Only while the servo loop is alive: a stalled loop must
+                    // let systemd's watchdog fire.
+                    let _ = self.notifier.notify("WATCHDOG=1");
+                    last_watchdog = Instant::now();
+                }
+            }
+            self.drain_events(shared);
+            self.serve(shared);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        self.drain_events(shared);
+    }
+
+    fn reload(&self) {
+        let Some(path) = &self.config_path else {
+            tracing::warn!("SIGHUP: no --config file to re-read (running on the shipped default)");
+            return;
+        };
+        match Config::load(path) {
+            Ok(_) => tracing::info!(
+                "SIGHUP: {} is valid; changes take effect on the next restart (live reload of loop and robot settings is not supported)",
+                path.display()
+            ),
+            Err(e) => tracing::error!("SIGHUP: rejected, keeping the running config: {e}"),
+        }
+    }
+
+    fn drain_events(&mut self, shared: &Shared) {
+        while let Some(e) = self.channels.events.dequeue() {
+            match e {
+                Event::Transition { from, to, cycle } => {
+                    tracing::info!(cycle, "supervisor {} -> {}", from.name(), to.name())
+                }
+                Event::StateRejected { error, cycle } => {
+                    tracing::warn!(cycle, "state rejected: {error}")
+                }
+                Event::IkFailed { report, cycle } => tracing::warn!(
+                    cycle,
+                    "IK did not converge: position error {:.1} mm",
+                    report.pos_err_m * 1e3
+                ),
+                Event::StateSourceChanged { cycle } => {
+                    tracing::info!(cycle, "a new state publisher appeared (robot or simulator restarted)")
+                }
+                Event::RobotFault { code, cycle } => {
+                    tracing::error!(cycle, "robot reports a reflex stop: {}", fault::name(code))
+                }
+            }
+        }
+        let dropped = shared.events_dropped.swap(0, Ordering::Relaxed);
+        if dropped > 0 {
+            tracing::warn!("{dropped} events dropped (event ring full)");
+        }
+    }
+
+    fn serve(&mut self, shared: &Shared) {
+        while let Ok(Some(active)) = self.server.receive() {
+            let req = *active.payload();
+            let response = self.answer(&req, shared);
+            let _ = active.send_copy(response);
+        }
+    }
+
+    fn answer(&mut self, req: &ControlRequest, shared: &Shared) -> ControlResponse {
+        let status = current_status(shared);
+        let reply = |result, message: &str| ControlResponse::new(req.seq, result, message, status);
+        if req.abi_version != ABI_VERSION {
+            return reply(control_result::UNSUPPORTED, "abi_version mismatch: this ndapd speaks 1");
+        }
+        let request = match req.op {
+            control_op::STATUS | control_op::STATS => return reply(control_result::OK, ""),
+            control_op::GOTO => Request::Goto([req.x, req.y]),
+            control_op::HOLD => Request::Hold,
+            control_op::START => Request::Start,
+            control_op::STOP => Request::Stop,
+            control_op::RESET => Request::Reset,
+            control_op::DUMP => {
+                return reply(control_result::UNSUPPORTED, "dump: the flight recorder is not built yet")
+            }
+            _ => return reply(control_result::UNSUPPORTED, "unknown op"),
+        };
+        if let Request::Goto([x, y]) = request {
+            if !(0.0..=0.512).contains(&x) || !(0.0..=0.512).contains(&y) {
+                return reply(
+                    control_result::INVALID_ARGUMENT,
+                    "goto target must be inside the table, 0..=512 mm in x and y",
+                );
+            }
+        }
+        if request == Request::Start {
+            return reply(
+                control_result::REFUSED,
+                "start: no policy is loaded in this build (the planner arrives with the models); use goto/hold",
+            );
+        }
+        let id = self.next_id;
+        self.next_id += 1;
+        if self.channels.requests.enqueue(Tagged { id, value: request }).is_err() {
+            return reply(control_result::REFUSED, "request queue full; retry");
+        }
+        // The servo loop answers within a cycle or two.
+        let deadline = Instant::now() + Duration::from_millis(500);
+        while Instant::now() < deadline {
+            while let Some(r) = self.channels.replies.dequeue() {
+                if r.id == id {
+                    let status = current_status(shared);
+                    return match r.value {
+                        Ok(()) => ControlResponse::new(req.seq, control_result::OK, "ok", status),
+                        Err(why) => ControlResponse::new(req.seq, control_result::REFUSED, why, status),
+                    };
+                }
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        reply(control_result::REFUSED, "the servo loop did not answer within 500 ms")
+    }
+}
+
+/// The latest snapshot, with the state age brought up to now.
+pub fn current_status(shared: &Shared) -> StatusSnapshot {
+    let mut s = shared.status.read();
+    let last = shared.last_state_ns.load(Ordering::Relaxed);
+    s.state_age_ns = if last == 0 {
+        u64::MAX
+    } else {
+        monotonic_ns().saturating_sub(last)
+    };
+    s
+}
+
+/// Name of a supervisor state code (for ndapctl).
+pub fn state_name(code: u32) -> &'static str {
+    SupervisorState::from_code(code).map_or("UNKNOWN", |s| s.name())
+}

@@ -1,0 +1,143 @@
+//! Start-up and shutdown of ndapd: config, real-time set-up, the servo
+//! thread, the control thread; and a clean, braked exit.
+
+use crate::control::ControlThread;
+use crate::controller::Controller;
+use crate::handoff::SeqLock;
+use crate::rt_setup::{self, RtReport};
+use crate::servo::{self, LoopStats, ServoPorts, Shared};
+use anyhow::{Context, Result, bail};
+use ndap_config::Config;
+use ndap_rt::wire::StatusSnapshot;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, mpsc};
+
+/// Stack prefaulted for the servo thread.
+const SERVO_STACK: usize = 1024 * 1024;
+
+pub struct DaemonOptions {
+    pub config: Config,
+    pub config_path: Option<PathBuf>,
+    /// Exit after this many servo cycles (tests, benchmarks).
+    pub max_cycles: Option<u64>,
+}
+
+/// Runs the daemon until SIGTERM/SIGINT (or `max_cycles`); returns after the
+/// arm has been braked and both threads have stopped.
+pub fn run(options: DaemonOptions) -> Result<()> {
+    let DaemonOptions {
+        config,
+        config_path,
+        max_cycles,
+    } = options;
+    let instance = config.ipc.instance.clone();
+    ndap_rt::signals::install_termination_handlers();
+    ndap_rt::signals::install_reload_handler();
+
+    let mut report = RtReport::default();
+    rt_setup::lock_memory(&mut report);
+
+    let shared: &'static Shared = Box::leak(Box::new(Shared {
+        status: SeqLock::new(StatusSnapshot::default()),
+        exit: AtomicBool::new(false),
+        first_good_cycle: AtomicBool::new(false),
+        events_dropped: AtomicU64::new(0),
+        last_state_ns: AtomicU64::new(0),
+    }));
+    let (mut servo_channels, control_channels) = servo::channels();
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<RtReport, String>>();
+    let done = Arc::new(AtomicBool::new(false));
+
+    let servo_config = config.clone();
+    let servo_done = done.clone();
+    let servo = std::thread::Builder::new()
+        .name("ndapd-servo".into())
+        .stack_size(SERVO_STACK * 2)
+        .spawn(move || {
+            let config = servo_config;
+            let mut rt = RtReport::default();
+            rt_setup::set_fifo(config.servo_loop.priority, &mut rt);
+            if let Some(cpu) = config.servo_loop.cpu {
+                rt_setup::set_affinity(cpu, &mut rt);
+            }
+            rt_setup::prefault_stack(SERVO_STACK);
+            let mut ports = match ServoPorts::open(&config.ipc.instance) {
+                Ok(p) => p,
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    servo_done.store(true, Ordering::SeqCst);
+                    return;
+                }
+            };
+            let mut controller = Controller::new(&config);
+            let mut stats = LoopStats::new();
+            let _ = ready_tx.send(Ok(rt));
+            // From here on, small allocations (iceoryx2's per-loan cell)
+            // come from the preallocated pool.
+            ndap_rt::rt_alloc::enter_rt_pool();
+            servo::run(
+                &config,
+                &mut ports,
+                &mut controller,
+                shared,
+                &mut servo_channels,
+                &mut stats,
+                max_cycles,
+            );
+            ndap_rt::rt_alloc::leave_rt_pool();
+            servo_done.store(true, Ordering::SeqCst);
+        })
+        .context("cannot spawn the servo thread")?;
+
+    let servo_report = match ready_rx.recv() {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => {
+            let _ = servo.join();
+            bail!("{e}");
+        }
+        Err(_) => {
+            let _ = servo.join();
+            bail!("the servo thread died during start-up");
+        }
+    };
+    report.problems.extend(servo_report.problems);
+    if !report.ok() {
+        if config.servo_loop.require_rt {
+            shared.exit.store(true, Ordering::SeqCst);
+            ndap_rt::signals::request_termination();
+            let _ = servo.join();
+            bail!(
+                "real-time set-up failed and loop.require_rt = true:\n  - {}",
+                report.problems.join("\n  - ")
+            );
+        }
+        for p in &report.problems {
+            tracing::warn!("real-time: {p} (continuing: loop.require_rt = false)");
+        }
+    }
+    tracing::info!(
+        "ndapd: instance '{instance}', {} at {} Hz, trigger {:?}",
+        config.robot.profile.name(),
+        config.servo_loop.rate_hz,
+        config.servo_loop.trigger
+    );
+
+    let mut control = match ControlThread::open(&instance, control_channels, config_path) {
+        Ok(c) => c,
+        Err(e) => {
+            shared.exit.store(true, Ordering::SeqCst);
+            let _ = servo.join();
+            return Err(e.context("cannot start the control service"));
+        }
+    };
+    control.run(shared, || done.load(Ordering::SeqCst));
+    servo.join().map_err(|_| anyhow::anyhow!("the servo thread panicked"))?;
+    let s = crate::control::current_status(shared);
+    tracing::info!(
+        "ndapd: stopped in {} after {} cycles",
+        crate::control::state_name(s.supervisor_state),
+        s.cycles
+    );
+    Ok(())
+}

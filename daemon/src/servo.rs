@@ -1,0 +1,364 @@
+//! The servo thread: the real-time loop around [`Controller`].
+//!
+//! After start-up it never allocates from the system allocator, never takes
+//! a blocking lock, never logs and does no I/O other than its iceoryx2 ports.
+//! It talks to the non-real-time thread only through the lock-free
+//! hand-offs in [`crate::handoff`] and fixed-size queues.
+
+use crate::controller::{Controller, Counters, Event};
+use crate::handoff::SeqLock;
+use ndap_config::{Config, Trigger};
+use ndap_rt::clock::PeriodicClock;
+use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::stats::Histogram;
+use ndap_rt::supervisor::Request;
+use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use heapless::spsc::{Consumer, Producer, Queue};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+pub const QUEUE: usize = 64;
+
+/// A request from the non-real-time thread, tagged so its reply can be matched.
+#[derive(Debug, Clone, Copy)]
+pub struct Tagged<T> {
+    pub id: u64,
+    pub value: T,
+}
+
+pub type Reply = Result<(), &'static str>;
+
+/// Everything the two threads share. Created once at start-up and leaked
+/// (it lives as long as the process), so the queues can be split into
+/// `'static` halves without locks.
+pub struct Shared {
+    pub status: SeqLock<StatusSnapshot>,
+    pub exit: AtomicBool,
+    /// Set once the first cycle with an accepted state has run.
+    pub first_good_cycle: AtomicBool,
+    /// Events dropped because the ring was full.
+    pub events_dropped: AtomicU64,
+    /// CLOCK_MONOTONIC of the newest accepted state's arrival.
+    pub last_state_ns: AtomicU64,
+}
+
+pub struct ServoChannels {
+    pub requests: Consumer<'static, Tagged<Request>>,
+    pub replies: Producer<'static, Tagged<Reply>>,
+    pub events: Producer<'static, Event>,
+}
+
+pub struct ControlChannels {
+    pub requests: Producer<'static, Tagged<Request>>,
+    pub replies: Consumer<'static, Tagged<Reply>>,
+    pub events: Consumer<'static, Event>,
+}
+
+pub fn channels() -> (ServoChannels, ControlChannels) {
+    let req: &'static mut Queue<Tagged<Request>, QUEUE> = Box::leak(Box::new(Queue::new()));
+    let rep: &'static mut Queue<Tagged<Reply>, QUEUE> = Box::leak(Box::new(Queue::new()));
+    let ev: &'static mut Queue<Event, 256> = Box::leak(Box::new(Queue::new()));
+    let (req_p, req_c) = req.split();
+    let (rep_p, rep_c) = rep.split();
+    let (ev_p, ev_c) = ev.split();
+    (
+        ServoChannels {
+            requests: req_c,
+            replies: rep_p,
+            events: ev_p,
+        },
+        ControlChannels {
+            requests: req_p,
+            replies: rep_c,
+            events: ev_c,
+        },
+    )
+}
+
+/// The servo thread's iceoryx2 ports.
+pub struct ServoPorts {
+    state_sub: Subscriber<Ipc, RobotState, ()>,
+    command_pub: Publisher<Ipc, JointCommand, ()>,
+    state_listener: Listener<Ipc>,
+    command_event: Notifier<Ipc>,
+    state_source: Option<iceoryx2::identifiers::UniquePublisherId>,
+    _node: Node<Ipc>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PortError {
+    #[error(transparent)]
+    Open(#[from] ipc::OpenError),
+    #[error(
+        "another ndapd already commands instance '{0}' (the command service allows one publisher); stop it first, or use --instance"
+    )]
+    CommandTaken(String),
+    #[error("cannot create the {port} port on instance '{instance}': {detail}")]
+    Create {
+        port: &'static str,
+        instance: String,
+        detail: String,
+    },
+}
+
+impl ServoPorts {
+    pub fn open(instance: &str) -> Result<Self, PortError> {
+        let node = ipc::node("ndapd-servo")?;
+        let command = ipc::command_service(&node, instance)?;
+        // Take the one publisher slot first: if another daemon holds it, fail
+        // before touching anything else.
+        let command_pub = command.publisher_builder().create().map_err(|e| match e {
+            iceoryx2::port::publisher::PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                PortError::CommandTaken(instance.to_string())
+            }
+            other => PortError::Create {
+                port: "command publisher",
+                instance: instance.into(),
+                detail: format!("{other:?}"),
+            },
+        })?;
+        let err = |port: &'static str, e: &dyn core::fmt::Debug| PortError::Create {
+            port,
+            instance: instance.into(),
+            detail: format!("{e:?}"),
+        };
+        let state = ipc::state_service(&node, instance)?;
+        let state_sub = state
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(|e| err("state subscriber", &e))?;
+        let state_listener = ipc::state_event_service(&node, instance)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("state-event listener", &e))?;
+        let command_event = ipc::command_event_service(&node, instance)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("command-event notifier", &e))?;
+        Ok(Self {
+            state_sub,
+            command_pub,
+            state_listener,
+            command_event,
+            state_source: None,
+            _node: node,
+        })
+    }
+
+    /// The newest state since the last call, and whether its publisher is new.
+    pub fn newest_state(&mut self) -> Option<(RobotState, bool)> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.state_sub.receive() {
+            newest = Some((*sample.payload(), sample.header().publisher_id()));
+        }
+        let (state, source) = newest?;
+        let changed = self.state_source.is_some_and(|s| s != source);
+        self.state_source = Some(source);
+        Some((state, changed))
+    }
+
+    pub fn wait_for_state(&self, timeout: Duration) {
+        let _ = self.state_listener.timed_wait(|_| {}, timeout);
+    }
+
+    /// Publishes through a loaned sample (zero-copy) and wakes a lockstep
+    /// simulator. The loan's reference-counted cell is served by the
+    /// real-time pool allocator (see `ndap_rt::rt_alloc`).
+    pub fn publish(&self, command: &JointCommand) -> bool {
+        let mut c = *command;
+        c.stamp_ns = monotonic_ns();
+        let sent = match self.command_pub.loan_uninit() {
+            Ok(sample) => sample.write_payload(c).send().is_ok(),
+            Err(_) => false,
+        };
+        let _ = self.command_event.notify();
+        sent
+    }
+}
+
+/// Timing statistics of the loop.
+pub struct LoopStats {
+    pub wakeup: Histogram,
+    pub cycle: Histogram,
+    pub overruns: u64,
+    pub missed_cycles: u64,
+    started_ns: u64,
+    window_start_ns: u64,
+    window_cycles: u64,
+    achieved_rate_hz: f64,
+}
+
+impl LoopStats {
+    pub fn new() -> Self {
+        let now = monotonic_ns();
+        Self {
+            wakeup: Histogram::new(),
+            cycle: Histogram::new(),
+            overruns: 0,
+            missed_cycles: 0,
+            started_ns: now,
+            window_start_ns: now,
+            window_cycles: 0,
+            achieved_rate_hz: 0.0,
+        }
+    }
+
+    fn tick_rate(&mut self, now: u64) {
+        self.window_cycles += 1;
+        let span = now.saturating_sub(self.window_start_ns);
+        if span >= 1_000_000_000 {
+            self.achieved_rate_hz = self.window_cycles as f64 * 1e9 / span as f64;
+            self.window_start_ns = now;
+            self.window_cycles = 0;
+        }
+    }
+}
+
+impl Default for LoopStats {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Fills a status snapshot from the controller and the loop statistics.
+pub fn snapshot(
+    controller: &Controller,
+    stats: &LoopStats,
+    configured_rate_hz: f64,
+    last_state_ns: u64,
+    now_ns: u64,
+) -> StatusSnapshot {
+    let c: &Counters = controller.counters();
+    let sup = controller.supervisor();
+    let mut reason = FixedText::EMPTY;
+    if let Some(f) = sup.last_fault() {
+        reason.set(f.describe());
+    }
+    StatusSnapshot {
+        supervisor_state: sup.state().code(),
+        mode: 0,
+        uptime_ns: now_ns.saturating_sub(stats.started_ns),
+        cycles: c.cycles,
+        achieved_rate_hz: stats.achieved_rate_hz,
+        configured_rate_hz,
+        wakeup_latency: stats.wakeup.summary(),
+        cycle_time: stats.cycle.summary(),
+        planner_latency: Default::default(),
+        overruns: stats.overruns,
+        missed_cycles: stats.missed_cycles,
+        rejected_states: c.rejected_states,
+        stale_events: c.stale_events,
+        state_age_ns: if last_state_ns == 0 {
+            u64::MAX
+        } else {
+            now_ns.saturating_sub(last_state_ns)
+        },
+        commands_published: c.commands_published,
+        last_fault: sup.last_fault().map_or(0, |f| f.code()),
+        robot_fault_code: controller.robot_fault(),
+        ee_xy: controller.ee_xy(),
+        target_xy: controller.target_xy(),
+        mode_switches: 0,
+        last_fault_reason: reason,
+    }
+}
+
+/// Runs the loop until the controller has braked to a stop after an exit
+/// request. `cycle_hook` sees every cycle's timing (benchmarks).
+pub fn run(
+    config: &Config,
+    ports: &mut ServoPorts,
+    controller: &mut Controller,
+    shared: &Shared,
+    channels: &mut ServoChannels,
+    stats: &mut LoopStats,
+    max_cycles: Option<u64>,
+) {
+    let rate = config.servo_loop.rate_hz;
+    let period = Duration::from_nanos(1_000_000_000 / u64::from(rate));
+    let mut clock = PeriodicClock::from_rate_hz(rate);
+    let mut exit_requested = false;
+    let mut cycles = 0u64;
+    loop {
+        // Wake up.
+        let (wake_ns, latency_ns) = match config.servo_loop.trigger {
+            Trigger::Clock => {
+                let w = clock.wait();
+                if w.missed > 0 {
+                    stats.overruns += 1;
+                    stats.missed_cycles += w.missed;
+                }
+                (w.now_ns, w.latency_ns)
+            }
+            Trigger::State | Trigger::Lockstep => {
+                // ros2_control's blocking read: wake on the state event, or
+                // after one period without one (so staleness is still seen).
+                ports.wait_for_state(period);
+                let now = monotonic_ns();
+                (now, 0)
+            }
+        };
+        // Read.
+        let received = ports.newest_state();
+        let mut event = |e: Event| {
+            if channels.events.enqueue(e).is_err() {
+                shared.events_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        };
+        let mut latency = latency_ns;
+        if let Some((s, changed)) = &received {
+            if *changed {
+                controller.state_source_changed(&mut event);
+            }
+            if config.servo_loop.trigger != Trigger::Clock {
+                // For a state trigger, the wake-up latency is from the
+                // state's publication to this cycle's start.
+                latency = wake_ns.saturating_sub(s.stamp_ns);
+            }
+        }
+        // Requests.
+        while let Some(r) = channels.requests.dequeue() {
+            let reply = controller.request(r.value);
+            let _ = channels.replies.enqueue(Tagged { id: r.id, value: reply });
+        }
+        if shared.exit.load(Ordering::Relaxed) && !exit_requested {
+            exit_requested = true;
+            controller.request_exit();
+        }
+        // Update and write.
+        let before_rejected = controller.counters().rejected_states;
+        let command = controller.cycle(received.as_ref().map(|(s, _)| s), &mut event).copied();
+        if received.is_some() && controller.counters().rejected_states == before_rejected {
+            shared.last_state_ns.store(wake_ns, Ordering::Relaxed);
+            shared.first_good_cycle.store(true, Ordering::Relaxed);
+        }
+        if let Some(c) = command {
+            ports.publish(&c);
+        }
+        let done_ns = monotonic_ns();
+        stats.wakeup.record(latency);
+        stats.cycle.record(done_ns.saturating_sub(wake_ns));
+        stats.tick_rate(done_ns);
+        cycles += 1;
+        // Percentiles are computed for the snapshot at 10 Hz, not per cycle.
+        if cycles % (u64::from(rate) / 10).max(1) == 0 {
+            let last = shared.last_state_ns.load(Ordering::Relaxed);
+            shared
+                .status
+                .write(&snapshot(controller, stats, f64::from(rate), last, done_ns));
+        }
+        if controller.wants_exit() || max_cycles.is_some_and(|m| cycles >= m) {
+            let last = shared.last_state_ns.load(Ordering::Relaxed);
+            shared
+                .status
+                .write(&snapshot(controller, stats, f64::from(rate), last, done_ns));
+            break;
+        }
+    }
+}

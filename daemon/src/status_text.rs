@@ -1,0 +1,93 @@
+//! How ndapctl shows a status snapshot: a human-readable page and JSON.
+
+use crate::control::state_name;
+use ndap_rt::wire::{LatencySummary, StatusSnapshot, fault};
+use serde_json::{Value, json};
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1e3
+}
+
+fn latency_json(l: &LatencySummary) -> Value {
+    json!({
+        "count": l.count,
+        "p50_us": us(l.p50_ns),
+        "p99_us": us(l.p99_ns),
+        "p999_us": us(l.p999_ns),
+        "max_us": us(l.max_ns),
+    })
+}
+
+pub fn to_json(s: &StatusSnapshot) -> Value {
+    json!({
+        "state": state_name(s.supervisor_state),
+        "state_code": s.supervisor_state,
+        "mode": s.mode,
+        "uptime_s": s.uptime_ns as f64 / 1e9,
+        "cycles": s.cycles,
+        "configured_rate_hz": s.configured_rate_hz,
+        "achieved_rate_hz": s.achieved_rate_hz,
+        "wakeup_latency": latency_json(&s.wakeup_latency),
+        "cycle_time": latency_json(&s.cycle_time),
+        "planner_latency": latency_json(&s.planner_latency),
+        "overruns": s.overruns,
+        "missed_cycles": s.missed_cycles,
+        "rejected_states": s.rejected_states,
+        "stale_events": s.stale_events,
+        "state_age_ms": if s.state_age_ns == u64::MAX { Value::Null } else { json!(s.state_age_ns as f64 / 1e6) },
+        "commands_published": s.commands_published,
+        "last_fault": s.last_fault,
+        "last_fault_reason": s.last_fault_reason.as_str(),
+        "robot_fault": fault::name(s.robot_fault_code),
+        "ee_mm": [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3],
+        "target_mm": [s.target_xy[0] * 1e3, s.target_xy[1] * 1e3],
+        "mode_switches": s.mode_switches,
+    })
+}
+
+fn latency_line(name: &str, l: &LatencySummary) -> String {
+    format!(
+        "{name:<16} p50 {:>8.1} µs   p99 {:>8.1} µs   max {:>9.1} µs   ({} samples)",
+        us(l.p50_ns),
+        us(l.p99_ns),
+        us(l.max_ns),
+        l.count
+    )
+}
+
+pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
+    let age = if s.state_age_ns == u64::MAX {
+        "no state received yet".to_string()
+    } else {
+        format!("{:.1} ms", s.state_age_ns as f64 / 1e6)
+    };
+    let fault_line = if s.last_fault == 0 {
+        "none".to_string()
+    } else {
+        s.last_fault_reason.as_str().to_string()
+    };
+    [
+        format!("ndapd '{instance}': {}", state_name(s.supervisor_state)),
+        format!("uptime           {:.1} s, {} cycles", s.uptime_ns as f64 / 1e9, s.cycles),
+        format!(
+            "loop rate        {:.1} Hz achieved of {:.0} Hz configured",
+            s.achieved_rate_hz, s.configured_rate_hz
+        ),
+        latency_line("wake-up latency", &s.wakeup_latency),
+        latency_line("cycle time", &s.cycle_time),
+        format!("overruns         {} ({} cycles skipped)", s.overruns, s.missed_cycles),
+        format!("rejected states  {}   stale events {}", s.rejected_states, s.stale_events),
+        format!("newest state     {age} old"),
+        format!("last fault       {fault_line}"),
+        format!("robot            {}", fault::name(s.robot_fault_code)),
+        format!(
+            "pusher           ({:.1}, {:.1}) mm   target ({:.1}, {:.1}) mm",
+            s.ee_xy[0] * 1e3,
+            s.ee_xy[1] * 1e3,
+            s.target_xy[0] * 1e3,
+            s.target_xy[1] * 1e3
+        ),
+        format!("commands sent    {}", s.commands_published),
+    ]
+    .join("\n")
+}

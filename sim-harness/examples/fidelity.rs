@@ -24,11 +24,16 @@
 //! separately, those not squeezed by the checkpoint.
 
 use anyhow::{Context, Result, bail};
+use ndap_rt::alloc_count::{CountingAllocator, thread_allocations};
 use ndap_rt::task::Pose2;
 use ndap_rt::task::pusht::{MM, TABLE_SIZE, WALL_RADIUS, WALLS};
 use ndap_sim::physics::{PhysicsParams, PushTWorld};
 use serde_json::Value;
 use std::time::Instant;
+
+// Counts heap allocations so the report can say what a step allocates.
+#[global_allocator]
+static ALLOC: CountingAllocator = CountingAllocator;
 
 /// Wall penetration of the reference block beyond which a trajectory counts
 /// as squeezed, mm. The reference's ordinary wall contacts stay within 1 mm.
@@ -62,14 +67,16 @@ impl Trajectory {
         let lo = WALLS[0][0][0] + WALL_RADIUS;
         let hi = WALLS[2][0][0] - WALL_RADIUS;
         debug_assert!(lo > 0.0 && hi < TABLE_SIZE);
-        self.block.iter().position(|b| {
-            HULL_MM.iter().any(|h| {
-                let p = b.transform_point([h[0] * MM, h[1] * MM]);
-                let pen = (lo - p[0]).max(p[0] - hi).max(lo - p[1]).max(p[1] - hi);
-                pen > SQUEEZE_MM * MM
+        self.block
+            .iter()
+            .position(|b| {
+                HULL_MM.iter().any(|h| {
+                    let p = b.transform_point([h[0] * MM, h[1] * MM]);
+                    let pen = (lo - p[0]).max(p[0] - hi).max(lo - p[1]).max(p[1] - hi);
+                    pen > SQUEEZE_MM * MM
+                })
             })
-        })
-        .map(|k| k as f64 * dt)
+            .map(|k| k as f64 * dt)
     }
 }
 
@@ -85,7 +92,10 @@ fn load(path: &str) -> Result<Reference> {
     let v: Value = serde_json::from_str(&text).with_context(|| format!("parsing {path}"))?;
     let dt = v["dt"].as_f64().context("missing dt")?;
     let mut trajectories = Vec::new();
-    for t in v["trajectories"].as_array().context("missing trajectories")? {
+    for t in v["trajectories"]
+        .as_array()
+        .context("missing trajectories")?
+    {
         let pts = |key: &str| -> Result<Vec<Vec<f64>>> {
             t[key]
                 .as_array()
@@ -141,6 +151,7 @@ fn replay(
     r: &Reference,
     t: &Trajectory,
     times: &mut Vec<u32>,
+    allocs: &mut u64,
 ) -> Vec<Option<(f64, f64)>> {
     let mut world = PushTWorld::new(params);
     world.reset(t.block[0], t.agent[0]);
@@ -152,9 +163,12 @@ fn replay(
             let reference = t.block.get(k)?;
             while (world.tick() as usize) < k * ticks_per_sample {
                 let target = pusher_at(t, ticks_per_sample, world.tick() as usize + 1);
+                let a0 = thread_allocations();
                 let t0 = Instant::now();
                 world.step(target);
-                times.push(t0.elapsed().as_nanos() as u32);
+                let dt = t0.elapsed();
+                *allocs += thread_allocations() - a0;
+                times.push(dt.as_nanos() as u32);
             }
             let ours = world.block_pose();
             Some((
@@ -169,7 +183,10 @@ fn print_trace(params: &PhysicsParams, r: &Reference, t: &Trajectory) {
     let mut world = PushTWorld::new(params);
     world.reset(t.block[0], t.agent[0]);
     let tps = (r.dt / params.tick_dt).round() as usize;
-    println!("seed {} ({}), every 100 ms, mm and degrees\n", t.seed, t.kind);
+    println!(
+        "seed {} ({}), every 100 ms, mm and degrees\n",
+        t.seed, t.kind
+    );
     println!("| t (s) | pusher | reference block | ndap block | pos err | angle err | contact |");
     println!("|---:|---|---|---|---:|---:|---|");
     for k in 0..t.agent.len() {
@@ -270,6 +287,9 @@ fn main() -> Result<()> {
             _ => bail!("unexpected argument {a:?} (try --help)"),
         }
     }
+    params.validate().context(
+        "check the --set values (see PhysicsParams in sim-harness/src/physics/params.rs)",
+    )?;
     let path = path.context("usage: fidelity PATH.json (try --help)")?;
     let r = load(&path)?;
     if let Some(seed) = trace {
@@ -290,7 +310,11 @@ fn main() -> Result<()> {
     );
     println!("params: {params:?}\n");
 
-    let squeeze: Vec<Option<f64>> = r.trajectories.iter().map(|t| t.squeeze_time(r.dt)).collect();
+    let squeeze: Vec<Option<f64>> = r
+        .trajectories
+        .iter()
+        .map(|t| t.squeeze_time(r.dt))
+        .collect();
     // Included at checkpoint i unless squeezed at or before it.
     let clean = |ti: usize, i: usize| squeeze[ti].is_none_or(|s| s > CHECKPOINTS_S[i]);
 
@@ -312,7 +336,8 @@ fn main() -> Result<()> {
         })
         .collect();
 
-    let mut times = Vec::with_capacity(200_000);
+    let mut times = Vec::with_capacity(400_000);
+    let mut allocs = 0u64;
     let mut models: Vec<(String, Vec<Vec<Option<(f64, f64)>>>)> = Vec::new();
     for quirks in [true, false] {
         let p = PhysicsParams {
@@ -322,7 +347,7 @@ fn main() -> Result<()> {
         let errs: Vec<_> = r
             .trajectories
             .iter()
-            .map(|t| replay(&p, &r, t, &mut times))
+            .map(|t| replay(&p, &r, t, &mut times, &mut allocs))
             .collect();
         if !quiet {
             println!("### reference_quirks = {quirks}\n");
@@ -341,9 +366,7 @@ fn main() -> Result<()> {
                     .flatten()
                     .map(|m| format!("{:.1}", m.0))
                     .unwrap_or_else(|| "–".into());
-                let sq = squeeze[ti]
-                    .map(|s| format!("{s:.2} s"))
-                    .unwrap_or_default();
+                let sq = squeeze[ti].map(|s| format!("{s:.2} s")).unwrap_or_default();
                 println!(
                     "| {} | {} | {} | {} | {moved} | {sq} |",
                     t.seed,
@@ -394,6 +417,11 @@ fn main() -> Result<()> {
             percentile_ns(&times, 0.5) / 1e3,
             percentile_ns(&times, 0.99) / 1e3,
             percentile_ns(&times, 1.0) / 1e3
+        );
+        println!(
+            "heap allocations inside PushTWorld::step: {allocs} in {} calls ({:.3} per call)",
+            times.len(),
+            allocs as f64 / times.len() as f64
         );
     }
     Ok(())

@@ -16,7 +16,10 @@ fn push_line(world: &mut PushTWorld, to: [f64; 2], speed: f64, hold_s: f64) {
     let n = (len / (speed * TICK)).ceil().max(1.0) as usize;
     for i in 1..=n {
         let f = i as f64 / n as f64;
-        world.step([from[0] + f * (to[0] - from[0]), from[1] + f * (to[1] - from[1])]);
+        world.step([
+            from[0] + f * (to[0] - from[0]),
+            from[1] + f * (to[1] - from[1]),
+        ]);
     }
     for _ in 0..(hold_s / TICK).round() as usize {
         world.step(to);
@@ -40,12 +43,23 @@ fn centred_push_translates_the_block_along_the_push() {
     push_line(&mut w, [0.256, 0.200 - PUSHER_RADIUS + 0.045], 0.1, 0.2);
     let end = w.block_pose();
     // 50 mm of pusher travel minus the 5 mm gap: the block moves 45 mm up.
-    assert!((end.y - start.y - 0.045).abs() < 0.5 * MM, "dy = {}", end.y - start.y);
-    assert!((end.x - start.x).abs() < 0.1 * MM, "dx = {}", end.x - start.x);
+    assert!(
+        (end.y - start.y - 0.045).abs() < 0.5 * MM,
+        "dy = {}",
+        end.y - start.y
+    );
+    assert!(
+        (end.x - start.x).abs() < 0.1 * MM,
+        "dx = {}",
+        end.x - start.x
+    );
     assert!((end.theta - start.theta).abs() < 1e-3, "dθ = {}", end.theta);
     // The pusher ends in contact with the bar, not inside it.
     let d = distance_to_block(&end, w.pusher_xy());
-    assert!((d - PUSHER_RADIUS).abs() < 0.3 * MM, "pusher-block distance {d}");
+    assert!(
+        (d - PUSHER_RADIUS).abs() < 0.3 * MM,
+        "pusher-block distance {d}"
+    );
 }
 
 #[test]
@@ -60,25 +74,57 @@ fn off_centre_push_rotates_the_block_the_right_way() {
     assert!(end.y > start.y + 0.02, "dy = {}", end.y - start.y);
 }
 
-#[test]
-fn diagonal_push_moves_block_in_push_direction() {
-    // Push the end face of the bar (x = 0.316) towards −x with some −y: the
-    // frictionless contact can only push along the face normal, so the block
-    // moves in −x; the −y part of the pusher's motion slides along the face.
+/// The block's centre of gravity (reference: body (0, 45) mm) in the table frame.
+fn cog(p: &Pose2) -> [f64; 2] {
+    p.transform_point([0.0, 0.045])
+}
+
+/// Pushes the bar's outer face (normal −y) up by 30 mm while the pusher also
+/// slides 10 mm along +x, with the contact point moving symmetrically about
+/// the centre of gravity. Returns (start, end) poses.
+fn sliding_push(params: &PhysicsParams) -> (Pose2, Pose2) {
     let start = Pose2::new(0.256, 0.200, 0.0);
-    let mut w = world_at(start, [0.316 + PUSHER_RADIUS + 0.002, 0.222]);
-    push_line(&mut w, [0.316 + PUSHER_RADIUS - 0.040, 0.214], 0.1, 0.1);
-    let end = w.block_pose();
-    let dx = end.x - start.x;
-    assert!(dx < -0.030, "dx = {dx}");
-    // Frictionless: the 8 mm of sliding along the face barely drags it.
-    assert!((end.y - start.y).abs() < 2.0 * MM, "dy = {}", end.y - start.y);
+    let mut w = PushTWorld::new(params);
+    w.reset(start, [0.251, 0.200 - PUSHER_RADIUS - 0.002]);
+    let start = w.block_pose();
+    push_line(&mut w, [0.261, 0.200 - PUSHER_RADIUS + 0.028], 0.1, 0.1);
+    (start, w.block_pose())
+}
+
+#[test]
+fn frictionless_contact_pushes_only_along_the_face_normal() {
+    let (start, end) = sliding_push(&PhysicsParams::default());
+    let (c0, c1) = (cog(&start), cog(&end));
+    // 30 mm of pusher travel in y minus the 2 mm gap.
+    assert!(
+        (c1[1] - c0[1] - 0.028).abs() < 0.5 * MM,
+        "dy = {}",
+        c1[1] - c0[1]
+    );
+    // The 10 mm of sliding in x does not drag the block (friction 0, as in
+    // the reference).
+    assert!((c1[0] - c0[0]).abs() < 0.5 * MM, "dx = {}", c1[0] - c0[0]);
+    assert!(
+        end.angle_error(&start) < 0.02,
+        "dθ = {}",
+        end.theta - start.theta
+    );
+
+    // With friction the same motion drags the block along x.
+    let rough = PhysicsParams {
+        pusher_friction: 1.0,
+        ..PhysicsParams::default()
+    };
+    let (start, end) = sliding_push(&rough);
+    let dx = cog(&end)[0] - cog(&start)[0];
+    assert!(dx > 2.0 * MM, "friction should drag the block: dx = {dx}");
 }
 
 #[test]
 fn block_is_quasi_static_without_contact() {
-    let start = Pose2::new(0.256, 0.200, 0.3);
-    let mut w = world_at(start, [0.256, 0.100]);
+    let mut w = world_at(Pose2::new(0.256, 0.200, 0.3), [0.256, 0.100]);
+    // Poses are stored in f32 by rapier: compare with what reset stored.
+    let start = w.block_pose();
     // A pusher moving around far from the block: nothing moves, bit for bit.
     push_line(&mut w, [0.400, 0.080], 0.3, 0.0);
     push_line(&mut w, [0.100, 0.060], 0.3, 0.5);
@@ -86,7 +132,10 @@ fn block_is_quasi_static_without_contact() {
 
     // Push it, then pull the pusher away: the block stops the moment contact
     // ends (the reference wipes velocity every substep) and stays put.
-    let mut w = world_at(start, [0.256, 0.200 - PUSHER_RADIUS - 0.002]);
+    let mut w = world_at(
+        Pose2::new(0.256, 0.200, 0.3),
+        [0.256, 0.200 - PUSHER_RADIUS - 0.002],
+    );
     push_line(&mut w, [0.256, 0.215], 0.3, 0.0);
     push_line(&mut w, [0.256, 0.100], 0.3, 0.0);
     let after = w.block_pose();
@@ -111,7 +160,10 @@ fn without_the_velocity_wipe_the_block_keeps_sliding() {
     push_line(&mut w, [0.100, 0.100], 1.0, 0.0);
     let released = w.block_pose();
     push_line(&mut w, [0.100, 0.100], 0.3, 0.3);
-    assert!(w.block_pose().y > released.y + 0.01, "momentum carried it on");
+    assert!(
+        w.block_pose().y > released.y + 0.01,
+        "momentum carried it on"
+    );
 }
 
 /// The T's convex-hull corners (table frame) at `pose`.
@@ -129,18 +181,34 @@ fn hull(pose: &Pose2) -> [[f64; 2]; 6] {
 
 #[test]
 fn wall_stops_the_block() {
-    // Push the bar's right end face towards the left wall (inner face at
-    // x = 7 mm) along the bar's axis, with the pusher's path ending where the
-    // bar would sit 2 mm inside the wall: the wall must win over the pusher.
-    let start = Pose2::new(0.200, 0.250, 0.0);
-    let bar_mid_y = 0.265;
-    let mut w = world_at(start, [0.260 + PUSHER_RADIUS + 0.002, bar_mid_y]);
+    // θ = −π/2: the stem points to +x and the bar's outer face (the body
+    // origin's edge) faces the left wall, whose inner face is at x = 7 mm.
+    // Push the stem's tip straight at the wall through the centre of gravity
+    // (no torque), on a path that would put the bar 2 mm inside the wall:
+    // the wall must hold the block and the pusher give way instead.
+    let start = Pose2::new(0.150, 0.256, -core::f64::consts::FRAC_PI_2);
+    let tip_x = 0.150 + 0.120;
+    let mut w = world_at(start, [tip_x + PUSHER_RADIUS + 0.002, 0.256]);
     let end_x = 0.007 - 0.002 + 0.120 + PUSHER_RADIUS;
-    push_line(&mut w, [end_x, bar_mid_y], 0.1, 0.5);
+    push_line(&mut w, [end_x, 0.256], 0.1, 0.5);
     let end = w.block_pose();
-    let min_x = hull(&end).iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
-    assert!(min_x > 0.007 - 0.5 * MM, "block entered the wall: min x {min_x}");
-    assert!(min_x < 0.007 + 1.0 * MM, "block did reach the wall: min x {min_x}");
+    let min_x = hull(&end)
+        .iter()
+        .map(|p| p[0])
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        min_x > 0.007 - 0.5 * MM,
+        "block entered the wall: min x {min_x}"
+    );
+    assert!(
+        min_x < 0.007 + 0.5 * MM,
+        "block did not reach the wall: min x {min_x}"
+    );
+    assert!(
+        end.angle_error(&start) < 0.01,
+        "dθ = {}",
+        end.theta - start.theta
+    );
 }
 
 #[test]
@@ -169,11 +237,18 @@ fn random_pushing_never_leaves_the_table() {
         };
         push_line(&mut w, target, 0.05 + 0.25 * rand(), 0.0);
         for p in hull(&w.block_pose()) {
-            let pen = (0.007 - p[0]).max(p[0] - 0.504).max(0.007 - p[1]).max(p[1] - 0.504);
+            let pen = (0.007 - p[0])
+                .max(p[0] - 0.504)
+                .max(0.007 - p[1])
+                .max(p[1] - 0.504);
             worst = worst.max(pen);
         }
     }
-    assert!(worst < 2.0 * MM, "block sank {:.2} mm into a wall", worst / MM);
+    assert!(
+        worst < 2.0 * MM,
+        "block sank {:.2} mm into a wall",
+        worst / MM
+    );
 }
 
 /// Runs a fixed pusher script and returns the block pose bits at every tick.
@@ -200,7 +275,11 @@ fn deterministic_bit_for_bit() {
     assert_eq!(ra, rb);
     // The script did move the block (otherwise the test proves little).
     let last = a.block_pose();
-    assert!(last.distance(&start) > 0.02, "block moved {}", last.distance(&start));
+    assert!(
+        last.distance(&start) > 0.02,
+        "block moved {}",
+        last.distance(&start)
+    );
 
     // A world that ran another episode first, then was reset, replays the
     // same episode identically.
@@ -271,4 +350,28 @@ fn substepping_runs_rapier_every_nth_tick() {
     push_line(&mut w, [0.256, 0.200 - PUSHER_RADIUS + 0.045], 0.1, 0.2);
     let dy = w.block_pose().y - start.y;
     assert!((dy - 0.045).abs() < 1.0 * MM, "dy = {dy}");
+}
+
+#[test]
+fn invalid_parameters_are_rejected_with_the_field_name() {
+    let bad = PhysicsParams {
+        tick_dt: 0.0,
+        ..PhysicsParams::default()
+    };
+    let e = PushTWorld::try_new(&bad)
+        .err()
+        .expect("tick_dt = 0 must be rejected");
+    assert_eq!(e.field, "tick_dt");
+    assert!(e.to_string().contains("tick_dt"), "{e}");
+    let bad = PhysicsParams {
+        pusher_friction: f64::NAN,
+        ..PhysicsParams::default()
+    };
+    assert_eq!(bad.validate().unwrap_err().field, "pusher_friction");
+    assert!(PhysicsParams::default().validate().is_ok());
+    let mut p = PhysicsParams::default();
+    assert!(p.set("ticks_per_step", "10").is_ok());
+    assert_eq!(p.ticks_per_step, 10);
+    assert!(p.set("no_such_knob", "1").is_err());
+    assert!(p.set("reference_quirks", "maybe").is_err());
 }

@@ -434,7 +434,7 @@ mod tests {
             prop_assert!((0.0..=1.0).contains(&ab));
             prop_assert!((ab - ba).abs() < 1e-12, "{} vs {}", ab, ba);
             let raw = intersection_area(&a, &b);
-            prop_assert!(raw >= -1e-15 && raw <= BLOCK_AREA * (1.0 + 1e-12));
+            prop_assert!((-1e-15..=BLOCK_AREA * (1.0 + 1e-12)).contains(&raw));
         }
 
         #[test]

@@ -12,5 +12,5 @@
 pub mod params;
 pub mod world;
 
-pub use params::PhysicsParams;
+pub use params::{InvalidPhysicsParam, PhysicsParams};
 pub use world::PushTWorld;

@@ -28,7 +28,9 @@
 //! ndap reproduces this by zeroing the block's velocity before every rapier
 //! step ([`PhysicsParams::wipe_velocity`]), frictionless multiplicative
 //! friction, the reference's mass properties ([`PhysicsParams::reference_quirks`]),
-//! and contact tolerances scaled to the 120 mm block.
+//! contact tolerances in millimetres rather than rapier's metre-scale
+//! defaults, contacts recomputed every step, and stiff soft-contacts that
+//! approximate the reference's rigid velocity constraint.
 
 use ndap_rt::task::pusht::{BLOCK_MASS, REFERENCE_COG, REFERENCE_INERTIA, TRUE_COM, TRUE_INERTIA};
 
@@ -85,9 +87,10 @@ impl Default for PhysicsParams {
     ///    velocity-wiped block lag the pusher by millimetres at a 1 ms step;
     ///    the reference's contact is a rigid velocity constraint. 200 Hz for
     ///    the pusher and 1000 Hz against the walls bring the median error at
-    ///    1 s from 1.8 mm to 0.2 mm; anything from 100 Hz up is within 0.1 mm.
-    /// Slop, prediction distance, corrective-velocity cap and solver
-    /// iterations (1–8) changed the results by less than 0.05 mm.
+    ///    1 s from 1.8 mm to 0.2 mm (100–1000 Hz all give 0.22–0.26 mm).
+    ///
+    /// Slop, prediction distance, corrective-velocity cap, damping ratio and
+    /// solver iterations (1–8) changed the medians by ≤ 0.01 mm.
     fn default() -> Self {
         Self {
             tick_dt: 1e-3,
@@ -113,6 +116,18 @@ impl Default for PhysicsParams {
     }
 }
 
+/// A [`PhysicsParams`] field outside its allowed range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("physics parameter `{field}` = {value} is out of range: must be {allowed}")]
+pub struct InvalidPhysicsParam {
+    /// The field's name.
+    pub field: &'static str,
+    /// Its value, formatted.
+    pub value: String,
+    /// The allowed range, in words.
+    pub allowed: &'static str,
+}
+
 /// Mass properties of the block in its body frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BlockMassProps {
@@ -128,6 +143,95 @@ impl PhysicsParams {
     /// Physics step length, s.
     pub fn physics_dt(&self) -> f64 {
         self.tick_dt * f64::from(self.ticks_per_step.max(1))
+    }
+
+    /// Checks every field against its allowed range (the first bad one is
+    /// reported).
+    pub fn validate(&self) -> Result<(), InvalidPhysicsParam> {
+        fn check(
+            ok: bool,
+            field: &'static str,
+            value: impl core::fmt::Display,
+            allowed: &'static str,
+        ) -> Result<(), InvalidPhysicsParam> {
+            if ok {
+                Ok(())
+            } else {
+                Err(InvalidPhysicsParam {
+                    field,
+                    value: value.to_string(),
+                    allowed,
+                })
+            }
+        }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        check(
+            pos(self.tick_dt) && self.tick_dt <= 0.1,
+            "tick_dt",
+            self.tick_dt,
+            "in (0, 0.1] s",
+        )?;
+        check(
+            (1..=1000).contains(&self.ticks_per_step),
+            "ticks_per_step",
+            self.ticks_per_step,
+            "in 1..=1000",
+        )?;
+        check(
+            nonneg(self.pusher_friction),
+            "pusher_friction",
+            self.pusher_friction,
+            "finite and >= 0",
+        )?;
+        check(
+            nonneg(self.wall_friction),
+            "wall_friction",
+            self.wall_friction,
+            "finite and >= 0",
+        )?;
+        check(
+            (1..=64).contains(&self.solver_iterations),
+            "solver_iterations",
+            self.solver_iterations,
+            "in 1..=64",
+        )?;
+        check(
+            nonneg(self.allowed_linear_error) && self.allowed_linear_error < 0.01,
+            "allowed_linear_error",
+            self.allowed_linear_error,
+            "in [0, 0.01) m",
+        )?;
+        check(
+            nonneg(self.prediction_distance) && self.prediction_distance < 0.05,
+            "prediction_distance",
+            self.prediction_distance,
+            "in [0, 0.05) m",
+        )?;
+        check(
+            pos(self.contact_natural_frequency),
+            "contact_natural_frequency",
+            self.contact_natural_frequency,
+            "finite and > 0 Hz",
+        )?;
+        check(
+            nonneg(self.contact_damping_ratio),
+            "contact_damping_ratio",
+            self.contact_damping_ratio,
+            "finite and >= 0",
+        )?;
+        check(
+            pos(self.wall_contact_natural_frequency),
+            "wall_contact_natural_frequency",
+            self.wall_contact_natural_frequency,
+            "finite and > 0 Hz",
+        )?;
+        check(
+            pos(self.max_corrective_velocity),
+            "max_corrective_velocity",
+            self.max_corrective_velocity,
+            "finite and > 0 m/s",
+        )
     }
 
     /// The block's mass properties under [`Self::reference_quirks`].

@@ -1,6 +1,6 @@
 //! [`PushTWorld`]: the T-block, the walls and the kinematic pusher in rapier2d.
 
-use super::params::PhysicsParams;
+use super::params::{InvalidPhysicsParam, PhysicsParams};
 use ndap_rt::task::pusht::{BAR, PUSHER_RADIUS, STEM, WALL_RADIUS, WALLS};
 use ndap_rt::task::{Pose2, wrap_angle};
 use rapier2d::prelude::*;
@@ -75,8 +75,25 @@ impl PushTWorld {
     pub const DEFAULT_PUSHER: [f64; 2] = [0.256, 0.400];
 
     /// A world with the block and pusher at the reference's default start.
+    ///
+    /// # Panics
+    /// If `params` fails [`PhysicsParams::validate`]; use [`Self::try_new`]
+    /// for parameters that come from a user.
     pub fn new(params: &PhysicsParams) -> Self {
-        Self::build(params, Self::DEFAULT_BLOCK, Self::DEFAULT_PUSHER)
+        match Self::try_new(params) {
+            Ok(w) => w,
+            Err(e) => panic!("PushTWorld::new: {e}"),
+        }
+    }
+
+    /// Like [`Self::new`], with a typed error for out-of-range parameters.
+    pub fn try_new(params: &PhysicsParams) -> Result<Self, InvalidPhysicsParam> {
+        params.validate()?;
+        Ok(Self::build(
+            params,
+            Self::DEFAULT_BLOCK,
+            Self::DEFAULT_PUSHER,
+        ))
     }
 
     fn build(params: &PhysicsParams, block: Pose2, pusher_xy: [f64; 2]) -> Self {
@@ -261,8 +278,10 @@ impl PushTWorld {
         Pose2::new(f64::from(t.x), f64::from(t.y), self.block_theta)
     }
 
-    /// The block's velocity after the last rapier step: linear (m/s, of the
-    /// body origin's frame-independent centre of mass) and angular (rad/s).
+    /// The block's velocity from the last rapier step: the linear velocity
+    /// of its centre of mass (m/s) and its angular velocity (rad/s). With
+    /// `wipe_velocity` this is exactly the motion the contacts gave it in
+    /// that step, and zero once contact ends.
     pub fn block_velocity(&self) -> ([f64; 2], f64) {
         let b = &self.bodies[self.block];
         let v = b.linvel();

@@ -58,14 +58,19 @@ pub struct ArmEmulator {
     q: [f64; MAX_DOF],
     dq: [f64; MAX_DOF],
     ddq: [f64; MAX_DOF],
-    /// The set-point being tracked (the last command, or its extrapolation).
+    /// The last received set-point and its finite-difference derivatives:
+    /// what the next command is checked against.
     cmd_q: [f64; MAX_DOF],
     cmd_v: [f64; MAX_DOF],
     cmd_a: [f64; MAX_DOF],
+    /// The position the servo tracks: `cmd_q`, or its extrapolation while
+    /// commands are missing. Never used by the checks.
+    target_q: [f64; MAX_DOF],
     last_seq: Option<u64>,
     /// How many consecutive real commands back the derivative history goes
-    /// (0..=3): acceleration needs 2, jerk needs 3. Extrapolated ticks and
-    /// gaps in `seq` shorten it, so no check uses a made-up sample.
+    /// (0..=3): acceleration needs 2, jerk needs 3. Gaps in `seq` shorten
+    /// it, and extrapolated ticks are not commands, so no check uses a
+    /// made-up sample.
     history: u8,
     missed: u32,
     total_missed: u32,
@@ -90,6 +95,7 @@ impl ArmEmulator {
             cmd_q: [0.0; MAX_DOF],
             cmd_v: [0.0; MAX_DOF],
             cmd_a: [0.0; MAX_DOF],
+            target_q: [0.0; MAX_DOF],
             last_seq: None,
             history: 0,
             missed: 0,
@@ -120,6 +126,7 @@ impl ArmEmulator {
         self.cmd_q = self.q;
         self.cmd_v = [0.0; MAX_DOF];
         self.cmd_a = [0.0; MAX_DOF];
+        self.target_q = self.q;
         self.history = 0;
         self.missed = 0;
         self.stopped = None;
@@ -212,6 +219,7 @@ impl ArmEmulator {
                             1
                         };
                         self.cmd_q = sp.q;
+                        self.target_q = sp.q;
                         self.cmd_v = v;
                         self.cmd_a = a;
                         self.missed = 0;
@@ -227,17 +235,14 @@ impl ArmEmulator {
                 if self.missed >= self.miss_limit {
                     self.stopped = Some(StopReason::Communication);
                 } else {
-                    // Extrapolate the set-point at constant velocity, and
-                    // count the extrapolated sample as a command tick so the
-                    // next real command is differenced against it.
+                    // Extrapolate the servo target at constant velocity. The
+                    // next command is still checked against the last real
+                    // one, over their seq spacing: a late command (the next
+                    // seq, one tick later) is then the smooth continuation
+                    // it is, and a skipped seq widens the span.
                     for i in 0..self.n_joints() {
-                        self.cmd_q[i] = (self.cmd_q[i] + self.cmd_v[i] * self.dt)
+                        self.target_q[i] = (self.target_q[i] + self.cmd_v[i] * self.dt)
                             .clamp(self.limits.q_min[i], self.limits.q_max[i]);
-                    }
-                    self.cmd_a = [0.0; MAX_DOF];
-                    self.history = self.history.min(1);
-                    if let Some(s) = self.last_seq.as_mut() {
-                        *s += 1;
                     }
                 }
             }
@@ -256,7 +261,7 @@ impl ArmEmulator {
     fn servo(&mut self) {
         let (w, dt) = (self.omega, self.dt);
         for i in 0..self.n_joints() {
-            let e = self.cmd_q[i] - self.q[i];
+            let e = self.target_q[i] - self.q[i];
             let de = self.cmd_v[i] - self.dq[i];
             self.ddq[i] = w * w * e + 2.0 * w * de;
             self.dq[i] += self.ddq[i] * dt;
@@ -283,6 +288,7 @@ impl ArmEmulator {
         self.cmd_q = self.q;
         self.cmd_v = [0.0; MAX_DOF];
         self.cmd_a = [0.0; MAX_DOF];
+        self.target_q = self.q;
     }
 }
 

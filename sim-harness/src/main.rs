@@ -9,7 +9,7 @@ use ndap_rt::task::Pose2;
 use ndap_rt::wire::{
     self, JointCommand, RobotState, SimRequest, SimResponse, control_result, sim_op,
 };
-use ndap_rt::{kinematics::MAX_DOF, profile, signals};
+use ndap_rt::{profile, signals};
 use ndap_sim::Simulator;
 use ndap_sim::faults::{FaultInjector, Outgoing};
 use ndap_sim::ports::SimPorts;
@@ -242,6 +242,12 @@ fn run_lockstep(
         let state = *sim.tick(answer.as_ref());
         publish(ports, faults, sim.tick_count(), &state);
         serve(ports, sim, faults);
+        if sim.state().seq != state.seq {
+            // A reset was served just now (its request came with the
+            // command): publish its state, or the next wait would be for
+            // the answer to a state nobody has seen.
+            publish(ports, faults, sim.tick_count(), sim.state());
+        }
     }
 }
 

@@ -1,0 +1,778 @@
+//! Shared helpers for the end-to-end tests: build and start the workspace's
+//! binaries as real processes, talk to them over iceoryx2 through the
+//! canonical `ndap_rt::ipc` openers, and wait for things with a bound.
+//!
+//! Rules every helper keeps, so a broken process fails a test instead of
+//! hanging it:
+//! - every wait has a timeout and reports what it saw when it runs out;
+//! - every child is killed when its [`Proc`] guard drops (SIGTERM, then
+//!   SIGKILL after a grace period), and also if the test process dies
+//!   (`PR_SET_PDEATHSIG`), so no simulator or daemon outlives its test;
+//! - every test uses its own iceoryx2 instance ([`unique_instance`]), so
+//!   tests run in parallel without seeing each other's services.
+//!
+//! Binaries are built once per test process with the same `cargo` that runs
+//! the tests (`cargo build --release -p PKG --bin NAME`), and their paths
+//! are taken from cargo's JSON output, so `CARGO_TARGET_DIR` and any other
+//! cargo configuration are honoured.
+
+// Each test crate (tests/tests/*.rs) includes this module and uses a subset.
+#![allow(dead_code)]
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::wire::{
+    self, ControlRequest, ControlResponse, JointCommand, RobotState, SimRequest, SimResponse,
+    sim_op,
+};
+use std::collections::HashMap;
+use std::ffi::OsStr;
+use std::fmt::Debug;
+use std::io::Read;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Default bound for waits that should take milliseconds when things work.
+pub const WAIT: Duration = Duration::from_secs(30);
+
+/// Bound for building a binary (a cold release build of the workspace).
+pub const BUILD_TIMEOUT: Duration = Duration::from_secs(40 * 60);
+
+// ------------------------------------------------------------------ paths
+
+/// The workspace root (the parent of this crate's directory).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ lives inside the workspace")
+        .to_path_buf()
+}
+
+/// A file of the workspace by its path from the root, e.g. `config/gantry2.toml`.
+pub fn workspace_file(relative: &str) -> PathBuf {
+    workspace_root().join(relative)
+}
+
+/// `test-<pid>-<n>`: an iceoryx2 instance name no other test (or test run) uses.
+pub fn unique_instance() -> String {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    format!(
+        "test-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A scratch directory, removed on drop.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    pub fn new() -> Self {
+        let dir = std::env::temp_dir().join(format!("ndap-e2e-{}", unique_instance()));
+        std::fs::create_dir_all(&dir).expect("create a scratch directory");
+        Self(dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// Writes `text` to `name` inside the directory and returns its path.
+    pub fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.0.join(name);
+        std::fs::write(&path, text).expect("write a scratch file");
+        path
+    }
+}
+
+impl Default for TempDir {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+// --------------------------------------------------------------- binaries
+
+/// A binary target of the workspace: the package that owns it and its name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Bin {
+    pub package: &'static str,
+    pub name: &'static str,
+}
+
+pub const NDAP_SIM: Bin = Bin {
+    package: "ndap-sim",
+    name: "ndap-sim",
+};
+pub const NDAPD: Bin = Bin {
+    package: "ndap-daemon",
+    name: "ndapd",
+};
+pub const NDAPCTL: Bin = Bin {
+    package: "ndap-daemon",
+    name: "ndapctl",
+};
+pub const NDAP: Bin = Bin {
+    package: "ndap-daemon",
+    name: "ndap",
+};
+
+/// The path of `bin`'s release executable, built first (once per test
+/// process; concurrent callers wait for the one build). Panics with cargo's
+/// diagnostics if the build fails.
+pub fn bin_path(bin: Bin) -> PathBuf {
+    static BUILT: OnceLock<Mutex<HashMap<Bin, PathBuf>>> = OnceLock::new();
+    let mut built = BUILT
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some(path) = built.get(&bin) {
+        return path.clone();
+    }
+    let path = build(bin);
+    built.insert(bin, path.clone());
+    path
+}
+
+fn build(bin: Bin) -> PathBuf {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| env!("CARGO").into());
+    let mut child = Command::new(cargo)
+        .args([
+            "build",
+            "--release",
+            "--message-format=json-render-diagnostics",
+        ])
+        .args(["-p", bin.package, "--bin", bin.name])
+        .current_dir(workspace_root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run cargo to build the binaries under test");
+    let stdout = collect(child.stdout.take());
+    let stderr = collect(child.stderr.take());
+    let status = wait_child(&mut child, BUILD_TIMEOUT);
+    let (stdout, stderr) = (stdout.join(), stderr.join());
+    let Some(status) = status else {
+        panic!(
+            "building {} did not finish within {BUILD_TIMEOUT:?}\n{stderr}",
+            bin.name
+        );
+    };
+    assert!(
+        status.success(),
+        "cargo build -p {} --bin {} failed ({status}):\n{stderr}",
+        bin.package,
+        bin.name
+    );
+    stdout
+        .lines()
+        .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == bin.name)
+        .filter(|m| {
+            m["target"]["kind"]
+                .as_array()
+                .is_some_and(|k| k.iter().any(|k| k == "bin"))
+        })
+        .find_map(|m| m["executable"].as_str().map(PathBuf::from))
+        .unwrap_or_else(|| panic!("cargo built {} but reported no executable", bin.name))
+}
+
+/// Text read from a child's pipe on a background thread.
+struct Collector {
+    text: Arc<Mutex<String>>,
+    /// Set when the pipe reached end of file.
+    done: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Collector {
+    fn snapshot(&self) -> String {
+        self.text.lock().map(|t| t.clone()).unwrap_or_default()
+    }
+
+    /// Waits (bounded: a grandchild may hold the pipe open) until the pipe
+    /// is drained, then returns the text. For a child that has exited.
+    fn settled(&self) -> String {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !self.done.load(Ordering::Acquire) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        self.snapshot()
+    }
+
+    /// Waits for the pipe to close (the child exited) and returns the text.
+    fn join(mut self) -> String {
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.snapshot()
+    }
+}
+
+fn collect(pipe: Option<impl Read + Send + 'static>) -> Collector {
+    let text = Arc::new(Mutex::new(String::new()));
+    let done = Arc::new(AtomicBool::new(pipe.is_none()));
+    let thread = pipe.map(|mut pipe| {
+        let text = Arc::clone(&text);
+        let done = Arc::clone(&done);
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = pipe.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                if let Ok(mut t) = text.lock() {
+                    t.push_str(&String::from_utf8_lossy(&buf[..n]));
+                }
+            }
+            done.store(true, Ordering::Release);
+        })
+    });
+    Collector { text, done, thread }
+}
+
+/// Polls `child` until it exits or `timeout` passes (None: still running).
+fn wait_child(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return Some(status),
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(5)),
+            Ok(None) => return None,
+            Err(e) => panic!("cannot wait for child {}: {e}", child.id()),
+        }
+    }
+}
+
+// -------------------------------------------------------------- processes
+
+/// A running workspace binary. Dropping it stops the process: SIGTERM, and
+/// SIGKILL if it has not exited within [`Proc::GRACE`].
+pub struct Proc {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+    stdout: Collector,
+    stderr: Collector,
+}
+
+impl Proc {
+    /// How long a process gets to exit after SIGTERM before SIGKILL.
+    pub const GRACE: Duration = Duration::from_secs(5);
+
+    /// Builds (once) and starts `bin` with `args`; stdout and stderr are
+    /// captured (see [`Proc::stderr`]).
+    pub fn spawn<S: AsRef<OsStr>>(bin: Bin, args: &[S]) -> Proc {
+        let path = bin_path(bin);
+        let mut cmd = Command::new(&path);
+        cmd.args(args)
+            .current_dir(workspace_root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the forked child before exec and only
+        // makes async-signal-safe syscalls.
+        unsafe {
+            cmd.pre_exec(move || {
+                // Die with the test process (if the test thread that spawned
+                // us exits or the whole test binary is killed).
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let mut child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
+        let stdout = collect(child.stdout.take());
+        let stderr = collect(child.stderr.take());
+        let shown: Vec<_> = args.iter().map(|a| a.as_ref().to_string_lossy()).collect();
+        Proc {
+            name: format!("{} {}", bin.name, shown.join(" ")),
+            child,
+            status: None,
+            stdout,
+            stderr,
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The command line, for messages.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Everything the process wrote to stderr so far (all of it, once the
+    /// process is known to have exited).
+    pub fn stderr(&self) -> String {
+        match self.status {
+            Some(_) => self.stderr.settled(),
+            None => self.stderr.snapshot(),
+        }
+    }
+
+    /// Everything the process wrote to stdout so far (all of it, once the
+    /// process is known to have exited).
+    pub fn stdout(&self) -> String {
+        match self.status {
+            Some(_) => self.stdout.settled(),
+            None => self.stdout.snapshot(),
+        }
+    }
+
+    /// The exit status, if the process has exited.
+    pub fn try_status(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        self.try_status().is_none()
+    }
+
+    /// Waits up to `timeout` for the process to exit by itself.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = wait_child(&mut self.child, timeout);
+        }
+        self.status
+    }
+
+    /// Waits for the exit and panics (with stderr) if it takes longer than `timeout`.
+    pub fn expect_exit(&mut self, timeout: Duration) -> ExitStatus {
+        match self.wait_exit(timeout) {
+            Some(status) => status,
+            None => panic!(
+                "`{}` still runs after {timeout:?}\nstderr:\n{}",
+                self.name,
+                self.stderr()
+            ),
+        }
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGTERM`) unless the process has exited.
+    pub fn signal(&mut self, signal: libc::c_int) {
+        if self.is_running() {
+            // SAFETY: plain syscall on our own child, which is not yet
+            // reaped, so the pid cannot have been reused.
+            unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
+        }
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`; returns the exit status.
+    pub fn terminate(&mut self, grace: Duration) -> ExitStatus {
+        self.signal(libc::SIGTERM);
+        if let Some(status) = self.wait_exit(grace) {
+            return status;
+        }
+        self.signal(libc::SIGKILL);
+        self.wait_exit(WAIT)
+            .unwrap_or_else(|| panic!("`{}` survives SIGKILL", self.name))
+    }
+
+    /// Panics with the process's stderr attached if `ok` is false.
+    pub fn check(&self, ok: bool, what: &str) {
+        assert!(ok, "{what}\n`{}` stderr:\n{}", self.name, self.stderr());
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.try_status().is_some() {
+            return;
+        }
+        self.signal(libc::SIGTERM);
+        if self.wait_exit(Self::GRACE).is_none() {
+            self.signal(libc::SIGKILL);
+            let _ = self.wait_exit(WAIT);
+        }
+    }
+}
+
+/// Describes how a process ended ("exit code 2", "signal 9").
+pub fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit code {code}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => format!("{status}"),
+    }
+}
+
+// ---------------------------------------------------------------- waiting
+
+/// Calls `f` until it returns `Some`, at most until `timeout`; `what` names
+/// the condition in the panic message.
+pub fn wait_until<T>(timeout: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+// ----------------------------------------------------------------- iceoryx2
+
+/// Whether the service `ndap/<instance>/<leaf>` exists, without opening
+/// (and so without creating) it.
+pub fn service_exists(instance: &str, leaf: &str, pattern: MessagingPattern) -> bool {
+    let name = wire::service::name(instance, leaf);
+    let name = ServiceName::new(&name).expect("valid service name");
+    Ipc::does_exist(&name, Config::global_config(), pattern)
+        .unwrap_or_else(|e| panic!("cannot query iceoryx2 for {name}: {e:?}"))
+}
+
+/// Every service an ndap simulator creates, with its messaging pattern.
+pub const SIM_SERVICES: [(&str, MessagingPattern); 5] = [
+    (wire::service::STATE, MessagingPattern::PublishSubscribe),
+    (wire::service::COMMAND, MessagingPattern::PublishSubscribe),
+    (wire::service::SIM, MessagingPattern::RequestResponse),
+    (wire::service::STATE_EVENT, MessagingPattern::Event),
+    (wire::service::COMMAND_EVENT, MessagingPattern::Event),
+];
+
+/// The services of `instance` that exist right now.
+pub fn existing_services(
+    instance: &str,
+    services: &[(&'static str, MessagingPattern)],
+) -> Vec<&'static str> {
+    services
+        .iter()
+        .filter(|(leaf, pattern)| service_exists(instance, leaf, *pattern))
+        .map(|(leaf, _)| *leaf)
+        .collect()
+}
+
+/// A test's iceoryx2 node on one instance; opens ports through the
+/// canonical `ndap_rt::ipc` openers, so settings match the processes'.
+pub struct Bus {
+    pub node: Node<Ipc>,
+    pub instance: String,
+}
+
+impl Bus {
+    pub fn new(instance: &str) -> Bus {
+        Bus {
+            node: ipc::node("ndap-e2e").expect("create an iceoryx2 node"),
+            instance: instance.to_string(),
+        }
+    }
+
+    /// Subscribes to `ndap/<instance>/state` (and its event, to wait without spinning).
+    pub fn states(&self) -> StateReader {
+        let service = ipc::state_service(&self.node, &self.instance).expect("state service");
+        let event = ipc::state_event_service(&self.node, &self.instance).expect("state event");
+        StateReader {
+            sub: service
+                .subscriber_builder()
+                .buffer_size(1)
+                .create()
+                .expect("state subscriber"),
+            event: event.listener_builder().create().expect("state listener"),
+        }
+    }
+
+    /// The command publisher, as a daemon holds it. The service allows one
+    /// publisher, so this fails while a daemon runs on the instance.
+    pub fn commands(&self) -> CommandWriter {
+        let service = ipc::command_service(&self.node, &self.instance).expect("command service");
+        let event = ipc::command_event_service(&self.node, &self.instance).expect("command event");
+        CommandWriter {
+            publisher: service
+                .publisher_builder()
+                .create()
+                .expect("command publisher (is a daemon running on this instance?)"),
+            event: event.notifier_builder().create().expect("command notifier"),
+        }
+    }
+
+    /// A client of the simulator's `ndap/<instance>/sim` service.
+    pub fn sim(&self) -> SimClient {
+        let service = ipc::sim_service(&self.node, &self.instance).expect("sim service");
+        SimClient {
+            rpc: Rpc {
+                client: service.client_builder().create().expect("sim client"),
+                service: wire::service::name(&self.instance, wire::service::SIM),
+                next_seq: 1,
+            },
+        }
+    }
+
+    /// A client of the daemon's `ndap/<instance>/control` service.
+    pub fn control(&self) -> Rpc<ControlRequest, ControlResponse> {
+        let service = ipc::control_service(&self.node, &self.instance).expect("control service");
+        Rpc {
+            client: service.client_builder().create().expect("control client"),
+            service: wire::service::name(&self.instance, wire::service::CONTROL),
+            next_seq: 1,
+        }
+    }
+}
+
+/// The newest RobotState on an instance.
+pub struct StateReader {
+    sub: Subscriber<Ipc, RobotState, ()>,
+    event: Listener<Ipc>,
+}
+
+impl StateReader {
+    /// The newest state received since the last call, if any.
+    pub fn try_next(&self) -> Option<RobotState> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.sub.receive() {
+            newest = Some(*sample.payload());
+        }
+        newest
+    }
+
+    /// The next state to arrive within `timeout`.
+    pub fn next(&self, timeout: Duration) -> Option<RobotState> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.try_next() {
+                return Some(s);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return None;
+            }
+            let _ = self
+                .event
+                .timed_wait(|_| {}, left.min(Duration::from_millis(5)));
+        }
+    }
+
+    /// The first state, within `timeout`, for which `accept` is true; panics
+    /// with the last state seen otherwise.
+    pub fn wait_for(
+        &self,
+        timeout: Duration,
+        what: &str,
+        mut accept: impl FnMut(&RobotState) -> bool,
+    ) -> RobotState {
+        let deadline = Instant::now() + timeout;
+        let mut last = None;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.next(left) {
+                Some(s) if accept(&s) => return s,
+                Some(s) => last = Some(s),
+                None => {
+                    panic!("timed out after {timeout:?} waiting for {what}; last state: {last:?}")
+                }
+            }
+        }
+    }
+}
+
+/// Publishes JointCommands and wakes a lockstep simulator after each.
+pub struct CommandWriter {
+    publisher: Publisher<Ipc, JointCommand, ()>,
+    event: Notifier<Ipc>,
+}
+
+impl CommandWriter {
+    pub fn publish(&self, command: &JointCommand) {
+        self.publisher
+            .send_copy(*command)
+            .expect("publish a command");
+        let _ = self.event.notify();
+    }
+}
+
+/// Request-response messages carry a `seq` the reply echoes.
+pub trait Numbered: Copy + Debug + ZeroCopySend {
+    fn seq(&self) -> u64;
+    fn set_seq(&mut self, seq: u64);
+}
+
+impl Numbered for SimRequest {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Numbered for SimResponse {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Numbered for ControlRequest {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+impl Numbered for ControlResponse {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn set_seq(&mut self, seq: u64) {
+        self.seq = seq;
+    }
+}
+
+/// A request-response client that numbers its requests and waits, bounded,
+/// for the matching reply. It retries while no server is connected yet, so
+/// it can be used right after starting the server's process.
+pub struct Rpc<Req: Numbered, Resp: Numbered> {
+    client: iceoryx2::port::client::Client<Ipc, Req, (), Resp, ()>,
+    service: String,
+    next_seq: u64,
+}
+
+impl<Req: Numbered, Resp: Numbered> Rpc<Req, Resp> {
+    /// Sends `request` (with the next seq) and returns the reply, or an
+    /// error when nothing answered within `timeout`.
+    pub fn call(&mut self, mut request: Req, timeout: Duration) -> Result<Resp, String> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let seq = self.next_seq;
+            self.next_seq += 1;
+            request.set_seq(seq);
+            let pending = self
+                .client
+                .send_copy(request)
+                .map_err(|e| format!("{}: cannot send: {e:?}", self.service))?;
+            if pending.number_of_server_connections() > 0 {
+                loop {
+                    match pending.receive() {
+                        Ok(Some(reply)) if reply.payload().seq() == seq => {
+                            return Ok(*reply.payload());
+                        }
+                        Ok(_) => {}
+                        Err(e) => return Err(format!("{}: receive: {e:?}", self.service)),
+                    }
+                    if Instant::now() >= deadline {
+                        return Err(format!(
+                            "{}: no reply to {request:?} within {timeout:?}",
+                            self.service
+                        ));
+                    }
+                    if !pending.is_connected() {
+                        break; // the server went away; try again
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(format!(
+                    "{}: no server answered within {timeout:?}",
+                    self.service
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// The simulator's request-response service, one method per operation.
+pub struct SimClient {
+    pub rpc: Rpc<SimRequest, SimResponse>,
+}
+
+impl SimClient {
+    /// Sends `request`; panics unless it is answered with OK.
+    pub fn call_ok(&mut self, request: SimRequest) -> SimResponse {
+        let op = request.op;
+        let r = self
+            .rpc
+            .call(request, WAIT)
+            .unwrap_or_else(|e| panic!("sim op {op}: {e}"));
+        assert_eq!(
+            r.result,
+            wire::control_result::OK,
+            "sim op {op} refused: {:?}",
+            r.message
+        );
+        r
+    }
+
+    /// Waits (bounded by [`WAIT`]) until the simulator answers a QUERY.
+    pub fn query(&mut self) -> SimResponse {
+        self.call_ok(SimRequest::new(sim_op::QUERY))
+    }
+
+    /// New episode with the block at `pose` (x m, y m, θ rad) and the pusher at `pusher_xy`.
+    pub fn reset_to(&mut self, pose: [f64; 3], pusher_xy: [f64; 2]) -> SimResponse {
+        let mut r = SimRequest::new(sim_op::RESET);
+        r.use_pose = 1;
+        r.pose = pose;
+        r.pusher_xy = pusher_xy;
+        self.call_ok(r)
+    }
+
+    /// New episode drawn from the task's reset distribution with `seed`.
+    pub fn reset_seeded(&mut self, seed: u64) -> SimResponse {
+        let mut r = SimRequest::new(sim_op::RESET);
+        r.seed = seed;
+        self.call_ok(r)
+    }
+
+    pub fn recover(&mut self) -> SimResponse {
+        self.call_ok(SimRequest::new(sim_op::RECOVER))
+    }
+
+    /// Arms a [`wire::sim_fault`] kind with its count (or µs for DELAY).
+    pub fn inject_fault(&mut self, kind: u32, count: u64) -> SimResponse {
+        let mut r = SimRequest::new(sim_op::INJECT_FAULT);
+        r.fault = kind;
+        r.fault_count = count;
+        self.call_ok(r)
+    }
+}
+
+/// A derived config file: the shipped `base` TOML text, edited by `edit`,
+/// written to `dir/name`.
+pub fn write_config(
+    dir: &TempDir,
+    name: &str,
+    base: &str,
+    edit: impl FnOnce(&mut ndap_config::Config),
+) -> PathBuf {
+    let mut config = ndap_config::Config::from_toml_str(base, name).expect("a shipped config");
+    edit(&mut config);
+    config
+        .validate()
+        .unwrap_or_else(|p| panic!("test config {name} is invalid: {p:?}"));
+    dir.write(name, &config.to_toml_string())
+}

@@ -1,0 +1,592 @@
+//! End-to-end tests of the documented Python client,
+//! `daemon/examples/python_driver.py` (the `iceoryx2` package from PyPI):
+//!
+//! - `python_driver_speaks_the_wire_abi`: the test plays the daemon with the
+//!   canonical Rust openers (`ndap_rt::ipc`) against services the Python
+//!   driver created, checks every state field the driver owns, and feeds it
+//!   valid and invalid commands.
+//! - `python_robot_follows_ndapd_goto`: the real `ndapd` (gantry2 profile)
+//!   drives the Python robot; `ndapctl goto` moves it, and it must end
+//!   within 2 mm of the target without rejecting a single command.
+//!
+//! The Python package is a hard requirement: when `import iceoryx2` fails
+//! the tests fail and say what to install (CI installs it), they never skip.
+//! Every wait is bounded; every child is stopped when its guard drops and
+//! killed if the test process dies.
+
+mod common;
+
+use common::{Bus, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
+use iceoryx2::prelude::MessagingPattern;
+use ndap_rt::wire::{self, JointCommand, RobotState, mode};
+use serde_json::Value;
+use std::io::Read;
+use std::os::unix::process::CommandExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// The example driver, relative to the workspace root.
+const DRIVER: &str = "daemon/examples/python_driver.py";
+
+/// Bound for a short helper command (python -c, ndapctl).
+const SHORT: Duration = Duration::from_secs(20);
+
+/// The Python interpreter: `NDAP_PYTHON` if set (e.g. a venv), else `python3`.
+fn python() -> String {
+    std::env::var("NDAP_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+fn driver_path() -> PathBuf {
+    common::workspace_file(DRIVER)
+}
+
+// ------------------------------------------------------------- processes
+
+/// A pipe read to its end on a background thread.
+struct Pipe {
+    text: Arc<Mutex<String>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Pipe {
+    fn new(pipe: Option<impl Read + Send + 'static>) -> Pipe {
+        let text = Arc::new(Mutex::new(String::new()));
+        let thread = pipe.map(|mut pipe| {
+            let text = Arc::clone(&text);
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = pipe.read(&mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    if let Ok(mut t) = text.lock() {
+                        t.push_str(&String::from_utf8_lossy(&buf[..n]));
+                    }
+                }
+            })
+        });
+        Pipe { text, thread }
+    }
+
+    fn snapshot(&self) -> String {
+        self.text.lock().map(|t| t.clone()).unwrap_or_default()
+    }
+
+    /// Everything, once the writer closed the pipe (the process exited).
+    fn finish(&mut self) -> String {
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.snapshot()
+    }
+}
+
+/// A child that is not a workspace binary (python), with the same guards as
+/// `common::Proc`: SIGTERM then SIGKILL on drop, SIGKILL if the test dies.
+struct Spawned {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+    stdout: Pipe,
+    stderr: Pipe,
+}
+
+impl Spawned {
+    fn start(program: &str, args: &[String]) -> Spawned {
+        let mut cmd = Command::new(program);
+        cmd.args(args)
+            .current_dir(common::workspace_root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: runs in the forked child before exec; async-signal-safe calls only.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let name = format!("{program} {}", args.join(" "));
+        let mut child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start `{name}`: {e}"));
+        let stdout = Pipe::new(child.stdout.take());
+        let stderr = Pipe::new(child.stderr.take());
+        Spawned {
+            name,
+            child,
+            status: None,
+            stdout,
+            stderr,
+        }
+    }
+
+    fn try_status(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while self.try_status().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.status
+    }
+
+    fn signal(&mut self, signal: libc::c_int) {
+        if self.try_status().is_none() {
+            // SAFETY: our own unreaped child; the pid cannot have been reused.
+            unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
+        }
+    }
+
+    /// SIGTERM, SIGKILL after `grace`; returns (status, stdout, stderr).
+    fn stop(&mut self, grace: Duration) -> (ExitStatus, String, String) {
+        self.signal(libc::SIGTERM);
+        if self.wait_exit(grace).is_none() {
+            self.signal(libc::SIGKILL);
+        }
+        let status = self
+            .wait_exit(WAIT)
+            .unwrap_or_else(|| panic!("`{}` survives SIGKILL", self.name));
+        (status, self.stdout.finish(), self.stderr.finish())
+    }
+
+    /// Panics with the output so far if the process is no longer running.
+    fn assert_running(&mut self) {
+        if let Some(status) = self.try_status() {
+            panic!(
+                "`{}` exited early ({})\nstdout:\n{}\nstderr:\n{}",
+                self.name,
+                common::describe(status),
+                self.stdout.finish(),
+                self.stderr.finish()
+            );
+        }
+    }
+}
+
+impl Drop for Spawned {
+    fn drop(&mut self) {
+        if self.try_status().is_none() {
+            self.signal(libc::SIGTERM);
+            if self.wait_exit(Duration::from_secs(5)).is_none() {
+                self.signal(libc::SIGKILL);
+                let _ = self.wait_exit(WAIT);
+            }
+        }
+    }
+}
+
+/// Runs `program args` to completion, killed after `timeout`.
+fn run(program: &str, args: &[String], timeout: Duration) -> (ExitStatus, String, String) {
+    let mut p = Spawned::start(program, args);
+    if p.wait_exit(timeout).is_none() {
+        p.signal(libc::SIGKILL);
+        let (_, out, err) = p.stop(Duration::ZERO);
+        panic!(
+            "`{}` did not finish within {timeout:?}\nstdout:\n{out}\nstderr:\n{err}",
+            p.name
+        );
+    }
+    p.stop(Duration::ZERO)
+}
+
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| s.to_string()).collect()
+}
+
+// ---------------------------------------------------------- prerequisites
+
+/// The iceoryx2 version in Cargo.lock (the Rust side's).
+fn rust_iceoryx2_version() -> String {
+    let lock = std::fs::read_to_string(common::workspace_file("Cargo.lock")).expect("Cargo.lock");
+    let mut lines = lock.lines();
+    while let Some(line) = lines.next() {
+        if line.trim() == r#"name = "iceoryx2""# {
+            let version = lines.next().unwrap_or_default().trim();
+            if let Some(v) = version.strip_prefix("version = \"") {
+                return v.trim_end_matches('"').to_string();
+            }
+        }
+    }
+    panic!("Cargo.lock lists no iceoryx2 package");
+}
+
+/// Fails the test (never skips) unless `python3` can import iceoryx2 of the
+/// same release as the Rust crate: the shared-memory layout of iceoryx2
+/// itself is not stable across releases.
+fn require_python_iceoryx2() {
+    let rust = rust_iceoryx2_version();
+    let probe = "import importlib.metadata as m, iceoryx2; print(m.version('iceoryx2'))";
+    let (status, out, err) = run(&python(), &strings(&["-c", probe]), SHORT);
+    assert!(
+        status.success(),
+        "the Python client test needs the iceoryx2 Python package: \
+         run `pip install iceoryx2=={rust}` (the Rust crate's version; CI installs it)\n\
+         `{} -c \"import iceoryx2\"` failed: {err}",
+        python()
+    );
+    let python_version = out.trim();
+    let release = |v: &str| v.split('.').take(2).collect::<Vec<_>>().join(".");
+    assert_eq!(
+        release(python_version),
+        release(&rust),
+        "the iceoryx2 Python package is {python_version} but the Rust crate is {rust}; \
+         the two must be the same release: run `pip install iceoryx2=={rust}`"
+    );
+}
+
+/// The driver's own check of its ctypes layouts against docs/wire.md.
+fn driver_self_check() {
+    let args = vec![driver_path().display().to_string(), "--self-check".into()];
+    let (status, out, err) = run(&python(), &args, SHORT);
+    assert!(
+        status.success(),
+        "{DRIVER} --self-check failed ({}): the ctypes layouts do not match docs/wire.md\n{out}{err}",
+        common::describe(status)
+    );
+    let report: Value = serde_json::from_str(out.trim()).expect("--self-check prints JSON");
+    assert_eq!(report["layout"], "ok");
+    assert_eq!(report["sizes"]["RobotState"], size_of::<RobotState>());
+    assert_eq!(report["sizes"]["JointCommand"], size_of::<JointCommand>());
+}
+
+/// Starts the driver as the robot of `instance` at `start` (m).
+fn start_driver(instance: &str, start: [f64; 2], seconds: u32) -> Spawned {
+    let mut args = vec![driver_path().display().to_string()];
+    args.extend(strings(&["--instance", instance, "--seconds"]));
+    args.push(seconds.to_string());
+    args.push("--start".into());
+    args.extend(start.iter().map(|v| v.to_string()));
+    Spawned::start(&python(), &args)
+}
+
+/// Waits until `leaf` of `instance` exists (the driver created it).
+fn wait_for_service(driver: &mut Spawned, instance: &str, leaf: &str, pattern: MessagingPattern) {
+    common::wait_until(
+        WAIT,
+        &format!("the driver to create ndap/{instance}/{leaf}"),
+        || {
+            driver.assert_running();
+            common::service_exists(instance, leaf, pattern).then_some(())
+        },
+    );
+}
+
+/// The driver's JSON summary: the last line of its stdout.
+fn summary(stdout: &str, stderr: &str) -> Value {
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| {
+            panic!("the driver printed no JSON summary\nstdout:\n{stdout}\nstderr:\n{stderr}")
+        });
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("bad summary {line:?}: {e}"))
+}
+
+fn final_q(summary: &Value) -> [f64; 2] {
+    let q = summary["final_q"].as_array().expect("final_q is an array");
+    [q[0].as_f64().unwrap(), q[1].as_f64().unwrap()]
+}
+
+fn command(seq: u64, q: [f64; 2]) -> JointCommand {
+    let mut c = JointCommand::zeroed();
+    c.n_joints = 2;
+    c.seq = seq;
+    c.stamp_ns = wire::monotonic_ns();
+    c.q[..2].copy_from_slice(&q);
+    c.mode_flags = mode::POSITION;
+    c
+}
+
+// ------------------------------------------------------------------ tests
+
+/// The test is the daemon: Rust ports (canonical settings) on services the
+/// Python driver created, every field of its states, and its validation.
+#[test]
+fn python_driver_speaks_the_wire_abi() {
+    require_python_iceoryx2();
+    driver_self_check();
+    let instance = common::unique_instance();
+    let start = [0.1, 0.2];
+    let mut driver = start_driver(&instance, start, 120);
+    // The driver creates the services first, so these opens check that it
+    // created them with settings the Rust peers accept.
+    wait_for_service(
+        &mut driver,
+        &instance,
+        wire::service::STATE,
+        MessagingPattern::PublishSubscribe,
+    );
+    wait_for_service(
+        &mut driver,
+        &instance,
+        wire::service::COMMAND,
+        MessagingPattern::PublishSubscribe,
+    );
+    wait_for_service(
+        &mut driver,
+        &instance,
+        wire::service::STATE_EVENT,
+        MessagingPattern::Event,
+    );
+    let bus = Bus::new(&instance);
+    let states = bus.states();
+
+    let first = states.wait_for(WAIT, "a first state from the driver", |_| true);
+    let now = wire::monotonic_ns();
+    assert_eq!(first.abi_version, wire::ABI_VERSION);
+    assert_eq!(first.n_joints, 2);
+    assert_eq!(&first.q[..2], &start);
+    assert_eq!(first.ee_xy, start, "gantry2: ee_xy = q");
+    assert_eq!(first.object_valid, 0);
+    assert_eq!((first.last_command_seq, first.rejected_commands), (0, 0));
+    assert!(first.q[2..].iter().chain(&first.dq[2..]).all(|v| *v == 0.0));
+    assert_eq!(first.reserved, 0);
+    // Same clock domain as the Rust side (CLOCK_MONOTONIC, ns): stamped in
+    // the past, and not by another clock (a minute is a loose bound).
+    assert!(
+        first.stamp_ns <= now && now - first.stamp_ns < 60_000_000_000,
+        "stamp_ns {} is not CLOCK_MONOTONIC (now {now})",
+        first.stamp_ns
+    );
+    let second = states.wait_for(WAIT, "a newer state", |s| s.seq > first.seq);
+    assert!(second.stamp_ns >= first.stamp_ns);
+
+    // The Python-created command service keeps the one-publisher rule.
+    let commands = bus.commands();
+    let service = ndap_rt::ipc::command_service(&bus.node, &instance).expect("command service");
+    assert!(
+        service.publisher_builder().create().is_err(),
+        "a second command publisher was accepted: the driver created \
+         ndap/{instance}/command without max_publishers(1)"
+    );
+
+    // A valid command is applied, with its seq echoed.
+    let target = [0.15, 0.25];
+    let mut c = command(1, target);
+    c.dq[..2].copy_from_slice(&[0.01, -0.02]);
+    commands.publish(&c);
+    let s = states.wait_for(WAIT, "the driver to apply command 1", |s| {
+        s.last_command_seq == 1
+    });
+    assert_eq!(&s.q[..2], &target);
+    assert_eq!(s.ee_xy, target);
+
+    // Invalid commands are rejected and counted, and the arm stays put.
+    let bad: Vec<(&str, JointCommand)> = vec![
+        ("NaN position", {
+            let mut c = command(2, target);
+            c.q[0] = f64::NAN;
+            c
+        }),
+        ("position beyond the axis limit", command(3, [0.6, 0.2])),
+        ("velocity beyond the axis limit", {
+            let mut c = command(4, target);
+            c.dq[1] = 1.5;
+            c
+        }),
+        ("wrong joint count", {
+            let mut c = command(5, target);
+            c.n_joints = 7;
+            c
+        }),
+        ("wrong ABI version", {
+            let mut c = command(6, target);
+            c.abi_version = 2;
+            c
+        }),
+        ("sequence going backwards", command(0, [0.3, 0.3])),
+    ];
+    for (i, (what, c)) in bad.iter().enumerate() {
+        commands.publish(c);
+        let rejected = i as u32 + 1;
+        let s = states.wait_for(WAIT, &format!("the driver to reject a {what}"), |s| {
+            s.rejected_commands >= rejected
+        });
+        assert_eq!(s.rejected_commands, rejected, "after the {what}");
+        assert_eq!(&s.q[..2], &target, "the {what} moved the arm");
+        assert_eq!(s.last_command_seq, 1);
+    }
+
+    // A later valid command is applied again.
+    let last = [0.2, 0.3];
+    commands.publish(&command(10, last));
+    states.wait_for(WAIT, "the driver to apply command 10", |s| {
+        s.last_command_seq == 10
+    });
+
+    let (exit, out, err) = driver.stop(Duration::from_secs(10));
+    assert!(
+        exit.success(),
+        "the driver failed ({})\n{err}",
+        common::describe(exit)
+    );
+    let summary = summary(&out, &err);
+    assert_eq!(summary["commands_applied"], 2, "{summary}");
+    assert_eq!(summary["commands_rejected"], bad.len(), "{summary}");
+    assert_eq!(summary["last_command_seq"], 10, "{summary}");
+    assert_eq!(final_q(&summary), last, "{summary}");
+}
+
+/// `ndapctl` run to completion: (exit code, stdout, stderr).
+fn ndapctl(instance: &str, args: &[&str]) -> (i32, String, String) {
+    let path = common::bin_path(NDAPCTL).display().to_string();
+    let mut all = strings(&["--instance", instance]);
+    all.extend(strings(args));
+    let (status, out, err) = run(&path, &all, SHORT);
+    (status.code().unwrap_or(-1), out, err)
+}
+
+/// `ndapctl status --json`, or None while the daemon does not answer yet
+/// (exit 3: no daemon, 4: timeout).
+fn status(instance: &str) -> Option<Value> {
+    match ndapctl(instance, &["status", "--json"]) {
+        (0, out, _) => Some(serde_json::from_str(out.trim()).expect("status --json prints JSON")),
+        (3 | 4, _, _) => None,
+        (code, out, err) => panic!("ndapctl status --json: exit code {code}\n{out}{err}"),
+    }
+}
+
+fn xy(v: &Value) -> [f64; 2] {
+    [v[0].as_f64().expect("x"), v[1].as_f64().expect("y")]
+}
+
+fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// The real daemon drives the Python robot through an `ndapctl goto`.
+#[test]
+fn python_robot_follows_ndapd_goto() {
+    require_python_iceoryx2();
+    let instance = common::unique_instance();
+    let dir = TempDir::new();
+    let config = common::write_config(
+        &dir,
+        "python-gantry2.toml",
+        ndap_config::SHIPPED_NDAP_TOML,
+        |c| {
+            c.robot.profile = ndap_config::RobotProfile::Gantry2;
+            c.ipc.instance = instance.clone();
+            // A Python process is not a real-time robot, and tests run in
+            // parallel on a 2-core machine: allow it a 1 s scheduling hiccup
+            // (the default 50 cycles is 50 ms) before the daemon calls the
+            // state stream stale. Any stale event still fails the test below.
+            c.safety.stale_cycles = 1000;
+        },
+    );
+    // Build both binaries before anything starts, so no build time counts
+    // against a wait.
+    common::bin_path(NDAPD);
+    common::bin_path(NDAPCTL);
+
+    let start = [0.1, 0.1];
+    let target_mm = [300.0, 200.0];
+    // The daemon starts first, as under systemd: it creates the services and
+    // the Python driver opens them (the other test has the driver create
+    // them), then it waits in INIT for the robot's first state.
+    let config_arg = config.display().to_string();
+    let mut daemon = Proc::spawn(NDAPD, &["--config", &config_arg, "--instance", &instance]);
+    let waiting = common::wait_until(WAIT, "ndapd to answer `ndapctl status`", || {
+        let alive = daemon.is_running();
+        daemon.check(alive, "ndapd exited early");
+        status(&instance)
+    });
+    assert_eq!(waiting["state"], "INIT", "no robot runs yet: {waiting}");
+    let mut driver = start_driver(&instance, start, 300);
+
+    // The daemon has taken the Python robot's state.
+    let ready = common::wait_until(
+        WAIT,
+        "ndapd to leave INIT on the Python robot's state",
+        || {
+            driver.assert_running();
+            let alive = daemon.is_running();
+            daemon.check(alive, "ndapd exited early");
+            status(&instance).filter(|s| s["state"] != "INIT" && !s["state_age_ms"].is_null())
+        },
+    );
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    assert!(
+        distance_mm(xy(&ready["ee_mm"]), [100.0, 100.0]) < 1e-6,
+        "{ready}"
+    );
+
+    let (code, out, err) = ndapctl(
+        &instance,
+        &["goto", &target_mm[0].to_string(), &target_mm[1].to_string()],
+    );
+    assert_eq!(
+        code,
+        0,
+        "ndapctl goto failed\n{out}{err}\nndapd stderr:\n{}",
+        daemon.stderr()
+    );
+
+    // GOTO, then HOLD once arrived.
+    let arrived = common::wait_until(
+        Duration::from_secs(60),
+        "the robot to reach the goto target",
+        || {
+            driver.assert_running();
+            let alive = daemon.is_running();
+            daemon.check(alive, "ndapd exited during the goto");
+            let s = status(&instance)?;
+            assert_ne!(
+                s["state"],
+                "FAULT",
+                "the daemon faulted: {s}\nndapd stderr:\n{}",
+                daemon.stderr()
+            );
+            (s["state"] == "HOLD" && distance_mm(xy(&s["ee_mm"]), target_mm) < 2.0).then_some(s)
+        },
+    );
+    assert!(
+        distance_mm(xy(&arrived["target_mm"]), target_mm) < 1e-6,
+        "{arrived}"
+    );
+    assert_eq!(
+        arrived["rejected_states"], 0,
+        "ndapd rejected Python states: {arrived}"
+    );
+    assert_eq!(
+        arrived["stale_events"], 0,
+        "the Python state stream went stale: {arrived}"
+    );
+
+    // The robot's own account: where it ended, and no rejected command.
+    let (exit, out, err) = driver.stop(Duration::from_secs(10));
+    assert!(
+        exit.success(),
+        "the driver failed ({})\n{err}",
+        common::describe(exit)
+    );
+    let summary = summary(&out, &err);
+    let q_mm = final_q(&summary).map(|v| v * 1e3);
+    assert!(
+        distance_mm(q_mm, target_mm) < 2.0,
+        "the Python robot ended at {q_mm:?} mm, not within 2 mm of {target_mm:?}: {summary}"
+    );
+    assert_eq!(
+        summary["commands_rejected"], 0,
+        "the driver rejected commands: {summary}"
+    );
+    assert!(
+        summary["commands_applied"].as_u64().unwrap_or(0) > 0,
+        "{summary}"
+    );
+    drop(daemon);
+}

@@ -28,6 +28,8 @@ pub struct ControlClient {
 impl ControlClient {
     /// Connects to a running daemon; fails fast if none serves the instance.
     pub fn connect(instance: &str) -> Result<Self, ClientError> {
+        // Quiet iceoryx2's notice about running on its built-in defaults.
+        set_log_level(LogLevel::Error);
         let name = wire::service::name(instance, wire::service::CONTROL);
         let service_name = ServiceName::new(&name).map_err(|_| ClientError::BadInstance(instance.into()))?;
         match Ipc::does_exist(&service_name, Config::global_config(), MessagingPattern::RequestResponse) {

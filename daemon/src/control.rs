@@ -9,7 +9,7 @@ use ndap_config::Config;
 use ndap_rt::ipc::{self, Ipc};
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::wire::{
-    ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op, control_result, fault,
+    ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op, control_result,
     monotonic_ns,
 };
 use iceoryx2::port::server::Server;
@@ -100,9 +100,14 @@ impl ControlThread {
     fn drain_events(&mut self, shared: &Shared) {
         while let Some(e) = self.channels.events.dequeue() {
             match e {
-                Event::Transition { from, to, cycle } => {
-                    tracing::info!(cycle, "supervisor {} -> {}", from.name(), to.name())
+                Event::Transition { transition: t, cycle } => {
+                    if t.changed() {
+                        tracing::info!(cycle, "supervisor {} -> {} ({})", t.from.name(), t.to.name(), t.cause.name())
+                    } else {
+                        tracing::info!(cycle, "supervisor {}: {}", t.to.name(), t.cause.name())
+                    }
                 }
+                Event::Refused { reason, cycle } => tracing::info!(cycle, "request refused: {reason}"),
                 Event::StateRejected { error, cycle } => {
                     tracing::warn!(cycle, "state rejected: {error}")
                 }
@@ -111,11 +116,11 @@ impl ControlThread {
                     "IK did not converge: position error {:.1} mm",
                     report.pos_err_m * 1e3
                 ),
+                Event::SmoothingFailed { error, cycle } => {
+                    tracing::error!(cycle, "smoothing failed, braking: {error}")
+                }
                 Event::StateSourceChanged { cycle } => {
                     tracing::info!(cycle, "a new state publisher appeared (robot or simulator restarted)")
-                }
-                Event::RobotFault { code, cycle } => {
-                    tracing::error!(cycle, "robot reports a reflex stop: {}", fault::name(code))
                 }
             }
         }

@@ -10,11 +10,14 @@
 
 use ndap_config::Config;
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
-use ndap_rt::limits::JointSmoother;
+use ndap_rt::limits::{JointSmoother, TrackError};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
-use ndap_rt::supervisor::{CycleFacts, Request, Supervisor, SupervisorState};
+use ndap_rt::smoothing::SmoothingStatus;
+use ndap_rt::supervisor::{
+    CommandMode, CycleFacts, Request, Supervisor, SupervisorConfig, SupervisorState, Transition,
+};
 use ndap_rt::wire::{
-    self, Freshness, JointBounds, JointCommand, RobotState, WireError, check_sequence, mode, status,
+    Freshness, JointBounds, JointCommand, RobotState, WireError, check_sequence, mode, status,
     validate_state,
 };
 
@@ -27,7 +30,6 @@ pub const GOTO_TOLERANCE_M: f64 = 0.0005;
 pub struct Counters {
     pub cycles: u64,
     pub rejected_states: u64,
-    pub stale_events: u64,
     pub commands_published: u64,
     pub ik_failures: u64,
     pub smoothing_errors: u64,
@@ -37,26 +39,12 @@ pub struct Counters {
 /// Something worth a log line, recorded as plain data for the event ring.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
-    Transition {
-        from: SupervisorState,
-        to: SupervisorState,
-        cycle: u64,
-    },
-    StateRejected {
-        error: WireError,
-        cycle: u64,
-    },
-    IkFailed {
-        report: IkReport,
-        cycle: u64,
-    },
-    StateSourceChanged {
-        cycle: u64,
-    },
-    RobotFault {
-        code: u32,
-        cycle: u64,
-    },
+    Transition { transition: Transition, cycle: u64 },
+    Refused { reason: &'static str, cycle: u64 },
+    StateRejected { error: WireError, cycle: u64 },
+    IkFailed { report: IkReport, cycle: u64 },
+    SmoothingFailed { error: TrackError, cycle: u64 },
+    StateSourceChanged { cycle: u64 },
 }
 
 pub struct Controller {
@@ -72,10 +60,14 @@ pub struct Controller {
     have_state: bool,
     episode: u32,
     ik_q: [f64; MAX_DOF],
-    target_xy: [f64; 2],
     command: JointCommand,
     counters: Counters,
-    last_robot_fault: u32,
+    /// Facts learned while computing the previous command, fed to the next
+    /// supervisor step (the supervisor steps before the command is made).
+    smoothing_failed: bool,
+    stopped: bool,
+    goal_reached: bool,
+    exit_requested: bool,
 }
 
 impl Controller {
@@ -85,8 +77,9 @@ impl Controller {
         let kin = kinematics_for(&config.robot);
         let n_joints = kin.n_joints();
         Self {
-            smoother: JointSmoother::new(limits, config.robot.limit_scale, dt),
-            supervisor: Supervisor::new(&config.safety),
+            smoother: JointSmoother::new(limits, config.robot.limit_scale, dt)
+                .expect("limit_scale and rate_hz are validated by the config"),
+            supervisor: Supervisor::new(SupervisorConfig::from(&config.safety)),
             bounds: joint_bounds(limits, config.safety.state_velocity_tolerance),
             n_joints,
             last_seq: None,
@@ -94,13 +87,15 @@ impl Controller {
             have_state: false,
             episode: 0,
             ik_q: kin.ready(),
-            target_xy: [0.0; 2],
             command: JointCommand {
                 n_joints: n_joints as u32,
                 ..JointCommand::zeroed()
             },
             counters: Counters::default(),
-            last_robot_fault: 0,
+            smoothing_failed: false,
+            stopped: false,
+            goal_reached: false,
+            exit_requested: false,
             kin,
         }
     }
@@ -114,30 +109,40 @@ impl Controller {
     pub fn last_state(&self) -> Option<&RobotState> {
         self.have_state.then_some(&self.state)
     }
+    /// The current task-space target (the GOTO target), m.
     pub fn target_xy(&self) -> [f64; 2] {
-        self.target_xy
+        self.supervisor.goto_target().unwrap_or([f64::NAN; 2])
     }
-    pub fn robot_fault(&self) -> u32 {
-        self.last_robot_fault
+    /// Pusher position from the newest accepted state, m.
+    pub fn ee_xy(&self) -> [f64; 2] {
+        self.state.ee_xy
     }
 
     /// An operator request (from ndapctl, via the non-real-time thread).
-    pub fn request(&mut self, request: Request) -> Result<(), &'static str> {
-        if let Request::Goto(xy) = request {
-            if !(xy[0].is_finite() && xy[1].is_finite()) {
-                return Err("goto target must be finite");
+    /// Applied after the cycle's supervisor step; takes effect next cycle.
+    pub fn request(&mut self, request: Request, events: &mut impl FnMut(Event)) -> Result<(), &'static str> {
+        let cycle = self.counters.cycles;
+        match self.supervisor.handle_request(request) {
+            Ok(transition) => {
+                if transition.is_event() {
+                    events(Event::Transition { transition, cycle });
+                }
+                self.after_transition(&transition);
+                Ok(())
+            }
+            Err(refusal) => {
+                events(Event::Refused {
+                    reason: refusal.reason(),
+                    cycle,
+                });
+                Err(refusal.reason())
             }
         }
-        self.supervisor.handle_request(request).map_err(|r| r.reason())?;
-        if let Request::Goto(xy) = request {
-            self.target_xy = xy;
-        }
-        Ok(())
     }
 
-    /// Asks for a controlled stop followed by exit (SIGTERM).
+    /// SIGTERM: brake to a stop, then [`Self::wants_exit`] turns true.
     pub fn request_exit(&mut self) {
-        self.supervisor.request_exit();
+        self.exit_requested = true;
     }
 
     pub fn wants_exit(&self) -> bool {
@@ -156,20 +161,15 @@ impl Controller {
 
     /// One servo cycle. `received` is the newest state that arrived since the
     /// last cycle, if any. Returns the command to publish, if any.
-    pub fn cycle(
-        &mut self,
-        received: Option<&RobotState>,
-        events: &mut impl FnMut(Event),
-    ) -> Option<&JointCommand> {
+    pub fn cycle(&mut self, received: Option<&RobotState>, events: &mut impl FnMut(Event)) -> Option<&JointCommand> {
         let cycle = self.counters.cycles;
         self.counters.cycles += 1;
 
-        // 1. Validate.
+        // 1. Validate. Only an accepted state replaces `self.state`.
         let mut fresh = false;
         let mut rejected = false;
         if let Some(s) = received {
-            let verdict = validate_state(s, &self.bounds)
-                .and_then(|()| check_sequence(s.seq, self.last_seq));
+            let verdict = validate_state(s, &self.bounds).and_then(|()| check_sequence(s.seq, self.last_seq));
             match verdict {
                 Ok(Freshness::New) => {
                     fresh = true;
@@ -184,88 +184,98 @@ impl Controller {
                 }
             }
         }
-        let robot_fault = if self.have_state && self.state.has(status::REFLEX_STOP) {
-            self.state.fault_code
+        // A reflex stop is a robot fault; a communication stop is not (it
+        // is what an arm shows before any controller has commanded it).
+        let robot_fault = if fresh && self.state.has(status::REFLEX_STOP) {
+            self.state.fault_code.max(1)
         } else {
             0
         };
-        if robot_fault != 0 && robot_fault != self.last_robot_fault {
-            events(Event::RobotFault {
-                code: robot_fault,
-                cycle,
-            });
-        }
-        self.last_robot_fault = robot_fault;
 
         // 2. Supervisor.
-        let before = self.supervisor.state();
         let facts = CycleFacts {
             state_fresh: fresh,
             state_rejected: rejected,
             robot_fault,
-            smoothing_error: false,
-            goal_reached: self.goal_reached(),
-            stopped: self.smoother.at_rest(),
-            terminate: false,
+            smoothing_error: core::mem::take(&mut self.smoothing_failed),
+            goal_reached: core::mem::take(&mut self.goal_reached),
+            stopped: core::mem::take(&mut self.stopped),
+            terminate: self.exit_requested,
         };
-        let stale_before = self.supervisor.stale_events();
-        self.supervisor.step(&facts);
-        self.counters.stale_events += self.supervisor.stale_events() - stale_before;
-        let after = self.supervisor.state();
-        if after != before {
-            events(Event::Transition {
-                from: before,
-                to: after,
-                cycle,
-            });
-            if before == SupervisorState::Init || before == SupervisorState::Fault {
-                // Leaving INIT or FAULT: start from where the arm really is.
-                self.resync();
-            }
+        let transition = self.supervisor.step(&facts);
+        if transition.is_event() {
+            events(Event::Transition { transition, cycle });
         }
+        self.after_transition(&transition);
 
-        // 3. Set-point, smoothing, limits.
+        // 3. Set-point, IK, smoothing and limits.
         let mut q = [0.0; MAX_DOF];
         let mut dq = [0.0; MAX_DOF];
-        let result = match after {
-            SupervisorState::Init | SupervisorState::Fault => return None,
-            SupervisorState::Goto => {
-                let mut ik_out = self.ik_q;
-                let report = self.kin.solve(&self.ik_q, self.target_xy, &mut ik_out);
-                if report.input_valid {
-                    self.ik_q = ik_out;
-                }
-                if !report.is_ok() && report.pos_err_m > 0.01 {
-                    self.counters.ik_failures += 1;
-                    events(Event::IkFailed { report, cycle });
-                }
-                self.smoother.track(&self.ik_q, &mut q, &mut dq)
+        let result = match self.supervisor.command_mode() {
+            // INIT: nothing to command from. FAULT after a reflex: the arm
+            // ignores commands; follow it so a recovery starts where it
+            // stands, but publish nothing.
+            CommandMode::Silent => return None,
+            CommandMode::FollowMeasured => {
+                let _ = self.smoother.sync_to(&self.state.q);
+                self.ik_q = self.state.q;
+                return None;
             }
-            SupervisorState::Idle | SupervisorState::Hold | SupervisorState::Run => {
-                // Hold: keep the current commanded position (at rest, or
-                // coming to rest within the limits).
-                self.smoother.hold(&mut q, &mut dq)
-            }
-            SupervisorState::Braking => self.smoother.brake(&mut q, &mut dq),
+            // FAULT after a stale stream or a smoothing failure: the
+            // braking already came to rest. A faulted daemon commands
+            // nothing; the arm holds by itself and stops after its
+            // missed-command limit.
+            CommandMode::Brake if self.supervisor.state() == SupervisorState::Fault => return None,
+            CommandMode::Brake => self.smoother.brake(&mut q, &mut dq),
+            CommandMode::Track => match self.supervisor.goto_target() {
+                Some(target) => {
+                    let mut ik_out = self.ik_q;
+                    let report = self.kin.solve(&self.ik_q, target, &mut ik_out);
+                    if report.input_valid {
+                        self.ik_q = ik_out;
+                    }
+                    if !report.is_ok() && report.pos_err_m > 0.005 {
+                        self.counters.ik_failures += 1;
+                        events(Event::IkFailed { report, cycle });
+                    }
+                    let r = self.smoother.track(&self.ik_q, &mut q, &mut dq);
+                    if let Ok(rep) = &r {
+                        let [x, y] = self.state.ee_xy;
+                        let d = ((x - target[0]).powi(2) + (y - target[1]).powi(2)).sqrt();
+                        self.goal_reached = rep.status == SmoothingStatus::Finished && d < GOTO_TOLERANCE_M;
+                    }
+                    r
+                }
+                // RUN without a policy cannot happen (START is refused
+                // before one is loaded); brake if it ever does.
+                None => self.smoother.brake(&mut q, &mut dq),
+            },
         };
         let mut flags = mode::POSITION;
-        if result.is_err() {
-            self.counters.smoothing_errors += 1;
-            // The smoother has already braked into `q`/`dq` on error.
-            self.supervisor.step(&CycleFacts {
-                smoothing_error: true,
-                ..facts
-            });
-            flags |= mode::BRAKING;
+        match result {
+            Ok(report) => {
+                if self.supervisor.state() == SupervisorState::Braking
+                    || self.supervisor.command_mode() == CommandMode::Brake
+                {
+                    self.stopped = report.status == SmoothingStatus::Finished;
+                }
+            }
+            Err(TrackError::NotSynced) => return None,
+            Err(error) => {
+                // The outputs already hold a braking command.
+                self.counters.smoothing_errors += 1;
+                self.smoothing_failed = true;
+                flags |= mode::BRAKING;
+                events(Event::SmoothingFailed { error, cycle });
+            }
         }
-        if after == SupervisorState::Braking {
+        if self.supervisor.state() == SupervisorState::Braking {
             flags |= mode::BRAKING;
         }
 
         // 4. The command.
         let c = &mut self.command;
         c.seq += 1;
-        c.stamp_ns = 0; // stamped at publication
         c.state_seq = self.state.seq;
         c.n_joints = self.n_joints as u32;
         c.q = q;
@@ -275,46 +285,28 @@ impl Controller {
         Some(&self.command)
     }
 
+    fn after_transition(&mut self, t: &Transition) {
+        if t.requires_resync() {
+            self.resync();
+        }
+    }
+
     fn accept(&mut self, s: &RobotState) {
-        let first = !self.have_state;
-        let new_episode = s.episode != self.episode;
+        let new_episode = self.have_state && s.episode != self.episode;
         self.state = *s;
         self.have_state = true;
         self.episode = s.episode;
-        if first || new_episode {
-            // The arm was (re)placed, e.g. by a simulator reset: the smoother
-            // and the IK seed must start from the measured joints, or the
-            // next command would jump.
+        if new_episode && self.smoother.is_synced() {
+            // The arm was placed anew (a simulator reset): continue from the
+            // measured joints, or the next command would jump.
             self.resync();
         }
     }
 
     fn resync(&mut self) {
         if self.have_state {
-            self.smoother.sync_to(&self.state.q);
+            let _ = self.smoother.sync_to(&self.state.q);
             self.ik_q = self.state.q;
         }
-    }
-
-    fn goal_reached(&self) -> bool {
-        if !self.have_state || self.supervisor.state() != SupervisorState::Goto {
-            return false;
-        }
-        let [x, y] = self.state.ee_xy;
-        let d = ((x - self.target_xy[0]).powi(2) + (y - self.target_xy[1]).powi(2)).sqrt();
-        d < GOTO_TOLERANCE_M && self.smoother.at_rest()
-    }
-
-    /// Pusher position from the newest accepted state.
-    pub fn ee_xy(&self) -> [f64; 2] {
-        self.state.ee_xy
-    }
-
-    pub fn has(&self, flag: u32) -> bool {
-        self.have_state && self.state.has(flag)
-    }
-
-    pub fn wire_abi(&self) -> u32 {
-        wire::ABI_VERSION
     }
 }

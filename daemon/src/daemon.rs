@@ -123,6 +123,9 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         config.servo_loop.trigger
     );
 
+    // The servo thread inherited the process's policy and set its own; this
+    // thread is not real-time.
+    rt_setup::set_normal_scheduling();
     let mut control = match ControlThread::open(&instance, control_channels, config_path) {
         Ok(c) => c,
         Err(e) => {

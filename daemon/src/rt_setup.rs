@@ -86,3 +86,13 @@ pub fn thread_page_faults() -> (u64, u64) {
         (u.ru_minflt as u64, u.ru_majflt as u64)
     }
 }
+
+/// Back to SCHED_OTHER for the calling thread. systemd's
+/// `CPUSchedulingPolicy=fifo` makes every thread real-time; the
+/// non-real-time thread demotes itself so it cannot compete with the servo
+/// loop.
+pub fn set_normal_scheduling() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on the calling thread.
+    unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+}

@@ -235,13 +235,7 @@ pub fn snapshot(
     now_ns: u64,
 ) -> StatusSnapshot {
     let c: &Counters = controller.counters();
-    let sup = controller.supervisor();
-    let mut reason = FixedText::EMPTY;
-    if let Some(f) = sup.last_fault() {
-        reason.set(f.describe());
-    }
-    StatusSnapshot {
-        supervisor_state: sup.state().code(),
+    let mut s = StatusSnapshot {
         mode: 0,
         uptime_ns: now_ns.saturating_sub(stats.started_ns),
         cycles: c.cycles,
@@ -252,21 +246,24 @@ pub fn snapshot(
         planner_latency: Default::default(),
         overruns: stats.overruns,
         missed_cycles: stats.missed_cycles,
-        rejected_states: c.rejected_states,
-        stale_events: c.stale_events,
         state_age_ns: if last_state_ns == 0 {
             u64::MAX
         } else {
             now_ns.saturating_sub(last_state_ns)
         },
         commands_published: c.commands_published,
-        last_fault: sup.last_fault().map_or(0, |f| f.code()),
-        robot_fault_code: controller.robot_fault(),
         ee_xy: controller.ee_xy(),
         target_xy: controller.target_xy(),
         mode_switches: 0,
-        last_fault_reason: reason,
+        last_fault_reason: FixedText::EMPTY,
+        ..StatusSnapshot::default()
+    };
+    // State, fault and rejection fields come from the supervisor.
+    controller.supervisor().fill_status(&mut s);
+    if let Some(robot) = controller.last_state() {
+        s.robot_fault_code = robot.fault_code;
     }
+    s
 }
 
 /// Runs the loop until the controller has braked to a stop after an exit
@@ -322,24 +319,30 @@ pub fn run(
                 latency = wake_ns.saturating_sub(s.stamp_ns);
             }
         }
-        // Requests.
-        while let Some(r) = channels.requests.dequeue() {
-            let reply = controller.request(r.value);
-            let _ = channels.replies.enqueue(Tagged { id: r.id, value: reply });
-        }
         if shared.exit.load(Ordering::Relaxed) && !exit_requested {
             exit_requested = true;
             controller.request_exit();
         }
         // Update and write.
         let before_rejected = controller.counters().rejected_states;
-        let command = controller.cycle(received.as_ref().map(|(s, _)| s), &mut event).copied();
+        let command = controller
+            .cycle(received.as_ref().map(|(s, _)| s), &mut event)
+            .copied();
         if received.is_some() && controller.counters().rejected_states == before_rejected {
             shared.last_state_ns.store(wake_ns, Ordering::Relaxed);
-            shared.first_good_cycle.store(true, Ordering::Relaxed);
         }
         if let Some(c) = command {
             ports.publish(&c);
+            if received.is_some() {
+                shared.first_good_cycle.store(true, Ordering::Relaxed);
+            }
+        }
+        // Requests, after the supervisor's step (they take effect next cycle).
+        let mut answered = false;
+        while let Some(r) = channels.requests.dequeue() {
+            let reply = controller.request(r.value, &mut event);
+            let _ = channels.replies.enqueue(Tagged { id: r.id, value: reply });
+            answered = true;
         }
         let done_ns = monotonic_ns();
         stats.wakeup.record(latency);
@@ -347,7 +350,8 @@ pub fn run(
         stats.tick_rate(done_ns);
         cycles += 1;
         // Percentiles are computed for the snapshot at 10 Hz, not per cycle.
-        if cycles % (u64::from(rate) / 10).max(1) == 0 {
+        // (and at once after a request, so its reply shows the new state).
+        if answered || cycles % (u64::from(rate) / 10).max(1) == 0 {
             let last = shared.last_state_ns.load(Ordering::Relaxed);
             shared
                 .status

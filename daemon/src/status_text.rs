@@ -40,7 +40,7 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "last_fault_reason": s.last_fault_reason.as_str(),
         "robot_fault": fault::name(s.robot_fault_code),
         "ee_mm": [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3],
-        "target_mm": [s.target_xy[0] * 1e3, s.target_xy[1] * 1e3],
+        "target_mm": if s.target_xy[0].is_finite() { json!([s.target_xy[0] * 1e3, s.target_xy[1] * 1e3]) } else { Value::Null },
         "mode_switches": s.mode_switches,
     })
 }
@@ -81,11 +81,14 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
         format!("last fault       {fault_line}"),
         format!("robot            {}", fault::name(s.robot_fault_code)),
         format!(
-            "pusher           ({:.1}, {:.1}) mm   target ({:.1}, {:.1}) mm",
+            "pusher           ({:.1}, {:.1}) mm   target {}",
             s.ee_xy[0] * 1e3,
             s.ee_xy[1] * 1e3,
-            s.target_xy[0] * 1e3,
-            s.target_xy[1] * 1e3
+            if s.target_xy[0].is_finite() {
+                format!("({:.1}, {:.1}) mm", s.target_xy[0] * 1e3, s.target_xy[1] * 1e3)
+            } else {
+                "none".to_string()
+            }
         ),
         format!("commands sent    {}", s.commands_published),
     ]

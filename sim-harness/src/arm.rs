@@ -40,6 +40,13 @@ impl StopReason {
     }
 }
 
+/// Finite-difference derivatives of one checked command.
+struct Derivatives {
+    v: [f64; MAX_DOF],
+    a: [f64; MAX_DOF],
+    uniform: bool,
+}
+
 /// One set-point handed to the arm.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SetPoint {
@@ -63,6 +70,10 @@ pub struct ArmEmulator {
     cmd_q: [f64; MAX_DOF],
     cmd_v: [f64; MAX_DOF],
     cmd_a: [f64; MAX_DOF],
+    /// Command time over which `cmd_v` was differenced, s.
+    cmd_span: f64,
+    /// `cmd_a` came from two one-tick spans (a jerk check may use it).
+    accel_uniform: bool,
     /// The position the servo tracks: `cmd_q`, or its extrapolation while
     /// commands are missing. Never used by the checks.
     target_q: [f64; MAX_DOF],
@@ -74,6 +85,8 @@ pub struct ArmEmulator {
     history: u8,
     missed: u32,
     total_missed: u32,
+    /// See [`Self::session_active`].
+    session: bool,
     stopped: Option<StopReason>,
 }
 
@@ -95,10 +108,13 @@ impl ArmEmulator {
             cmd_q: [0.0; MAX_DOF],
             cmd_v: [0.0; MAX_DOF],
             cmd_a: [0.0; MAX_DOF],
+            cmd_span: tick_dt,
+            accel_uniform: false,
             target_q: [0.0; MAX_DOF],
             last_seq: None,
             history: 0,
             missed: 0,
+            session: false,
             total_missed: 0,
             stopped: None,
         }
@@ -126,17 +142,34 @@ impl ArmEmulator {
         self.cmd_q = self.q;
         self.cmd_v = [0.0; MAX_DOF];
         self.cmd_a = [0.0; MAX_DOF];
+        self.cmd_span = self.dt;
+        self.accel_uniform = false;
         self.target_q = self.q;
         self.history = 0;
         self.missed = 0;
         self.stopped = None;
+        self.session = false;
     }
 
     /// A new command source (e.g. a restarted daemon) numbers its commands
     /// from scratch; forget the old sequence.
+    ///
+    /// A new source is a new control session (as a new `franka::Robot::control`
+    /// call is): a communication stop left by the previous controller is
+    /// cleared once the arm is at rest. Reflex stops still need [`Self::recover`].
     pub fn forget_sequence(&mut self) {
         self.last_seq = None;
         self.history = 0;
+        if self.stopped == Some(StopReason::Communication) && self.dq.iter().all(|v| *v == 0.0) {
+            self.recover();
+        }
+    }
+
+    /// A control session is active: a command has been applied since the
+    /// last reset or recovery. Only then do missing commands count, as a
+    /// Franka counts lost packets only while a motion generator runs.
+    pub fn session_active(&self) -> bool {
+        self.session
     }
 
     pub fn q(&self) -> &[f64; MAX_DOF] {
@@ -166,37 +199,43 @@ impl ArmEmulator {
 
     /// Checks a set-point against the commanded-trajectory limits; returns
     /// the reflex code of the first violation.
-    fn check(
-        &self,
-        sp: &SetPoint,
-        span: f64,
-        consecutive: bool,
-    ) -> Result<([f64; MAX_DOF], [f64; MAX_DOF]), u32> {
+    fn check(&self, sp: &SetPoint, span: f64) -> Result<Derivatives, u32> {
         let l = &self.limits;
-        let mut v = [0.0; MAX_DOF];
-        let mut a = [0.0; MAX_DOF];
+        let mut d = Derivatives {
+            v: [0.0; MAX_DOF],
+            a: [0.0; MAX_DOF],
+            uniform: span == self.dt && self.cmd_span == self.dt,
+        };
+        // Finite differences on a possibly uneven grid: the velocity sample
+        // sits mid-way through its span, so consecutive velocity samples are
+        // (span + previous span) / 2 apart. Dividing by the current span
+        // alone would overstate the acceleration after a gap (by 2.5× after
+        // three skipped commands) and fire false reflexes.
+        let a_span = 0.5 * (span + self.cmd_span);
         for i in 0..l.n_joints {
             if sp.q[i] < l.q_min[i] || sp.q[i] > l.q_max[i] {
                 return Err(fault::JOINT_POSITION_LIMIT);
             }
-            v[i] = (sp.q[i] - self.cmd_q[i]) / span;
-            if v[i].abs() > l.dq_max[i] * REFLEX_TOLERANCE {
+            d.v[i] = (sp.q[i] - self.cmd_q[i]) / span;
+            if d.v[i].abs() > l.dq_max[i] * REFLEX_TOLERANCE {
                 return Err(fault::JOINT_VELOCITY_LIMIT);
             }
-            if self.history >= 1 && consecutive {
-                a[i] = (v[i] - self.cmd_v[i]) / span;
-                if a[i].abs() > l.ddq_max[i] * REFLEX_TOLERANCE {
+            if self.history >= 1 {
+                d.a[i] = (d.v[i] - self.cmd_v[i]) / a_span;
+                if d.a[i].abs() > l.ddq_max[i] * REFLEX_TOLERANCE {
                     return Err(fault::JOINT_ACCELERATION_LIMIT);
                 }
-                if self.history >= 2 {
-                    let j = (a[i] - self.cmd_a[i]) / span;
+                // Jerk only on a uniform grid of three spans: on an uneven
+                // one the third difference is not a jerk estimate.
+                if self.history >= 2 && d.uniform && self.accel_uniform {
+                    let j = (d.a[i] - self.cmd_a[i]) / self.dt;
                     if j.abs() > l.dddq_max[i] * REFLEX_TOLERANCE {
                         return Err(fault::JOINT_JERK_LIMIT);
                     }
                 }
             }
         }
-        Ok((v, a))
+        Ok(d)
     }
 
     /// Advances one tick with the new command, if one arrived.
@@ -211,24 +250,24 @@ impl ArmEmulator {
                     _ => 1,
                 };
                 let span = self.dt * gap as f64;
-                match self.check(sp, span, gap == 1) {
-                    Ok((v, a)) => {
-                        self.history = if gap == 1 {
-                            (self.history + 1).min(2)
-                        } else {
-                            1
-                        };
+                match self.check(sp, span) {
+                    Ok(d) => {
+                        self.history = (self.history + 1).min(2);
                         self.cmd_q = sp.q;
                         self.target_q = sp.q;
-                        self.cmd_v = v;
-                        self.cmd_a = a;
+                        self.cmd_v = d.v;
+                        self.cmd_a = d.a;
+                        self.cmd_span = span;
+                        self.accel_uniform = d.uniform;
                         self.missed = 0;
                         applied = true;
+                        self.session = true;
                     }
                     Err(code) => self.stopped = Some(StopReason::Reflex(code)),
                 }
                 self.last_seq = Some(sp.seq);
             }
+            (None, None) if !self.session => {}
             (None, None) => {
                 self.missed += 1;
                 self.total_missed = self.total_missed.saturating_add(1);
@@ -379,6 +418,36 @@ mod tests {
                 continue;
             }
             assert!(a.step(Some(&cmd)) || k == 0, "tick {k}: {:?}", a.stopped());
+        }
+        assert_eq!(a.stopped(), None);
+    }
+
+    #[test]
+    fn skipped_commands_under_acceleration_are_not_a_reflex() {
+        // Constant acceleration at 60 % of the limit (10 m/s²). Commands
+        // arrive with seq gaps of 4 now and then (the simulator was
+        // descheduled while the daemon published), followed by consecutive
+        // ones. A span-naive acceleration estimate reads 2.5 × 6 = 15 m/s²
+        // here and would reflex.
+        let mut a = arm();
+        let (acc, jerk) = (6.0, 500.0); // jerk limit 1000 m/s³
+        let ramp = acc / jerk;
+        let x = |k: u64| {
+            let t = k as f64 * 1e-3;
+            if t <= ramp {
+                0.2 + jerk * t.powi(3) / 6.0
+            } else {
+                let dt = t - ramp;
+                0.2 + jerk * ramp.powi(3) / 6.0 + 0.5 * jerk * ramp * ramp * dt + 0.5 * acc * dt * dt
+            }
+        };
+        let mut k = 0;
+        while k < 150 {
+            assert!(a.step(Some(&sp(k, x(k), 0.2))), "seq {k}: {:?}", a.stopped());
+            k += if k % 20 == 10 { 4 } else { 1 };
+            for _ in 1..(if k % 20 == 14 { 4 } else { 1 }) {
+                a.step(None);
+            }
         }
         assert_eq!(a.stopped(), None);
     }

@@ -460,8 +460,13 @@ fn status(instance: &str) -> Option<Value> {
     }
 }
 
+/// An `[x, y]` of `ndapctl status --json` (mm).
 fn xy(v: &Value) -> [f64; 2] {
-    [v[0].as_f64().expect("x"), v[1].as_f64().expect("y")]
+    let coordinate = |i: usize| {
+        v[i].as_f64()
+            .unwrap_or_else(|| panic!("expected [x, y] in mm, got {v}"))
+    };
+    [coordinate(0), coordinate(1)]
 }
 
 fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -551,12 +556,14 @@ fn python_robot_follows_ndapd_goto() {
                 "the daemon faulted: {s}\nndapd stderr:\n{}",
                 daemon.stderr()
             );
+            if s["state"] == "GOTO" {
+                assert!(
+                    distance_mm(xy(&s["target_mm"]), target_mm) < 1e-6,
+                    "GOTO toward the wrong target: {s}"
+                );
+            }
             (s["state"] == "HOLD" && distance_mm(xy(&s["ee_mm"]), target_mm) < 2.0).then_some(s)
         },
-    );
-    assert!(
-        distance_mm(xy(&arrived["target_mm"]), target_mm) < 1e-6,
-        "{arrived}"
     );
     assert_eq!(
         arrived["rejected_states"], 0,

@@ -119,7 +119,7 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
         name: "ndapd",
         child: Command::new(&daemon_bin)
             .args(["--config", file.to_str().unwrap()])
-            .env("NDAP_LOG", "warn")
+            .env("NDAP_LOG", std::env::var("NDAP_LOG").unwrap_or_else(|_| "warn".into()))
             .spawn()
             .context("cannot start ndapd")?,
     };
@@ -158,8 +158,11 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
             bail!("goto ({x}, {y}) refused: {}", resp.message.as_str());
         }
         let started = Instant::now();
+        if state_name(resp.status.supervisor_state) != "GOTO" {
+            bail!("goto ({x}, {y}) accepted but the daemon is in {}", state_name(resp.status.supervisor_state));
+        }
         let s = loop {
-            std::thread::sleep(Duration::from_millis(50));
+            std::thread::sleep(Duration::from_millis(20));
             let s = client.call(&ControlRequest::new(control_op::STATUS), timeout)?.status;
             let name = state_name(s.supervisor_state);
             if name == "HOLD" || name == "FAULT" || started.elapsed() > Duration::from_secs(10) {
@@ -176,7 +179,11 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
             state_name(s.supervisor_state)
         );
         if state_name(s.supervisor_state) == "FAULT" {
-            bail!("the daemon faulted: {}", s.last_fault_reason.as_str());
+            bail!(
+                "the daemon faulted: {} (robot: {})",
+                s.last_fault_reason.as_str(),
+                ndap_rt::wire::fault::name(s.robot_fault_code)
+            );
         }
     }
     let status = client.call(&ControlRequest::new(control_op::STATUS), timeout)?.status;

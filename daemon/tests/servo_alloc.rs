@@ -1,0 +1,122 @@
+//! The real-time rule, proved: after start-up the servo loop makes zero
+//! system allocations and takes zero page faults per cycle.
+//!
+//! The test runs the real servo loop (`servo::run`: iceoryx2 ports, clock,
+//! validation, supervisor, IK, ruckig, limits, publish) in-process against a
+//! fake robot thread, warms it up, then measures 10 000 more cycles in GOTO
+//! (so IK and smoothing do real work every cycle).
+
+use ndap_config::{Config, RobotProfile};
+use ndap_daemon::controller::Controller;
+use ndap_daemon::handoff::SeqLock;
+use ndap_daemon::rt_setup;
+use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
+use ndap_rt::ipc;
+use ndap_rt::profile::{kinematics_for, settle_ik};
+use ndap_rt::rt_alloc::{self, RtPoolAllocator};
+use ndap_rt::supervisor::Request;
+use ndap_rt::wire::{self, RobotState, StatusSnapshot};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOC: RtPoolAllocator = RtPoolAllocator;
+
+/// A robot that publishes a valid state every 200 µs and follows the
+/// commanded joints exactly (perfect tracking is enough for this test).
+fn fake_robot(instance: String, profile: RobotProfile, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let node = ipc::node("fake-robot").unwrap();
+        let state_pub = ipc::state_service(&node, &instance).unwrap().publisher_builder().create().unwrap();
+        let cmd_sub = ipc::command_service(&node, &instance).unwrap().subscriber_builder().buffer_size(1).create().unwrap();
+        let config = Config { robot: ndap_config::RobotConfig { profile, ..Default::default() }, ..Config::shipped_default() };
+        let mut kin = kinematics_for(&config.robot);
+        let mut s = RobotState::zeroed();
+        s.n_joints = kin.n_joints() as u32;
+        s.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
+        let mut seq = 0;
+        while !stop.load(Ordering::Relaxed) {
+            while let Ok(Some(c)) = cmd_sub.receive() {
+                s.q = c.q;
+                s.dq = c.dq;
+            }
+            seq += 1;
+            s.seq = seq;
+            s.stamp_ns = wire::monotonic_ns();
+            s.ee_xy = kin.ee_xy_table(&s.q);
+            let _ = state_pub.send_copy(s);
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    })
+}
+
+fn run_case(profile: RobotProfile) {
+    let instance = format!("alloc-{}-{}", std::process::id(), profile.name());
+    let mut config = Config::shipped_default();
+    config.robot.profile = profile;
+    config.ipc.instance = instance.clone();
+    config.servo_loop.rate_hz = 5000;
+    let stop = Arc::new(AtomicBool::new(false));
+    let robot = fake_robot(instance.clone(), profile, stop.clone());
+
+    let shared: &'static Shared = Box::leak(Box::new(Shared {
+        status: SeqLock::new(StatusSnapshot::default()),
+        exit: AtomicBool::new(false),
+        first_good_cycle: AtomicBool::new(false),
+        events_dropped: AtomicU64::new(0),
+        last_state_ns: AtomicU64::new(0),
+    }));
+    let (mut servo_ch, mut control_ch) = servo::channels();
+    let mut ports = ServoPorts::open(&instance).unwrap();
+    let mut controller = Controller::new(&config);
+    let mut stats = LoopStats::new();
+    rt_setup::prefault_stack(512 * 1024);
+    rt_alloc::enter_rt_pool();
+
+    // Warm-up: reach IDLE, then start a GOTO.
+    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(2000));
+    assert_eq!(controller.supervisor().state().name(), "IDLE", "the loop never went IDLE");
+    control_ch.requests.enqueue(Tagged { id: 1, value: Request::Goto([0.35, 0.3]) }).unwrap();
+    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(1000));
+    while control_ch.events.dequeue().is_some() {}
+
+    let sys_before = rt_alloc::thread_system_allocations();
+    let pool_before = rt_alloc::thread_pool_allocations();
+    let (minor_before, major_before) = rt_setup::thread_page_faults();
+    let published_before = controller.counters().commands_published;
+    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(10_000));
+    let sys = rt_alloc::thread_system_allocations() - sys_before;
+    let pool = rt_alloc::thread_pool_allocations() - pool_before;
+    let (minor, major) = rt_setup::thread_page_faults();
+    let published = controller.counters().commands_published - published_before;
+    rt_alloc::leave_rt_pool();
+    stop.store(true, Ordering::Relaxed);
+    robot.join().unwrap();
+
+    let (_, high_water, exhausted) = rt_alloc::pool_usage();
+    println!(
+        "{}: 10000 cycles, {published} commands: system allocations {sys}, pool allocations {pool} (high water {high_water} blocks), page faults {} minor {} major",
+        profile.name(),
+        minor - minor_before,
+        major - major_before
+    );
+    assert_eq!(published, 10_000, "every cycle publishes in GOTO");
+    assert_eq!(sys, 0, "the servo loop allocated from the system allocator");
+    // iceoryx2's one cell per loaned sample, from the pool, and nothing else.
+    assert_eq!(pool, published, "pool allocations per cycle");
+    assert!(high_water <= 4, "pool blocks in use grew: {high_water}");
+    assert_eq!(exhausted, 0);
+    assert_eq!(major - major_before, 0);
+    assert_eq!(minor - minor_before, 0, "page faults in steady state");
+}
+
+#[test]
+fn servo_loop_makes_no_system_allocations_panda7() {
+    run_case(RobotProfile::Panda7);
+}
+
+#[test]
+fn servo_loop_makes_no_system_allocations_gantry2() {
+    run_case(RobotProfile::Gantry2);
+}

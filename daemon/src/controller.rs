@@ -68,6 +68,11 @@ pub struct Controller {
     stopped: bool,
     goal_reached: bool,
     exit_requested: bool,
+    /// The last GOTO target (shown while holding at it).
+    last_target: [f64; 2],
+    /// The target `ik_q` solves, and whether it converged on it.
+    ik_target: [f64; 2],
+    ik_converged: bool,
 }
 
 impl Controller {
@@ -96,6 +101,9 @@ impl Controller {
             stopped: false,
             goal_reached: false,
             exit_requested: false,
+            last_target: [f64::NAN; 2],
+            ik_target: [f64::NAN; 2],
+            ik_converged: false,
             kin,
         }
     }
@@ -109,9 +117,13 @@ impl Controller {
     pub fn last_state(&self) -> Option<&RobotState> {
         self.have_state.then_some(&self.state)
     }
-    /// The current task-space target (the GOTO target), m.
+    /// The current task-space target, m: the GOTO target while moving and
+    /// while holding at it; NaN when there is none.
     pub fn target_xy(&self) -> [f64; 2] {
-        self.supervisor.goto_target().unwrap_or([f64::NAN; 2])
+        match self.supervisor.state() {
+            SupervisorState::Goto | SupervisorState::Hold => self.last_target,
+            _ => [f64::NAN; 2],
+        }
     }
     /// Pusher position from the newest accepted state, m.
     pub fn ee_xy(&self) -> [f64; 2] {
@@ -124,6 +136,10 @@ impl Controller {
         let cycle = self.counters.cycles;
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
+                if request == Request::Hold {
+                    // An explicit hold keeps the current position, not a target.
+                    self.last_target = [f64::NAN; 2];
+                }
                 if transition.is_event() {
                     events(Event::Transition { transition, cycle });
                 }
@@ -219,6 +235,7 @@ impl Controller {
             CommandMode::FollowMeasured => {
                 let _ = self.smoother.sync_to(&self.state.q);
                 self.ik_q = self.state.q;
+                self.ik_converged = false;
                 return None;
             }
             // FAULT after a stale stream or a smoothing failure: the
@@ -229,14 +246,24 @@ impl Controller {
             CommandMode::Brake => self.smoother.brake(&mut q, &mut dq),
             CommandMode::Track => match self.supervisor.goto_target() {
                 Some(target) => {
-                    let mut ik_out = self.ik_q;
-                    let report = self.kin.solve(&self.ik_q, target, &mut ik_out);
-                    if report.input_valid {
-                        self.ik_q = ik_out;
-                    }
-                    if !report.is_ok() && report.pos_err_m > 0.005 {
-                        self.counters.ik_failures += 1;
-                        events(Event::IkFailed { report, cycle });
+                    self.last_target = target;
+                    // Once IK has converged on an unchanged target, its
+                    // answer stands: re-solving would only let the nullspace
+                    // term nudge the joints every cycle, which makes ruckig
+                    // replan every cycle (~8 µs) instead of sampling its
+                    // trajectory (~0.2 µs).
+                    if !(self.ik_converged && target == self.ik_target) {
+                        let mut ik_out = self.ik_q;
+                        let report = self.kin.solve(&self.ik_q, target, &mut ik_out);
+                        if report.input_valid {
+                            self.ik_q = ik_out;
+                        }
+                        self.ik_target = target;
+                        self.ik_converged = report.is_ok();
+                        if !report.is_ok() && report.pos_err_m > 0.005 {
+                            self.counters.ik_failures += 1;
+                            events(Event::IkFailed { report, cycle });
+                        }
                     }
                     let r = self.smoother.track(&self.ik_q, &mut q, &mut dq);
                     if let Ok(rep) = &r {
@@ -307,6 +334,7 @@ impl Controller {
         if self.have_state {
             let _ = self.smoother.sync_to(&self.state.q);
             self.ik_q = self.state.q;
+            self.ik_converged = false;
         }
     }
 }

@@ -8,7 +8,6 @@ use crate::rt_setup::{self, RtReport};
 use crate::servo::{self, LoopStats, ServoPorts, Shared};
 use anyhow::{Context, Result, bail};
 use ndap_config::Config;
-use ndap_rt::wire::StatusSnapshot;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
@@ -39,7 +38,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     rt_setup::lock_memory(&mut report);
 
     let shared: &'static Shared = Box::leak(Box::new(Shared {
-        status: SeqLock::new(StatusSnapshot::default()),
+        status: SeqLock::new(servo::RawStatus::default()),
         exit: AtomicBool::new(false),
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),

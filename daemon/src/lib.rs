@@ -9,6 +9,7 @@
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
 
+pub mod bench;
 pub mod client;
 pub mod control;
 pub mod controller;

@@ -37,7 +37,9 @@ pub type Reply = Result<(), &'static str>;
 /// (it lives as long as the process), so the queues can be split into
 /// `'static` halves without locks.
 pub struct Shared {
-    pub status: SeqLock<StatusSnapshot>,
+    /// The servo loop's status with its raw histograms: percentiles are
+    /// computed by the reader, off the real-time path.
+    pub status: SeqLock<RawStatus>,
     pub exit: AtomicBool,
     /// Set once the first cycle with an accepted state has run.
     pub first_good_cycle: AtomicBool,
@@ -167,6 +169,15 @@ impl ServoPorts {
         let _ = self.state_listener.timed_wait(|_| {}, timeout);
     }
 
+    /// Publishes on a benchmark-only path that does not wake a lockstep
+    /// simulator (the command still goes out, so a realtime sim sees it).
+    pub fn publish_benchmark(&self, command: &JointCommand) -> bool {
+        match self.command_pub.loan_uninit() {
+            Ok(sample) => sample.write_payload(*command).send().is_ok(),
+            Err(_) => false,
+        }
+    }
+
     /// Publishes through a loaned sample (zero-copy) and wakes a lockstep
     /// simulator. The loan's reference-counted cell is served by the
     /// real-time pool allocator (see `ndap_rt::rt_alloc`).
@@ -212,6 +223,10 @@ impl LoopStats {
     fn tick_rate(&mut self, now: u64) {
         self.window_cycles += 1;
         let span = now.saturating_sub(self.window_start_ns);
+        if self.achieved_rate_hz == 0.0 && span >= 100_000_000 {
+            // Before the first full window, report the partial one.
+            self.achieved_rate_hz = self.window_cycles as f64 * 1e9 / span as f64;
+        }
         if span >= 1_000_000_000 {
             self.achieved_rate_hz = self.window_cycles as f64 * 1e9 / span as f64;
             self.window_start_ns = now;
@@ -223,6 +238,36 @@ impl LoopStats {
 impl Default for LoopStats {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+/// What the servo thread hands over: a snapshot without percentiles, plus
+/// the histograms they are computed from (a 10 KB copy, about a
+/// microsecond; the percentile scans themselves took ~20 µs).
+#[derive(Clone, Copy)]
+pub struct RawStatus {
+    pub snapshot: StatusSnapshot,
+    pub wakeup: Histogram,
+    pub cycle: Histogram,
+}
+
+impl Default for RawStatus {
+    fn default() -> Self {
+        Self {
+            snapshot: StatusSnapshot::default(),
+            wakeup: Histogram::new(),
+            cycle: Histogram::new(),
+        }
+    }
+}
+
+impl RawStatus {
+    /// The complete snapshot, percentiles included.
+    pub fn resolve(&self) -> StatusSnapshot {
+        let mut s = self.snapshot;
+        s.wakeup_latency = self.wakeup.summary();
+        s.cycle_time = self.cycle.summary();
+        s
     }
 }
 
@@ -241,8 +286,6 @@ pub fn snapshot(
         cycles: c.cycles,
         achieved_rate_hz: stats.achieved_rate_hz,
         configured_rate_hz,
-        wakeup_latency: stats.wakeup.summary(),
-        cycle_time: stats.cycle.summary(),
         planner_latency: Default::default(),
         overruns: stats.overruns,
         missed_cycles: stats.missed_cycles,
@@ -258,12 +301,28 @@ pub fn snapshot(
         last_fault_reason: FixedText::EMPTY,
         ..StatusSnapshot::default()
     };
+    // Latency percentiles are filled in by the reader (`RawStatus::resolve`).
     // State, fault and rejection fields come from the supervisor.
     controller.supervisor().fill_status(&mut s);
     if let Some(robot) = controller.last_state() {
         s.robot_fault_code = robot.fault_code;
     }
     s
+}
+
+fn write_status(
+    shared: &Shared,
+    controller: &Controller,
+    stats: &LoopStats,
+    rate: f64,
+    last_state_ns: u64,
+    now_ns: u64,
+) {
+    shared.status.write(&RawStatus {
+        snapshot: snapshot(controller, stats, rate, last_state_ns, now_ns),
+        wakeup: stats.wakeup,
+        cycle: stats.cycle,
+    });
 }
 
 /// Runs the loop until the controller has braked to a stop after an exit
@@ -353,15 +412,11 @@ pub fn run(
         // (and at once after a request, so its reply shows the new state).
         if answered || cycles % (u64::from(rate) / 10).max(1) == 0 {
             let last = shared.last_state_ns.load(Ordering::Relaxed);
-            shared
-                .status
-                .write(&snapshot(controller, stats, f64::from(rate), last, done_ns));
+            write_status(shared, controller, stats, f64::from(rate), last, done_ns);
         }
         if controller.wants_exit() || max_cycles.is_some_and(|m| cycles >= m) {
             let last = shared.last_state_ns.load(Ordering::Relaxed);
-            shared
-                .status
-                .write(&snapshot(controller, stats, f64::from(rate), last, done_ns));
+            write_status(shared, controller, stats, f64::from(rate), last, done_ns);
             break;
         }
     }

@@ -15,7 +15,7 @@ use ndap_rt::ipc;
 use ndap_rt::profile::{kinematics_for, settle_ik};
 use ndap_rt::rt_alloc::{self, RtPoolAllocator};
 use ndap_rt::supervisor::Request;
-use ndap_rt::wire::{self, RobotState, StatusSnapshot};
+use ndap_rt::wire::{self, RobotState};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -61,7 +61,7 @@ fn run_case(profile: RobotProfile) {
     let robot = fake_robot(instance.clone(), profile, stop.clone());
 
     let shared: &'static Shared = Box::leak(Box::new(Shared {
-        status: SeqLock::new(StatusSnapshot::default()),
+        status: SeqLock::new(servo::RawStatus::default()),
         exit: AtomicBool::new(false),
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),
@@ -81,6 +81,7 @@ fn run_case(profile: RobotProfile) {
     servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(1000));
     while control_ch.events.dequeue().is_some() {}
 
+    let (in_use_before, _, _) = rt_alloc::pool_usage();
     let sys_before = rt_alloc::thread_system_allocations();
     let pool_before = rt_alloc::thread_pool_allocations();
     let (minor_before, major_before) = rt_setup::thread_page_faults();
@@ -89,6 +90,7 @@ fn run_case(profile: RobotProfile) {
     let sys = rt_alloc::thread_system_allocations() - sys_before;
     let pool = rt_alloc::thread_pool_allocations() - pool_before;
     let (minor, major) = rt_setup::thread_page_faults();
+    let (in_use_after, _, _) = rt_alloc::pool_usage();
     let published = controller.counters().commands_published - published_before;
     rt_alloc::leave_rt_pool();
     stop.store(true, Ordering::Relaxed);
@@ -105,18 +107,18 @@ fn run_case(profile: RobotProfile) {
     assert_eq!(sys, 0, "the servo loop allocated from the system allocator");
     // iceoryx2's one cell per loaned sample, from the pool, and nothing else.
     assert_eq!(pool, published, "pool allocations per cycle");
-    assert!(high_water <= 4, "pool blocks in use grew: {high_water}");
+    // Every pool block is returned within its cycle: nothing accumulates.
+    assert_eq!(in_use_after, in_use_before, "pool blocks leaked during steady state");
+    assert!(high_water < rt_alloc::BLOCKS / 4, "pool high water {high_water}");
     assert_eq!(exhausted, 0);
     assert_eq!(major - major_before, 0);
     assert_eq!(minor - minor_before, 0, "page faults in steady state");
 }
 
+/// One test for both profiles, run one after the other: the pool's in-use
+/// count is process-wide, so two loops at once would blur each other's.
 #[test]
-fn servo_loop_makes_no_system_allocations_panda7() {
+fn servo_loop_makes_no_system_allocations() {
     run_case(RobotProfile::Panda7);
-}
-
-#[test]
-fn servo_loop_makes_no_system_allocations_gantry2() {
     run_case(RobotProfile::Gantry2);
 }

@@ -7,12 +7,23 @@ use crate::kinematics::{
 use crate::wire::JointBounds;
 use ndap_config::{RobotConfig, RobotProfile};
 
+/// IK iterations per servo cycle for panda7 (each ~0.5 µs).
+pub const SERVO_IK_ITERATIONS: u32 = 8;
+
 /// The profile's kinematics with the configured pusher height.
 pub fn kinematics_for(robot: &RobotConfig) -> Kinematics {
     match robot.profile {
         RobotProfile::Panda7 => {
             let mount = Panda7Mount::default().with_pusher_height_m(robot.pusher_height_mm * 1e-3);
-            Kinematics::Panda7(Panda7Ik::new(mount, Panda7IkConfig::default()))
+            // A bounded per-cycle budget: after a new target the solver
+            // converges over a few servo cycles (ruckig follows the moving
+            // joint target smoothly) instead of spending up to 64 iterations
+            // (~33 µs) in one cycle.
+            let config = Panda7IkConfig {
+                max_iters: SERVO_IK_ITERATIONS,
+                ..Panda7IkConfig::default()
+            };
+            Kinematics::Panda7(Panda7Ik::new(mount, config))
         }
         RobotProfile::Gantry2 => Kinematics::Gantry2(Gantry2::default()),
     }

@@ -12,7 +12,7 @@ const SUB: usize = 1 << SUB_BITS;
 const OCTAVES: usize = 41;
 const BUCKETS: usize = OCTAVES * SUB;
 
-#[derive(Clone)]
+#[derive(Clone, Copy)]
 pub struct Histogram {
     counts: [u64; BUCKETS],
     total: u64,
@@ -72,6 +72,18 @@ impl Histogram {
         self.max = self.max.max(v);
         self.min = self.min.min(v);
         self.sum += u128::from(v);
+    }
+
+    /// Records `n` samples of value `v` (e.g. from another tool's histogram).
+    pub fn record_n(&mut self, v: u64, n: u64) {
+        if n == 0 {
+            return;
+        }
+        self.counts[bucket_of(v)] += n;
+        self.total += n;
+        self.max = self.max.max(v);
+        self.min = self.min.min(v);
+        self.sum += u128::from(v) * u128::from(n);
     }
 
     pub fn reset(&mut self) {

@@ -12,6 +12,11 @@ use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
+// The same allocator as ndapd, so `ndap bench loop` measures the servo loop
+// exactly as the daemon runs it (and can count its allocations).
+#[global_allocator]
+static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPoolAllocator;
+
 #[derive(Parser, Debug)]
 #[command(name = "ndap", version, about = "ndap tool: demo (collect, train, eval and bench arrive with the models)")]
 struct Args {
@@ -20,7 +25,33 @@ struct Args {
 }
 
 #[derive(Subcommand, Debug)]
+enum BenchCmd {
+    /// The servo loop's wake-up latency and cycle compute time, with
+    /// cyclictest at the same rate and priority in the same run.
+    Loop {
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1000)]
+        rate: u32,
+        #[arg(long, default_value_t = 80)]
+        priority: u8,
+        /// Pin the servo thread (and cyclictest) to this CPU.
+        #[arg(long)]
+        cpu: Option<u32>,
+        /// panda7 or gantry2.
+        #[arg(long, default_value = "panda7")]
+        profile: String,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Benchmarks that print distributions and ratios.
+    #[command(subcommand)]
+    Bench(BenchCmd),
     /// Start ndap-sim (realtime) and ndapd with the shipped config, drive the
     /// pusher around the table with `goto`, print the daemon's status, stop both.
     Demo {
@@ -87,6 +118,7 @@ fn main() {
     let args = Args::parse();
     let result = match args.command {
         Cmd::Demo { config } => demo(config),
+        Cmd::Bench(BenchCmd::Loop { seconds, rate, priority, cpu, profile, json }) => bench_loop(seconds, rate, priority, cpu, &profile, json),
     };
     if let Err(e) = result {
         eprintln!("ndap: error: {e:#}");
@@ -196,6 +228,32 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
     println!("stopped: ndapd {d}, ndap-sim {s}");
     if !d.success() {
         bail!("ndapd exited with {d}");
+    }
+    Ok(())
+}
+
+fn bench_loop(seconds: f64, rate: u32, priority: u8, cpu: Option<u32>, profile: &str, json: Option<PathBuf>) -> Result<()> {
+    let profile = match profile {
+        "panda7" => ndap_config::RobotProfile::Panda7,
+        "gantry2" => ndap_config::RobotProfile::Gantry2,
+        other => bail!("--profile {other:?}: valid profiles are panda7, gantry2"),
+    };
+    if !(1..=99).contains(&priority) {
+        bail!("--priority {priority}: must be in 1..=99");
+    }
+    let opts = ndap_daemon::bench::LoopBenchOptions {
+        seconds,
+        rate_hz: rate,
+        priority,
+        cpu,
+        profile,
+        sim_binary: sibling_binary("ndap-sim")?,
+    };
+    let report = ndap_daemon::bench::loop_bench(&opts)?;
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
     }
     Ok(())
 }

@@ -776,3 +776,311 @@ pub fn write_config(
         .unwrap_or_else(|p| panic!("test config {name} is invalid: {p:?}"));
     dir.write(name, &config.to_toml_string())
 }
+
+// ------------------------------------------------- ndapctl, env, watchers
+//
+// Added for tests/tests/daemon.rs (and any other test that drives ndapd).
+
+/// What a finished `ndapctl` run printed and how it ended.
+#[derive(Debug, Clone)]
+pub struct CtlOutput {
+    /// The exit code (-1 if killed by a signal).
+    pub code: i32,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl CtlOutput {
+    /// Both streams, for assertion messages.
+    pub fn text(&self) -> String {
+        format!(
+            "exit code {}\nstdout:\n{}\nstderr:\n{}",
+            self.code, self.stdout, self.stderr
+        )
+    }
+}
+
+/// Runs `ndapctl --instance INSTANCE ARGS…` to completion (bounded by
+/// [`WAIT`]; killed and reported if it hangs).
+pub fn ndapctl(instance: &str, args: &[&str]) -> CtlOutput {
+    let path = bin_path(NDAPCTL);
+    let mut child = Command::new(&path)
+        .args(["--instance", instance])
+        .args(args)
+        .current_dir(workspace_root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
+    let stdout = collect(child.stdout.take());
+    let stderr = collect(child.stderr.take());
+    let Some(status) = wait_child(&mut child, WAIT) else {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!(
+            "`ndapctl --instance {instance} {}` hung for {WAIT:?}\nstderr:\n{}",
+            args.join(" "),
+            stderr.snapshot()
+        );
+    };
+    CtlOutput {
+        code: status.code().unwrap_or(-1),
+        stdout: stdout.join(),
+        stderr: stderr.join(),
+    }
+}
+
+/// `ndapctl status --json`, parsed; `None` while no daemon answers (exit 3:
+/// no daemon, 4: timeout). Panics on any other failure.
+pub fn ndapctl_status(instance: &str) -> Option<serde_json::Value> {
+    let out = ndapctl(instance, &["status", "--json"]);
+    match out.code {
+        0 => Some(serde_json::from_str(out.stdout.trim()).unwrap_or_else(|e| {
+            panic!(
+                "`ndapctl status --json` printed no JSON ({e}):\n{}",
+                out.text()
+            )
+        })),
+        3 | 4 => None,
+        _ => panic!("`ndapctl status --json` failed:\n{}", out.text()),
+    }
+}
+
+impl Proc {
+    /// [`Proc::spawn`] with extra environment variables (e.g. systemd's
+    /// `NOTIFY_SOCKET`).
+    pub fn spawn_env<S: AsRef<OsStr>>(bin: Bin, args: &[S], env: &[(&str, &str)]) -> Proc {
+        let path = bin_path(bin);
+        let mut cmd = Command::new(&path);
+        cmd.args(args)
+            .envs(env.iter().copied())
+            .current_dir(workspace_root())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: as in `Proc::spawn`: async-signal-safe syscalls only.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let mut child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
+        let stdout = collect(child.stdout.take());
+        let stderr = collect(child.stderr.take());
+        let shown: Vec<_> = env
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .chain(
+                args.iter()
+                    .map(|a| a.as_ref().to_string_lossy().into_owned()),
+            )
+            .collect();
+        Proc {
+            name: format!("{} {}", bin.name, shown.join(" ")),
+            child,
+            status: None,
+            stdout,
+            stderr,
+        }
+    }
+}
+
+/// What a [`StateWatch`] has seen of an instance's RobotState stream.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StateLog {
+    /// States received (the newest of each poll; the stream keeps one).
+    pub received: u64,
+    pub first: Option<RobotState>,
+    pub last: Option<RobotState>,
+    /// The first state with `status::REFLEX_STOP` set.
+    pub first_reflex: Option<RobotState>,
+    /// The first state with a non-zero `fault_code`.
+    pub first_fault: Option<RobotState>,
+}
+
+/// A background thread subscribed to `ndap/<instance>/state` that keeps a
+/// [`StateLog`]. The arm's stops are latched (until a simulator reset or
+/// recover), so the newest-sample stream is enough to see every stop.
+pub struct StateWatch {
+    log: Arc<Mutex<StateLog>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl StateWatch {
+    /// Subscribes (on its own thread and node) and returns once subscribed.
+    pub fn start(instance: &str) -> StateWatch {
+        let log = Arc::new(Mutex::new(StateLog::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = {
+            let (log, stop, instance) = (log.clone(), stop.clone(), instance.to_string());
+            std::thread::spawn(move || {
+                let bus = Bus::new(&instance);
+                let reader = bus.states();
+                let _ = ready_tx.send(());
+                while !stop.load(Ordering::Relaxed) {
+                    let Some(s) = reader.next(Duration::from_millis(5)) else {
+                        continue;
+                    };
+                    let mut l = log.lock().unwrap_or_else(|p| p.into_inner());
+                    l.received += 1;
+                    l.first.get_or_insert(s);
+                    l.last = Some(s);
+                    if s.has(wire::status::REFLEX_STOP) && l.first_reflex.is_none() {
+                        l.first_reflex = Some(s);
+                    }
+                    if s.fault_code != 0 && l.first_fault.is_none() {
+                        l.first_fault = Some(s);
+                    }
+                }
+            })
+        };
+        ready_rx
+            .recv_timeout(WAIT)
+            .expect("the state watcher subscribes");
+        StateWatch {
+            log,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    pub fn log(&self) -> StateLog {
+        *self.log.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The newest state seen, if any.
+    pub fn last(&self) -> Option<RobotState> {
+        self.log().last
+    }
+
+    /// Waits (bounded) for a state newer than any seen before the call for
+    /// which `accept` holds; panics with the newest state seen otherwise.
+    pub fn wait_for(
+        &self,
+        timeout: Duration,
+        what: &str,
+        mut accept: impl FnMut(&RobotState) -> bool,
+    ) -> RobotState {
+        let after = self.log().received;
+        let deadline = Instant::now() + timeout;
+        loop {
+            let l = self.log();
+            if let Some(s) = l.last.filter(|s| l.received > after && accept(s)) {
+                return s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "timed out after {timeout:?} waiting for {what}; newest state: {:?}",
+                l.last
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+}
+
+impl Drop for StateWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// What a [`CommandWatch`] has seen of an instance's JointCommand stream.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CommandLog {
+    /// Command samples received (the newest of each poll).
+    pub received: u64,
+    pub last: Option<JointCommand>,
+    /// When the newest sample was taken off the stream.
+    pub last_at: Option<Instant>,
+    /// Samples with `mode::BRAKING` set.
+    pub braking: u64,
+}
+
+/// A background thread subscribed to `ndap/<instance>/command` that keeps
+/// a [`CommandLog`] (as a logger or a second robot driver would listen).
+pub struct CommandWatch {
+    log: Arc<Mutex<CommandLog>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl CommandWatch {
+    /// Subscribes (on its own thread and node) and returns once subscribed.
+    pub fn start(instance: &str) -> CommandWatch {
+        let log = Arc::new(Mutex::new(CommandLog::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = {
+            let (log, stop, instance) = (log.clone(), stop.clone(), instance.to_string());
+            std::thread::spawn(move || {
+                let node = ipc::node("ndap-e2e-commands").expect("create an iceoryx2 node");
+                let sub = ipc::command_service(&node, &instance)
+                    .expect("command service")
+                    .subscriber_builder()
+                    .buffer_size(1)
+                    .create()
+                    .expect("command subscriber");
+                let event = ipc::command_event_service(&node, &instance)
+                    .expect("command event")
+                    .listener_builder()
+                    .create()
+                    .expect("command listener");
+                let _ = ready_tx.send(());
+                while !stop.load(Ordering::Relaxed) {
+                    let mut newest = None;
+                    while let Ok(Some(sample)) = sub.receive() {
+                        newest = Some(*sample.payload());
+                    }
+                    match newest {
+                        Some(c) => {
+                            let mut l = log.lock().unwrap_or_else(|p| p.into_inner());
+                            l.received += 1;
+                            l.last = Some(c);
+                            l.last_at = Some(Instant::now());
+                            if c.mode_flags & wire::mode::BRAKING != 0 {
+                                l.braking += 1;
+                            }
+                        }
+                        None => {
+                            let _ = event.timed_wait(|_| {}, Duration::from_millis(5));
+                        }
+                    }
+                }
+            })
+        };
+        ready_rx
+            .recv_timeout(WAIT)
+            .expect("the command watcher subscribes");
+        CommandWatch {
+            log,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    pub fn log(&self) -> CommandLog {
+        *self.log.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl Drop for CommandWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,0 +1,346 @@
+//! `ndap bench loop`: the servo loop's timing, side by side with cyclictest.
+//!
+//! One command runs, at the same time, on the same machine:
+//! - `ndap-sim --realtime` as a separate process (the robot);
+//! - the real servo loop (`servo::run`: ports, validation, supervisor, IK,
+//!   ruckig, limits, publish) on a SCHED_FIFO thread at the configured rate,
+//!   driven through GOTO targets all over the table so IK and smoothing work
+//!   every cycle;
+//! - `cyclictest` at the same rate and priority, for the machine's floor.
+//!
+//! Then, in the same thread, each stage is timed on its own. Timing on a
+//! shared VM is noisy: read the numbers as distributions and ratios
+//! measured together, not as absolute guarantees.
+
+use crate::controller::Controller;
+use crate::handoff::SeqLock;
+use crate::rt_setup::{self, RtReport};
+use crate::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
+use anyhow::{Context, Result, bail};
+use ndap_config::{Config, RobotProfile};
+use ndap_rt::limits::JointSmoother;
+use ndap_rt::profile::{hardware_limits, kinematics_for, settle_ik};
+use ndap_rt::stats::Histogram;
+use ndap_rt::supervisor::Request;
+use ndap_rt::wire::{JointCommand, LatencySummary};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64};
+use std::time::{Duration, Instant};
+
+pub struct LoopBenchOptions {
+    pub seconds: f64,
+    pub rate_hz: u32,
+    pub priority: u8,
+    pub cpu: Option<u32>,
+    pub profile: RobotProfile,
+    pub sim_binary: PathBuf,
+}
+
+struct KillOnDrop(Child);
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn summary_json(l: &LatencySummary) -> Value {
+    json!({
+        "count": l.count,
+        "p50_us": l.p50_ns as f64 / 1e3,
+        "p99_us": l.p99_ns as f64 / 1e3,
+        "p999_us": l.p999_ns as f64 / 1e3,
+        "max_us": l.max_ns as f64 / 1e3,
+    })
+}
+
+/// Runs cyclictest and returns its wake-up latency histogram (1 µs buckets).
+fn cyclictest(opts: &LoopBenchOptions) -> Option<std::thread::JoinHandle<Result<Histogram, String>>> {
+    if Command::new("cyclictest").arg("--help").stdout(Stdio::null()).stderr(Stdio::null()).status().is_err() {
+        return None;
+    }
+    let period_us = 1_000_000 / opts.rate_hz;
+    let loops = (opts.seconds * f64::from(opts.rate_hz)) as u64;
+    let mut cmd = Command::new("cyclictest");
+    cmd.args(["-m", "-q", "-h", "5000"])
+        .arg(format!("-p{}", opts.priority))
+        .arg(format!("-i{period_us}"))
+        .arg(format!("-l{loops}"));
+    if let Some(cpu) = opts.cpu {
+        cmd.arg(format!("-a{cpu}"));
+    }
+    Some(std::thread::spawn(move || {
+        let out = cmd.output().map_err(|e| e.to_string())?;
+        if !out.status.success() {
+            return Err(format!("cyclictest failed: {}", String::from_utf8_lossy(&out.stderr)));
+        }
+        let mut h = Histogram::new();
+        let mut overflow_max = 0u64;
+        for line in String::from_utf8_lossy(&out.stdout).lines() {
+            if let Some(rest) = line.strip_prefix("# Max Latencies:") {
+                overflow_max = rest.trim().parse().unwrap_or(0);
+                continue;
+            }
+            let mut cols = line.split_whitespace();
+            if let (Some(b), Some(c)) = (cols.next(), cols.next()) {
+                if let (Ok(us), Ok(n)) = (b.parse::<u64>(), c.parse::<u64>()) {
+                    h.record_n(us * 1000, n);
+                }
+            }
+        }
+        // Samples beyond the histogram's range only show up in the maximum.
+        if overflow_max * 1000 > h.max() {
+            h.record(overflow_max * 1000);
+        }
+        Ok(h)
+    }))
+}
+
+/// The whole benchmark; returns the JSON report (also printed as a table).
+pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
+    if !(10..=10_000).contains(&opts.rate_hz) {
+        bail!("--rate {}: must be in 10..=10000 Hz", opts.rate_hz);
+    }
+    if !(0.5..=600.0).contains(&opts.seconds) {
+        bail!("--seconds {}: must be in 0.5..=600", opts.seconds);
+    }
+    let instance = format!("bench-loop-{}", std::process::id());
+    let mut config = Config::shipped_default();
+    config.ipc.instance = instance.clone();
+    config.robot.profile = opts.profile;
+    config.servo_loop.rate_hz = opts.rate_hz;
+    config.servo_loop.priority = opts.priority;
+    config.servo_loop.cpu = opts.cpu;
+    config.sim.rate_hz = opts.rate_hz.max(100);
+    config.validate().map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;
+    let file = std::env::temp_dir().join(format!("ndap-{instance}.toml"));
+    std::fs::write(&file, config.to_toml_string())?;
+    let _sim = KillOnDrop(
+        Command::new(&opts.sim_binary)
+            .args(["--config", file.to_str().unwrap(), "--realtime"])
+            .stderr(Stdio::null())
+            .spawn()
+            .context("cannot start ndap-sim")?,
+    );
+    std::thread::sleep(Duration::from_millis(300));
+
+    let mut rt = RtReport::default();
+    rt_setup::lock_memory(&mut rt);
+    let cyclic = cyclictest(opts);
+    let thread_config = config.clone();
+    let seconds = opts.seconds;
+    let servo = std::thread::Builder::new()
+        .name("bench-servo".into())
+        .stack_size(4 << 20)
+        .spawn(move || servo_side(&thread_config, seconds, rt))
+        .context("cannot spawn the servo thread")?;
+    let servo_result = servo.join().map_err(|_| anyhow::anyhow!("the servo thread panicked"))??;
+    let cyclic_hist = match cyclic {
+        Some(h) => Some(h.join().map_err(|_| anyhow::anyhow!("cyclictest thread panicked"))?),
+        None => None,
+    };
+    let _ = std::fs::remove_file(&file);
+
+    let ServoResult {
+        wakeup,
+        cycle,
+        overruns,
+        missed,
+        stages,
+        faults,
+        allocs,
+        pool,
+        cycles,
+        rt_problems,
+        robot_fault,
+        published,
+        final_state,
+    } = servo_result;
+    println!("servo loop: {published} commands published in total, final state {final_state}");
+    let ours = wakeup.summary();
+    let cyc = cycle.summary();
+    println!(
+        "ndap bench loop: {} at {} Hz, priority {}, {:.1} s, {} cycles ({}), GOTO sweeps across the table",
+        opts.profile.name(),
+        opts.rate_hz,
+        opts.priority,
+        opts.seconds,
+        cycles,
+        if rt_problems.is_empty() { "SCHED_FIFO + mlockall".to_string() } else { format!("RT set-up incomplete: {}", rt_problems.join("; ")) }
+    );
+    println!();
+    println!("wake-up latency (µs)   {:>9} {:>9} {:>9} {:>9}", "p50", "p99", "p99.9", "max");
+    let row = |name: &str, s: &LatencySummary| {
+        println!(
+            "  {name:<20} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            s.p50_ns as f64 / 1e3,
+            s.p99_ns as f64 / 1e3,
+            s.p999_ns as f64 / 1e3,
+            s.max_ns as f64 / 1e3
+        )
+    };
+    row("ndapd servo loop", &ours);
+    let cyclic_json = match &cyclic_hist {
+        Some(Ok(h)) => {
+            let c = h.summary();
+            row("cyclictest", &c);
+            println!(
+                "  ratio p99 ndapd/cyclictest {:.2}; p99 difference {:+.1} µs (target ≤ +20 µs)",
+                ours.p99_ns as f64 / c.p99_ns.max(1) as f64,
+                (ours.p99_ns as f64 - c.p99_ns as f64) / 1e3
+            );
+            summary_json(&c)
+        }
+        Some(Err(e)) => {
+            println!("  cyclictest: {e}");
+            Value::Null
+        }
+        None => {
+            println!("  cyclictest: not installed (apt-get install rt-tests); column skipped");
+            Value::Null
+        }
+    };
+    println!("  overruns {overruns} ({missed} deadlines skipped)");
+    println!();
+    println!("servo cycle compute (µs) {:>7} {:>9} {:>9} {:>9}", "p50", "p99", "p99.9", "max");
+    row("whole cycle", &cyc);
+    for (name, h) in &stages {
+        row(name, &h.summary());
+    }
+    println!("  target: whole-cycle p99.9 ≤ 30 µs → {}", if cyc.p999_ns <= 30_000 { "met" } else { "missed" });
+    println!();
+    println!(
+        "steady state: {} system allocations, {} pool allocations (iceoryx2's per-loan cell), {} minor / {} major page faults",
+        allocs, pool, faults.0, faults.1
+    );
+    if robot_fault != 0 {
+        println!("warning: the emulated arm reported fault {}", ndap_rt::wire::fault::name(robot_fault));
+    }
+    Ok(json!({
+        "profile": opts.profile.name(),
+        "rate_hz": opts.rate_hz,
+        "priority": opts.priority,
+        "seconds": opts.seconds,
+        "cycles": cycles,
+        "rt_problems": rt_problems,
+        "wakeup_latency": { "ndapd": summary_json(&ours), "cyclictest": cyclic_json },
+        "overruns": overruns,
+        "missed_cycles": missed,
+        "cycle_compute": summary_json(&cyc),
+        "stages": stages.iter().map(|(n, h)| (n.to_string(), summary_json(&h.summary()))).collect::<serde_json::Map<_, _>>(),
+        "steady_state": { "system_allocations": allocs, "pool_allocations": pool, "minor_faults": faults.0, "major_faults": faults.1 },
+        "robot_fault": robot_fault,
+    }))
+}
+
+struct ServoResult {
+    wakeup: Histogram,
+    cycle: Histogram,
+    overruns: u64,
+    missed: u64,
+    stages: Vec<(&'static str, Histogram)>,
+    faults: (u64, u64),
+    allocs: u64,
+    pool: u64,
+    cycles: u64,
+    rt_problems: Vec<String>,
+    robot_fault: u32,
+    published: u64,
+    final_state: &'static str,
+}
+
+fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoResult> {
+    rt_setup::set_fifo(config.servo_loop.priority, &mut rt);
+    if let Some(cpu) = config.servo_loop.cpu {
+        rt_setup::set_affinity(cpu, &mut rt);
+    }
+    rt_setup::prefault_stack(1 << 20);
+    let shared: &'static Shared = Box::leak(Box::new(Shared {
+        status: SeqLock::new(servo::RawStatus::default()),
+        exit: AtomicBool::new(false),
+        first_good_cycle: AtomicBool::new(false),
+        events_dropped: AtomicU64::new(0),
+        last_state_ns: AtomicU64::new(0),
+    }));
+    let (mut servo_ch, mut control_ch) = servo::channels();
+    let mut ports = ServoPorts::open(&config.ipc.instance)?;
+    let mut controller = Controller::new(config);
+    let rate = u64::from(config.servo_loop.rate_hz);
+    let targets = [[0.06, 0.06], [0.45, 0.07], [0.44, 0.45], [0.07, 0.44], [0.256, 0.256], [0.35, 0.15]];
+
+    // Warm-up: reach IDLE.
+    let mut warm = LoopStats::new();
+    ndap_rt::rt_alloc::enter_rt_pool();
+    servo::run(config, &mut ports, &mut controller, shared, &mut servo_ch, &mut warm, Some(rate / 2));
+    if controller.supervisor().state().name() != "IDLE" {
+        bail!("the servo loop did not reach IDLE (state {}); is ndap-sim running?", controller.supervisor().state().name());
+    }
+    let mut stats = LoopStats::new();
+    let chunk = (rate * 3 / 4).max(1);
+    let total = (seconds * rate as f64) as u64;
+    let sys0 = ndap_rt::rt_alloc::thread_system_allocations();
+    let pool0 = ndap_rt::rt_alloc::thread_pool_allocations();
+    let f0 = rt_setup::thread_page_faults();
+    let mut done = 0;
+    let mut k = 0;
+    while done < total {
+        let _ = control_ch.requests.enqueue(Tagged { id: k, value: Request::Goto(targets[k as usize % targets.len()]) });
+        k += 1;
+        let n = chunk.min(total - done);
+        servo::run(config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(n));
+        done += n;
+        while control_ch.replies.dequeue().is_some() {}
+        while control_ch.events.dequeue().is_some() {}
+    }
+    let allocs = ndap_rt::rt_alloc::thread_system_allocations() - sys0;
+    let pool = ndap_rt::rt_alloc::thread_pool_allocations() - pool0;
+    let f1 = rt_setup::thread_page_faults();
+    let robot_fault = controller.last_state().map_or(0, |s| s.fault_code);
+    let published = controller.counters().commands_published;
+    let final_state = controller.supervisor().state().name();
+
+    // Stages on their own, in the same thread: IK toward a moving target,
+    // smoothing toward a moving joint target, one publish.
+    let mut kin = kinematics_for(&config.robot);
+    let mut q = settle_ik(&mut kin, [0.2, 0.2]).context("IK start")?;
+    let mut smoother = JointSmoother::new(hardware_limits(config.robot.profile), config.robot.limit_scale, 1.0 / rate as f64)?;
+    smoother.sync_to(&q)?;
+    let (mut ik_h, mut ruckig_h, mut pub_h) = (Histogram::new(), Histogram::new(), Histogram::new());
+    let mut cmd = JointCommand { n_joints: kin.n_joints() as u32, ..JointCommand::zeroed() };
+    for i in 0..20_000u64 {
+        let t = i as f64 / rate as f64;
+        let target = [0.256 + 0.15 * (0.5 * t).cos(), 0.256 + 0.15 * (0.5 * t).sin()];
+        let mut out = q;
+        let t0 = Instant::now();
+        kin.solve(&q, target, &mut out);
+        ik_h.record(t0.elapsed().as_nanos() as u64);
+        q = out;
+        let (mut cq, mut cdq) = ([0.0; 7], [0.0; 7]);
+        let t1 = Instant::now();
+        let _ = smoother.track(&q, &mut cq, &mut cdq);
+        ruckig_h.record(t1.elapsed().as_nanos() as u64);
+        cmd.seq += 1;
+        cmd.q = cq;
+        let t2 = Instant::now();
+        ports.publish_benchmark(&cmd);
+        pub_h.record(t2.elapsed().as_nanos() as u64);
+    }
+    ndap_rt::rt_alloc::leave_rt_pool();
+    Ok(ServoResult {
+        wakeup: stats.wakeup.clone(),
+        cycle: stats.cycle.clone(),
+        overruns: stats.overruns,
+        missed: stats.missed_cycles,
+        stages: vec![("IK (moving target)", ik_h), ("ruckig + limits", ruckig_h), ("publish (loan+send)", pub_h)],
+        faults: (f1.0 - f0.0, f1.1 - f0.1),
+        allocs,
+        pool,
+        cycles: total,
+        rt_problems: rt.problems,
+        robot_fault,
+        published,
+        final_state,
+    })
+}

@@ -1,0 +1,966 @@
+//! End-to-end tests of `ndapd` and `ndapctl` as real processes, against a
+//! real `ndap-sim --realtime`.
+//!
+//! Every test runs on its own iceoryx2 instance with a temp config derived
+//! from the shipped one (panda7, or the same with `robot.profile = gantry2`).
+//! The test watches the simulator's RobotState stream and the daemon's
+//! JointCommand stream directly, as extra subscribers ([`StateWatch`],
+//! [`CommandWatch`]), so what the emulated arm saw is checked independently
+//! of what the daemon reports.
+//!
+//! Nothing asserts on wall-clock time except generous upper bounds on
+//! waits that take milliseconds when things work (the machine is a noisy
+//! 2-core VM and tests run in parallel).
+
+mod common;
+
+use common::{
+    Bus, CommandWatch, CtlOutput, NDAP_SIM, NDAPD, Proc, SIM_SERVICES, StateWatch, TempDir, WAIT,
+};
+use iceoryx2::prelude::MessagingPattern;
+use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
+use ndap_rt::wire::{self, RobotState, fault, status};
+use serde_json::Value;
+use std::os::unix::net::UnixDatagram;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// `safety.stale_cycles` for tests that are not about stale state: 1 s at
+/// 1 kHz. Tests run in parallel on a 2-core machine next to other builds,
+/// and the simulator runs without real-time priority, so a scheduling
+/// hiccup longer than the shipped 50 ms is possible; a spurious FAULT would
+/// fail those tests for a reason they do not test. Any stale event still
+/// fails them (they assert `stale_events == 0`). The stale test itself uses
+/// the shipped value.
+const TOLERANT_STALE_CYCLES: u32 = 1000;
+
+/// How long a goto may take before the test gives up (a few seconds when
+/// things work).
+const MOTION_BOUND: Duration = Duration::from_secs(60);
+
+/// The bound on seeing FAULT after the simulator dies: the stale window is
+/// 50 ms (50 cycles at 1 kHz); this allows for polling through `ndapctl`
+/// on a loaded machine.
+const FAULT_BOUND: Duration = Duration::from_secs(2);
+
+fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// A RobotState's pusher position, mm.
+fn ee_mm(s: &RobotState) -> [f64; 2] {
+    [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3]
+}
+
+/// The largest measured joint speed of a state.
+fn max_speed(s: &RobotState) -> f64 {
+    s.dq[..s.n_joints as usize]
+        .iter()
+        .fold(0.0, |m, v| m.max(v.abs()))
+}
+
+/// An `[x, y]` of `ndapctl status --json` (mm).
+fn xy(v: &Value) -> [f64; 2] {
+    let c = |i: usize| {
+        v[i].as_f64()
+            .unwrap_or_else(|| panic!("expected [x, y] in mm, got {v}"))
+    };
+    [c(0), c(1)]
+}
+
+fn u64_field(s: &Value, key: &str) -> u64 {
+    s[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("status field {key} is not a non-negative integer: {s}"))
+}
+
+fn f64_field(s: &Value, key: &str) -> f64 {
+    s[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("status field {key} is not a number: {s}"))
+}
+
+/// Strips ANSI colour escapes from a log (tracing colours its output).
+fn plain(log: &str) -> String {
+    let mut out = String::with_capacity(log.len());
+    let mut chars = log.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// A simulator, a daemon and their config on a fresh instance. Drops the
+/// daemon first (it brakes the arm and exits), then the simulator.
+struct Rig {
+    instance: String,
+    config: PathBuf,
+    daemon: Option<Proc>,
+    sim: Option<Proc>,
+    dir: TempDir,
+}
+
+impl Rig {
+    /// A config derived from the shipped one for `profile`, on a unique
+    /// instance, with [`TOLERANT_STALE_CYCLES`], then `edit`.
+    fn new(profile: RobotProfile, edit: impl FnOnce(&mut Config)) -> Rig {
+        // Build everything first, so no build counts against a wait.
+        for bin in [NDAP_SIM, NDAPD, common::NDAPCTL] {
+            common::bin_path(bin);
+        }
+        let instance = common::unique_instance();
+        let dir = TempDir::new();
+        let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
+            c.robot.profile = profile;
+            c.ipc.instance = instance.clone();
+            c.safety.stale_cycles = TOLERANT_STALE_CYCLES;
+            edit(c);
+        });
+        Rig {
+            instance,
+            config,
+            daemon: None,
+            sim: None,
+            dir,
+        }
+    }
+
+    fn config_arg(&self) -> String {
+        self.config.display().to_string()
+    }
+
+    /// Starts `ndap-sim --realtime` and waits until its sim service answers.
+    fn start_sim(&mut self) {
+        assert!(self.sim.is_none(), "a simulator already runs");
+        let config = self.config_arg();
+        let sim = Proc::spawn(
+            NDAP_SIM,
+            &[
+                "--config",
+                &config,
+                "--instance",
+                &self.instance,
+                "--realtime",
+            ],
+        );
+        let bus = Bus::new(&self.instance);
+        let mut client = bus.sim();
+        if let Err(e) = client
+            .rpc
+            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
+        {
+            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
+        }
+        self.sim = Some(sim);
+    }
+
+    /// Starts `ndapd --config … --instance …` with `env` (does not wait).
+    fn spawn_daemon(&self, env: &[(&str, &str)]) -> Proc {
+        let config = self.config_arg();
+        Proc::spawn_env(
+            NDAPD,
+            &["--config", &config, "--instance", &self.instance],
+            env,
+        )
+    }
+
+    /// Starts the daemon and waits until it has left INIT; returns that status.
+    fn start_daemon(&mut self) -> Value {
+        assert!(self.daemon.is_none(), "a daemon already runs");
+        self.daemon = Some(self.spawn_daemon(&[]));
+        self.wait_status("ndapd to leave INIT", |s| s["state"] != "INIT")
+    }
+
+    fn daemon(&mut self) -> &mut Proc {
+        self.daemon.as_mut().expect("the daemon was started")
+    }
+
+    /// Both processes' stderr, for failure messages.
+    fn logs(&self) -> String {
+        let mut text = String::new();
+        for (what, p) in [("ndapd", &self.daemon), ("ndap-sim", &self.sim)] {
+            if let Some(p) = p {
+                text += &format!("\n--- {what} stderr:\n{}", plain(&p.stderr()));
+            }
+        }
+        text
+    }
+
+    /// Panics (with the logs) unless the daemon still runs.
+    fn check_daemon_alive(&mut self) {
+        let alive = self.daemon().is_running();
+        assert!(alive, "ndapd exited unexpectedly{}", self.logs());
+    }
+
+    /// `ndapctl status --json` of the running daemon.
+    fn status(&mut self) -> Value {
+        self.check_daemon_alive();
+        match common::ndapctl_status(&self.instance) {
+            Some(s) => s,
+            None => panic!("ndapd does not answer `ndapctl status`{}", self.logs()),
+        }
+    }
+
+    /// Polls `ndapctl status --json` (bounded by [`WAIT`]) until `accept`.
+    fn wait_status(&mut self, what: &str, mut accept: impl FnMut(&Value) -> bool) -> Value {
+        self.wait_status_for(WAIT, what, |s| accept(s).then_some(()))
+            .0
+    }
+
+    /// Polls status until `check` returns `Some`, at most `timeout`.
+    fn wait_status_for<T>(
+        &mut self,
+        timeout: Duration,
+        what: &str,
+        mut check: impl FnMut(&Value) -> Option<T>,
+    ) -> (Value, T) {
+        let deadline = Instant::now() + timeout;
+        let mut last = None;
+        loop {
+            self.check_daemon_alive();
+            if let Some(s) = common::ndapctl_status(&self.instance) {
+                if let Some(t) = check(&s) {
+                    return (s, t);
+                }
+                last = Some(s);
+            }
+            if Instant::now() >= deadline {
+                panic!(
+                    "timed out after {timeout:?} waiting for {what}; last status: {last:?}{}",
+                    self.logs()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn ctl(&self, args: &[&str]) -> CtlOutput {
+        common::ndapctl(&self.instance, args)
+    }
+
+    /// `ndapctl goto X Y`, which must succeed and put the daemon in GOTO.
+    fn goto(&mut self, target_mm: [f64; 2]) {
+        let (x, y) = (target_mm[0].to_string(), target_mm[1].to_string());
+        let out = self.ctl(&["goto", &x, &y]);
+        assert_eq!(
+            out.code,
+            0,
+            "ndapctl goto {x} {y} failed:\n{}{}",
+            out.text(),
+            self.logs()
+        );
+        assert!(out.stdout.contains("GOTO"), "{}", out.text());
+    }
+}
+
+/// The arm never stopped: no reflex and no fault of any kind in everything
+/// the watcher saw.
+fn assert_no_arm_stop(states: &StateWatch, rig: &Rig) {
+    let log = states.log();
+    assert!(
+        log.first_reflex.is_none() && log.first_fault.is_none(),
+        "the emulated arm stopped: first reflex {:?}, first fault {:?}{}",
+        log.first_reflex,
+        log.first_fault,
+        rig.logs()
+    );
+}
+
+// ------------------------------------------------------------- 1. goto
+
+/// `ndapctl goto` to each target in turn: the daemon goes GOTO → HOLD with
+/// the pusher within 2 mm, as the simulator itself reports, and the arm
+/// never performs a reflex stop (or any stop) on the way.
+fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
+    let mut rig = Rig::new(profile, |_| {});
+    rig.start_sim();
+    // Watch the arm from before the daemon's first command.
+    let states = StateWatch::start(&rig.instance);
+    let start = states.wait_for(WAIT, "the simulator's first state", |_| true);
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    assert!(
+        distance_mm(ee_mm(&start), targets[0]) > 100.0,
+        "the first target must be a real motion: start {:?}, target {:?}",
+        ee_mm(&start),
+        targets[0]
+    );
+
+    for &target in targets {
+        rig.goto(target);
+        let (arrived, ()) = rig.wait_status_for(
+            MOTION_BOUND,
+            &format!("HOLD within 2 mm of {target:?}"),
+            |s| {
+                let state = s["state"].as_str().unwrap_or("?");
+                assert!(
+                    state == "GOTO" || state == "HOLD",
+                    "unexpected state {state} during the goto to {target:?}: {s}"
+                );
+                assert!(
+                    distance_mm(xy(&s["target_mm"]), target) < 1e-6,
+                    "wrong target during the goto to {target:?}: {s}"
+                );
+                assert_eq!(s["robot_fault"], "none", "{s}");
+                (state == "HOLD" && distance_mm(xy(&s["ee_mm"]), target) < 2.0).then_some(())
+            },
+        );
+        assert_no_arm_stop(&states, &rig);
+        // The simulator's own account of where the pusher is.
+        let s = states.wait_for(WAIT, "a state after arriving", |_| true);
+        assert!(
+            distance_mm(ee_mm(&s), target) < 2.0,
+            "the daemon reports HOLD at {:?} but the simulator's pusher is at {:?} (target {target:?}){}",
+            arrived["ee_mm"],
+            ee_mm(&s),
+            rig.logs()
+        );
+        assert_eq!(s.rejected_commands, 0, "the arm rejected commands: {s:?}");
+        assert!(
+            s.has(status::COMMAND_APPLIED),
+            "the arm is not being commanded: {s:?}"
+        );
+    }
+
+    let s = rig.status();
+    assert_eq!(s["state"], "HOLD", "{s}");
+    assert_eq!(s["rejected_states"], 0, "{s}");
+    assert_eq!(s["stale_events"], 0, "{s}");
+    assert_eq!(s["last_fault"], 0, "{s}");
+    assert_no_arm_stop(&states, &rig);
+    let log = states.log();
+    assert!(
+        log.received > 1000,
+        "the watcher saw too little of the motion ({} states)",
+        log.received
+    );
+}
+
+#[test]
+fn goto_reaches_targets_without_reflex_panda7() {
+    // Near the table corner (512, 0), then back inside.
+    goto_scenario(RobotProfile::Panda7, &[[495.0, 20.0], [256.0, 300.0]]);
+}
+
+#[test]
+fn goto_reaches_targets_without_reflex_gantry2() {
+    // Near the table corner (512, 0), then near (0, 512).
+    goto_scenario(
+        RobotProfile::Gantry2,
+        &[[490.0, 22.0], [300.0, 200.0], [22.0, 490.0]],
+    );
+}
+
+// ------------------------------------------------------------ 2. status
+
+const STATUS_FIELDS: [&str; 22] = [
+    "state",
+    "state_code",
+    "mode",
+    "uptime_s",
+    "cycles",
+    "configured_rate_hz",
+    "achieved_rate_hz",
+    "wakeup_latency",
+    "cycle_time",
+    "planner_latency",
+    "overruns",
+    "missed_cycles",
+    "rejected_states",
+    "stale_events",
+    "state_age_ms",
+    "commands_published",
+    "last_fault",
+    "last_fault_reason",
+    "robot_fault",
+    "ee_mm",
+    "target_mm",
+    "mode_switches",
+];
+
+const LATENCY_FIELDS: [&str; 5] = ["count", "p50_us", "p99_us", "p999_us", "max_us"];
+
+/// Checks one latency summary: every field, and p50 ≤ p99 ≤ p99.9 ≤ max.
+fn check_latency(s: &Value, key: &str, cycles: u64) {
+    let l = &s[key];
+    for f in LATENCY_FIELDS {
+        assert!(l.get(f).is_some(), "{key}.{f} missing: {s}");
+    }
+    let count = l["count"].as_u64().expect("count is an integer");
+    let v = |f: &str| {
+        l[f].as_f64()
+            .unwrap_or_else(|| panic!("{key}.{f} is not a number: {s}"))
+    };
+    let (p50, p99, p999, max) = (v("p50_us"), v("p99_us"), v("p999_us"), v("max_us"));
+    assert!(
+        0.0 <= p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{key}: percentiles out of order: {l}"
+    );
+    // One sample per cycle, taken in the same cycle as the counter.
+    assert_eq!(count, cycles, "{key}.count differs from cycles: {s}");
+    assert!(max > 0.0, "{key}: no time measured: {l}");
+}
+
+#[test]
+fn status_json_is_complete_and_sane() {
+    let mut rig = Rig::new(RobotProfile::Panda7, |_| {});
+    rig.start_sim();
+    let states = StateWatch::start(&rig.instance);
+    let first = rig.start_daemon();
+    assert_eq!(first["state"], "IDLE", "after start: {first}");
+    assert_eq!(first["state_code"], 1, "{first}");
+
+    // The achieved rate is measured over 1 s windows: wait for the first.
+    let s1 = rig.wait_status("a measured loop rate", |s| {
+        s["achieved_rate_hz"].as_f64().is_some_and(|r| r > 0.0)
+    });
+    for f in STATUS_FIELDS {
+        assert!(s1.get(f).is_some(), "field {f} missing: {s1}");
+    }
+    assert_eq!(s1["state"], "IDLE", "{s1}");
+    let cycles1 = u64_field(&s1, "cycles");
+    for key in [
+        "overruns",
+        "missed_cycles",
+        "rejected_states",
+        "stale_events",
+        "commands_published",
+        "last_fault",
+        "mode_switches",
+        "mode",
+    ] {
+        u64_field(&s1, key);
+    }
+    check_latency(&s1, "wakeup_latency", cycles1);
+    check_latency(&s1, "cycle_time", cycles1);
+    for f in LATENCY_FIELDS {
+        assert!(s1["planner_latency"].get(f).is_some(), "{s1}");
+    }
+    let configured = f64_field(&s1, "configured_rate_hz");
+    assert_eq!(configured, 1000.0, "the shipped rate: {s1}");
+    let achieved = f64_field(&s1, "achieved_rate_hz");
+    assert!(
+        (configured * 0.5..=configured * 1.5).contains(&achieved),
+        "achieved rate {achieved} Hz is not within 50% of {configured} Hz: {s1}"
+    );
+    assert!(f64_field(&s1, "uptime_s") > 0.0, "{s1}");
+    let age = f64_field(&s1, "state_age_ms");
+    assert!(
+        (0.0..1000.0).contains(&age),
+        "state_age_ms {age} while the simulator runs: {s1}"
+    );
+    let published = u64_field(&s1, "commands_published");
+    assert!(
+        published > 0 && published <= cycles1,
+        "commands_published {published} of {cycles1} cycles: {s1}"
+    );
+    assert_eq!(s1["stale_events"], 0, "{s1}");
+    assert_eq!(s1["rejected_states"], 0, "{s1}");
+    assert_eq!(s1["last_fault"], 0, "{s1}");
+    assert_eq!(s1["last_fault_reason"], "", "{s1}");
+    assert_eq!(s1["robot_fault"], "none", "{s1}");
+    assert!(s1["target_mm"].is_null(), "no target in IDLE: {s1}");
+    // The pusher position is the simulator's (the arm holds still in IDLE).
+    let sim_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
+    assert!(
+        distance_mm(xy(&s1["ee_mm"]), sim_ee) < 1.0,
+        "ee_mm {:?} but the simulator's pusher is at {sim_ee:?}",
+        s1["ee_mm"]
+    );
+
+    // The loop keeps running between two calls.
+    let s2 = rig.wait_status("cycles to grow", |s| {
+        s["cycles"].as_u64().is_some_and(|c| c > cycles1)
+    });
+    assert!(
+        u64_field(&s2, "commands_published") > published,
+        "no commands published between two calls: {s1}\n{s2}"
+    );
+
+    // The human-readable page.
+    let out = rig.ctl(&["status"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    assert!(out.stdout.contains("IDLE"), "{}", out.text());
+    assert!(out.stdout.contains("wake-up latency"), "{}", out.text());
+    assert!(out.stdout.contains(&rig.instance), "{}", out.text());
+    assert_no_arm_stop(&states, &rig);
+}
+
+// ---------------------------------------------------- 3. stale → FAULT
+
+#[test]
+fn simulator_crash_faults_silences_commands_and_reset_recovers() {
+    let shipped = Config::shipped_default().safety.stale_cycles;
+    let mut rig = Rig::new(RobotProfile::Panda7, |c| c.safety.stale_cycles = shipped);
+    rig.start_sim();
+    let states = StateWatch::start(&rig.instance);
+    let commands = CommandWatch::start(&rig.instance);
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    let before = commands.log().received;
+    common::wait_until(WAIT, "commands from ndapd", || {
+        (commands.log().received > before + 10).then_some(())
+    });
+
+    // SIGKILL: no goodbye, the state stream just stops.
+    let killed_at = Instant::now();
+    {
+        let sim = rig.sim.as_mut().expect("sim");
+        sim.signal(libc::SIGKILL);
+        sim.expect_exit(WAIT);
+    }
+    let (faulted, ()) = rig.wait_status_for(FAULT_BOUND, "FAULT after the simulator died", |s| {
+        (s["state"] == "FAULT").then_some(())
+    });
+    let took = killed_at.elapsed();
+    assert!(took <= FAULT_BOUND, "FAULT only after {took:?}");
+    assert_eq!(faulted["last_fault"], 1, "a stale fault: {faulted}");
+    assert!(
+        faulted["last_fault_reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("stale")),
+        "{faulted}"
+    );
+    assert_eq!(faulted["stale_events"], 1, "{faulted}");
+
+    // A faulted daemon commands nothing.
+    std::thread::sleep(Duration::from_millis(100));
+    let quiet_from = commands.log();
+    let published = u64_field(&rig.status(), "commands_published");
+    std::thread::sleep(Duration::from_millis(600));
+    let quiet_to = commands.log();
+    assert_eq!(
+        (quiet_to.received, quiet_to.last.map(|c| c.seq)),
+        (quiet_from.received, quiet_from.last.map(|c| c.seq)),
+        "commands were published in FAULT: newest {:?}{}",
+        quiet_to.last,
+        rig.logs()
+    );
+    let s = rig.status();
+    assert_eq!(s["state"], "FAULT", "{s}");
+    assert_eq!(
+        u64_field(&s, "commands_published"),
+        published,
+        "the daemon counts commands in FAULT: {s}"
+    );
+
+    // Motion requests are refused until a reset; a reset needs fresh state.
+    let out = rig.ctl(&["goto", "200", "200"]);
+    assert_eq!(out.code, 5, "goto in FAULT:\n{}", out.text());
+    assert!(out.stderr.contains("reset"), "{}", out.text());
+    let out = rig.ctl(&["reset"]);
+    assert_eq!(out.code, 5, "reset without a state stream:\n{}", out.text());
+    assert!(out.stderr.contains("stale"), "{}", out.text());
+
+    // A new simulator: fresh state, but still FAULT (auto_recover = false).
+    rig.sim = None;
+    rig.start_sim();
+    let s = rig.wait_status("fresh state from the new simulator", |s| {
+        s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
+    });
+    assert_eq!(s["state"], "FAULT", "no auto-recovery was configured: {s}");
+    let out = rig.ctl(&["reset"]);
+    assert_eq!(out.code, 0, "reset:\n{}{}", out.text(), rig.logs());
+    assert!(out.stdout.contains("IDLE"), "{}", out.text());
+    let s = rig.status();
+    assert_eq!(s["state"], "IDLE", "{s}");
+
+    // Commands flow again, and the new arm applies them without a stop.
+    let last_seq = quiet_to.last.map_or(0, |c| c.seq);
+    common::wait_until(WAIT, "commands after the reset", || {
+        let log = commands.log();
+        (log.received > quiet_to.received + 10 && log.last.is_some_and(|c| c.seq > last_seq))
+            .then_some(())
+    });
+    let seq_now = commands.log().last.map_or(0, |c| c.seq);
+    states.wait_for(WAIT, "the new arm to apply the daemon's commands", |s| {
+        s.last_command_seq > seq_now && s.has(status::COMMAND_APPLIED)
+    });
+    assert_no_arm_stop(&states, &rig);
+    let s = rig.status();
+    assert_eq!(s["state"], "IDLE", "{s}");
+}
+
+// ---------------------------------------------------- 4. SIGTERM braking
+
+#[test]
+fn sigterm_during_goto_brakes_the_arm_and_exits_zero() {
+    let mut rig = Rig::new(RobotProfile::Panda7, |_| {});
+    rig.start_sim();
+    let states = StateWatch::start(&rig.instance);
+    let commands = CommandWatch::start(&rig.instance);
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    let start = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
+    let target = [495.0, 20.0];
+    let total = distance_mm(start, target);
+    assert!(total > 200.0, "a long motion: {start:?} → {target:?}");
+
+    rig.goto(target);
+    // Interrupt it in full swing, before half way.
+    let moving = states.wait_for(MOTION_BOUND, "the arm moving early in the goto", |s| {
+        max_speed(s) > 0.05 && distance_mm(ee_mm(s), target) > 0.5 * total
+    });
+    let braking_before = commands.log().braking;
+    rig.daemon().signal(libc::SIGTERM);
+    let exit = rig.daemon().wait_exit(Duration::from_secs(10));
+    let Some(exit) = exit else {
+        panic!("ndapd still runs 10 s after SIGTERM{}", rig.logs());
+    };
+    assert_eq!(
+        exit.code(),
+        Some(0),
+        "ndapd ended with {} after SIGTERM{}",
+        common::describe(exit),
+        rig.logs()
+    );
+    let log = plain(&rig.daemon().stderr());
+    assert!(log.contains("GOTO -> BRAKING (terminate)"), "{log}");
+    assert!(log.contains("BRAKING -> IDLE (stopped)"), "{log}");
+
+    // The daemon braked: braking commands, the last one at rest.
+    let c = commands.log();
+    assert!(
+        c.braking > braking_before,
+        "no BRAKING command after SIGTERM{}",
+        rig.logs()
+    );
+    let last = c.last.expect("commands were published");
+    let n = last.n_joints as usize;
+    assert!(
+        last.dq[..n].iter().all(|v| v.abs() < 1e-3),
+        "the daemon's last command is not at rest: {last:?}"
+    );
+
+    // The arm comes to rest where the daemon left it, short of the target,
+    // and never performs a reflex stop. (Once the daemon is gone, the arm
+    // stops itself after its missed-command limit: a communication stop is
+    // expected, a reflex is not.)
+    let rest = states.wait_for(Duration::from_secs(5), "the arm at rest", |s| {
+        max_speed(s) < 1e-3
+    });
+    let log = states.log();
+    assert!(
+        log.first_reflex.is_none(),
+        "reflex stop: {:?}",
+        log.first_reflex
+    );
+    if let Some(f) = log.first_fault {
+        assert_eq!(
+            f.fault_code,
+            fault::COMMUNICATION_CONSTRAINTS,
+            "the arm faulted with {}: {f:?}",
+            fault::name(f.fault_code)
+        );
+        assert!(
+            max_speed(&f) < 1e-2,
+            "the arm was still moving when the commands stopped: {f:?}"
+        );
+    }
+    let left = distance_mm(ee_mm(&rest), target);
+    assert!(
+        left > 5.0,
+        "the goto was not interrupted (SIGTERM at {:?}, rest at {:?}, target {target:?})",
+        ee_mm(&moving),
+        ee_mm(&rest)
+    );
+}
+
+// ------------------------------------------------- 5. a second daemon
+
+#[test]
+fn second_daemon_on_the_same_instance_is_refused() {
+    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    rig.start_sim();
+    let commands = CommandWatch::start(&rig.instance);
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    let cycles = u64_field(&ready, "cycles");
+
+    let mut second = rig.spawn_daemon(&[]);
+    let exit = second.expect_exit(WAIT);
+    assert!(
+        !exit.success(),
+        "a second ndapd on the instance started ({}){}",
+        common::describe(exit),
+        rig.logs()
+    );
+    let err = plain(&second.stderr());
+    assert!(
+        err.contains("another ndapd") && err.contains(&rig.instance),
+        "the refusal does not say why:\n{err}"
+    );
+
+    // The first one is unharmed: it answers, loops and commands.
+    let s = rig.status();
+    assert_eq!(s["state"], "IDLE", "{s}");
+    let seen = commands.log();
+    rig.wait_status("the first daemon's cycles to grow", |s| {
+        s["cycles"].as_u64().is_some_and(|c| c > cycles)
+    });
+    common::wait_until(WAIT, "the first daemon's commands", || {
+        let now = commands.log();
+        (now.received > seen.received && now.last.map(|c| c.seq) > seen.last.map(|c| c.seq))
+            .then_some(())
+    });
+    rig.check_daemon_alive();
+}
+
+// ------------------------------------------------ 6. a malformed config
+
+#[test]
+fn malformed_config_names_the_field_and_starts_nothing() {
+    let instance = common::unique_instance();
+    let dir = TempDir::new();
+    let mut bad = Config::shipped_default();
+    bad.ipc.instance = instance.clone();
+    bad.servo_loop.rate_hz = 5;
+    bad.safety.stale_cycles = 0;
+    let out_of_range = dir.write("out-of-range.toml", &bad.to_toml_string());
+    let typo = dir.write(
+        "typo.toml",
+        &SHIPPED_NDAP_TOML.replace("stale_cycles = 50", "stale_cycle = 50"),
+    );
+
+    let run = |path: &PathBuf| {
+        let config = path.display().to_string();
+        let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
+        let exit = daemon.expect_exit(WAIT);
+        (exit, plain(&daemon.stderr()))
+    };
+
+    let (exit, err) = run(&out_of_range);
+    assert!(!exit.success(), "ndapd accepted rate_hz = 5:\n{err}");
+    for needle in [
+        "loop.rate_hz",
+        "10..=10000",
+        "safety.stale_cycles",
+        "1..=10000",
+    ] {
+        assert!(err.contains(needle), "stderr lacks {needle:?}:\n{err}");
+    }
+
+    let (exit, err) = run(&typo);
+    assert!(!exit.success(), "ndapd accepted an unknown field:\n{err}");
+    assert!(
+        err.contains("stale_cycle"),
+        "stderr lacks the field:\n{err}"
+    );
+
+    let mut services = SIM_SERVICES.to_vec();
+    services.push((wire::service::CONTROL, MessagingPattern::RequestResponse));
+    let left = common::existing_services(&instance, &services);
+    assert!(
+        left.is_empty(),
+        "a refused ndapd left services behind: {left:?}"
+    );
+    let out = common::ndapctl(&instance, &["status"]);
+    assert_eq!(out.code, 3, "{}", out.text());
+}
+
+// ----------------------------------------------------- 7. ndapctl errors
+
+#[test]
+fn ndapctl_reports_a_missing_daemon_and_bad_arguments() {
+    let out = common::ndapctl("nobody", &["status"]);
+    assert_eq!(out.code, 3, "{}", out.text());
+    assert!(
+        out.stderr.contains("no ndapd instance 'nobody' running"),
+        "{}",
+        out.text()
+    );
+    let out = common::ndapctl("nobody", &["status", "--json"]);
+    assert_eq!(out.code, 3, "{}", out.text());
+    assert!(
+        out.stdout.is_empty(),
+        "no JSON without a daemon: {}",
+        out.text()
+    );
+
+    for args in [
+        &["goto", "9999", "0"][..],
+        &["goto", "0", "-1"],
+        &["goto", "NaN", "0"],
+        &["goto", "10"],
+        &["frobnicate"],
+    ] {
+        let out = common::ndapctl("nobody", args);
+        assert_eq!(out.code, 2, "ndapctl {args:?}:\n{}", out.text());
+        assert!(!out.stderr.is_empty(), "ndapctl {args:?} says nothing");
+    }
+    let out = common::ndapctl("nobody", &["goto", "9999", "0"]);
+    assert!(out.stderr.contains("0..=512"), "{}", out.text());
+}
+
+// ------------------------------------------------------- 8. sd_notify
+
+/// Datagrams received on a fake `NOTIFY_SOCKET`, with their arrival times.
+struct NotifySocket {
+    path: PathBuf,
+    got: Arc<Mutex<Vec<(Instant, String)>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl NotifySocket {
+    fn bind(dir: &TempDir) -> NotifySocket {
+        let path = dir.path().join("notify.sock");
+        let socket = UnixDatagram::bind(&path).expect("bind the notify socket");
+        socket
+            .set_read_timeout(Some(Duration::from_millis(20)))
+            .expect("read timeout");
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (got, stop) = (got.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut buf = [0u8; 4096];
+                while !stop.load(Ordering::Relaxed) {
+                    if let Ok(n) = socket.recv(&mut buf) {
+                        let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+                        got.lock().unwrap().push((Instant::now(), text));
+                    }
+                }
+            })
+        };
+        NotifySocket {
+            path,
+            got,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn messages(&self) -> Vec<(Instant, String)> {
+        self.got.lock().unwrap().clone()
+    }
+
+    fn count(&self, message: &str) -> usize {
+        self.messages().iter().filter(|(_, m)| m == message).count()
+    }
+
+    fn first(&self, message: &str) -> Option<Instant> {
+        self.messages()
+            .iter()
+            .find(|(_, m)| m == message)
+            .map(|(t, _)| *t)
+    }
+}
+
+impl Drop for NotifySocket {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn systemd_notify_ready_watchdog_and_stopping() {
+    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let socket = NotifySocket::bind(&rig.dir);
+    let path = socket.path.display().to_string();
+    // The daemon first, as systemd starts it: it must not claim READY
+    // before it has run a cycle on a valid state.
+    rig.daemon = Some(rig.spawn_daemon(&[("NOTIFY_SOCKET", &path), ("WATCHDOG_USEC", "200000")]));
+    let waiting = rig.wait_status("ndapd to answer in INIT", |_| true);
+    assert_eq!(waiting["state"], "INIT", "no simulator runs yet: {waiting}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        socket.count("READY=1"),
+        0,
+        "READY=1 before any robot state: {:?}",
+        socket.messages()
+    );
+
+    rig.start_sim();
+    common::wait_until(WAIT, "READY=1", || socket.first("READY=1"));
+    let s = rig.status();
+    assert_eq!(s["state"], "IDLE", "READY=1 sent, yet: {s}");
+    assert!(u64_field(&s, "commands_published") > 0, "{s}");
+
+    // WATCHDOG=1 every WATCHDOG_USEC / 2 = 100 ms: several within seconds.
+    let before = socket.count("WATCHDOG=1");
+    common::wait_until(Duration::from_secs(5), "repeated WATCHDOG=1", || {
+        (socket.count("WATCHDOG=1") >= before + 3).then_some(())
+    });
+
+    rig.daemon().signal(libc::SIGTERM);
+    let exit = rig.daemon().expect_exit(WAIT);
+    assert_eq!(exit.code(), Some(0), "{}", rig.logs());
+    common::wait_until(Duration::from_secs(5), "STOPPING=1", || {
+        socket.first("STOPPING=1")
+    });
+    let messages = socket.messages();
+    for m in &messages {
+        assert!(
+            ["READY=1", "WATCHDOG=1", "STOPPING=1"].contains(&m.1.as_str()),
+            "unexpected notification {:?}",
+            m.1
+        );
+    }
+    assert_eq!(socket.count("READY=1"), 1, "{messages:?}");
+    assert_eq!(socket.count("STOPPING=1"), 1, "{messages:?}");
+    let ready = socket.first("READY=1").expect("READY=1");
+    let stopping = socket.first("STOPPING=1").expect("STOPPING=1");
+    assert!(ready < stopping, "{messages:?}");
+}
+
+// -------------------------------------------------------- 9. SIGHUP
+
+#[test]
+fn sighup_with_an_invalid_config_keeps_the_daemon_running() {
+    let mut rig = Rig::new(RobotProfile::Panda7, |_| {});
+    rig.start_sim();
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+
+    let reloads = [
+        (
+            "garbage",
+            "this is = not [a valid\n ndap config ]]\n".to_string(),
+            "not valid ndap TOML",
+        ),
+        (
+            "an out-of-range value",
+            SHIPPED_NDAP_TOML.replace("rate_hz = 1000          #", "rate_hz = 0 #"),
+            "loop.rate_hz",
+        ),
+    ];
+    let mut rejected = 0;
+    for (what, text, needle) in reloads {
+        assert_ne!(
+            text, SHIPPED_NDAP_TOML,
+            "the edit for {what} changed nothing"
+        );
+        std::fs::write(&rig.config, text).expect("overwrite the config");
+        let cycles = u64_field(&rig.status(), "cycles");
+        rig.daemon().signal(libc::SIGHUP);
+        rejected += 1;
+        let log = common::wait_until(WAIT, "the reload to be rejected", || {
+            let log = plain(&rig.daemon.as_ref().expect("daemon").stderr());
+            (log.matches("SIGHUP: rejected").count() >= rejected).then_some(log)
+        });
+        assert!(
+            log.contains(needle),
+            "the rejection of {what} lacks {needle:?}:\n{log}"
+        );
+        let s = rig.wait_status("cycles to grow after SIGHUP", |s| {
+            s["cycles"].as_u64().is_some_and(|c| c > cycles)
+        });
+        assert_eq!(s["state"], "IDLE", "after SIGHUP with {what}: {s}");
+        assert_eq!(s["configured_rate_hz"], 1000.0, "{s}");
+    }
+    rig.check_daemon_alive();
+}

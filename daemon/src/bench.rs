@@ -57,8 +57,16 @@ fn summary_json(l: &LatencySummary) -> Value {
 }
 
 /// Runs cyclictest and returns its wake-up latency histogram (1 µs buckets).
-fn cyclictest(opts: &LoopBenchOptions) -> Option<std::thread::JoinHandle<Result<Histogram, String>>> {
-    if Command::new("cyclictest").arg("--help").stdout(Stdio::null()).stderr(Stdio::null()).status().is_err() {
+fn cyclictest(
+    opts: &LoopBenchOptions,
+) -> Option<std::thread::JoinHandle<Result<Histogram, String>>> {
+    if Command::new("cyclictest")
+        .arg("--help")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_err()
+    {
         return None;
     }
     let period_us = 1_000_000 / opts.rate_hz;
@@ -74,7 +82,10 @@ fn cyclictest(opts: &LoopBenchOptions) -> Option<std::thread::JoinHandle<Result<
     Some(std::thread::spawn(move || {
         let out = cmd.output().map_err(|e| e.to_string())?;
         if !out.status.success() {
-            return Err(format!("cyclictest failed: {}", String::from_utf8_lossy(&out.stderr)));
+            return Err(format!(
+                "cyclictest failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ));
         }
         let mut h = Histogram::new();
         let mut overflow_max = 0u64;
@@ -84,10 +95,10 @@ fn cyclictest(opts: &LoopBenchOptions) -> Option<std::thread::JoinHandle<Result<
                 continue;
             }
             let mut cols = line.split_whitespace();
-            if let (Some(b), Some(c)) = (cols.next(), cols.next()) {
-                if let (Ok(us), Ok(n)) = (b.parse::<u64>(), c.parse::<u64>()) {
-                    h.record_n(us * 1000, n);
-                }
+            if let (Some(b), Some(c)) = (cols.next(), cols.next())
+                && let (Ok(us), Ok(n)) = (b.parse::<u64>(), c.parse::<u64>())
+            {
+                h.record_n(us * 1000, n);
             }
         }
         // Samples beyond the histogram's range only show up in the maximum.
@@ -114,7 +125,9 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
     config.servo_loop.priority = opts.priority;
     config.servo_loop.cpu = opts.cpu;
     config.sim.rate_hz = opts.rate_hz.max(100);
-    config.validate().map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;
+    config
+        .validate()
+        .map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;
     let file = std::env::temp_dir().join(format!("ndap-{instance}.toml"));
     std::fs::write(&file, config.to_toml_string())?;
     let _sim = KillOnDrop(
@@ -136,9 +149,14 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
         .stack_size(4 << 20)
         .spawn(move || servo_side(&thread_config, seconds, rt))
         .context("cannot spawn the servo thread")?;
-    let servo_result = servo.join().map_err(|_| anyhow::anyhow!("the servo thread panicked"))??;
+    let servo_result = servo
+        .join()
+        .map_err(|_| anyhow::anyhow!("the servo thread panicked"))??;
     let cyclic_hist = match cyclic {
-        Some(h) => Some(h.join().map_err(|_| anyhow::anyhow!("cyclictest thread panicked"))?),
+        Some(h) => Some(
+            h.join()
+                .map_err(|_| anyhow::anyhow!("cyclictest thread panicked"))?,
+        ),
         None => None,
     };
     let _ = std::fs::remove_file(&file);
@@ -168,10 +186,17 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
         opts.priority,
         opts.seconds,
         cycles,
-        if rt_problems.is_empty() { "SCHED_FIFO + mlockall".to_string() } else { format!("RT set-up incomplete: {}", rt_problems.join("; ")) }
+        if rt_problems.is_empty() {
+            "SCHED_FIFO + mlockall".to_string()
+        } else {
+            format!("RT set-up incomplete: {}", rt_problems.join("; "))
+        }
     );
     println!();
-    println!("wake-up latency (µs)   {:>9} {:>9} {:>9} {:>9}", "p50", "p99", "p99.9", "max");
+    println!(
+        "wake-up latency (µs)   {:>9} {:>9} {:>9} {:>9}",
+        "p50", "p99", "p99.9", "max"
+    );
     let row = |name: &str, s: &LatencySummary| {
         println!(
             "  {name:<20} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
@@ -204,19 +229,32 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
     };
     println!("  overruns {overruns} ({missed} deadlines skipped)");
     println!();
-    println!("servo cycle compute (µs) {:>7} {:>9} {:>9} {:>9}", "p50", "p99", "p99.9", "max");
+    println!(
+        "servo cycle compute (µs) {:>7} {:>9} {:>9} {:>9}",
+        "p50", "p99", "p99.9", "max"
+    );
     row("whole cycle", &cyc);
     for (name, h) in &stages {
         row(name, &h.summary());
     }
-    println!("  target: whole-cycle p99.9 ≤ 30 µs → {}", if cyc.p999_ns <= 30_000 { "met" } else { "missed" });
+    println!(
+        "  target: whole-cycle p99.9 ≤ 30 µs → {}",
+        if cyc.p999_ns <= 30_000 {
+            "met"
+        } else {
+            "missed"
+        }
+    );
     println!();
     println!(
         "steady state: {} system allocations, {} pool allocations (iceoryx2's per-loan cell), {} minor / {} major page faults",
         allocs, pool, faults.0, faults.1
     );
     if robot_fault != 0 {
-        println!("warning: the emulated arm reported fault {}", ndap_rt::wire::fault::name(robot_fault));
+        println!(
+            "warning: the emulated arm reported fault {}",
+            ndap_rt::wire::fault::name(robot_fault)
+        );
     }
     Ok(json!({
         "profile": opts.profile.name(),
@@ -263,19 +301,38 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),
         last_state_ns: AtomicU64::new(0),
+        cycles: AtomicU64::new(0),
     }));
     let (mut servo_ch, mut control_ch) = servo::channels();
     let mut ports = ServoPorts::open(&config.ipc.instance)?;
     let mut controller = Controller::new(config);
     let rate = u64::from(config.servo_loop.rate_hz);
-    let targets = [[0.06, 0.06], [0.45, 0.07], [0.44, 0.45], [0.07, 0.44], [0.256, 0.256], [0.35, 0.15]];
+    let targets = [
+        [0.06, 0.06],
+        [0.45, 0.07],
+        [0.44, 0.45],
+        [0.07, 0.44],
+        [0.256, 0.256],
+        [0.35, 0.15],
+    ];
 
     // Warm-up: reach IDLE.
     let mut warm = LoopStats::new();
     ndap_rt::rt_alloc::enter_rt_pool();
-    servo::run(config, &mut ports, &mut controller, shared, &mut servo_ch, &mut warm, Some(rate / 2));
+    servo::run(
+        config,
+        &mut ports,
+        &mut controller,
+        shared,
+        &mut servo_ch,
+        &mut warm,
+        Some(rate / 2),
+    );
     if controller.supervisor().state().name() != "IDLE" {
-        bail!("the servo loop did not reach IDLE (state {}); is ndap-sim running?", controller.supervisor().state().name());
+        bail!(
+            "the servo loop did not reach IDLE (state {}); is ndap-sim running?",
+            controller.supervisor().state().name()
+        );
     }
     let mut stats = LoopStats::new();
     let chunk = (rate * 3 / 4).max(1);
@@ -286,10 +343,21 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let mut done = 0;
     let mut k = 0;
     while done < total {
-        let _ = control_ch.requests.enqueue(Tagged { id: k, value: Request::Goto(targets[k as usize % targets.len()]) });
+        let _ = control_ch.requests.enqueue(Tagged {
+            id: k,
+            value: Request::Goto(targets[k as usize % targets.len()]),
+        });
         k += 1;
         let n = chunk.min(total - done);
-        servo::run(config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(n));
+        servo::run(
+            config,
+            &mut ports,
+            &mut controller,
+            shared,
+            &mut servo_ch,
+            &mut stats,
+            Some(n),
+        );
         done += n;
         while control_ch.replies.dequeue().is_some() {}
         while control_ch.events.dequeue().is_some() {}
@@ -305,13 +373,24 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     // smoothing toward a moving joint target, one publish.
     let mut kin = kinematics_for(&config.robot);
     let mut q = settle_ik(&mut kin, [0.2, 0.2]).context("IK start")?;
-    let mut smoother = JointSmoother::new(hardware_limits(config.robot.profile), config.robot.limit_scale, 1.0 / rate as f64)?;
+    let mut smoother = JointSmoother::new(
+        hardware_limits(config.robot.profile),
+        config.robot.limit_scale,
+        1.0 / rate as f64,
+    )?;
     smoother.sync_to(&q)?;
-    let (mut ik_h, mut ruckig_h, mut pub_h) = (Histogram::new(), Histogram::new(), Histogram::new());
-    let mut cmd = JointCommand { n_joints: kin.n_joints() as u32, ..JointCommand::zeroed() };
+    let (mut ik_h, mut ruckig_h, mut pub_h) =
+        (Histogram::new(), Histogram::new(), Histogram::new());
+    let mut cmd = JointCommand {
+        n_joints: kin.n_joints() as u32,
+        ..JointCommand::zeroed()
+    };
     for i in 0..20_000u64 {
         let t = i as f64 / rate as f64;
-        let target = [0.256 + 0.15 * (0.5 * t).cos(), 0.256 + 0.15 * (0.5 * t).sin()];
+        let target = [
+            0.256 + 0.15 * (0.5 * t).cos(),
+            0.256 + 0.15 * (0.5 * t).sin(),
+        ];
         let mut out = q;
         let t0 = Instant::now();
         kin.solve(&q, target, &mut out);
@@ -329,11 +408,15 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     }
     ndap_rt::rt_alloc::leave_rt_pool();
     Ok(ServoResult {
-        wakeup: stats.wakeup.clone(),
-        cycle: stats.cycle.clone(),
+        wakeup: stats.wakeup,
+        cycle: stats.cycle,
         overruns: stats.overruns,
         missed: stats.missed_cycles,
-        stages: vec![("IK (moving target)", ik_h), ("ruckig + limits", ruckig_h), ("publish (loan+send)", pub_h)],
+        stages: vec![
+            ("IK (moving target)", ik_h),
+            ("ruckig + limits", ruckig_h),
+            ("publish (loan+send)", pub_h),
+        ],
         faults: (f1.0 - f0.0, f1.1 - f0.1),
         allocs,
         pool,

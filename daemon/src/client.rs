@@ -31,13 +31,19 @@ impl ControlClient {
         // Quiet iceoryx2's notice about running on its built-in defaults.
         set_log_level(LogLevel::Error);
         let name = wire::service::name(instance, wire::service::CONTROL);
-        let service_name = ServiceName::new(&name).map_err(|_| ClientError::BadInstance(instance.into()))?;
-        match Ipc::does_exist(&service_name, Config::global_config(), MessagingPattern::RequestResponse) {
+        let service_name =
+            ServiceName::new(&name).map_err(|_| ClientError::BadInstance(instance.into()))?;
+        match Ipc::does_exist(
+            &service_name,
+            Config::global_config(),
+            MessagingPattern::RequestResponse,
+        ) {
             Ok(true) => {}
             _ => return Err(ClientError::NoDaemon(instance.into())),
         }
         let node = ipc::node("ndapctl").map_err(|e| ClientError::Ipc(e.to_string()))?;
-        let service = ipc::control_service(&node, instance).map_err(|_| ClientError::NoDaemon(instance.into()))?;
+        let service = ipc::control_service(&node, instance)
+            .map_err(|_| ClientError::NoDaemon(instance.into()))?;
         let client = service
             .client_builder()
             .create()
@@ -50,7 +56,11 @@ impl ControlClient {
         })
     }
 
-    pub fn call(&mut self, request: &ControlRequest, timeout: Duration) -> Result<ControlResponse, ClientError> {
+    pub fn call(
+        &mut self,
+        request: &ControlRequest,
+        timeout: Duration,
+    ) -> Result<ControlResponse, ClientError> {
         let mut request = *request;
         request.seq = self.next_seq;
         self.next_seq += 1;
@@ -63,7 +73,9 @@ impl ControlClient {
             if let Ok(Some(response)) = pending.receive() {
                 return Ok(*response.payload());
             }
-            if pending.number_of_server_connections() == 0 && started.elapsed() > Duration::from_millis(200) {
+            if pending.number_of_server_connections() == 0
+                && started.elapsed() > Duration::from_millis(200)
+            {
                 return Err(ClientError::NoDaemon(self.instance.clone()));
             }
             std::thread::sleep(Duration::from_micros(200));

@@ -5,6 +5,7 @@
 use crate::controller::Event;
 use crate::notify::Notifier;
 use crate::servo::{ControlChannels, Shared, Tagged};
+use iceoryx2::port::server::Server;
 use ndap_config::Config;
 use ndap_rt::ipc::{self, Ipc};
 use ndap_rt::supervisor::{Request, SupervisorState};
@@ -12,7 +13,6 @@ use ndap_rt::wire::{
     ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op, control_result,
     monotonic_ns,
 };
-use iceoryx2::port::server::Server;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -53,6 +53,7 @@ impl ControlThread {
         let mut last_watchdog = Instant::now();
         let watchdog = self.notifier.watchdog_interval();
         let mut terminating = false;
+        let mut watchdog_cycles = u64::MAX;
         while !servo_done() {
             if ndap_rt::signals::terminate_requested() && !terminating {
                 terminating = true;
@@ -68,13 +69,17 @@ impl ControlThread {
                 tracing::info!("first good cycle: ready");
                 let _ = self.notifier.notify("READY=1");
             }
-            if let Some(interval) = watchdog {
-                if last_watchdog.elapsed() >= interval {
-                    // Only while the servo loop is alive: a stalled loop must
-                    // let systemd's watchdog fire.
+            if let Some(interval) = watchdog
+                && last_watchdog.elapsed() >= interval
+            {
+                // Only while the servo loop makes progress: a stalled loop
+                // must let systemd's watchdog fire and restart us.
+                let cycles = shared.cycles.load(Ordering::Relaxed);
+                if cycles != watchdog_cycles {
                     let _ = self.notifier.notify("WATCHDOG=1");
-                    last_watchdog = Instant::now();
+                    watchdog_cycles = cycles;
                 }
+                last_watchdog = Instant::now();
             }
             self.drain_events(shared);
             self.serve(shared);
@@ -100,14 +105,25 @@ impl ControlThread {
     fn drain_events(&mut self, shared: &Shared) {
         while let Some(e) = self.channels.events.dequeue() {
             match e {
-                Event::Transition { transition: t, cycle } => {
+                Event::Transition {
+                    transition: t,
+                    cycle,
+                } => {
                     if t.changed() {
-                        tracing::info!(cycle, "supervisor {} -> {} ({})", t.from.name(), t.to.name(), t.cause.name())
+                        tracing::info!(
+                            cycle,
+                            "supervisor {} -> {} ({})",
+                            t.from.name(),
+                            t.to.name(),
+                            t.cause.name()
+                        )
                     } else {
                         tracing::info!(cycle, "supervisor {}: {}", t.to.name(), t.cause.name())
                     }
                 }
-                Event::Refused { reason, cycle } => tracing::info!(cycle, "request refused: {reason}"),
+                Event::Refused { reason, cycle } => {
+                    tracing::info!(cycle, "request refused: {reason}")
+                }
                 Event::StateRejected { error, cycle } => {
                     tracing::warn!(cycle, "state rejected: {error}")
                 }
@@ -120,7 +136,10 @@ impl ControlThread {
                     tracing::error!(cycle, "smoothing failed, braking: {error}")
                 }
                 Event::StateSourceChanged { cycle } => {
-                    tracing::info!(cycle, "a new state publisher appeared (robot or simulator restarted)")
+                    tracing::info!(
+                        cycle,
+                        "a new state publisher appeared (robot or simulator restarted)"
+                    )
                 }
             }
         }
@@ -142,7 +161,10 @@ impl ControlThread {
         let status = current_status(shared);
         let reply = |result, message: &str| ControlResponse::new(req.seq, result, message, status);
         if req.abi_version != ABI_VERSION {
-            return reply(control_result::UNSUPPORTED, "abi_version mismatch: this ndapd speaks 1");
+            return reply(
+                control_result::UNSUPPORTED,
+                "abi_version mismatch: this ndapd speaks 1",
+            );
         }
         let request = match req.op {
             control_op::STATUS | control_op::STATS => return reply(control_result::OK, ""),
@@ -152,17 +174,20 @@ impl ControlThread {
             control_op::STOP => Request::Stop,
             control_op::RESET => Request::Reset,
             control_op::DUMP => {
-                return reply(control_result::UNSUPPORTED, "dump: the flight recorder is not built yet")
+                return reply(
+                    control_result::UNSUPPORTED,
+                    "dump: the flight recorder is not built yet",
+                );
             }
             _ => return reply(control_result::UNSUPPORTED, "unknown op"),
         };
-        if let Request::Goto([x, y]) = request {
-            if !(0.0..=0.512).contains(&x) || !(0.0..=0.512).contains(&y) {
-                return reply(
-                    control_result::INVALID_ARGUMENT,
-                    "goto target must be inside the table, 0..=512 mm in x and y",
-                );
-            }
+        if let Request::Goto([x, y]) = request
+            && !((0.0..=0.512).contains(&x) && (0.0..=0.512).contains(&y))
+        {
+            return reply(
+                control_result::INVALID_ARGUMENT,
+                "goto target must be inside the table, 0..=512 mm in x and y",
+            );
         }
         if request == Request::Start {
             return reply(
@@ -172,7 +197,12 @@ impl ControlThread {
         }
         let id = self.next_id;
         self.next_id += 1;
-        if self.channels.requests.enqueue(Tagged { id, value: request }).is_err() {
+        if self
+            .channels
+            .requests
+            .enqueue(Tagged { id, value: request })
+            .is_err()
+        {
             return reply(control_result::REFUSED, "request queue full; retry");
         }
         // The servo loop answers within a cycle or two.
@@ -183,13 +213,18 @@ impl ControlThread {
                     let status = current_status(shared);
                     return match r.value {
                         Ok(()) => ControlResponse::new(req.seq, control_result::OK, "ok", status),
-                        Err(why) => ControlResponse::new(req.seq, control_result::REFUSED, why, status),
+                        Err(why) => {
+                            ControlResponse::new(req.seq, control_result::REFUSED, why, status)
+                        }
                     };
                 }
             }
             std::thread::sleep(Duration::from_micros(200));
         }
-        reply(control_result::REFUSED, "the servo loop did not answer within 500 ms")
+        reply(
+            control_result::REFUSED,
+            "the servo loop did not answer within 500 ms",
+        )
     }
 }
 

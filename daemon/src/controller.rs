@@ -132,7 +132,11 @@ impl Controller {
 
     /// An operator request (from ndapctl, via the non-real-time thread).
     /// Applied after the cycle's supervisor step; takes effect next cycle.
-    pub fn request(&mut self, request: Request, events: &mut impl FnMut(Event)) -> Result<(), &'static str> {
+    pub fn request(
+        &mut self,
+        request: Request,
+        events: &mut impl FnMut(Event),
+    ) -> Result<(), &'static str> {
         let cycle = self.counters.cycles;
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
@@ -177,7 +181,11 @@ impl Controller {
 
     /// One servo cycle. `received` is the newest state that arrived since the
     /// last cycle, if any. Returns the command to publish, if any.
-    pub fn cycle(&mut self, received: Option<&RobotState>, events: &mut impl FnMut(Event)) -> Option<&JointCommand> {
+    pub fn cycle(
+        &mut self,
+        received: Option<&RobotState>,
+        events: &mut impl FnMut(Event),
+    ) -> Option<&JointCommand> {
         let cycle = self.counters.cycles;
         self.counters.cycles += 1;
 
@@ -185,7 +193,8 @@ impl Controller {
         let mut fresh = false;
         let mut rejected = false;
         if let Some(s) = received {
-            let verdict = validate_state(s, &self.bounds).and_then(|()| check_sequence(s.seq, self.last_seq));
+            let verdict =
+                validate_state(s, &self.bounds).and_then(|()| check_sequence(s.seq, self.last_seq));
             match verdict {
                 Ok(Freshness::New) => {
                     fresh = true;
@@ -269,7 +278,8 @@ impl Controller {
                     if let Ok(rep) = &r {
                         let [x, y] = self.state.ee_xy;
                         let d = ((x - target[0]).powi(2) + (y - target[1]).powi(2)).sqrt();
-                        self.goal_reached = rep.status == SmoothingStatus::Finished && d < GOTO_TOLERANCE_M;
+                        self.goal_reached =
+                            rep.status == SmoothingStatus::Finished && d < GOTO_TOLERANCE_M;
                     }
                     r
                 }

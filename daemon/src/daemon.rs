@@ -43,6 +43,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),
         last_state_ns: AtomicU64::new(0),
+        cycles: AtomicU64::new(0),
     }));
     let (mut servo_channels, control_channels) = servo::channels();
     let (ready_tx, ready_rx) = mpsc::channel::<Result<RtReport, String>>();
@@ -134,7 +135,9 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         }
     };
     control.run(shared, || done.load(Ordering::SeqCst));
-    servo.join().map_err(|_| anyhow::anyhow!("the servo thread panicked"))?;
+    servo
+        .join()
+        .map_err(|_| anyhow::anyhow!("the servo thread panicked"))?;
     let s = crate::control::current_status(shared);
     tracing::info!(
         "ndapd: stopped in {} after {} cycles",

@@ -5,7 +5,7 @@
 //! - [`control`]: the non-real-time thread (ndapctl service, logging, systemd).
 //! - [`handoff`]: lock-free hand-offs between the two.
 //! - [`rt_setup`]: mlockall, SCHED_FIFO, affinity, prefaulting.
-//! - [`notify`]: sd_notify.
+//! - [`notify`]: the systemd notification protocol (READY, WATCHDOG).
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
 

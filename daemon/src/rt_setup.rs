@@ -70,9 +70,10 @@ pub fn set_affinity(cpu: u32, report: &mut RtReport) {
         let mut set: libc::cpu_set_t = core::mem::zeroed();
         libc::CPU_SET(cpu as usize, &mut set);
         if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            report
-                .problems
-                .push(format!("cannot pin the servo thread to CPU {cpu} ({})", errno_text()));
+            report.problems.push(format!(
+                "cannot pin the servo thread to CPU {cpu} ({})",
+                errno_text()
+            ));
         }
     }
 }

@@ -7,18 +7,18 @@
 
 use crate::controller::{Controller, Counters, Event};
 use crate::handoff::SeqLock;
+use heapless::spsc::{Consumer, Producer, Queue};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
 use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::ipc::{self, Ipc};
 use ndap_rt::stats::Histogram;
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
-use heapless::spsc::{Consumer, Producer, Queue};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
@@ -47,6 +47,8 @@ pub struct Shared {
     pub events_dropped: AtomicU64,
     /// CLOCK_MONOTONIC of the newest accepted state's arrival.
     pub last_state_ns: AtomicU64,
+    /// Servo cycles run (the watchdog pings only while this advances).
+    pub cycles: AtomicU64,
 }
 
 pub struct ServoChannels {
@@ -400,7 +402,10 @@ pub fn run(
         let mut answered = false;
         while let Some(r) = channels.requests.dequeue() {
             let reply = controller.request(r.value, &mut event);
-            let _ = channels.replies.enqueue(Tagged { id: r.id, value: reply });
+            let _ = channels.replies.enqueue(Tagged {
+                id: r.id,
+                value: reply,
+            });
             answered = true;
         }
         let done_ns = monotonic_ns();
@@ -408,9 +413,10 @@ pub fn run(
         stats.cycle.record(done_ns.saturating_sub(wake_ns));
         stats.tick_rate(done_ns);
         cycles += 1;
+        shared.cycles.fetch_add(1, Ordering::Relaxed);
         // Percentiles are computed for the snapshot at 10 Hz, not per cycle.
         // (and at once after a request, so its reply shows the new state).
-        if answered || cycles % (u64::from(rate) / 10).max(1) == 0 {
+        if answered || cycles.is_multiple_of((u64::from(rate) / 10).max(1)) {
             let last = shared.last_state_ns.load(Ordering::Relaxed);
             write_status(shared, controller, stats, f64::from(rate), last, done_ns);
         }

@@ -68,15 +68,25 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
     };
     [
         format!("ndapd '{instance}': {}", state_name(s.supervisor_state)),
-        format!("uptime           {:.1} s, {} cycles", s.uptime_ns as f64 / 1e9, s.cycles),
+        format!(
+            "uptime           {:.1} s, {} cycles",
+            s.uptime_ns as f64 / 1e9,
+            s.cycles
+        ),
         format!(
             "loop rate        {:.1} Hz achieved of {:.0} Hz configured",
             s.achieved_rate_hz, s.configured_rate_hz
         ),
         latency_line("wake-up latency", &s.wakeup_latency),
         latency_line("cycle time", &s.cycle_time),
-        format!("overruns         {} ({} cycles skipped)", s.overruns, s.missed_cycles),
-        format!("rejected states  {}   stale events {}", s.rejected_states, s.stale_events),
+        format!(
+            "overruns         {} ({} cycles skipped)",
+            s.overruns, s.missed_cycles
+        ),
+        format!(
+            "rejected states  {}   stale events {}",
+            s.rejected_states, s.stale_events
+        ),
         format!("newest state     {age} old"),
         format!("last fault       {fault_line}"),
         format!("robot            {}", fault::name(s.robot_fault_code)),
@@ -85,7 +95,11 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
             s.ee_xy[0] * 1e3,
             s.ee_xy[1] * 1e3,
             if s.target_xy[0].is_finite() {
-                format!("({:.1}, {:.1}) mm", s.target_xy[0] * 1e3, s.target_xy[1] * 1e3)
+                format!(
+                    "({:.1}, {:.1}) mm",
+                    s.target_xy[0] * 1e3,
+                    s.target_xy[1] * 1e3
+                )
             } else {
                 "none".to_string()
             }

@@ -25,12 +25,31 @@ static ALLOC: RtPoolAllocator = RtPoolAllocator;
 
 /// A robot that publishes a valid state every 200 µs and follows the
 /// commanded joints exactly (perfect tracking is enough for this test).
-fn fake_robot(instance: String, profile: RobotProfile, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+fn fake_robot(
+    instance: String,
+    profile: RobotProfile,
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let node = ipc::node("fake-robot").unwrap();
-        let state_pub = ipc::state_service(&node, &instance).unwrap().publisher_builder().create().unwrap();
-        let cmd_sub = ipc::command_service(&node, &instance).unwrap().subscriber_builder().buffer_size(1).create().unwrap();
-        let config = Config { robot: ndap_config::RobotConfig { profile, ..Default::default() }, ..Config::shipped_default() };
+        let state_pub = ipc::state_service(&node, &instance)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let cmd_sub = ipc::command_service(&node, &instance)
+            .unwrap()
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .unwrap();
+        let config = Config {
+            robot: ndap_config::RobotConfig {
+                profile,
+                ..Default::default()
+            },
+            ..Config::shipped_default()
+        };
         let mut kin = kinematics_for(&config.robot);
         let mut s = RobotState::zeroed();
         s.n_joints = kin.n_joints() as u32;
@@ -66,6 +85,7 @@ fn run_case(profile: RobotProfile) {
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),
         last_state_ns: AtomicU64::new(0),
+        cycles: AtomicU64::new(0),
     }));
     let (mut servo_ch, mut control_ch) = servo::channels();
     let mut ports = ServoPorts::open(&instance).unwrap();
@@ -75,10 +95,36 @@ fn run_case(profile: RobotProfile) {
     rt_alloc::enter_rt_pool();
 
     // Warm-up: reach IDLE, then start a GOTO.
-    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(2000));
-    assert_eq!(controller.supervisor().state().name(), "IDLE", "the loop never went IDLE");
-    control_ch.requests.enqueue(Tagged { id: 1, value: Request::Goto([0.35, 0.3]) }).unwrap();
-    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(1000));
+    servo::run(
+        &config,
+        &mut ports,
+        &mut controller,
+        shared,
+        &mut servo_ch,
+        &mut stats,
+        Some(2000),
+    );
+    assert_eq!(
+        controller.supervisor().state().name(),
+        "IDLE",
+        "the loop never went IDLE"
+    );
+    control_ch
+        .requests
+        .enqueue(Tagged {
+            id: 1,
+            value: Request::Goto([0.35, 0.3]),
+        })
+        .unwrap();
+    servo::run(
+        &config,
+        &mut ports,
+        &mut controller,
+        shared,
+        &mut servo_ch,
+        &mut stats,
+        Some(1000),
+    );
     while control_ch.events.dequeue().is_some() {}
 
     let (in_use_before, _, _) = rt_alloc::pool_usage();
@@ -86,7 +132,15 @@ fn run_case(profile: RobotProfile) {
     let pool_before = rt_alloc::thread_pool_allocations();
     let (minor_before, major_before) = rt_setup::thread_page_faults();
     let published_before = controller.counters().commands_published;
-    servo::run(&config, &mut ports, &mut controller, shared, &mut servo_ch, &mut stats, Some(10_000));
+    servo::run(
+        &config,
+        &mut ports,
+        &mut controller,
+        shared,
+        &mut servo_ch,
+        &mut stats,
+        Some(10_000),
+    );
     let sys = rt_alloc::thread_system_allocations() - sys_before;
     let pool = rt_alloc::thread_pool_allocations() - pool_before;
     let (minor, major) = rt_setup::thread_page_faults();
@@ -108,8 +162,14 @@ fn run_case(profile: RobotProfile) {
     // iceoryx2's one cell per loaned sample, from the pool, and nothing else.
     assert_eq!(pool, published, "pool allocations per cycle");
     // Every pool block is returned within its cycle: nothing accumulates.
-    assert_eq!(in_use_after, in_use_before, "pool blocks leaked during steady state");
-    assert!(high_water < rt_alloc::BLOCKS / 4, "pool high water {high_water}");
+    assert_eq!(
+        in_use_after, in_use_before,
+        "pool blocks leaked during steady state"
+    );
+    assert!(
+        high_water < rt_alloc::BLOCKS / 4,
+        "pool high water {high_water}"
+    );
     assert_eq!(exhausted, 0);
     assert_eq!(major - major_before, 0);
     assert_eq!(minor - minor_before, 0, "page faults in steady state");

@@ -82,7 +82,12 @@ fn take_block() -> Option<*mut u8> {
         let mut bits = word.load(Ordering::Relaxed);
         while bits != u64::MAX {
             let free = (!bits).trailing_zeros() as usize;
-            match word.compare_exchange_weak(bits, bits | (1 << free), Ordering::Acquire, Ordering::Relaxed) {
+            match word.compare_exchange_weak(
+                bits,
+                bits | (1 << free),
+                Ordering::Acquire,
+                Ordering::Relaxed,
+            ) {
                 Ok(_) => {
                     let n = IN_USE.fetch_add(1, Ordering::Relaxed) + 1;
                     HIGH_WATER.fetch_max(n, Ordering::Relaxed);

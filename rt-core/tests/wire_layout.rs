@@ -139,23 +139,26 @@ fn code_layouts() -> Vec<Layout> {
 }
 
 /// Parses `### Name (N bytes)` headings followed by `| offset | field | …` rows.
-fn doc_layouts(doc: &str) -> Vec<(String, usize, Vec<(String, usize)>)> {
-    let mut out: Vec<(String, usize, Vec<(String, usize)>)> = Vec::new();
+/// A documented struct: name, size, and (field, offset) rows.
+type DocLayout = (String, usize, Vec<(String, usize)>);
+
+fn doc_layouts(doc: &str) -> Vec<DocLayout> {
+    let mut out: Vec<DocLayout> = Vec::new();
     for line in doc.lines() {
-        if let Some(h) = line.strip_prefix("### ") {
-            if let Some((name, rest)) = h.split_once(" (") {
-                if let Some(size) = rest.strip_suffix(" bytes)") {
-                    out.push((name.trim().to_string(), size.parse().unwrap(), Vec::new()));
-                    continue;
-                }
-            }
+        if let Some(h) = line.strip_prefix("### ")
+            && let Some((name, rest)) = h.split_once(" (")
+            && let Some(size) = rest.strip_suffix(" bytes)")
+        {
+            out.push((name.trim().to_string(), size.parse().unwrap(), Vec::new()));
+            continue;
         }
         let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-        if cells.len() > 3 && cells[0].is_empty() {
-            if let (Ok(offset), Some(last)) = (cells[1].parse::<usize>(), out.last_mut()) {
-                last.2
-                    .push((cells[2].trim_matches('`').to_string(), offset));
-            }
+        if cells.len() > 3
+            && cells[0].is_empty()
+            && let (Ok(offset), Some(last)) = (cells[1].parse::<usize>(), out.last_mut())
+        {
+            last.2
+                .push((cells[2].trim_matches('`').to_string(), offset));
         }
     }
     out

@@ -338,7 +338,9 @@ fn main() -> Result<()> {
 
     let mut times = Vec::with_capacity(400_000);
     let mut allocs = 0u64;
-    let mut models: Vec<(String, Vec<Vec<Option<(f64, f64)>>>)> = Vec::new();
+    // Per model: its name and, per trajectory, the errors at each checkpoint.
+    type ModelErrors = (String, Vec<Vec<Option<(f64, f64)>>>);
+    let mut models: Vec<ModelErrors> = Vec::new();
     for quirks in [true, false] {
         let p = PhysicsParams {
             reference_quirks: quirks,

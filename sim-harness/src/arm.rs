@@ -438,12 +438,18 @@ mod tests {
                 0.2 + jerk * t.powi(3) / 6.0
             } else {
                 let dt = t - ramp;
-                0.2 + jerk * ramp.powi(3) / 6.0 + 0.5 * jerk * ramp * ramp * dt + 0.5 * acc * dt * dt
+                0.2 + jerk * ramp.powi(3) / 6.0
+                    + 0.5 * jerk * ramp * ramp * dt
+                    + 0.5 * acc * dt * dt
             }
         };
         let mut k = 0;
         while k < 150 {
-            assert!(a.step(Some(&sp(k, x(k), 0.2))), "seq {k}: {:?}", a.stopped());
+            assert!(
+                a.step(Some(&sp(k, x(k), 0.2))),
+                "seq {k}: {:?}",
+                a.stopped()
+            );
             k += if k % 20 == 10 { 4 } else { 1 };
             for _ in 1..(if k % 20 == 14 { 4 } else { 1 }) {
                 a.step(None);

@@ -3,7 +3,9 @@
 
 use ndap_rt::wire::{RobotState, sim_fault};
 
-/// What to do with one outgoing state.
+/// What to do with one outgoing state. (The large variant is deliberate: a
+/// state is published by value every tick; boxing it would allocate.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Outgoing {
     /// Publish this state (possibly corrupted, or a frozen copy).

@@ -221,11 +221,11 @@ fn run_lockstep(
         let started = Instant::now();
         let mut answer = None;
         while answer.is_none() && started.elapsed() < timeout && !signals::terminate_requested() {
-            if let Some(c) = take_command(ports, sim) {
-                if c.state_seq >= waiting_for {
-                    answer = Some(c);
-                    break;
-                }
+            if let Some(c) = take_command(ports, sim)
+                && c.state_seq >= waiting_for
+            {
+                answer = Some(c);
+                break;
             }
             let episode = sim.episode().index;
             serve(ports, sim, faults);

@@ -149,10 +149,10 @@ impl Simulator {
                 (Ok(()), Ok(wire::Freshness::New)) => {
                     self.last_command = Some(c.seq);
                     self.last_command_seq = c.seq;
-                    if c.mode_flags & wire::mode::GRIPPER != 0 {
-                        if let Some(g) = self.gripper.as_mut() {
-                            g.command(c.gripper_width, c.gripper_speed);
-                        }
+                    if c.mode_flags & wire::mode::GRIPPER != 0
+                        && let Some(g) = self.gripper.as_mut()
+                    {
+                        g.command(c.gripper_width, c.gripper_speed);
                     }
                     if c.mode_flags & wire::mode::POSITION != 0 {
                         setpoint = Some(SetPoint {

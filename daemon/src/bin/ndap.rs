@@ -18,7 +18,11 @@ use std::time::{Duration, Instant};
 static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPoolAllocator;
 
 #[derive(Parser, Debug)]
-#[command(name = "ndap", version, about = "ndap tool: demo (collect, train, eval and bench arrive with the models)")]
+#[command(
+    name = "ndap",
+    version,
+    about = "ndap tool: demo (collect, train, eval and bench arrive with the models)"
+)]
 struct Args {
     #[command(subcommand)]
     command: Cmd,
@@ -97,9 +101,21 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     let dir = exe.parent().context("the ndap binary has no directory")?;
     // Under `cargo run`, make sure the sibling binaries are built and current.
     if let Ok(cargo) = std::env::var("CARGO") {
-        let profile = if dir.ends_with("release") { vec!["--release"] } else { vec![] };
+        let profile = if dir.ends_with("release") {
+            vec!["--release"]
+        } else {
+            vec![]
+        };
         let status = Command::new(cargo)
-            .args(["build", "--quiet", "-p", "ndap-sim", "-p", "ndap-daemon", "--bins"])
+            .args([
+                "build",
+                "--quiet",
+                "-p",
+                "ndap-sim",
+                "-p",
+                "ndap-daemon",
+                "--bins",
+            ])
             .args(profile)
             .status()
             .context("cannot run cargo to build ndap-sim and ndapd")?;
@@ -109,7 +125,10 @@ fn sibling_binary(name: &str) -> Result<PathBuf> {
     }
     let path = dir.join(name);
     if !path.exists() {
-        bail!("{} not found next to ndap; build it with `cargo build --release --workspace`", path.display());
+        bail!(
+            "{} not found next to ndap; build it with `cargo build --release --workspace`",
+            path.display()
+        );
     }
     Ok(path)
 }
@@ -118,7 +137,14 @@ fn main() {
     let args = Args::parse();
     let result = match args.command {
         Cmd::Demo { config } => demo(config),
-        Cmd::Bench(BenchCmd::Loop { seconds, rate, priority, cpu, profile, json }) => bench_loop(seconds, rate, priority, cpu, &profile, json),
+        Cmd::Bench(BenchCmd::Loop {
+            seconds,
+            rate,
+            priority,
+            cpu,
+            profile,
+            json,
+        }) => bench_loop(seconds, rate, priority, cpu, &profile, json),
     };
     if let Err(e) = result {
         eprintln!("ndap: error: {e:#}");
@@ -137,7 +163,10 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
     std::fs::write(&file, config.to_toml_string())?;
     let sim_bin = sibling_binary("ndap-sim")?;
     let daemon_bin = sibling_binary("ndapd")?;
-    println!("ndap demo: {} on instance '{instance}'", config.robot.profile.name());
+    println!(
+        "ndap demo: {} on instance '{instance}'",
+        config.robot.profile.name()
+    );
 
     let mut sim = Proc {
         name: "ndap-sim",
@@ -151,7 +180,10 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
         name: "ndapd",
         child: Command::new(&daemon_bin)
             .args(["--config", file.to_str().unwrap()])
-            .env("NDAP_LOG", std::env::var("NDAP_LOG").unwrap_or_else(|_| "warn".into()))
+            .env(
+                "NDAP_LOG",
+                std::env::var("NDAP_LOG").unwrap_or_else(|_| "warn".into()),
+            )
             .spawn()
             .context("cannot start ndapd")?,
     };
@@ -169,17 +201,28 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
     };
     let timeout = Duration::from_secs(2);
     loop {
-        let s = client.call(&ControlRequest::new(control_op::STATUS), timeout)?.status;
+        let s = client
+            .call(&ControlRequest::new(control_op::STATUS), timeout)?
+            .status;
         if state_name(s.supervisor_state) == "IDLE" {
             break;
         }
         if Instant::now() > deadline {
-            bail!("ndapd did not reach IDLE within 10 s (state {})", state_name(s.supervisor_state));
+            bail!(
+                "ndapd did not reach IDLE within 10 s (state {})",
+                state_name(s.supervisor_state)
+            );
         }
         std::thread::sleep(Duration::from_millis(50));
     }
 
-    let targets_mm = [[100.0, 100.0], [412.0, 100.0], [412.0, 412.0], [100.0, 412.0], [256.0, 256.0]];
+    let targets_mm = [
+        [100.0, 100.0],
+        [412.0, 100.0],
+        [412.0, 412.0],
+        [100.0, 412.0],
+        [256.0, 256.0],
+    ];
     let mut worst_mm: f64 = 0.0;
     for [x, y] in targets_mm {
         let mut r = ControlRequest::new(control_op::GOTO);
@@ -191,11 +234,16 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
         }
         let started = Instant::now();
         if state_name(resp.status.supervisor_state) != "GOTO" {
-            bail!("goto ({x}, {y}) accepted but the daemon is in {}", state_name(resp.status.supervisor_state));
+            bail!(
+                "goto ({x}, {y}) accepted but the daemon is in {}",
+                state_name(resp.status.supervisor_state)
+            );
         }
         let s = loop {
             std::thread::sleep(Duration::from_millis(20));
-            let s = client.call(&ControlRequest::new(control_op::STATUS), timeout)?.status;
+            let s = client
+                .call(&ControlRequest::new(control_op::STATUS), timeout)?
+                .status;
             let name = state_name(s.supervisor_state);
             if name == "HOLD" || name == "FAULT" || started.elapsed() > Duration::from_secs(10) {
                 break s;
@@ -218,9 +266,14 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
             );
         }
     }
-    let status = client.call(&ControlRequest::new(control_op::STATUS), timeout)?.status;
+    let status = client
+        .call(&ControlRequest::new(control_op::STATUS), timeout)?
+        .status;
     println!("\n{}\n", status_text::to_text(&instance, &status));
-    println!("summary: {} gotos, worst final error {worst_mm:.2} mm", targets_mm.len());
+    println!(
+        "summary: {} gotos, worst final error {worst_mm:.2} mm",
+        targets_mm.len()
+    );
     drop(client);
     let d = daemon.terminate()?;
     let s = sim.terminate()?;
@@ -232,7 +285,14 @@ fn demo(config_path: Option<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-fn bench_loop(seconds: f64, rate: u32, priority: u8, cpu: Option<u32>, profile: &str, json: Option<PathBuf>) -> Result<()> {
+fn bench_loop(
+    seconds: f64,
+    rate: u32,
+    priority: u8,
+    cpu: Option<u32>,
+    profile: &str,
+    json: Option<PathBuf>,
+) -> Result<()> {
     let profile = match profile {
         "panda7" => ndap_config::RobotProfile::Panda7,
         "gantry2" => ndap_config::RobotProfile::Gantry2,

@@ -10,7 +10,11 @@ use ndap_rt::wire::{ControlRequest, ControlResponse, control_op, control_result}
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
-#[command(name = "ndapctl", version, about = "Control and inspect a running ndapd")]
+#[command(
+    name = "ndapctl",
+    version,
+    about = "Control and inspect a running ndapd"
+)]
 struct Args {
     /// ndapd instance to talk to.
     #[arg(long, default_value = "default", global = true)]
@@ -81,7 +85,10 @@ fn main() {
         Command::Goto { x_mm, y_mm } => {
             for (name, v) in [("X", x_mm), ("Y", y_mm)] {
                 if !(0.0..=512.0).contains(v) {
-                    fail(EXIT_INVALID, &format!("goto {name} = {v}: must be in 0..=512 mm (the table)"));
+                    fail(
+                        EXIT_INVALID,
+                        &format!("goto {name} = {v}: must be in 0..=512 mm (the table)"),
+                    );
                 }
             }
             request.x = x_mm * 1e-3;
@@ -90,11 +97,18 @@ fn main() {
         Command::Start { task } => request.text.set(task),
         _ => {}
     }
-    let response = call(&args.instance, &request, Duration::from_millis(args.timeout_ms));
+    let response = call(
+        &args.instance,
+        &request,
+        Duration::from_millis(args.timeout_ms),
+    );
     match response.result {
         control_result::OK => {}
         control_result::INVALID_ARGUMENT => fail(EXIT_INVALID, response.message.as_str()),
-        control_result::REFUSED => fail(EXIT_REFUSED, &format!("refused: {}", response.message.as_str())),
+        control_result::REFUSED => fail(
+            EXIT_REFUSED,
+            &format!("refused: {}", response.message.as_str()),
+        ),
         _ => fail(1, &format!("unsupported: {}", response.message.as_str())),
     }
     match &args.command {
@@ -105,7 +119,10 @@ fn main() {
                 println!("{}", status_text::to_text(&args.instance, &response.status));
             }
         }
-        _ => println!("ok: {}", ndap_daemon::control::state_name(response.status.supervisor_state)),
+        _ => println!(
+            "ok: {}",
+            ndap_daemon::control::state_name(response.status.supervisor_state)
+        ),
     }
 }
 

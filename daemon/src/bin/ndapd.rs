@@ -37,10 +37,12 @@ fn main() {
         .and_then(|mut config| {
             if let Some(i) = args.instance {
                 config.ipc.instance = i;
-                config.validate().map_err(|problems| ndap_config::ConfigError::Invalid {
-                    file: "--instance".into(),
-                    problems,
-                })?;
+                config
+                    .validate()
+                    .map_err(|problems| ndap_config::ConfigError::Invalid {
+                        file: "--instance".into(),
+                        problems,
+                    })?;
             }
             daemon::run(DaemonOptions {
                 config,

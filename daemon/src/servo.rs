@@ -354,12 +354,18 @@ pub fn run(
                 }
                 (w.now_ns, w.latency_ns)
             }
-            Trigger::State | Trigger::Lockstep => {
+            Trigger::State => {
                 // ros2_control's blocking read: wake on the state event, or
                 // after one period without one (so staleness is still seen).
                 ports.wait_for_state(period);
-                let now = monotonic_ns();
-                (now, 0)
+                (monotonic_ns(), 0)
+            }
+            Trigger::Lockstep => {
+                // One cycle per simulator tick. Cycles without a state only
+                // happen when the simulator has gone quiet for 100 ms, so a
+                // dead simulator still goes stale, but a slow one does not.
+                ports.wait_for_state(Duration::from_millis(100));
+                (monotonic_ns(), 0)
             }
         };
         // Read.

@@ -55,6 +55,52 @@ fn latency_line(name: &str, l: &LatencySummary) -> String {
     )
 }
 
+/// `ndapctl stats`: the timing distributions only, with p99.9.
+pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
+    let row = |name: &str, l: &LatencySummary| {
+        format!(
+            "{name:<16} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>10}",
+            us(l.p50_ns),
+            us(l.p99_ns),
+            us(l.p999_ns),
+            us(l.max_ns),
+            l.count
+        )
+    };
+    [
+        format!(
+            "ndapd '{instance}' timing (µs), over {:.1} s",
+            s.uptime_ns as f64 / 1e9
+        ),
+        format!(
+            "{:<16} {:>9} {:>9} {:>9} {:>9} {:>10}",
+            "", "p50", "p99", "p99.9", "max", "samples"
+        ),
+        row("wake-up latency", &s.wakeup_latency),
+        row("cycle time", &s.cycle_time),
+        row("planner latency", &s.planner_latency),
+        format!(
+            "loop rate {:.1} of {:.0} Hz; {} overruns, {} cycles skipped",
+            s.achieved_rate_hz, s.configured_rate_hz, s.overruns, s.missed_cycles
+        ),
+    ]
+    .join("\n")
+}
+
+/// `ndapctl stats --json`.
+pub fn stats_json(s: &StatusSnapshot) -> Value {
+    json!({
+        "uptime_s": s.uptime_ns as f64 / 1e9,
+        "configured_rate_hz": s.configured_rate_hz,
+        "achieved_rate_hz": s.achieved_rate_hz,
+        "wakeup_latency": latency_json(&s.wakeup_latency),
+        "cycle_time": latency_json(&s.cycle_time),
+        "planner_latency": latency_json(&s.planner_latency),
+        "overruns": s.overruns,
+        "missed_cycles": s.missed_cycles,
+    })
+}
+
 pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
     let age = if s.state_age_ns == u64::MAX {
         "no state received yet".to_string()
@@ -68,6 +114,15 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
     };
     [
         format!("ndapd '{instance}': {}", state_name(s.supervisor_state)),
+        format!(
+            "mode             {} ({} switches)",
+            if s.mode == 0 {
+                "none (no policy loaded)"
+            } else {
+                "policy"
+            },
+            s.mode_switches
+        ),
         format!(
             "uptime           {:.1} s, {} cycles",
             s.uptime_ns as f64 / 1e9,

@@ -112,12 +112,16 @@ fn main() {
         _ => fail(1, &format!("unsupported: {}", response.message.as_str())),
     }
     match &args.command {
-        Command::Status { json } | Command::Stats { json } => {
-            if *json {
-                println!("{}", status_text::to_json(&response.status));
-            } else {
-                println!("{}", status_text::to_text(&args.instance, &response.status));
-            }
+        Command::Status { json: true } => println!("{}", status_text::to_json(&response.status)),
+        Command::Status { json: false } => {
+            println!("{}", status_text::to_text(&args.instance, &response.status))
+        }
+        Command::Stats { json: true } => println!("{}", status_text::stats_json(&response.status)),
+        Command::Stats { json: false } => {
+            println!(
+                "{}",
+                status_text::stats_text(&args.instance, &response.status)
+            )
         }
         _ => println!(
             "ok: {}",

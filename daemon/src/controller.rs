@@ -140,9 +140,18 @@ impl Controller {
         let cycle = self.counters.cycles;
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
-                if request == Request::Hold {
+                match request {
                     // An explicit hold keeps the current position, not a target.
-                    self.last_target = [f64::NAN; 2];
+                    Request::Hold => self.last_target = [f64::NAN; 2],
+                    // The accepted target shows at once (in the reply and the
+                    // snapshot written right after a request), not only from
+                    // the next tracking cycle on.
+                    Request::Goto(_) => {
+                        if let Some(target) = self.supervisor.goto_target() {
+                            self.last_target = target;
+                        }
+                    }
+                    _ => {}
                 }
                 if transition.is_event() {
                     events(Event::Transition { transition, cycle });

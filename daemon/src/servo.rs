@@ -391,6 +391,7 @@ pub fn run(
             controller.request_exit();
         }
         // Update and write.
+        let state_before = controller.supervisor().state();
         let before_rejected = controller.counters().rejected_states;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
@@ -420,9 +421,10 @@ pub fn run(
         stats.tick_rate(done_ns);
         cycles += 1;
         shared.cycles.fetch_add(1, Ordering::Relaxed);
-        // Percentiles are computed for the snapshot at 10 Hz, not per cycle.
-        // (and at once after a request, so its reply shows the new state).
-        if answered || cycles.is_multiple_of((u64::from(rate) / 10).max(1)) {
+        // The snapshot is handed over at 10 Hz, and at once after a request
+        // or a state change, so `ndapctl` never reports a stale state.
+        let changed = controller.supervisor().state() != state_before;
+        if answered || changed || cycles.is_multiple_of((u64::from(rate) / 10).max(1)) {
             let last = shared.last_state_ns.load(Ordering::Relaxed);
             write_status(shared, controller, stats, f64::from(rate), last, done_ns);
         }

@@ -308,6 +308,10 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
                     "unexpected state {state} during the goto to {target:?}: {s}"
                 );
                 assert!(
+                    s["target_mm"].is_array(),
+                    "no target during the goto to {target:?}: {s}"
+                );
+                assert!(
                     distance_mm(xy(&s["target_mm"]), target) < 1e-6,
                     "wrong target during the goto to {target:?}: {s}"
                 );
@@ -326,10 +330,10 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
             rig.logs()
         );
         assert_eq!(s.rejected_commands, 0, "the arm rejected commands: {s:?}");
-        assert!(
-            s.has(status::COMMAND_APPLIED),
-            "the arm is not being commanded: {s:?}"
-        );
+        // (A single tick may miss its command on a loaded machine.)
+        states.wait_for(WAIT, "the arm applying commands while holding", |s| {
+            s.has(status::COMMAND_APPLIED)
+        });
     }
 
     let s = rig.status();
@@ -348,8 +352,11 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
 
 #[test]
 fn goto_reaches_targets_without_reflex_panda7() {
-    // Near the table corner (512, 0), then back inside.
-    goto_scenario(RobotProfile::Panda7, &[[495.0, 20.0], [256.0, 300.0]]);
+    // Near the table corner (512, 0), back inside, then near (0, 512).
+    goto_scenario(
+        RobotProfile::Panda7,
+        &[[495.0, 20.0], [256.0, 300.0], [20.0, 490.0]],
+    );
 }
 
 #[test]
@@ -886,7 +893,11 @@ fn systemd_notify_ready_watchdog_and_stopping() {
 
     rig.start_sim();
     common::wait_until(WAIT, "READY=1", || socket.first("READY=1"));
-    let s = rig.status();
+    // The status snapshot is refreshed at 10 Hz: it may show INIT a moment
+    // longer.
+    let s = rig.wait_status("the status to leave INIT after READY=1", |s| {
+        s["state"] != "INIT"
+    });
     assert_eq!(s["state"], "IDLE", "READY=1 sent, yet: {s}");
     assert!(u64_field(&s, "commands_published") > 0, "{s}");
 
@@ -938,8 +949,8 @@ fn sighup_with_an_invalid_config_keeps_the_daemon_running() {
             "loop.rate_hz",
         ),
     ];
-    let mut rejected = 0;
-    for (what, text, needle) in reloads {
+    let valid = std::fs::read_to_string(&rig.config).expect("read the config");
+    for (n, (what, text, needle)) in reloads.into_iter().enumerate() {
         assert_ne!(
             text, SHIPPED_NDAP_TOML,
             "the edit for {what} changed nothing"
@@ -947,10 +958,9 @@ fn sighup_with_an_invalid_config_keeps_the_daemon_running() {
         std::fs::write(&rig.config, text).expect("overwrite the config");
         let cycles = u64_field(&rig.status(), "cycles");
         rig.daemon().signal(libc::SIGHUP);
-        rejected += 1;
         let log = common::wait_until(WAIT, "the reload to be rejected", || {
             let log = plain(&rig.daemon.as_ref().expect("daemon").stderr());
-            (log.matches("SIGHUP: rejected").count() >= rejected).then_some(log)
+            (log.matches("SIGHUP: rejected").count() > n).then_some(log)
         });
         assert!(
             log.contains(needle),
@@ -962,5 +972,18 @@ fn sighup_with_an_invalid_config_keeps_the_daemon_running() {
         assert_eq!(s["state"], "IDLE", "after SIGHUP with {what}: {s}");
         assert_eq!(s["configured_rate_hz"], 1000.0, "{s}");
     }
+
+    // The same path accepts a valid file (so the rejections above were
+    // about the files, not about SIGHUP).
+    std::fs::write(&rig.config, valid).expect("restore the config");
+    rig.daemon().signal(libc::SIGHUP);
+    common::wait_until(WAIT, "the valid config to be accepted", || {
+        let log = plain(&rig.daemon.as_ref().expect("daemon").stderr());
+        log.contains("is valid; changes take effect").then_some(())
+    });
+    let log = plain(&rig.daemon().stderr());
+    assert_eq!(log.matches("SIGHUP: rejected").count(), 2, "{log}");
+    let s = rig.status();
+    assert_eq!(s["state"], "IDLE", "{s}");
     rig.check_daemon_alive();
 }

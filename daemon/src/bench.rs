@@ -238,6 +238,10 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
         row(name, &h.summary());
     }
     println!(
+        "  (reference workload: a fixed computation as long as the median cycle, timed the same way;"
+    );
+    println!("   its spread is the machine's noise floor, not the controller's)");
+    println!(
         "  target: whole-cycle p99.9 ≤ 30 µs → {}",
         if cyc.p999_ns <= 30_000 {
             "met"
@@ -342,11 +346,14 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let f0 = rt_setup::thread_page_faults();
     let mut done = 0;
     let mut k = 0;
+    let hold_only = std::env::var_os("NDAP_BENCH_HOLD_ONLY").is_some();
     while done < total {
-        let _ = control_ch.requests.enqueue(Tagged {
-            id: k,
-            value: Request::Goto(targets[k as usize % targets.len()]),
-        });
+        if !hold_only {
+            let _ = control_ch.requests.enqueue(Tagged {
+                id: k,
+                value: Request::Goto(targets[k as usize % targets.len()]),
+            });
+        }
         k += 1;
         let n = chunk.min(total - done);
         servo::run(
@@ -368,6 +375,34 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let robot_fault = controller.last_state().map_or(0, |s| s.fault_code);
     let published = controller.counters().commands_published;
     let final_state = controller.supervisor().state().name();
+
+    // The machine's own noise on a cycle of the same length: the same
+    // thread, rate and priority, each cycle a fixed arithmetic workload
+    // calibrated to the servo cycle's median. Any spread in its timing is
+    // the machine's (interrupts, VM exits), not the controller's.
+    let target_ns = stats.cycle.quantile(0.5).max(500);
+    let spin = |iters: u64| {
+        let mut x = 1.0f64;
+        for i in 0..iters {
+            x = std::hint::black_box(x * 1.000_000_1 + (i & 7) as f64 * 1e-9);
+        }
+        x
+    };
+    let mut iters = 1000u64;
+    for _ in 0..20 {
+        let t = Instant::now();
+        std::hint::black_box(spin(iters));
+        let ns = t.elapsed().as_nanos().max(1) as u64;
+        iters = (iters * target_ns / ns).clamp(10, 10_000_000);
+    }
+    let mut reference = Histogram::new();
+    let mut clock = ndap_rt::clock::PeriodicClock::from_rate_hz(config.servo_loop.rate_hz);
+    for _ in 0..total {
+        clock.wait();
+        let t = Instant::now();
+        std::hint::black_box(spin(iters));
+        reference.record(t.elapsed().as_nanos() as u64);
+    }
 
     // Stages on their own, in the same thread: IK toward a moving target,
     // smoothing toward a moving joint target, one publish.
@@ -413,6 +448,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         overruns: stats.overruns,
         missed: stats.missed_cycles,
         stages: vec![
+            ("reference workload", reference),
             ("IK (moving target)", ik_h),
             ("ruckig + limits", ruckig_h),
             ("publish (loan+send)", pub_h),

@@ -186,12 +186,16 @@ impl ServoPorts {
     pub fn publish(&self, command: &JointCommand) -> bool {
         let mut c = *command;
         c.stamp_ns = monotonic_ns();
-        let sent = match self.command_pub.loan_uninit() {
+        match self.command_pub.loan_uninit() {
             Ok(sample) => sample.write_payload(c).send().is_ok(),
             Err(_) => false,
-        };
+        }
+    }
+
+    /// Wakes a lockstep simulator waiting for this cycle's command. An event
+    /// notification is a system call, so only the lockstep trigger pays it.
+    pub fn notify_command(&self) {
         let _ = self.command_event.notify();
-        sent
     }
 }
 
@@ -401,6 +405,9 @@ pub fn run(
         }
         if let Some(c) = command {
             ports.publish(&c);
+            if config.servo_loop.trigger == Trigger::Lockstep {
+                ports.notify_command();
+            }
             if received.is_some() {
                 shared.first_good_cycle.store(true, Ordering::Relaxed);
             }

@@ -13,7 +13,6 @@
 //! measured together, not as absolute guarantees.
 
 use crate::controller::Controller;
-use crate::handoff::SeqLock;
 use crate::rt_setup::{self, RtReport};
 use crate::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
 use anyhow::{Context, Result, bail};
@@ -26,7 +25,6 @@ use ndap_rt::wire::{JointCommand, LatencySummary};
 use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU64};
 use std::time::{Duration, Instant};
 
 pub struct LoopBenchOptions {
@@ -299,14 +297,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         rt_setup::set_affinity(cpu, &mut rt);
     }
     rt_setup::prefault_stack(1 << 20);
-    let shared: &'static Shared = Box::leak(Box::new(Shared {
-        status: SeqLock::new(servo::RawStatus::default()),
-        exit: AtomicBool::new(false),
-        first_good_cycle: AtomicBool::new(false),
-        events_dropped: AtomicU64::new(0),
-        last_state_ns: AtomicU64::new(0),
-        cycles: AtomicU64::new(0),
-    }));
+    let shared: &'static Shared = Shared::leak_new();
     let (mut servo_ch, mut control_ch) = servo::channels();
     let mut ports = ServoPorts::open(&config.ipc.instance)?;
     let mut controller = Controller::new(config);

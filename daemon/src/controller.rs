@@ -357,3 +357,172 @@ impl Controller {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndap_config::RobotProfile;
+    use ndap_rt::profile::settle_ik;
+
+    /// A gantry2 controller and a perfect robot that follows every command.
+    struct Rig {
+        controller: Controller,
+        state: RobotState,
+        events: Vec<Event>,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            let mut config = Config::shipped_default();
+            config.robot.profile = RobotProfile::Gantry2;
+            let mut kin = kinematics_for(&config.robot);
+            let mut state = RobotState::zeroed();
+            state.n_joints = 2;
+            state.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
+            state.ee_xy = [state.q[0], state.q[1]];
+            Self {
+                controller: Controller::new(&config),
+                state,
+                events: Vec::new(),
+            }
+        }
+
+        /// One cycle with a fresh state (or `corrupt` applied to a copy).
+        fn cycle(&mut self, corrupt: Option<fn(&mut RobotState)>) -> Option<JointCommand> {
+            self.state.seq += 1;
+            let mut sent = self.state;
+            if let Some(f) = corrupt {
+                f(&mut sent);
+            }
+            let events = &mut self.events;
+            let c = self
+                .controller
+                .cycle(Some(&sent), &mut |e| events.push(e))
+                .copied();
+            if let Some(c) = c {
+                self.state.q = c.q;
+                self.state.dq = c.dq;
+                self.state.ee_xy = [c.q[0], c.q[1]];
+            }
+            c
+        }
+
+        fn silent_cycle(&mut self) -> Option<JointCommand> {
+            let events = &mut self.events;
+            self.controller
+                .cycle(None, &mut |e| events.push(e))
+                .copied()
+        }
+
+        fn request(&mut self, r: Request) -> Result<(), &'static str> {
+            let events = &mut self.events;
+            self.controller.request(r, &mut |e| events.push(e))
+        }
+    }
+
+    #[test]
+    fn goto_reaches_the_target_and_holds() {
+        let mut rig = Rig::new();
+        assert!(rig.cycle(None).is_some(), "IDLE publishes a hold");
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
+        rig.request(Request::Goto([0.3, 0.25])).unwrap();
+        for _ in 0..3000 {
+            rig.cycle(None).unwrap();
+        }
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Hold);
+        assert!((rig.state.q[0] - 0.3).abs() < 1e-6 && (rig.state.q[1] - 0.25).abs() < 1e-6);
+        assert_eq!(rig.controller.target_xy(), [0.3, 0.25]);
+    }
+
+    #[test]
+    fn a_bad_state_never_reaches_a_command() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        rig.request(Request::Goto([0.3, 0.3])).unwrap();
+        for _ in 0..100 {
+            rig.cycle(None);
+        }
+        let before = rig.controller.counters().rejected_states;
+        let good_seq = rig.state.seq;
+        let corruptions: [fn(&mut RobotState); 5] = [
+            |s| s.q[0] = f64::NAN,
+            |s| s.q[1] = 1e12,
+            |s| s.dq[0] = f64::INFINITY,
+            |s| s.abi_version = 99,
+            |s| s.n_joints = 7,
+        ];
+        for corrupt in corruptions {
+            let c = rig
+                .cycle(Some(corrupt))
+                .expect("still moving on the last good state");
+            // The command answers the last *accepted* state and is finite.
+            assert_eq!(c.state_seq, good_seq);
+            assert!(c.q.iter().chain(c.dq.iter()).all(|v| v.is_finite()));
+            assert!(c.q[..2].iter().all(|v| (-0.01..=0.522).contains(v)));
+        }
+        assert_eq!(rig.controller.counters().rejected_states, before + 5);
+        assert!(
+            rig.events
+                .iter()
+                .filter(|e| matches!(e, Event::StateRejected { .. }))
+                .count()
+                >= 5
+        );
+        // A regressed sequence number is rejected too.
+        rig.state.seq -= 10;
+        let c = rig.cycle(None).unwrap();
+        assert_eq!(c.state_seq, good_seq);
+    }
+
+    #[test]
+    fn stale_state_brakes_then_faults_and_goes_silent() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        rig.request(Request::Goto([0.45, 0.45])).unwrap();
+        for _ in 0..200 {
+            rig.cycle(None);
+        }
+        let mut saw_braking = false;
+        let mut silent_at = None;
+        for k in 0..2000 {
+            let c = rig.silent_cycle();
+            if let Some(c) = c {
+                assert!(silent_at.is_none(), "published after going silent");
+                saw_braking |= c.mode_flags & mode::BRAKING != 0;
+                rig.state.q = c.q;
+            } else if silent_at.is_none() {
+                silent_at = Some(k);
+            }
+        }
+        assert!(saw_braking, "it braked before faulting");
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Fault);
+        assert!(
+            silent_at.unwrap() >= 50,
+            "stale only after safety.stale_cycles"
+        );
+        assert!(rig.request(Request::Goto([0.1, 0.1])).is_err());
+        // Fresh state again: reset brings it back to IDLE, commanding from
+        // where the arm is.
+        rig.cycle(None);
+        rig.request(Request::Reset).unwrap();
+        let c = rig.cycle(None).unwrap();
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
+        assert!((c.q[0] - rig.state.q[0]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn same_inputs_give_bit_identical_commands() {
+        let run = || {
+            let mut rig = Rig::new();
+            let mut out = Vec::new();
+            rig.cycle(None);
+            rig.request(Request::Goto([0.1, 0.4])).unwrap();
+            for _ in 0..1500 {
+                let c = rig.cycle(None).unwrap();
+                out.push((c.q[0].to_bits(), c.q[1].to_bits(), c.dq[0].to_bits()));
+            }
+            out
+        };
+        assert_eq!(run(), run());
+    }
+}

@@ -3,13 +3,12 @@
 
 use crate::control::ControlThread;
 use crate::controller::Controller;
-use crate::handoff::SeqLock;
 use crate::rt_setup::{self, RtReport};
 use crate::servo::{self, LoopStats, ServoPorts, Shared};
 use anyhow::{Context, Result, bail};
 use ndap_config::Config;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
 
 /// Stack prefaulted for the servo thread.
@@ -37,14 +36,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     let mut report = RtReport::default();
     rt_setup::lock_memory(&mut report);
 
-    let shared: &'static Shared = Box::leak(Box::new(Shared {
-        status: SeqLock::new(servo::RawStatus::default()),
-        exit: AtomicBool::new(false),
-        first_good_cycle: AtomicBool::new(false),
-        events_dropped: AtomicU64::new(0),
-        last_state_ns: AtomicU64::new(0),
-        cycles: AtomicU64::new(0),
-    }));
+    let shared: &'static Shared = Shared::leak_new();
     let (mut servo_channels, control_channels) = servo::channels();
     let (ready_tx, ready_rx) = mpsc::channel::<Result<RtReport, String>>();
     let done = Arc::new(AtomicBool::new(false));

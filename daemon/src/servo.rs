@@ -51,6 +51,21 @@ pub struct Shared {
     pub cycles: AtomicU64,
 }
 
+impl Shared {
+    /// A fresh hand-off, leaked: it lives as long as the process, which is
+    /// what lets the servo thread hold `'static` references without locks.
+    pub fn leak_new() -> &'static Shared {
+        Box::leak(Box::new(Shared {
+            status: SeqLock::new(RawStatus::default()),
+            exit: AtomicBool::new(false),
+            first_good_cycle: AtomicBool::new(false),
+            events_dropped: AtomicU64::new(0),
+            last_state_ns: AtomicU64::new(0),
+            cycles: AtomicU64::new(0),
+        }))
+    }
+}
+
 pub struct ServoChannels {
     pub requests: Consumer<'static, Tagged<Request>>,
     pub replies: Producer<'static, Tagged<Reply>>,

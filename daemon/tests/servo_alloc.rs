@@ -8,7 +8,6 @@
 
 use ndap_config::{Config, RobotProfile};
 use ndap_daemon::controller::Controller;
-use ndap_daemon::handoff::SeqLock;
 use ndap_daemon::rt_setup;
 use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
 use ndap_rt::ipc;
@@ -17,7 +16,7 @@ use ndap_rt::rt_alloc::{self, RtPoolAllocator};
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{self, RobotState};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[global_allocator]
@@ -79,14 +78,7 @@ fn run_case(profile: RobotProfile) {
     let stop = Arc::new(AtomicBool::new(false));
     let robot = fake_robot(instance.clone(), profile, stop.clone());
 
-    let shared: &'static Shared = Box::leak(Box::new(Shared {
-        status: SeqLock::new(servo::RawStatus::default()),
-        exit: AtomicBool::new(false),
-        first_good_cycle: AtomicBool::new(false),
-        events_dropped: AtomicU64::new(0),
-        last_state_ns: AtomicU64::new(0),
-        cycles: AtomicU64::new(0),
-    }));
+    let shared: &'static Shared = Shared::leak_new();
     let (mut servo_ch, mut control_ch) = servo::channels();
     let mut ports = ServoPorts::open(&instance).unwrap();
     let mut controller = Controller::new(&config);

@@ -61,32 +61,34 @@ pub fn node(role: &str) -> Result<Node<Ipc>, OpenError> {
         .map_err(|e| err("-", role, e))
 }
 
-/// `ndap/<instance>/state`: one publisher (the robot or simulator), a few
-/// subscribers (daemon, loggers, tests), newest sample only.
-pub fn state_service(node: &Node<Ipc>, instance: &str) -> Result<StateService, OpenError> {
-    node.service_builder(&service_name(instance, service::STATE)?)
-        .publish_subscribe::<RobotState>()
+/// A state stream: one publisher, a few subscribers, newest sample only
+/// (a servo follows the latest value; a queue of old ones is worse than none).
+fn stream_service<T: core::fmt::Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    instance: &str,
+    leaf: &str,
+) -> Result<publish_subscribe::PortFactory<Ipc, T, ()>, OpenError> {
+    node.service_builder(&service_name(instance, leaf)?)
+        .publish_subscribe::<T>()
         .max_publishers(1)
         .max_subscribers(8)
         .subscriber_max_buffer_size(1)
         .history_size(0)
         .enable_safe_overflow(true)
         .open_or_create()
-        .map_err(|e| err(instance, service::STATE, e))
+        .map_err(|e| err(instance, leaf, e))
+}
+
+/// `ndap/<instance>/state`: one publisher (the robot or simulator), a few
+/// subscribers (daemon, loggers, tests).
+pub fn state_service(node: &Node<Ipc>, instance: &str) -> Result<StateService, OpenError> {
+    stream_service(node, instance, service::STATE)
 }
 
 /// `ndap/<instance>/command`: exactly one publisher, the daemon. A second
 /// daemon or a rogue process cannot create a publisher while it runs.
 pub fn command_service(node: &Node<Ipc>, instance: &str) -> Result<CommandService, OpenError> {
-    node.service_builder(&service_name(instance, service::COMMAND)?)
-        .publish_subscribe::<JointCommand>()
-        .max_publishers(1)
-        .max_subscribers(8)
-        .subscriber_max_buffer_size(1)
-        .history_size(0)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| err(instance, service::COMMAND, e))
+    stream_service(node, instance, service::COMMAND)
 }
 
 pub fn control_service(node: &Node<Ipc>, instance: &str) -> Result<ControlService, OpenError> {

@@ -141,17 +141,16 @@ impl Rig {
 
     /// Starts `ndap-sim --realtime` and waits until its sim service answers.
     fn start_sim(&mut self) {
+        self.start_sim_in("--realtime");
+    }
+
+    /// Starts `ndap-sim` in `mode` (`--realtime` or `--lockstep`).
+    fn start_sim_in(&mut self, mode: &str) {
         assert!(self.sim.is_none(), "a simulator already runs");
         let config = self.config_arg();
         let sim = Proc::spawn(
             NDAP_SIM,
-            &[
-                "--config",
-                &config,
-                "--instance",
-                &self.instance,
-                "--realtime",
-            ],
+            &["--config", &config, "--instance", &self.instance, mode],
         );
         let bus = Bus::new(&self.instance);
         let mut client = bus.sim();
@@ -986,4 +985,50 @@ fn sighup_with_an_invalid_config_keeps_the_daemon_running() {
     let s = rig.status();
     assert_eq!(s["state"], "IDLE", "{s}");
     rig.check_daemon_alive();
+}
+
+#[test]
+fn lockstep_trigger_runs_one_cycle_per_simulator_tick() {
+    let mut rig = Rig::new(RobotProfile::Gantry2, |c| {
+        c.servo_loop.trigger = ndap_config::Trigger::Lockstep;
+        c.sim.mode = ndap_config::SimMode::Lockstep;
+    });
+    rig.start_sim_in("--lockstep");
+    rig.start_daemon();
+    rig.goto([400.0, 120.0]);
+    let s = rig.wait_status("HOLD at the target", |s| s["state"] == "HOLD");
+    assert!(distance_mm(xy(&s["ee_mm"]), [400.0, 120.0]) < 2.0, "{s}");
+    // In lockstep each simulator tick waits for the command that answers its
+    // state: once commanding started, no tick went without its command.
+    let state = Bus::new(&rig.instance)
+        .states()
+        .next(WAIT)
+        .expect("a state from the lockstep simulator");
+    assert_eq!(state.total_missed_commands, 0, "{state:?}{}", rig.logs());
+    assert_eq!(state.rejected_commands, 0);
+    assert_eq!(state.fault_code, 0);
+    assert_eq!(u64_field(&rig.status(), "stale_events"), 0);
+}
+
+#[test]
+fn require_rt_refuses_to_start_when_real_time_cannot_be_had() {
+    // CPU 1000 does not exist, so pinning the servo thread fails; with
+    // require_rt the daemon must refuse rather than run without it.
+    let rig = Rig::new(RobotProfile::Gantry2, |c| {
+        c.servo_loop.cpu = Some(1000);
+        c.servo_loop.require_rt = true;
+    });
+    let mut daemon = rig.spawn_daemon(&[]);
+    let status = daemon.expect_exit(WAIT);
+    assert!(!status.success());
+    let err = plain(&daemon.stderr());
+    assert!(
+        err.contains("require_rt") && err.contains("CPU 1000"),
+        "{err}"
+    );
+    assert!(!common::service_exists(
+        &rig.instance,
+        wire::service::CONTROL,
+        MessagingPattern::RequestResponse
+    ));
 }

@@ -230,7 +230,7 @@ impl ControlThread {
 
 /// The latest snapshot, with the state age brought up to now.
 pub fn current_status(shared: &Shared) -> StatusSnapshot {
-    let mut s = shared.status.read().resolve();
+    let mut s = shared.status_now();
     let last = shared.last_state_ns.load(Ordering::Relaxed);
     s.state_age_ns = if last == 0 {
         u64::MAX

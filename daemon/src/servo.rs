@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::ipc::{self, Ipc};
-use ndap_rt::stats::Histogram;
+use ndap_rt::stats::{Histogram, SharedHistogram};
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -37,9 +37,13 @@ pub type Reply = Result<(), &'static str>;
 /// (it lives as long as the process), so the queues can be split into
 /// `'static` halves without locks.
 pub struct Shared {
-    /// The servo loop's status with its raw histograms: percentiles are
-    /// computed by the reader, off the real-time path.
-    pub status: SeqLock<RawStatus>,
+    /// The servo loop's status (percentiles are filled in by the reader from
+    /// the histograms below, off the real-time path).
+    pub status: SeqLock<StatusSnapshot>,
+    /// Wake-up latency and cycle time, recorded by the servo thread every
+    /// cycle, read by the control thread: no copy, no lock.
+    pub wakeup: SharedHistogram,
+    pub cycle: SharedHistogram,
     pub exit: AtomicBool,
     /// Set once the first cycle with an accepted state has run.
     pub first_good_cycle: AtomicBool,
@@ -52,11 +56,23 @@ pub struct Shared {
 }
 
 impl Shared {
+    /// The latest status with its latency percentiles (reader side).
+    pub fn status_now(&self) -> StatusSnapshot {
+        let mut s = self.status.read();
+        // The snapshot is at most a cycle old; the histograms are read now,
+        // so their counts may run a cycle or two ahead of `cycles`.
+        s.wakeup_latency = self.wakeup.snapshot().summary();
+        s.cycle_time = self.cycle.snapshot().summary();
+        s
+    }
+
     /// A fresh hand-off, leaked: it lives as long as the process, which is
     /// what lets the servo thread hold `'static` references without locks.
     pub fn leak_new() -> &'static Shared {
         Box::leak(Box::new(Shared {
-            status: SeqLock::new(RawStatus::default()),
+            status: SeqLock::new(StatusSnapshot::default()),
+            wakeup: SharedHistogram::new(),
+            cycle: SharedHistogram::new(),
             exit: AtomicBool::new(false),
             first_good_cycle: AtomicBool::new(false),
             events_dropped: AtomicU64::new(0),
@@ -262,36 +278,6 @@ impl Default for LoopStats {
     }
 }
 
-/// What the servo thread hands over: a snapshot without percentiles, plus
-/// the histograms they are computed from (a 10 KB copy, about a
-/// microsecond; the percentile scans themselves took ~20 µs).
-#[derive(Clone, Copy)]
-pub struct RawStatus {
-    pub snapshot: StatusSnapshot,
-    pub wakeup: Histogram,
-    pub cycle: Histogram,
-}
-
-impl Default for RawStatus {
-    fn default() -> Self {
-        Self {
-            snapshot: StatusSnapshot::default(),
-            wakeup: Histogram::new(),
-            cycle: Histogram::new(),
-        }
-    }
-}
-
-impl RawStatus {
-    /// The complete snapshot, percentiles included.
-    pub fn resolve(&self) -> StatusSnapshot {
-        let mut s = self.snapshot;
-        s.wakeup_latency = self.wakeup.summary();
-        s.cycle_time = self.cycle.summary();
-        s
-    }
-}
-
 /// Fills a status snapshot from the controller and the loop statistics.
 pub fn snapshot(
     controller: &Controller,
@@ -322,7 +308,7 @@ pub fn snapshot(
         last_fault_reason: FixedText::EMPTY,
         ..StatusSnapshot::default()
     };
-    // Latency percentiles are filled in by the reader (`RawStatus::resolve`).
+    // Latency percentiles are filled in by the reader (`Shared::status_now`).
     // State, fault and rejection fields come from the supervisor.
     controller.supervisor().fill_status(&mut s);
     if let Some(robot) = controller.last_state() {
@@ -339,12 +325,13 @@ fn write_status(
     last_state_ns: u64,
     now_ns: u64,
 ) {
-    shared.status.write(&RawStatus {
-        snapshot: snapshot(controller, stats, rate, last_state_ns, now_ns),
-        wakeup: stats.wakeup,
-        cycle: stats.cycle,
-    });
+    shared
+        .status
+        .write(&snapshot(controller, stats, rate, last_state_ns, now_ns));
 }
+
+/// Cycles the rest position is still published after an exit-braking stop.
+pub const EXIT_HOLD_CYCLES: u32 = 20;
 
 /// Runs the loop until the controller has braked to a stop after an exit
 /// request. `cycle_hook` sees every cycle's timing (benchmarks).
@@ -361,6 +348,7 @@ pub fn run(
     let period = Duration::from_nanos(1_000_000_000 / u64::from(rate));
     let mut clock = PeriodicClock::from_rate_hz(rate);
     let mut exit_requested = false;
+    let mut exit_hold = 0u32;
     let mut cycles = 0u64;
     loop {
         // Wake up.
@@ -410,7 +398,6 @@ pub fn run(
             controller.request_exit();
         }
         // Update and write.
-        let state_before = controller.supervisor().state();
         let before_rejected = controller.counters().rejected_states;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
@@ -428,31 +415,34 @@ pub fn run(
             }
         }
         // Requests, after the supervisor's step (they take effect next cycle).
-        let mut answered = false;
         while let Some(r) = channels.requests.dequeue() {
             let reply = controller.request(r.value, &mut event);
             let _ = channels.replies.enqueue(Tagged {
                 id: r.id,
                 value: reply,
             });
-            answered = true;
         }
         let done_ns = monotonic_ns();
+        let compute = done_ns.saturating_sub(wake_ns);
         stats.wakeup.record(latency);
-        stats.cycle.record(done_ns.saturating_sub(wake_ns));
+        stats.cycle.record(compute);
+        shared.wakeup.record(latency);
+        shared.cycle.record(compute);
         stats.tick_rate(done_ns);
         cycles += 1;
         shared.cycles.fetch_add(1, Ordering::Relaxed);
-        // The snapshot is handed over at 10 Hz, and at once after a request
-        // or a state change, so `ndapctl` never reports a stale state.
-        let changed = controller.supervisor().state() != state_before;
-        if answered || changed || cycles.is_multiple_of((u64::from(rate) / 10).max(1)) {
-            let last = shared.last_state_ns.load(Ordering::Relaxed);
-            write_status(shared, controller, stats, f64::from(rate), last, done_ns);
+        // The snapshot (counters only, ~320 bytes; the percentiles are the
+        // reader's job) is handed over every cycle, so `ndapctl` is never
+        // more than a cycle behind.
+        let last = shared.last_state_ns.load(Ordering::Relaxed);
+        write_status(shared, controller, stats, f64::from(rate), last, done_ns);
+        // After braking to rest for an exit, keep publishing the rest
+        // position for a few more cycles, so the robot (and any logger) has
+        // surely received an at-rest command before the publisher goes away.
+        if controller.wants_exit() {
+            exit_hold += 1;
         }
-        if controller.wants_exit() || max_cycles.is_some_and(|m| cycles >= m) {
-            let last = shared.last_state_ns.load(Ordering::Relaxed);
-            write_status(shared, controller, stats, f64::from(rate), last, done_ns);
+        if exit_hold > EXIT_HOLD_CYCLES || max_cycles.is_some_and(|m| cycles >= m) {
             break;
         }
     }

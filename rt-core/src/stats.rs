@@ -6,6 +6,7 @@
 //! fixed slots. Recording is a handful of integer operations.
 
 use crate::wire::LatencySummary;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 const SUB_BITS: u32 = 4;
 const SUB: usize = 1 << SUB_BITS;
@@ -149,6 +150,77 @@ impl Histogram {
     }
 }
 
+/// A histogram one thread records into and others read, without locks or
+/// copies: each bucket is an atomic counter. The writer's cost is the same
+/// as [`Histogram::record`] (relaxed loads and stores, no read-modify-write
+/// instructions, since there is one writer); a reader scans the buckets
+/// whenever it likes. A read racing a write may miss that one sample, which
+/// is harmless for statistics.
+pub struct SharedHistogram {
+    counts: [AtomicU64; BUCKETS],
+    total: AtomicU64,
+    max: AtomicU64,
+    min: AtomicU64,
+    sum: AtomicU64,
+}
+
+impl Default for SharedHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SharedHistogram {
+    pub const fn new() -> Self {
+        Self {
+            counts: [const { AtomicU64::new(0) }; BUCKETS],
+            total: AtomicU64::new(0),
+            max: AtomicU64::new(0),
+            min: AtomicU64::new(u64::MAX),
+            sum: AtomicU64::new(0),
+        }
+    }
+
+    /// Writer side; one thread only.
+    #[inline]
+    pub fn record(&self, v: u64) {
+        let bump = |a: &AtomicU64, by: u64| {
+            a.store(
+                a.load(Ordering::Relaxed).wrapping_add(by),
+                Ordering::Relaxed,
+            )
+        };
+        bump(&self.counts[bucket_of(v)], 1);
+        bump(&self.sum, v);
+        if v > self.max.load(Ordering::Relaxed) {
+            self.max.store(v, Ordering::Relaxed);
+        }
+        if v < self.min.load(Ordering::Relaxed) {
+            self.min.store(v, Ordering::Relaxed);
+        }
+        // Last, with release: a reader that sees the count sees the bucket.
+        self.total
+            .store(self.total.load(Ordering::Relaxed) + 1, Ordering::Release);
+    }
+
+    /// Reader side: a copy to compute percentiles from.
+    pub fn snapshot(&self) -> Histogram {
+        let mut h = Histogram::new();
+        h.total = self.total.load(Ordering::Acquire);
+        let mut counted = 0;
+        for (dst, src) in h.counts.iter_mut().zip(self.counts.iter()) {
+            *dst = src.load(Ordering::Relaxed);
+            counted += *dst;
+        }
+        // Buckets may run a sample ahead of `total`; keep them consistent.
+        h.total = h.total.max(counted);
+        h.max = self.max.load(Ordering::Relaxed);
+        h.min = self.min.load(Ordering::Relaxed);
+        h.sum = u128::from(self.sum.load(Ordering::Relaxed));
+        h
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -197,6 +269,18 @@ mod tests {
         assert!(within(s.p999_ns, 9990.0), "{s:?}");
         assert_eq!(h.min(), Some(1));
         assert!((h.mean() - 5000.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn shared_histogram_matches_the_plain_one() {
+        let shared = SharedHistogram::new();
+        let mut plain = Histogram::new();
+        for v in (0..5000u64).map(|i| i * i % 100_003) {
+            shared.record(v);
+            plain.record(v);
+        }
+        assert_eq!(shared.snapshot().summary(), plain.summary());
+        assert_eq!(shared.snapshot().min(), plain.min());
     }
 
     #[test]

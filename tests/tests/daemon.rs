@@ -412,8 +412,12 @@ fn check_latency(s: &Value, key: &str, cycles: u64) {
         0.0 <= p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
         "{key}: percentiles out of order: {l}"
     );
-    // One sample per cycle, taken in the same cycle as the counter.
-    assert_eq!(count, cycles, "{key}.count differs from cycles: {s}");
+    // One sample per cycle. The daemon reads the histograms and the cycle
+    // counter live but not atomically together, so allow a cycle or two.
+    assert!(
+        count.abs_diff(cycles) <= 2,
+        "{key}.count differs from cycles: {s}"
+    );
     assert!(max > 0.0, "{key}: no time measured: {l}");
 }
 

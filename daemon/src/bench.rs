@@ -173,8 +173,12 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
         robot_fault,
         published,
         final_state,
+        smoothing,
     } = servo_result;
-    println!("servo loop: {published} commands published in total, final state {final_state}");
+    println!(
+        "servo loop: {published} commands published in total, final state {final_state}; smoothing: {} tracking, {} braking/holding cycles, {} guard brakes, {} ruckig errors",
+        smoothing.tracks, smoothing.brakes, smoothing.guard_brakes, smoothing.smoothing_errors
+    );
     let ours = wakeup.summary();
     let cyc = cycle.summary();
     println!(
@@ -289,6 +293,7 @@ struct ServoResult {
     robot_fault: u32,
     published: u64,
     final_state: &'static str,
+    smoothing: ndap_rt::limits::SmootherCounters,
 }
 
 fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoResult> {
@@ -365,6 +370,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let f1 = rt_setup::thread_page_faults();
     let robot_fault = controller.last_state().map_or(0, |s| s.fault_code);
     let published = controller.counters().commands_published;
+    let smoothing = *controller.smoother_counters();
     let final_state = controller.supervisor().state().name();
 
     // The machine's own noise on a cycle of the same length: the same
@@ -452,5 +458,6 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         robot_fault,
         published,
         final_state,
+        smoothing,
     })
 }

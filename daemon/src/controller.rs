@@ -114,6 +114,11 @@ impl Controller {
     pub fn counters(&self) -> &Counters {
         &self.counters
     }
+    /// The smoothing stage's own counters (tracks, brakes, guard brakes,
+    /// ruckig errors).
+    pub fn smoother_counters(&self) -> &ndap_rt::limits::SmootherCounters {
+        self.smoother.counters()
+    }
     pub fn last_state(&self) -> Option<&RobotState> {
         self.have_state.then_some(&self.state)
     }

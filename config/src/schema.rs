@@ -98,7 +98,8 @@ pub struct RobotConfig {
     /// plans with, 0.05..=1.0. Below 1 it leaves headroom so a command never
     /// grazes the arm's reflex thresholds.
     pub limit_scale: f64,
-    /// Height of the pusher (flange) above the table, 0..=100 mm.
+    /// Height of the pusher disk above the table, 0..=100 mm (for panda7 the
+    /// flange sits a further 190 mm higher: the tool length).
     pub pusher_height_mm: f64,
 }
 

@@ -1036,3 +1036,39 @@ fn require_rt_refuses_to_start_when_real_time_cannot_be_had() {
         MessagingPattern::RequestResponse
     ));
 }
+
+#[test]
+fn daemon_killed_and_restarted_reattaches_to_the_arm() {
+    // systemd's Restart=on-failure: the daemon dies without a goodbye, the
+    // arm stops itself after its missed-command limit, and the new daemon
+    // takes over the (dead node's) command slot and commands again.
+    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    rig.start_sim();
+    let states = StateWatch::start(&rig.instance);
+    rig.start_daemon();
+    rig.goto([150.0, 150.0]);
+    rig.wait_status("HOLD", |s| s["state"] == "HOLD");
+
+    let mut old = rig.daemon.take().expect("daemon");
+    old.signal(libc::SIGKILL);
+    old.expect_exit(WAIT);
+    let stopped = states.wait_for(WAIT, "the arm's communication stop", |s| {
+        s.has(status::COMMUNICATION_STOP)
+    });
+    assert_eq!(stopped.fault_code, fault::COMMUNICATION_CONSTRAINTS);
+    assert!(!stopped.has(status::REFLEX_STOP), "{stopped:?}");
+
+    // The new daemon gets the command slot (iceoryx2 cleans up the dead
+    // node) and its commands are a new control session for the arm.
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}{}", rig.logs());
+    rig.goto([350.0, 300.0]);
+    let s = rig.wait_status("HOLD at the new target", |s| s["state"] == "HOLD");
+    assert!(distance_mm(xy(&s["ee_mm"]), [350.0, 300.0]) < 2.0, "{s}");
+    let now = states.wait_for(WAIT, "a fresh state", |_| true);
+    assert!(
+        !now.has(status::COMMUNICATION_STOP) && !now.has(status::REFLEX_STOP),
+        "{now:?}"
+    );
+    assert!(distance_mm(ee_mm(&now), [350.0, 300.0]) < 2.0, "{now:?}");
+}

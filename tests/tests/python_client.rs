@@ -20,13 +20,9 @@ use common::{Bus, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
 use iceoryx2::prelude::MessagingPattern;
 use ndap_rt::wire::{self, JointCommand, RobotState, mode};
 use serde_json::Value;
-use std::io::Read;
-use std::os::unix::process::CommandExt;
-use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::path::{Path, PathBuf};
+use std::process::ExitStatus;
+use std::time::Duration;
 
 /// The example driver, relative to the workspace root.
 const DRIVER: &str = "daemon/examples/python_driver.py";
@@ -45,161 +41,42 @@ fn driver_path() -> PathBuf {
 
 // ------------------------------------------------------------- processes
 
-/// A pipe read to its end on a background thread.
-struct Pipe {
-    text: Arc<Mutex<String>>,
-    thread: Option<JoinHandle<()>>,
+/// Starts a program that is not a workspace binary (python), with
+/// `common::Proc`'s guards.
+fn start_program(program: &str, args: &[String]) -> Proc {
+    Proc::spawn_program(Path::new(program), program, args, &[])
 }
 
-impl Pipe {
-    fn new(pipe: Option<impl Read + Send + 'static>) -> Pipe {
-        let text = Arc::new(Mutex::new(String::new()));
-        let thread = pipe.map(|mut pipe| {
-            let text = Arc::clone(&text);
-            std::thread::spawn(move || {
-                let mut buf = [0u8; 4096];
-                while let Ok(n) = pipe.read(&mut buf) {
-                    if n == 0 {
-                        break;
-                    }
-                    if let Ok(mut t) = text.lock() {
-                        t.push_str(&String::from_utf8_lossy(&buf[..n]));
-                    }
-                }
-            })
-        });
-        Pipe { text, thread }
-    }
-
-    fn snapshot(&self) -> String {
-        self.text.lock().map(|t| t.clone()).unwrap_or_default()
-    }
-
-    /// Everything, once the writer closed the pipe (the process exited).
-    fn finish(&mut self) -> String {
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-        self.snapshot()
-    }
+/// Stops `p` (SIGTERM, SIGKILL after `grace`); returns (status, stdout, stderr).
+fn stop(p: &mut Proc, grace: Duration) -> (ExitStatus, String, String) {
+    let status = p.terminate(grace);
+    (status, p.stdout(), p.stderr())
 }
 
-/// A child that is not a workspace binary (python), with the same guards as
-/// `common::Proc`: SIGTERM then SIGKILL on drop, SIGKILL if the test dies.
-struct Spawned {
-    name: String,
-    child: Child,
-    status: Option<ExitStatus>,
-    stdout: Pipe,
-    stderr: Pipe,
-}
-
-impl Spawned {
-    fn start(program: &str, args: &[String]) -> Spawned {
-        let mut cmd = Command::new(program);
-        cmd.args(args)
-            .current_dir(common::workspace_root())
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: runs in the forked child before exec; async-signal-safe calls only.
-        unsafe {
-            cmd.pre_exec(move || {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let name = format!("{program} {}", args.join(" "));
-        let mut child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start `{name}`: {e}"));
-        let stdout = Pipe::new(child.stdout.take());
-        let stderr = Pipe::new(child.stderr.take());
-        Spawned {
-            name,
-            child,
-            status: None,
-            stdout,
-            stderr,
-        }
-    }
-
-    fn try_status(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
-        }
-        self.status
-    }
-
-    fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
-        let deadline = Instant::now() + timeout;
-        while self.try_status().is_none() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        self.status
-    }
-
-    fn signal(&mut self, signal: libc::c_int) {
-        if self.try_status().is_none() {
-            // SAFETY: our own unreaped child; the pid cannot have been reused.
-            unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
-        }
-    }
-
-    /// SIGTERM, SIGKILL after `grace`; returns (status, stdout, stderr).
-    fn stop(&mut self, grace: Duration) -> (ExitStatus, String, String) {
-        self.signal(libc::SIGTERM);
-        if self.wait_exit(grace).is_none() {
-            self.signal(libc::SIGKILL);
-        }
-        let status = self
-            .wait_exit(WAIT)
-            .unwrap_or_else(|| panic!("`{}` survives SIGKILL", self.name));
-        (status, self.stdout.finish(), self.stderr.finish())
-    }
-
-    /// Panics with the output so far if the process is no longer running.
-    fn assert_running(&mut self) {
-        if let Some(status) = self.try_status() {
-            panic!(
-                "`{}` exited early ({})\nstdout:\n{}\nstderr:\n{}",
-                self.name,
-                common::describe(status),
-                self.stdout.finish(),
-                self.stderr.finish()
-            );
-        }
-    }
-}
-
-impl Drop for Spawned {
-    fn drop(&mut self) {
-        if self.try_status().is_none() {
-            self.signal(libc::SIGTERM);
-            if self.wait_exit(Duration::from_secs(5)).is_none() {
-                self.signal(libc::SIGKILL);
-                let _ = self.wait_exit(WAIT);
-            }
-        }
+/// Panics with the output so far if the process is no longer running.
+fn assert_running(p: &mut Proc) {
+    if let Some(status) = p.try_status() {
+        panic!(
+            "`{}` exited early ({})\nstdout:\n{}\nstderr:\n{}",
+            p.name(),
+            common::describe(status),
+            p.stdout(),
+            p.stderr()
+        );
     }
 }
 
 /// Runs `program args` to completion, killed after `timeout`.
 fn run(program: &str, args: &[String], timeout: Duration) -> (ExitStatus, String, String) {
-    let mut p = Spawned::start(program, args);
+    let mut p = start_program(program, args);
     if p.wait_exit(timeout).is_none() {
-        p.signal(libc::SIGKILL);
-        let (_, out, err) = p.stop(Duration::ZERO);
+        let (_, out, err) = stop(&mut p, Duration::ZERO);
         panic!(
             "`{}` did not finish within {timeout:?}\nstdout:\n{out}\nstderr:\n{err}",
-            p.name
+            p.name()
         );
     }
-    p.stop(Duration::ZERO)
+    stop(&mut p, Duration::ZERO)
 }
 
 fn strings(args: &[&str]) -> Vec<String> {
@@ -263,22 +140,22 @@ fn driver_self_check() {
 }
 
 /// Starts the driver as the robot of `instance` at `start` (m).
-fn start_driver(instance: &str, start: [f64; 2], seconds: u32) -> Spawned {
+fn start_driver(instance: &str, start: [f64; 2], seconds: u32) -> Proc {
     let mut args = vec![driver_path().display().to_string()];
     args.extend(strings(&["--instance", instance, "--seconds"]));
     args.push(seconds.to_string());
     args.push("--start".into());
     args.extend(start.iter().map(|v| v.to_string()));
-    Spawned::start(&python(), &args)
+    start_program(&python(), &args)
 }
 
 /// Waits until `leaf` of `instance` exists (the driver created it).
-fn wait_for_service(driver: &mut Spawned, instance: &str, leaf: &str, pattern: MessagingPattern) {
+fn wait_for_service(driver: &mut Proc, instance: &str, leaf: &str, pattern: MessagingPattern) {
     common::wait_until(
         WAIT,
         &format!("the driver to create ndap/{instance}/{leaf}"),
         || {
-            driver.assert_running();
+            assert_running(driver);
             common::service_exists(instance, leaf, pattern).then_some(())
         },
     );
@@ -428,7 +305,7 @@ fn python_driver_speaks_the_wire_abi() {
         s.last_command_seq == 10
     });
 
-    let (exit, out, err) = driver.stop(Duration::from_secs(10));
+    let (exit, out, err) = stop(&mut driver, Duration::from_secs(10));
     assert!(
         exit.success(),
         "the driver failed ({})\n{err}",
@@ -518,7 +395,7 @@ fn python_robot_follows_ndapd_goto() {
         WAIT,
         "ndapd to leave INIT on the Python robot's state",
         || {
-            driver.assert_running();
+            assert_running(&mut driver);
             let alive = daemon.is_running();
             daemon.check(alive, "ndapd exited early");
             status(&instance).filter(|s| s["state"] != "INIT" && !s["state_age_ms"].is_null())
@@ -546,7 +423,7 @@ fn python_robot_follows_ndapd_goto() {
         Duration::from_secs(60),
         "the robot to reach the goto target",
         || {
-            driver.assert_running();
+            assert_running(&mut driver);
             let alive = daemon.is_running();
             daemon.check(alive, "ndapd exited during the goto");
             let s = status(&instance)?;
@@ -575,7 +452,7 @@ fn python_robot_follows_ndapd_goto() {
     );
 
     // The robot's own account: where it ended, and no rejected command.
-    let (exit, out, err) = driver.stop(Duration::from_secs(10));
+    let (exit, out, err) = stop(&mut driver, Duration::from_secs(10));
     assert!(
         exit.success(),
         "the driver failed ({})\n{err}",

@@ -279,40 +279,7 @@ impl Proc {
     /// Builds (once) and starts `bin` with `args`; stdout and stderr are
     /// captured (see [`Proc::stderr`]).
     pub fn spawn<S: AsRef<OsStr>>(bin: Bin, args: &[S]) -> Proc {
-        let path = bin_path(bin);
-        let mut cmd = Command::new(&path);
-        cmd.args(args)
-            .current_dir(workspace_root())
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: the closure runs in the forked child before exec and only
-        // makes async-signal-safe syscalls.
-        unsafe {
-            cmd.pre_exec(move || {
-                // Die with the test process (if the test thread that spawned
-                // us exits or the whole test binary is killed).
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let mut child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
-        let stdout = collect(child.stdout.take());
-        let stderr = collect(child.stderr.take());
-        let shown: Vec<_> = args.iter().map(|a| a.as_ref().to_string_lossy()).collect();
-        Proc {
-            name: format!("{} {}", bin.name, shown.join(" ")),
-            child,
-            status: None,
-            stdout,
-            stderr,
-        }
+        Proc::spawn_env(bin, args, &[])
     }
 
     pub fn pid(&self) -> u32 {
@@ -851,8 +818,19 @@ impl Proc {
     /// [`Proc::spawn`] with extra environment variables (e.g. systemd's
     /// `NOTIFY_SOCKET`).
     pub fn spawn_env<S: AsRef<OsStr>>(bin: Bin, args: &[S], env: &[(&str, &str)]) -> Proc {
-        let path = bin_path(bin);
-        let mut cmd = Command::new(&path);
+        Proc::spawn_program(&bin_path(bin), bin.name, args, env)
+    }
+
+    /// Starts any program (e.g. `python3`) with the same guards: captured
+    /// output, SIGKILL if the test process dies, SIGTERM/SIGKILL on drop.
+    /// `label` names it in messages.
+    pub fn spawn_program<S: AsRef<OsStr>>(
+        path: &Path,
+        label: &str,
+        args: &[S],
+        env: &[(&str, &str)],
+    ) -> Proc {
+        let mut cmd = Command::new(path);
         cmd.args(args)
             .envs(env.iter().copied())
             .current_dir(workspace_root())
@@ -860,9 +838,12 @@ impl Proc {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         let parent = std::process::id() as libc::pid_t;
-        // SAFETY: as in `Proc::spawn`: async-signal-safe syscalls only.
+        // SAFETY: the closure runs in the forked child before exec and only
+        // makes async-signal-safe syscalls.
         unsafe {
             cmd.pre_exec(move || {
+                // Die with the test process (if the test thread that spawned
+                // us exits or the whole test binary is killed).
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
                 if libc::getppid() != parent {
                     libc::_exit(1);
@@ -884,7 +865,7 @@ impl Proc {
             )
             .collect();
         Proc {
-            name: format!("{} {}", bin.name, shown.join(" ")),
+            name: format!("{label} {}", shown.join(" ")),
             child,
             status: None,
             stdout,

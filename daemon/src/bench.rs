@@ -334,6 +334,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
             controller.supervisor().state().name()
         );
     }
+    // Measure from here on: the warm-up's samples are discarded.
+    shared.wakeup.reset();
+    shared.cycle.reset();
     let mut stats = LoopStats::new();
     let chunk = (rate * 3 / 4).max(1);
     let total = (seconds * rate as f64) as u64;
@@ -377,7 +380,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     // thread, rate and priority, each cycle a fixed arithmetic workload
     // calibrated to the servo cycle's median. Any spread in its timing is
     // the machine's (interrupts, VM exits), not the controller's.
-    let target_ns = stats.cycle.quantile(0.5).max(500);
+    let wakeup = shared.wakeup.snapshot();
+    let cycle = shared.cycle.snapshot();
+    let target_ns = cycle.quantile(0.5).max(500);
     let spin = |iters: u64| {
         let mut x = 1.0f64;
         for i in 0..iters {
@@ -435,13 +440,13 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         cmd.seq += 1;
         cmd.q = cq;
         let t2 = Instant::now();
-        ports.publish_benchmark(&cmd);
+        ports.publish(&cmd);
         pub_h.record(t2.elapsed().as_nanos() as u64);
     }
     ndap_rt::rt_alloc::leave_rt_pool();
     Ok(ServoResult {
-        wakeup: stats.wakeup,
-        cycle: stats.cycle,
+        wakeup,
+        cycle,
         overruns: stats.overruns,
         missed: stats.missed_cycles,
         stages: vec![

@@ -74,7 +74,7 @@ impl ControlThread {
             {
                 // Only while the servo loop makes progress: a stalled loop
                 // must let systemd's watchdog fire and restart us.
-                let cycles = shared.cycles.load(Ordering::Relaxed);
+                let cycles = shared.status.read().cycles;
                 if cycles != watchdog_cycles {
                     let _ = self.notifier.notify("WATCHDOG=1");
                     watchdog_cycles = cycles;

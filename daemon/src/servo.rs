@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::ipc::{self, Ipc};
-use ndap_rt::stats::{Histogram, SharedHistogram};
+use ndap_rt::stats::SharedHistogram;
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -51,8 +51,6 @@ pub struct Shared {
     pub events_dropped: AtomicU64,
     /// CLOCK_MONOTONIC of the newest accepted state's arrival.
     pub last_state_ns: AtomicU64,
-    /// Servo cycles run (the watchdog pings only while this advances).
-    pub cycles: AtomicU64,
 }
 
 impl Shared {
@@ -77,7 +75,6 @@ impl Shared {
             first_good_cycle: AtomicBool::new(false),
             events_dropped: AtomicU64::new(0),
             last_state_ns: AtomicU64::new(0),
-            cycles: AtomicU64::new(0),
         }))
     }
 }
@@ -202,18 +199,9 @@ impl ServoPorts {
         let _ = self.state_listener.timed_wait(|_| {}, timeout);
     }
 
-    /// Publishes on a benchmark-only path that does not wake a lockstep
-    /// simulator (the command still goes out, so a realtime sim sees it).
-    pub fn publish_benchmark(&self, command: &JointCommand) -> bool {
-        match self.command_pub.loan_uninit() {
-            Ok(sample) => sample.write_payload(*command).send().is_ok(),
-            Err(_) => false,
-        }
-    }
-
-    /// Publishes through a loaned sample (zero-copy) and wakes a lockstep
-    /// simulator. The loan's reference-counted cell is served by the
-    /// real-time pool allocator (see `ndap_rt::rt_alloc`).
+    /// Publishes through a loaned sample (zero-copy). The loan's
+    /// reference-counted cell is served by the real-time pool allocator
+    /// (see `ndap_rt::rt_alloc`).
     pub fn publish(&self, command: &JointCommand) -> bool {
         let mut c = *command;
         c.stamp_ns = monotonic_ns();
@@ -231,9 +219,8 @@ impl ServoPorts {
 }
 
 /// Timing statistics of the loop.
+/// The loop's own counters; the latency histograms live in [`Shared`].
 pub struct LoopStats {
-    pub wakeup: Histogram,
-    pub cycle: Histogram,
     pub overruns: u64,
     pub missed_cycles: u64,
     started_ns: u64,
@@ -246,8 +233,6 @@ impl LoopStats {
     pub fn new() -> Self {
         let now = monotonic_ns();
         Self {
-            wakeup: Histogram::new(),
-            cycle: Histogram::new(),
             overruns: 0,
             missed_cycles: 0,
             started_ns: now,
@@ -424,13 +409,10 @@ pub fn run(
         }
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
-        stats.wakeup.record(latency);
-        stats.cycle.record(compute);
         shared.wakeup.record(latency);
         shared.cycle.record(compute);
         stats.tick_rate(done_ns);
         cycles += 1;
-        shared.cycles.fetch_add(1, Ordering::Relaxed);
         // The snapshot (counters only, ~320 bytes; the percentiles are the
         // reader's job) is handed over every cycle, so `ndapctl` is never
         // more than a cycle behind.

@@ -203,6 +203,18 @@ impl SharedHistogram {
             .store(self.total.load(Ordering::Relaxed) + 1, Ordering::Release);
     }
 
+    /// Starts over (writer side only, like [`Self::record`]): e.g. a
+    /// benchmark discarding its warm-up.
+    pub fn reset(&self) {
+        for c in &self.counts {
+            c.store(0, Ordering::Relaxed);
+        }
+        self.sum.store(0, Ordering::Relaxed);
+        self.max.store(0, Ordering::Relaxed);
+        self.min.store(u64::MAX, Ordering::Relaxed);
+        self.total.store(0, Ordering::Release);
+    }
+
     /// Reader side: a copy to compute percentiles from.
     pub fn snapshot(&self) -> Histogram {
         let mut h = Histogram::new();

@@ -33,54 +33,9 @@ use rand_chacha::ChaCha8Rng;
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
 
-/// Counts malloc/calloc/realloc calls of this thread, C++ included. The
-/// executable's definitions override libc's for every shared library; they
-/// forward to glibc's `__libc_*` functions on the same heap, so `free` can
-/// stay glibc's. A `const` thread-local without destructor never allocates.
-/// (Duplicated from `tests/smoothing.rs`, which also checks that it works: a
-/// bench and a test cannot share a module without a file of their own, and
-/// this must never live in the library.)
-mod malloc_probe {
-    use std::cell::Cell;
-    use std::ffi::c_void;
-
-    thread_local! {
-        static CALLS: Cell<u64> = const { Cell::new(0) };
-    }
-
-    unsafe extern "C" {
-        fn __libc_malloc(size: usize) -> *mut c_void;
-        fn __libc_calloc(n: usize, size: usize) -> *mut c_void;
-        fn __libc_realloc(ptr: *mut c_void, size: usize) -> *mut c_void;
-    }
-
-    #[inline]
-    fn record() {
-        let _ = CALLS.try_with(|c| c.set(c.get() + 1));
-    }
-
-    #[unsafe(no_mangle)]
-    unsafe extern "C" fn malloc(size: usize) -> *mut c_void {
-        record();
-        unsafe { __libc_malloc(size) }
-    }
-
-    #[unsafe(no_mangle)]
-    unsafe extern "C" fn calloc(n: usize, size: usize) -> *mut c_void {
-        record();
-        unsafe { __libc_calloc(n, size) }
-    }
-
-    #[unsafe(no_mangle)]
-    unsafe extern "C" fn realloc(ptr: *mut c_void, size: usize) -> *mut c_void {
-        record();
-        unsafe { __libc_realloc(ptr, size) }
-    }
-
-    pub fn thread_calls() -> u64 {
-        CALLS.with(|c| c.get())
-    }
-}
+/// Counts malloc-family calls of this thread, C++ included.
+#[path = "../tests/support/malloc_probe.rs"]
+mod malloc_probe;
 
 const N: usize = 7;
 const DT: f64 = 0.001;

@@ -11,11 +11,10 @@ use heapless::spsc::{Consumer, Producer, Queue};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
-use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::ipc::{self, Ipc, NewestReader};
 use ndap_rt::stats::SharedHistogram;
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
@@ -114,11 +113,10 @@ pub fn channels() -> (ServoChannels, ControlChannels) {
 
 /// The servo thread's iceoryx2 ports.
 pub struct ServoPorts {
-    state_sub: Subscriber<Ipc, RobotState, ()>,
+    states: NewestReader<RobotState>,
     command_pub: Publisher<Ipc, JointCommand, ()>,
     state_listener: Listener<Ipc>,
     command_event: Notifier<Ipc>,
-    state_source: Option<iceoryx2::identifiers::UniquePublisherId>,
     _node: Node<Ipc>,
 }
 
@@ -174,25 +172,17 @@ impl ServoPorts {
             .create()
             .map_err(|e| err("command-event notifier", &e))?;
         Ok(Self {
-            state_sub,
+            states: NewestReader::new(state_sub),
             command_pub,
             state_listener,
             command_event,
-            state_source: None,
             _node: node,
         })
     }
 
     /// The newest state since the last call, and whether its publisher is new.
     pub fn newest_state(&mut self) -> Option<(RobotState, bool)> {
-        let mut newest = None;
-        while let Ok(Some(sample)) = self.state_sub.receive() {
-            newest = Some((*sample.payload(), sample.header().publisher_id()));
-        }
-        let (state, source) = newest?;
-        let changed = self.state_source.is_some_and(|s| s != source);
-        self.state_source = Some(source);
-        Some((state, changed))
+        self.states.take().map(|n| (n.value, n.new_source))
     }
 
     pub fn wait_for_state(&self, timeout: Duration) {

@@ -134,3 +134,41 @@ pub fn command_event_service(
         .open_or_create()
         .map_err(|e| err(instance, service::COMMAND_EVENT, e))
 }
+
+/// A subscriber to a state stream that hands out only the newest sample (a
+/// servo follows the latest value; older ones are superseded) and notices
+/// when the publisher changes (a restarted robot, simulator or daemon starts
+/// its sequence numbers again).
+pub struct NewestReader<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+    source: Option<iceoryx2::identifiers::UniquePublisherId>,
+}
+
+/// A sample from [`NewestReader::take`].
+#[derive(Debug, Clone, Copy)]
+pub struct Newest<T> {
+    pub value: T,
+    /// It came from another publisher than the previous sample did.
+    pub new_source: bool,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + Copy + 'static> NewestReader<T> {
+    pub fn new(subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>) -> Self {
+        Self {
+            subscriber,
+            source: None,
+        }
+    }
+
+    /// The newest sample since the last call, if any.
+    pub fn take(&mut self) -> Option<Newest<T>> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            newest = Some((*sample.payload(), sample.header().publisher_id()));
+        }
+        let (value, source) = newest?;
+        let new_source = self.source.is_some_and(|s| s != source);
+        self.source = Some(source);
+        Some(Newest { value, new_source })
+    }
+}

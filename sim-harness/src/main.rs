@@ -185,7 +185,7 @@ fn take_command(ports: &mut SimPorts, sim: &mut Simulator) -> Option<JointComman
     if r.new_source {
         sim.command_source_changed();
     }
-    Some(r.command)
+    Some(r.value)
 }
 
 fn run_realtime(

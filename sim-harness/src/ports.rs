@@ -2,33 +2,23 @@
 //! JointCommand, serves the sim request-response service, and notifies the
 //! state event after each publication.
 
-use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::server::Server;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use ndap_rt::ipc::{self, Ipc, OpenError};
+use ndap_rt::ipc::{self, Ipc, Newest, NewestReader, OpenError};
 use ndap_rt::wire::{JointCommand, RobotState, SimRequest, SimResponse};
 
 pub struct SimPorts {
     // Ports borrow nothing from the node, but the node must outlive them for
     // iceoryx2's dead-node cleanup to attribute them to this process.
     state_pub: Publisher<Ipc, RobotState, ()>,
-    command_sub: Subscriber<Ipc, JointCommand, ()>,
+    commands: NewestReader<JointCommand>,
     sim_server: Server<Ipc, SimRequest, (), SimResponse, ()>,
     state_event: Notifier<Ipc>,
     command_event: Listener<Ipc>,
-    command_source: Option<UniquePublisherId>,
     _node: Node<Ipc>,
-}
-
-/// A newly received command and whether it came from a different publisher
-/// than the previous one (a restarted daemon).
-pub struct Received {
-    pub command: JointCommand,
-    pub new_source: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -67,11 +57,13 @@ impl SimPorts {
                     e,
                 )
             })?,
-            command_sub: command
-                .subscriber_builder()
-                .buffer_size(1)
-                .create()
-                .map_err(|e| create_err("command subscriber", instance, e))?,
+            commands: NewestReader::new(
+                command
+                    .subscriber_builder()
+                    .buffer_size(1)
+                    .create()
+                    .map_err(|e| create_err("command subscriber", instance, e))?,
+            ),
             sim_server: sim.server_builder().create().map_err(|e| {
                 create_err("sim server (is another simulator running?)", instance, e)
             })?,
@@ -83,7 +75,6 @@ impl SimPorts {
                 .listener_builder()
                 .create()
                 .map_err(|e| create_err("command-event listener", instance, e))?,
-            command_source: None,
             _node: node,
         })
     }
@@ -97,18 +88,8 @@ impl SimPorts {
 
     /// The newest command since the last call, if any (older ones are
     /// superseded: a servo follows the latest set-point).
-    pub fn latest_command(&mut self) -> Option<Received> {
-        let mut newest = None;
-        while let Ok(Some(sample)) = self.command_sub.receive() {
-            newest = Some((*sample.payload(), sample.header().publisher_id()));
-        }
-        let (command, source) = newest?;
-        let new_source = self.command_source.is_some_and(|s| s != source);
-        self.command_source = Some(source);
-        Some(Received {
-            command,
-            new_source,
-        })
+    pub fn latest_command(&mut self) -> Option<Newest<JointCommand>> {
+        self.commands.take()
     }
 
     /// Waits up to `timeout` for the daemon's "command published" event.

@@ -1,11 +1,17 @@
 //! ndap-models: the learned parts of ndap.
 //!
-//! This crate will hold the few-shot diffusion policy (a conditional 1-D
-//! U-Net trained with candle and distilled to ≤ 2 network evaluations), the
-//! neural dynamics model, the warm-started MPPI planner on it, the support
-//! region R, and the allocation-free inference runtime the planner thread
-//! runs them on (see `../shared/DESIGN.md`, "Models").
+//! - [`data`]: trajectory sets (demonstrations and random interactions) on disk.
+//! - [`obs`]: the observation and action layout the models share.
+//! - [`planner`]: the interface the planner task (in ndapd, or in lockstep
+//!   evaluation) drives at 10 Hz, and the action chunk it hands the servo loop.
+//! - [`runtime`]: allocation-free inference kernels on preallocated buffers.
+//! - `nn`, `policy`, `dynamics`, `mppi`: the diffusion policy, the neural
+//!   dynamics model and the MPPI planner (candle for training, [`runtime`]
+//!   for inference).
 //!
-//! It is empty on purpose today: nothing else in the workspace uses a model
-//! yet, and `ndapctl start` is refused with that reason until one exists.
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
+
+pub mod data;
+pub mod obs;
+pub mod planner;
+pub mod runtime;

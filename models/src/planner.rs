@@ -1,0 +1,117 @@
+//! The planner interface: what the 10 Hz planner task drives, whichever
+//! method sits behind it (diffusion policy, MPPI, NDAP, the privileged
+//! expert or the random-interaction pusher used for data collection).
+//!
+//! The planner is stepped once per 10 Hz tick with the newest task state.
+//! It either keeps the chunk the servo loop is executing, or writes a new
+//! one. Step `i` of a chunk is the pusher target for the `i`-th 100 ms slot
+//! after the chunk is handed over; when a chunk runs out, the servo loop
+//! holds its last target. `step` must not allocate once the planner is warm:
+//! the daemon's planner thread runs it under the real-time rules.
+
+use crate::obs::TaskState;
+
+/// The longest chunk (the diffusion policy's prediction horizon).
+pub const MAX_CHUNK: usize = 16;
+
+/// Pusher targets in the table frame, metres, one per 100 ms slot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ActionChunk {
+    pub targets_m: [[f64; 2]; MAX_CHUNK],
+    pub len: usize,
+}
+
+impl Default for ActionChunk {
+    fn default() -> Self {
+        Self {
+            targets_m: [[0.0; 2]; MAX_CHUNK],
+            len: 0,
+        }
+    }
+}
+
+impl ActionChunk {
+    pub fn targets(&self) -> &[[f64; 2]] {
+        &self.targets_m[..self.len]
+    }
+
+    /// Every target finite and on the table (with `margin_m` slack).
+    pub fn is_valid(&self, table_m: f64, margin_m: f64) -> bool {
+        self.len > 0
+            && self.len <= MAX_CHUNK
+            && self
+                .targets()
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite() && (-margin_m..=table_m + margin_m).contains(v))
+    }
+}
+
+/// One 10 Hz tick's input.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanInput {
+    pub state: TaskState,
+    /// 10 Hz ticks since the episode (or RUN) started; 0 on the first step.
+    pub tick: u64,
+}
+
+/// Which method produced the current chunk (shown by `ndapctl status`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PlanMode {
+    Policy,
+    Mppi,
+    Scripted,
+}
+
+impl PlanMode {
+    /// Wire code in `StatusSnapshot::mode`: 1 policy, 2 mppi, 3 scripted (0: none).
+    pub const fn code(self) -> u32 {
+        match self {
+            PlanMode::Policy => 1,
+            PlanMode::Mppi => 2,
+            PlanMode::Scripted => 3,
+        }
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            PlanMode::Policy => "dp",
+            PlanMode::Mppi => "mppi",
+            PlanMode::Scripted => "scripted",
+        }
+    }
+}
+
+/// What a step did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlanOutcome {
+    /// Keep executing the current chunk.
+    Keep,
+    /// `chunk` holds a new chunk, to execute from now on.
+    NewChunk,
+}
+
+/// A step that produced nothing usable. The caller keeps the previous chunk
+/// and counts the event; it never reaches a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PlanError {
+    #[error("the task state is not finite")]
+    BadInput,
+    #[error("the network produced NaN or Inf")]
+    NonFinite,
+}
+
+pub trait Planner: Send {
+    /// Short name for logs and results (`dp`, `mppi`, `ndap`, `expert`, ...).
+    fn name(&self) -> &'static str;
+    /// Forget the history: a new episode starts.
+    fn reset(&mut self);
+    /// The method behind the newest chunk.
+    fn mode(&self) -> PlanMode;
+    /// One 10 Hz tick.
+    fn step(
+        &mut self,
+        input: &PlanInput,
+        chunk: &mut ActionChunk,
+    ) -> Result<PlanOutcome, PlanError>;
+}

@@ -1,0 +1,118 @@
+//! Row-major single-precision matrix products into caller-owned buffers,
+//! on `matrixmultiply`'s packed SIMD kernels (nalgebra's backend). Its
+//! packing buffers are thread-local and allocated once per thread, on the
+//! first call; a warm-up call at start-up therefore keeps the real-time path
+//! allocation-free.
+
+/// `c[m×n] = alpha · a[m×k] · b[k×n] + beta · c`, all row-major and dense.
+///
+/// # Panics
+/// If a slice is shorter than its shape says.
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    b: &[f32],
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    // SAFETY: the asserts above keep every access in bounds for the
+    // row-major strides passed (row stride = columns, column stride = 1).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// `c[m×n] = a[m×k] · bᵀ` where `b` is stored `[n×k]` row-major: the layout
+/// of a linear layer's weight (`out × in`, as candle and PyTorch store it).
+#[allow(clippy::too_many_arguments)]
+pub fn sgemm_bt(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    b_nk: &[f32],
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(a.len() >= m * k && b_nk.len() >= n * k && c.len() >= m * n);
+    // SAFETY: as in `sgemm`; bᵀ is read through swapped strides.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b_nk.as_ptr(),
+            1,
+            k as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, k: usize, n: usize, a: &[f32], b: &[f32]) -> Vec<f32> {
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k).map(|p| a[i * k + p] * b[p * n + j]).sum();
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn matches_the_naive_product_both_layouts() {
+        let (m, k, n) = (5, 7, 3);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let want = naive(m, k, n, &a, &b);
+        let mut c = vec![1.0; m * n];
+        sgemm(m, k, n, 1.0, &a, &b, 0.0, &mut c);
+        // bᵀ layout: transpose b into [n×k].
+        let mut bt = vec![0.0; n * k];
+        for p in 0..k {
+            for j in 0..n {
+                bt[j * k + p] = b[p * n + j];
+            }
+        }
+        let mut c2 = vec![0.0; m * n];
+        sgemm_bt(m, k, n, 1.0, &a, &bt, 0.0, &mut c2);
+        for i in 0..m * n {
+            assert!((c[i] - want[i]).abs() < 1e-5 && (c2[i] - want[i]).abs() < 1e-5);
+        }
+        // beta accumulates.
+        sgemm(m, k, n, 1.0, &a, &b, 1.0, &mut c);
+        assert!((c[0] - 2.0 * want[0]).abs() < 1e-5);
+    }
+}

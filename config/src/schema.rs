@@ -20,6 +20,10 @@ pub struct Config {
     pub task: TaskConfig,
     #[serde(default)]
     pub safety: SafetyConfig,
+    #[serde(default)]
+    pub planner: PlannerConfig,
+    #[serde(default)]
+    pub mppi: MppiConfig,
 }
 
 /// What wakes the servo loop.
@@ -279,6 +283,101 @@ impl Default for SafetyConfig {
             stale_cycles: 50,
             auto_recover: false,
             state_velocity_tolerance: 1.5,
+        }
+    }
+}
+
+/// Which planner RUN drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlannerMethod {
+    /// The distilled diffusion policy alone.
+    Dp,
+    /// MPPI on the learned dynamics, targeting the task goal.
+    Mppi,
+    /// NDAP: MPPI toward the support region's centre, the policy inside it.
+    Ndap,
+}
+
+impl PlannerMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            PlannerMethod::Dp => "dp",
+            PlannerMethod::Mppi => "mppi",
+            PlannerMethod::Ndap => "ndap",
+        }
+    }
+}
+
+/// `[planner]`: the 10 Hz planner task and the models it loads at start-up.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    pub method: PlannerMethod,
+    /// Planner rate, 1..=50 Hz (the models are trained at 10 Hz).
+    pub rate_hz: u32,
+    /// Diffusion-policy weights (safetensors with metadata); relative paths
+    /// are taken from the workspace root.
+    pub policy_weights: String,
+    /// Dynamics-model weights for MPPI.
+    pub dynamics_weights: String,
+    /// CPU the planner thread is pinned to; `None` leaves placement to the kernel.
+    pub cpu: Option<u32>,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            method: PlannerMethod::Dp,
+            rate_hz: 10,
+            policy_weights: "models/weights/pusht_fewshot.safetensors".into(),
+            dynamics_weights: "models/weights/pusht_dynamics.safetensors".into(),
+            cpu: None,
+        }
+    }
+}
+
+/// `[mppi]`: the sampling planner on the learned dynamics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MppiConfig {
+    /// Sampled action sequences per iteration (K), 8..=8192.
+    pub samples: u32,
+    /// Planning horizon in 10 Hz steps (H), 1..=64.
+    pub horizon_steps: u32,
+    /// Update iterations per replan, 1..=32 (each warm-starts the next).
+    pub iterations: u32,
+    /// Temperature λ of the exponential weights, > 0 (in cost units).
+    pub temperature: f64,
+    /// Standard deviation of the action noise per step, 0.1..=200 mm.
+    pub noise_sigma_mm: f64,
+    /// Correlation of consecutive noise steps (AR(1) coefficient), 0..=0.99.
+    pub noise_correlation: f64,
+    /// Largest pusher-target move per 10 Hz step, 1..=100 mm (the action bound).
+    pub max_step_mm: f64,
+    /// Cost weights: object pose (keypoint) error, pusher distance to the
+    /// object, and action smoothness; each 0..=1000.
+    pub weight_pose: f64,
+    pub weight_approach: f64,
+    pub weight_smooth: f64,
+    /// Seed of the sampling noise.
+    pub seed: u64,
+}
+
+impl Default for MppiConfig {
+    fn default() -> Self {
+        Self {
+            samples: 256,
+            horizon_steps: 12,
+            iterations: 2,
+            temperature: 0.05,
+            noise_sigma_mm: 12.0,
+            noise_correlation: 0.5,
+            max_step_mm: 25.0,
+            weight_pose: 1.0,
+            weight_approach: 0.2,
+            weight_smooth: 0.05,
+            seed: 0,
         }
     }
 }

@@ -112,6 +112,44 @@ impl Config {
             1.0..=10.0,
         );
 
+        let p = &self.planner;
+        c.range("planner.rate_hz", p.rate_hz, 1..=50);
+        let servo_hz = self.servo_loop.rate_hz;
+        // Only meaningful once both rates are in range themselves.
+        if (10..=10_000).contains(&servo_hz)
+            && (1..=50).contains(&p.rate_hz)
+            && servo_hz % p.rate_hz != 0
+        {
+            c.problem(
+                "planner.rate_hz",
+                p.rate_hz,
+                format!("must divide loop.rate_hz ({servo_hz})"),
+            );
+        }
+        for (path, value) in [
+            ("planner.policy_weights", &p.policy_weights),
+            ("planner.dynamics_weights", &p.dynamics_weights),
+        ] {
+            if value.is_empty() {
+                c.problem(path, "\"\"", "must name a weights file");
+            }
+        }
+        if let Some(cpu) = p.cpu {
+            c.range("planner.cpu", cpu, 0..=1023);
+        }
+
+        let m = &self.mppi;
+        c.range("mppi.samples", m.samples, 8..=8192);
+        c.range("mppi.horizon_steps", m.horizon_steps, 1..=64);
+        c.range("mppi.iterations", m.iterations, 1..=32);
+        c.range("mppi.temperature", m.temperature, 1e-6..=1e6);
+        c.range("mppi.noise_sigma_mm", m.noise_sigma_mm, 0.1..=200.0);
+        c.range("mppi.noise_correlation", m.noise_correlation, 0.0..=0.99);
+        c.range("mppi.max_step_mm", m.max_step_mm, 1.0..=100.0);
+        c.range("mppi.weight_pose", m.weight_pose, 0.0..=1000.0);
+        c.range("mppi.weight_approach", m.weight_approach, 0.0..=1000.0);
+        c.range("mppi.weight_smooth", m.weight_smooth, 0.0..=1000.0);
+
         if c.problems.is_empty() {
             Ok(())
         } else {

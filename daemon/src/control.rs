@@ -121,6 +121,12 @@ impl ControlThread {
                         tracing::info!(cycle, "supervisor {}: {}", t.to.name(), t.cause.name())
                     }
                 }
+                Event::ChunkExhausted { cycle } => {
+                    tracing::warn!(
+                        cycle,
+                        "the planner's chunk ran out: holding its last target"
+                    )
+                }
                 Event::Refused { reason, cycle } => {
                     tracing::info!(cycle, "request refused: {reason}")
                 }

@@ -9,6 +9,8 @@
 //! allocation test and (later) the flight-recorder replay rely on.
 
 use ndap_config::Config;
+use ndap_models::obs::TaskState;
+use ndap_models::planner::{ActionChunk, MAX_CHUNK};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{JointSmoother, TrackError};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
@@ -16,6 +18,8 @@ use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
     CommandMode, CycleFacts, Request, Supervisor, SupervisorConfig, SupervisorState, Transition,
 };
+use ndap_rt::task::Pose2;
+use ndap_rt::task::pusht::TABLE_SIZE;
 use ndap_rt::wire::{
     Freshness, JointBounds, JointCommand, RobotState, WireError, check_sequence, mode, status,
     validate_state,
@@ -39,12 +43,52 @@ pub struct Counters {
 /// Something worth a log line, recorded as plain data for the event ring.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
-    Transition { transition: Transition, cycle: u64 },
-    Refused { reason: &'static str, cycle: u64 },
-    StateRejected { error: WireError, cycle: u64 },
-    IkFailed { report: IkReport, cycle: u64 },
-    SmoothingFailed { error: TrackError, cycle: u64 },
-    StateSourceChanged { cycle: u64 },
+    Transition {
+        transition: Transition,
+        cycle: u64,
+    },
+    Refused {
+        reason: &'static str,
+        cycle: u64,
+    },
+    StateRejected {
+        error: WireError,
+        cycle: u64,
+    },
+    IkFailed {
+        report: IkReport,
+        cycle: u64,
+    },
+    SmoothingFailed {
+        error: TrackError,
+        cycle: u64,
+    },
+    StateSourceChanged {
+        cycle: u64,
+    },
+    /// The planner's chunk ran out before a new one arrived: holding its
+    /// last target.
+    ChunkExhausted {
+        cycle: u64,
+    },
+}
+
+/// Why a chunk was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ChunkRefused {
+    #[error("not in RUN")]
+    NotRunning,
+    #[error("the chunk is empty, too long, not finite or off the table")]
+    Invalid,
+}
+
+/// The action chunk RUN executes: step `i` is the pusher target for the
+/// `i`-th planner period after the chunk was taken.
+#[derive(Debug, Clone, Copy)]
+struct ChunkCursor {
+    chunk: ActionChunk,
+    started_cycle: u64,
+    exhausted_reported: bool,
 }
 
 pub struct Controller {
@@ -73,6 +117,9 @@ pub struct Controller {
     /// The target `ik_q` solves, and whether it converged on it.
     ik_target: [f64; 2],
     ik_converged: bool,
+    /// Servo cycles per planner period (one chunk step).
+    cycles_per_step: u64,
+    chunk: Option<ChunkCursor>,
 }
 
 impl Controller {
@@ -104,8 +151,64 @@ impl Controller {
             last_target: [f64::NAN; 2],
             ik_target: [f64::NAN; 2],
             ik_converged: false,
+            cycles_per_step: u64::from(config.servo_loop.rate_hz / config.planner.rate_hz.max(1))
+                .max(1),
+            chunk: None,
             kin,
         }
+    }
+
+    /// Hands RUN a new action chunk; it replaces the current one from this
+    /// cycle on. Refused outside RUN and for a chunk that is not finite and
+    /// on the table: a bad plan never reaches a command.
+    pub fn set_chunk(&mut self, chunk: &ActionChunk) -> Result<(), ChunkRefused> {
+        if self.supervisor.state() != SupervisorState::Run {
+            return Err(ChunkRefused::NotRunning);
+        }
+        if !chunk.is_valid(TABLE_SIZE, 0.0) || chunk.len > MAX_CHUNK {
+            return Err(ChunkRefused::Invalid);
+        }
+        self.chunk = Some(ChunkCursor {
+            chunk: *chunk,
+            started_cycle: self.counters.cycles,
+            exhausted_reported: false,
+        });
+        Ok(())
+    }
+
+    /// What the planner sees: the newest accepted state's object pose and
+    /// pusher, if the object pose is valid.
+    pub fn task_state(&self) -> Option<TaskState> {
+        if !self.have_state || self.state.object_valid == 0 {
+            return None;
+        }
+        let [x, y, theta] = self.state.object_pose;
+        Some(TaskState {
+            block: Pose2::new(x, y, theta),
+            pusher_xy: self.state.ee_xy,
+        })
+    }
+
+    /// The target Track follows: the chunk's in RUN, the operator's in GOTO.
+    fn track_target(&mut self, events: &mut impl FnMut(Event)) -> Option<[f64; 2]> {
+        if self.supervisor.state() == SupervisorState::Run {
+            self.run_target(events)
+        } else {
+            self.supervisor.goto_target()
+        }
+    }
+
+    /// RUN's current set-point: the chunk step for this planner period,
+    /// the last step once the chunk ran out, None before the first chunk.
+    fn run_target(&mut self, events: &mut impl FnMut(Event)) -> Option<[f64; 2]> {
+        let cycle = self.counters.cycles;
+        let cursor = self.chunk.as_mut()?;
+        let step = (cycle.saturating_sub(cursor.started_cycle + 1) / self.cycles_per_step) as usize;
+        if step >= cursor.chunk.len && !cursor.exhausted_reported {
+            cursor.exhausted_reported = true;
+            events(Event::ChunkExhausted { cycle });
+        }
+        Some(cursor.chunk.targets_m[step.min(cursor.chunk.len - 1)])
     }
 
     pub fn supervisor(&self) -> &Supervisor {
@@ -267,7 +370,7 @@ impl Controller {
             // missed-command limit.
             CommandMode::Brake if self.supervisor.state() == SupervisorState::Fault => return None,
             CommandMode::Brake => self.smoother.brake(&mut q, &mut dq),
-            CommandMode::Track => match self.supervisor.goto_target() {
+            CommandMode::Track => match self.track_target(events) {
                 Some(target) => {
                     self.last_target = target;
                     // Once IK has converged on an unchanged target, its
@@ -297,8 +400,7 @@ impl Controller {
                     }
                     r
                 }
-                // RUN without a policy cannot happen (START is refused
-                // before one is loaded); brake if it ever does.
+                // RUN before the planner's first chunk: hold still.
                 None => self.smoother.brake(&mut q, &mut dq),
             },
         };
@@ -337,6 +439,10 @@ impl Controller {
     }
 
     fn after_transition(&mut self, t: &Transition) {
+        // A chunk belongs to one RUN; a later RUN waits for a fresh plan.
+        if t.changed() && t.to != SupervisorState::Run {
+            self.chunk = None;
+        }
         if t.requires_resync() {
             self.resync();
         }

@@ -15,6 +15,7 @@ pub mod control;
 pub mod controller;
 pub mod daemon;
 pub mod handoff;
+pub mod lockstep;
 pub mod notify;
 pub mod rt_setup;
 pub mod servo;

@@ -1,0 +1,317 @@
+//! In-process lockstep episodes: the simulator core and the servo-cycle
+//! controller, stepped one tick each, with a planner stepped every planner
+//! period. Nothing here touches a clock or a port, so an episode is a pure
+//! function of (config, initial state, planner seed), which is what makes
+//! data collection and evaluation reproducible.
+//!
+//! It runs the same code the processes run (`ndap_sim::Simulator` is the
+//! core of ndap-sim, [`Controller`] the core of ndapd's servo loop), minus
+//! iceoryx2: the planner's output goes through the controller's chunk,
+//! IK, ruckig and the limits, and the emulated arm's reflexes stay armed. An
+//! episode with a reflex stop is reported as such, never silently
+//! continued.
+
+use ndap_config::Config;
+use ndap_models::data::Trajectory;
+use ndap_models::obs::{TaskState, action_from_m};
+use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
+use ndap_rt::supervisor::{Request, SupervisorState};
+use ndap_rt::task::Pose2;
+use ndap_rt::wire::status;
+use ndap_sim::Simulator;
+use ndap_sim::episode::InitialState;
+use serde::Serialize;
+
+use crate::controller::{Controller, Event};
+
+/// Servo cycles allowed for the daemon to accept its first state and start
+/// RUN after a reset.
+const START_CYCLES: u32 = 50;
+/// Servo cycles allowed to brake to rest at the end of an episode.
+const STOP_CYCLES: u32 = 10_000;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LockstepError {
+    #[error("the simulator could not start: {0}")]
+    Sim(#[from] ndap_sim::simulator::SimError),
+    #[error("the controller did not enter RUN after a reset (state {0})")]
+    NotRunning(&'static str),
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeResult {
+    pub seed: u64,
+    /// Initial block pose (x mm, y mm, θ deg) and pusher (mm).
+    pub initial_block: [f64; 3],
+    pub initial_pusher: [f64; 2],
+    pub success: bool,
+    pub max_coverage: f64,
+    pub final_coverage: f64,
+    /// Simulated seconds until coverage first exceeded the threshold.
+    pub time_to_success_s: Option<f64>,
+    pub seconds: f64,
+    /// Planner steps whose output was discarded (NaN, invalid chunk).
+    pub planner_errors: u64,
+    /// Times the chunk ran out before a new one came.
+    pub chunks_exhausted: u64,
+    /// Changes of the planner's mode (NDAP: MPPI ⇄ policy).
+    pub mode_switches: u64,
+    /// The arm's reflex stopped the episode (a limit broken): a bug, if ever.
+    pub reflex_stop: bool,
+    /// The episode ended in RUN (no fault, no brake).
+    pub completed_in_run: bool,
+    #[serde(skip)]
+    pub trajectory: Option<Trajectory>,
+}
+
+/// A simulator and a controller that run episodes back to back, as the two
+/// processes would across `ndap-sim` resets.
+pub struct LockstepRig {
+    config: Config,
+    sim: Simulator,
+    controller: Controller,
+    cycles_per_step: u32,
+}
+
+impl LockstepRig {
+    pub fn new(config: &Config) -> Result<Self, LockstepError> {
+        Ok(Self {
+            config: config.clone(),
+            sim: Simulator::new(config)?,
+            controller: Controller::new(config),
+            cycles_per_step: config.servo_loop.rate_hz / config.planner.rate_hz.max(1),
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Runs one episode from `init` with `planner`; `record` keeps the 10 Hz
+    /// states and executed targets.
+    pub fn run_episode(
+        &mut self,
+        seed: u64,
+        init: InitialState,
+        planner: &mut dyn Planner,
+        record: bool,
+    ) -> Result<EpisodeResult, LockstepError> {
+        let mut exhausted = 0u64;
+        let mut on_event = |e: Event| {
+            if let Event::ChunkExhausted { .. } = e {
+                exhausted += 1;
+            }
+        };
+        // Stop whatever ran before (the previous episode ends in RUN) and
+        // let it brake to IDLE *before* the reset, so every episode starts
+        // the same way: one cycle to take the new state, then START.
+        if self
+            .controller
+            .request(Request::Stop, &mut on_event)
+            .is_ok()
+        {
+            for _ in 0..STOP_CYCLES {
+                let cmd = self
+                    .controller
+                    .cycle(Some(self.sim.state()), &mut on_event)
+                    .copied();
+                self.sim.tick(cmd.as_ref());
+                if self.controller.supervisor().state() == SupervisorState::Idle {
+                    break;
+                }
+            }
+        }
+        self.sim.reset(init, self.sim.episode().index + 1)?;
+        planner.reset();
+        let mut started = false;
+        for _ in 0..START_CYCLES {
+            let cmd = self
+                .controller
+                .cycle(Some(self.sim.state()), &mut on_event)
+                .copied();
+            self.sim.tick(cmd.as_ref());
+            if self.controller.supervisor().state() == SupervisorState::Idle {
+                started = self
+                    .controller
+                    .request(Request::Start, &mut on_event)
+                    .is_ok();
+                break;
+            }
+        }
+        if !started {
+            return Err(LockstepError::NotRunning(
+                self.controller.supervisor().state().name(),
+            ));
+        }
+        // Episode time is counted from RUN; the few start-up ticks before
+        // it (IDLE holds the arm still) do count against the episode limit.
+        let start_tick = self.sim.episode().ticks;
+
+        let mut traj = record.then(|| Trajectory {
+            states: Vec::new(),
+            actions: Vec::new(),
+            success: false,
+            max_coverage: 0.0,
+            seed,
+        });
+        let mut chunk = ActionChunk::default();
+        let mut current: Option<ActionChunk> = None;
+        let mut chunk_step = 0usize;
+        let mut planner_errors = 0u64;
+        let mut mode_switches = 0u64;
+        let mut last_mode = None;
+        let mut tick = 0u64;
+        let mut cycle_in_step = 0u32;
+        let mut reflex = false;
+        let mut time_to_success = None;
+        let dt = self.sim.tick_dt();
+        loop {
+            if cycle_in_step == 0 {
+                let state = self.controller.task_state().unwrap_or(TaskState {
+                    block: pose_of(self.sim.state().object_pose),
+                    pusher_xy: self.sim.state().ee_xy,
+                });
+                let input = PlanInput { state, tick };
+                match planner.step(&input, &mut chunk) {
+                    Ok(PlanOutcome::NewChunk) => match self.controller.set_chunk(&chunk) {
+                        Ok(()) => {
+                            current = Some(chunk);
+                            chunk_step = 0;
+                        }
+                        Err(_) => planner_errors += 1,
+                    },
+                    Ok(PlanOutcome::Keep) => chunk_step += 1,
+                    Err(_) => {
+                        planner_errors += 1;
+                        chunk_step += 1;
+                    }
+                }
+                let mode = planner.mode();
+                if last_mode.is_some_and(|m| m != mode) {
+                    mode_switches += 1;
+                }
+                last_mode = Some(mode);
+                if let (Some(t), Some(c)) = (traj.as_mut(), current.as_ref()) {
+                    t.states.push(state.to_row());
+                    t.actions
+                        .push(action_from_m(c.targets_m[chunk_step.min(c.len - 1)]));
+                }
+                tick += 1;
+            }
+            let cmd = self
+                .controller
+                .cycle(Some(self.sim.state()), &mut on_event)
+                .copied();
+            let s = self.sim.tick(cmd.as_ref());
+            if s.status_flags & status::REFLEX_STOP != 0 {
+                reflex = true;
+            }
+            let ep = self.sim.episode();
+            if ep.success && time_to_success.is_none() {
+                time_to_success = Some((ep.ticks - start_tick) as f64 * dt);
+            }
+            cycle_in_step = (cycle_in_step + 1) % self.cycles_per_step;
+            if ep.done() || reflex {
+                break;
+            }
+        }
+        let ep = *self.sim.episode();
+        let final_state = self.controller.task_state().unwrap_or(TaskState {
+            block: pose_of(self.sim.state().object_pose),
+            pusher_xy: self.sim.state().ee_xy,
+        });
+        if let Some(t) = traj.as_mut() {
+            // States and actions pair up per tick; the final state closes it.
+            t.states.truncate(t.actions.len());
+            t.states.push(final_state.to_row());
+            t.success = ep.success;
+            t.max_coverage = ep.max_coverage as f32;
+        }
+        Ok(EpisodeResult {
+            seed,
+            initial_block: [
+                init.block.x * 1e3,
+                init.block.y * 1e3,
+                init.block.theta.to_degrees(),
+            ],
+            initial_pusher: [init.pusher_xy[0] * 1e3, init.pusher_xy[1] * 1e3],
+            success: ep.success,
+            max_coverage: ep.max_coverage,
+            final_coverage: ep.coverage,
+            time_to_success_s: time_to_success,
+            seconds: (ep.ticks - start_tick) as f64 * dt,
+            planner_errors,
+            chunks_exhausted: exhausted,
+            mode_switches,
+            reflex_stop: reflex,
+            completed_in_run: self.controller.supervisor().state() == SupervisorState::Run,
+            trajectory: traj,
+        })
+    }
+}
+
+fn pose_of(p: [f64; 3]) -> Pose2 {
+    Pose2::new(p[0], p[1], p[2])
+}
+
+/// Runs `seeds` on `threads` rigs in parallel (each with its own planner
+/// from `make_planner`), calling `on_done` in completion order. Results come
+/// back in seed order. Episodes are independent, so the split over threads
+/// does not change any result.
+pub fn run_parallel<P, F>(
+    config: &Config,
+    episodes: &[(u64, InitialState)],
+    threads: usize,
+    record: bool,
+    make_planner: F,
+    on_done: &(dyn Fn(usize, &EpisodeResult) + Sync),
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<Vec<Option<EpisodeResult>>, LockstepError>
+where
+    P: Planner,
+    F: Fn() -> P + Sync,
+{
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<EpisodeResult>>> = Mutex::new(vec![None; episodes.len()]);
+    let first_error: Mutex<Option<LockstepError>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1) {
+            scope.spawn(|| {
+                let mut rig = match LockstepRig::new(config) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        first_error.lock().unwrap().get_or_insert(e);
+                        return;
+                    }
+                };
+                let mut planner = make_planner();
+                loop {
+                    if stop.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(seed, init)) = episodes.get(i) else {
+                        return;
+                    };
+                    match rig.run_episode(seed, init, &mut planner, record) {
+                        Ok(r) => {
+                            on_done(i, &r);
+                            results.lock().unwrap()[i] = Some(r);
+                        }
+                        Err(e) => {
+                            first_error.lock().unwrap().get_or_insert(e);
+                            return;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().unwrap() {
+        return Err(e);
+    }
+    Ok(results.into_inner().unwrap())
+}

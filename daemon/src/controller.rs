@@ -120,6 +120,8 @@ pub struct Controller {
     /// Servo cycles per planner period (one chunk step).
     cycles_per_step: u64,
     chunk: Option<ChunkCursor>,
+    /// Entries into RUN so far: tags the planner's chunks with their RUN.
+    run_id: u64,
 }
 
 impl Controller {
@@ -154,6 +156,7 @@ impl Controller {
             cycles_per_step: u64::from(config.servo_loop.rate_hz / config.planner.rate_hz.max(1))
                 .max(1),
             chunk: None,
+            run_id: 0,
             kin,
         }
     }
@@ -174,6 +177,11 @@ impl Controller {
             exhausted_reported: false,
         });
         Ok(())
+    }
+
+    /// Entries into RUN so far (the current RUN's number while in RUN).
+    pub fn run_id(&self) -> u64 {
+        self.run_id
     }
 
     /// What the planner sees: the newest accepted state's object pose and
@@ -442,6 +450,9 @@ impl Controller {
         // A chunk belongs to one RUN; a later RUN waits for a fresh plan.
         if t.changed() && t.to != SupervisorState::Run {
             self.chunk = None;
+        }
+        if t.changed() && t.to == SupervisorState::Run {
+            self.run_id += 1;
         }
         if t.requires_resync() {
             self.resync();

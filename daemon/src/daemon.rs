@@ -75,8 +75,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                 shared,
                 &mut servo_channels,
                 &mut stats,
-                max_cycles,
-            );
+                max_cycles, None);
             ndap_rt::rt_alloc::leave_rt_pool();
             servo_done.store(true, Ordering::SeqCst);
         })

@@ -17,6 +17,8 @@ pub mod daemon;
 pub mod handoff;
 pub mod lockstep;
 pub mod notify;
+pub mod planner_task;
+pub mod planning;
 pub mod rt_setup;
 pub mod servo;
 pub mod status_text;

@@ -259,7 +259,7 @@ fn pose_of(p: [f64; 3]) -> Pose2 {
 /// from `make_planner`), calling `on_done` in completion order. Results come
 /// back in seed order. Episodes are independent, so the split over threads
 /// does not change any result.
-pub fn run_parallel<P, F>(
+pub fn run_parallel<F>(
     config: &Config,
     episodes: &[(u64, InitialState)],
     threads: usize,
@@ -269,8 +269,7 @@ pub fn run_parallel<P, F>(
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<Vec<Option<EpisodeResult>>, LockstepError>
 where
-    P: Planner,
-    F: Fn() -> P + Sync,
+    F: Fn() -> Box<dyn Planner> + Sync,
 {
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -296,7 +295,7 @@ where
                     let Some(&(seed, init)) = episodes.get(i) else {
                         return;
                     };
-                    match rig.run_episode(seed, init, &mut planner, record) {
+                    match rig.run_episode(seed, init, planner.as_mut(), record) {
                         Ok(r) => {
                             on_done(i, &r);
                             results.lock().unwrap()[i] = Some(r);

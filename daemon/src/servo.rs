@@ -7,6 +7,7 @@
 
 use crate::controller::{Controller, Counters, Event};
 use crate::handoff::SeqLock;
+use crate::planner_task::{ChunkMsg, PlannerDriver, PlannerInput};
 use heapless::spsc::{Consumer, Producer, Queue};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -18,7 +19,7 @@ use ndap_rt::ipc::{self, Ipc, NewestReader};
 use ndap_rt::stats::SharedHistogram;
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 pub const QUEUE: usize = 64;
@@ -50,6 +51,15 @@ pub struct Shared {
     pub events_dropped: AtomicU64,
     /// CLOCK_MONOTONIC of the newest accepted state's arrival.
     pub last_state_ns: AtomicU64,
+    /// Servo → planner: the newest task state and whether RUN is on.
+    pub planner_input: SeqLock<PlannerInput>,
+    /// Planner → servo: the newest action chunk.
+    pub chunk: SeqLock<ChunkMsg>,
+    /// Time per planner step (all network evaluations, or one MPPI replan).
+    pub planner_latency: SharedHistogram,
+    pub planner_mode: AtomicU32,
+    pub planner_switches: AtomicU64,
+    pub planner_errors: AtomicU64,
 }
 
 impl Shared {
@@ -60,6 +70,9 @@ impl Shared {
         // so their counts may run a cycle or two ahead of `cycles`.
         s.wakeup_latency = self.wakeup.snapshot().summary();
         s.cycle_time = self.cycle.snapshot().summary();
+        s.planner_latency = self.planner_latency.snapshot().summary();
+        s.mode = self.planner_mode.load(Ordering::Relaxed);
+        s.mode_switches = self.planner_switches.load(Ordering::Relaxed);
         s
     }
 
@@ -74,6 +87,12 @@ impl Shared {
             first_good_cycle: AtomicBool::new(false),
             events_dropped: AtomicU64::new(0),
             last_state_ns: AtomicU64::new(0),
+            planner_input: SeqLock::new(PlannerInput::default()),
+            chunk: SeqLock::new(ChunkMsg::default()),
+            planner_latency: SharedHistogram::new(),
+            planner_mode: AtomicU32::new(0),
+            planner_switches: AtomicU64::new(0),
+            planner_errors: AtomicU64::new(0),
         }))
     }
 }
@@ -305,6 +324,14 @@ fn write_status(
         .write(&snapshot(controller, stats, rate, last_state_ns, now_ns));
 }
 
+fn planner_input(controller: &Controller) -> PlannerInput {
+    PlannerInput {
+        running: controller.supervisor().state() == ndap_rt::supervisor::SupervisorState::Run,
+        run_id: controller.run_id(),
+        state: controller.task_state(),
+    }
+}
+
 /// Cycles the rest position is still published after an exit-braking stop.
 pub const EXIT_HOLD_CYCLES: u32 = 20;
 
@@ -318,8 +345,11 @@ pub fn run(
     channels: &mut ServoChannels,
     stats: &mut LoopStats,
     max_cycles: Option<u64>,
+    mut inline_planner: Option<&mut PlannerDriver>,
 ) {
     let rate = config.servo_loop.rate_hz;
+    let cycles_per_plan = u64::from(rate / config.planner.rate_hz.max(1)).max(1);
+    let mut last_chunk_seq = 0u64;
     let period = Duration::from_nanos(1_000_000_000 / u64::from(rate));
     let mut clock = PeriodicClock::from_rate_hz(rate);
     let mut exit_requested = false;
@@ -372,6 +402,32 @@ pub fn run(
             exit_requested = true;
             controller.request_exit();
         }
+        // The planner's newest chunk, if it is for this RUN. In lockstep the
+        // planner steps right here, every planner period of cycles.
+        if let Some(driver) = inline_planner.as_deref_mut()
+            && cycles % cycles_per_plan == 0
+        {
+            let started = monotonic_ns();
+            let input = planner_input(controller);
+            if let Some(msg) = driver.on_period(&input) {
+                shared.chunk.write(&msg);
+            }
+            if input.running && input.state.is_some() {
+                shared
+                    .planner_latency
+                    .record(monotonic_ns().saturating_sub(started));
+            }
+            driver.publish_counters(shared);
+        }
+        let msg = shared.chunk.read();
+        if msg.seq != last_chunk_seq {
+            last_chunk_seq = msg.seq;
+            if msg.run_id == controller.run_id() {
+                // Refused only outside RUN or for an invalid chunk; the
+                // controller holds its current target then.
+                let _ = controller.set_chunk(&msg.chunk);
+            }
+        }
         // Update and write.
         let before_rejected = controller.counters().rejected_states;
         let command = controller
@@ -406,6 +462,7 @@ pub fn run(
         // The snapshot (counters only, ~320 bytes; the percentiles are the
         // reader's job) is handed over every cycle, so `ndapctl` is never
         // more than a cycle behind.
+        shared.planner_input.write(&planner_input(controller));
         let last = shared.last_state_ns.load(Ordering::Relaxed);
         write_status(shared, controller, stats, f64::from(rate), last, done_ns);
         // After braking to rest for an exit, keep publishing the rest

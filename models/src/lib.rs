@@ -11,7 +11,14 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod bench_inference;
 pub mod data;
+pub mod dynamics;
+pub mod interaction;
+pub mod mppi;
+pub mod nn;
 pub mod obs;
 pub mod planner;
+pub mod region;
+pub mod policy;
 pub mod runtime;

@@ -4,12 +4,14 @@
 //! - [`gripper`]: the parallel gripper.
 //! - [`physics`]: the Push-T block in rapier2d.
 //! - [`episode`]: seeded resets, coverage and success.
+//! - [`expert`]: a privileged push-t expert for demonstrations.
 //! - [`faults`]: fault injection on the state stream.
 //! - [`simulator`]: the I/O-free core that ticks all of the above.
 //! - [`ports`]: its iceoryx2 ports.
 
 pub mod arm;
 pub mod episode;
+pub mod expert;
 pub mod faults;
 pub mod gripper;
 pub mod physics;

@@ -1,0 +1,252 @@
+//! `ndap collect demos|interactions`: episodes on the in-process lockstep
+//! rig (the real controller and simulator core), written as a
+//! `TrajectorySet`.
+
+use anyhow::{Context, Result, bail};
+use ndap_config::{Config, RegionConfig, ResetDistribution, TaskConfig};
+use ndap_daemon::lockstep::{EpisodeResult, run_parallel};
+use ndap_models::data::{SetMeta, TrajectorySet};
+use ndap_sim::episode::{InitialState, sample_initial_state};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use crate::planners::ExpertPlanner;
+
+/// Where initial block poses come from: `config` ([task.region] of the
+/// config), `reference` (the full Push-T reset distribution), or an
+/// explicit box `X,Y,THETA,HX,HY,HTHETA` (mm, mm, deg, half widths).
+pub fn parse_region(spec: &str, config: &Config) -> Result<TaskConfig> {
+    let mut task = config.task.clone();
+    match spec {
+        "config" => task.reset = ResetDistribution::Region,
+        "reference" | "full" => task.reset = ResetDistribution::Reference,
+        box_spec => {
+            let v: Vec<f64> = box_spec
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .ok()
+                .filter(|v: &Vec<f64>| v.len() == 6)
+                .with_context(|| {
+                    format!(
+                        "--region {box_spec:?}: expected `config`, `reference`, or six numbers \
+                         X_MM,Y_MM,THETA_DEG,HALF_X_MM,HALF_Y_MM,HALF_THETA_DEG"
+                    )
+                })?;
+            task.reset = ResetDistribution::Region;
+            task.region = RegionConfig {
+                x_mm: v[0],
+                y_mm: v[1],
+                theta_deg: v[2],
+                half_width_x_mm: v[3],
+                half_width_y_mm: v[4],
+                half_width_theta_deg: v[5],
+            };
+            let mut check = config.clone();
+            check.task = task.clone();
+            if let Err(problems) = check.validate() {
+                let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+                bail!("--region {box_spec:?}: {}", list.join("; "));
+            }
+        }
+    }
+    Ok(task)
+}
+
+/// A short description of a reset distribution, stored in the set's metadata.
+pub fn describe_reset(task: &TaskConfig) -> String {
+    match task.reset {
+        ResetDistribution::Reference => "reference".into(),
+        ResetDistribution::Region => {
+            let r = &task.region;
+            format!(
+                "region {},{},{},{},{},{}",
+                r.x_mm,
+                r.y_mm,
+                r.theta_deg,
+                r.half_width_x_mm,
+                r.half_width_y_mm,
+                r.half_width_theta_deg
+            )
+        }
+    }
+}
+
+/// Initial states for seeds `seed..seed+n`.
+pub fn initial_states(task: &TaskConfig, seed: u64, n: usize) -> Vec<(u64, InitialState)> {
+    (0..n as u64)
+        .map(|i| (seed + i, sample_initial_state(task, seed + i)))
+        .collect()
+}
+
+pub fn check_task(task: &str, config: &Config) -> Result<()> {
+    if task != config.task.name.name() {
+        bail!(
+            "--task {task:?}: this config's task is {:?} (tasks: push-t)",
+            config.task.name.name()
+        );
+    }
+    Ok(())
+}
+
+pub struct DemoOptions<'a> {
+    pub config: &'a Config,
+    pub n: usize,
+    pub region: &'a str,
+    pub seed: u64,
+    pub max_attempts: usize,
+    pub threads: usize,
+    pub out: &'a Path,
+    pub command: String,
+}
+
+/// Attempts expert episodes until `n` succeed; keeps the successful ones.
+pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
+    let task = parse_region(o.region, o.config)?;
+    let mut config = o.config.clone();
+    config.task = task.clone();
+    let stop = AtomicBool::new(false);
+    let mut kept: Vec<EpisodeResult> = Vec::new();
+    let mut attempted = 0usize;
+    let mut next_seed = o.seed;
+    let started = std::time::Instant::now();
+    while kept.len() < o.n && attempted < o.max_attempts {
+        // Run a batch of the expected size; the last batch may overshoot.
+        let want = (o.n - kept.len()).min(o.max_attempts - attempted);
+        let batch = initial_states(&task, next_seed, want);
+        next_seed += want as u64;
+        attempted += want;
+        let results = run_parallel(
+            &config,
+            &batch,
+            o.threads,
+            true,
+            || Box::new(ExpertPlanner::new(&config, 0)),
+            &|i, r: &EpisodeResult| {
+                eprintln!(
+                    "  demo seed {:>5}: {} max coverage {:.3}{}",
+                    batch[i].0,
+                    if r.success { "success" } else { "failure" },
+                    r.max_coverage,
+                    r.time_to_success_s
+                        .map(|t| format!(" in {t:.1} s"))
+                        .unwrap_or_default()
+                )
+            },
+            &stop,
+        )?;
+        for r in results.into_iter().flatten() {
+            if r.reflex_stop {
+                bail!(
+                    "seed {}: the arm reflex-stopped during a demonstration",
+                    r.seed
+                );
+            }
+            if r.success && kept.len() < o.n {
+                kept.push(r);
+            }
+        }
+    }
+    let successes = kept.len();
+    let set = TrajectorySet {
+        meta: SetMeta {
+            kind: "demos".into(),
+            task: config.task.name.name().into(),
+            reset: describe_reset(&task),
+            seed: o.seed,
+            planner_rate_hz: config.planner.rate_hz,
+            profile: config.robot.profile.name().into(),
+            collector_success_rate: successes as f64 / attempted.max(1) as f64,
+            attempted_episodes: attempted as u32,
+            command: o.command.clone(),
+        },
+        episodes: kept.into_iter().filter_map(|r| r.trajectory).collect(),
+    };
+    println!(
+        "expert: {successes} successes in {attempted} attempts (success rate {:.3}), {:.1} s",
+        set.meta.collector_success_rate,
+        started.elapsed().as_secs_f64()
+    );
+    if successes < o.n {
+        bail!(
+            "only {successes} of {} demonstrations succeeded within {} attempts; raise --max-attempts",
+            o.n,
+            o.max_attempts
+        );
+    }
+    set.save(o.out)?;
+    println!(
+        "wrote {} ({} demos, {} steps)",
+        o.out.display(),
+        set.episodes.len(),
+        set.total_actions()
+    );
+    Ok(set)
+}
+
+/// Random-push episodes from the full reset distribution, every one kept.
+pub fn interactions(
+    config: &Config,
+    episodes: usize,
+    seconds: f64,
+    seed: u64,
+    threads: usize,
+    out: &Path,
+    command: String,
+) -> Result<TrajectorySet> {
+    let mut config = config.clone();
+    config.task.reset = ResetDistribution::Reference;
+    config.task.max_seconds = seconds;
+    // Never stop an interaction episode early on "success": the data
+    // should cover the goal pose too.
+    config.task.success_coverage = 1.0;
+    let batch = initial_states(&config.task, seed, episodes);
+    let stop = AtomicBool::new(false);
+    let started = std::time::Instant::now();
+    let results = run_parallel(
+        &config,
+        &batch,
+        threads,
+        true,
+        || crate::planners::random_pusher(seed),
+        &|i, _r: &EpisodeResult| {
+            if (i + 1) % 10 == 0 {
+                eprintln!("  interactions: episode {} of {episodes}", i + 1);
+            }
+        },
+        &stop,
+    )?;
+    let mut kept = Vec::with_capacity(episodes);
+    for r in results.into_iter().flatten() {
+        if r.reflex_stop {
+            bail!(
+                "seed {}: the arm reflex-stopped during random pushes",
+                r.seed
+            );
+        }
+        kept.extend(r.trajectory);
+    }
+    let set = TrajectorySet {
+        meta: SetMeta {
+            kind: "interactions".into(),
+            task: config.task.name.name().into(),
+            reset: describe_reset(&config.task),
+            seed,
+            planner_rate_hz: config.planner.rate_hz,
+            profile: config.robot.profile.name().into(),
+            collector_success_rate: 0.0,
+            attempted_episodes: episodes as u32,
+            command,
+        },
+        episodes: kept,
+    };
+    set.save(out)?;
+    println!(
+        "wrote {} ({} episodes, {} steps) in {:.1} s",
+        out.display(),
+        set.episodes.len(),
+        set.total_actions(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(set)
+}

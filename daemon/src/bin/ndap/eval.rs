@@ -1,0 +1,144 @@
+//! `ndap eval`: seeded lockstep episodes of a method on the in-process rig,
+//! both cores, per-episode JSON and a summary table. Ctrl-C stops taking
+//! new episodes; the ones already finished are still written.
+
+use anyhow::{Context, Result, bail};
+use ndap_config::{Config, PlannerMethod};
+use ndap_daemon::lockstep::{EpisodeResult, run_parallel};
+use ndap_daemon::planning::load_planner;
+use serde::Serialize;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::collect::{describe_reset, initial_states, parse_region};
+
+pub struct EvalOptions<'a> {
+    pub config: Config,
+    pub method: PlannerMethod,
+    pub episodes: usize,
+    pub seed: u64,
+    pub region: &'a str,
+    pub threads: usize,
+    pub json: Option<&'a Path>,
+    pub label: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalSummary {
+    pub label: String,
+    pub method: String,
+    pub weights: String,
+    pub reset: String,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub mean_max_coverage: f64,
+    pub mean_time_to_success_s: Option<f64>,
+    pub planner_errors: u64,
+    pub reflex_stops: usize,
+    pub interrupted: bool,
+}
+
+#[derive(Serialize)]
+struct EvalJson<'a> {
+    summary: &'a EvalSummary,
+    command: String,
+    episodes: Vec<&'a EpisodeResult>,
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigint(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
+    let mut config = o.config.clone();
+    config.planner.method = o.method;
+    config.task = parse_region(o.region, &config)?;
+    // Load once up front: a bad file fails before any episode runs.
+    load_planner(&config).context("cannot load the planner")?;
+    let episodes = initial_states(&config.task, o.seed, o.episodes);
+    // SAFETY: the handler only stores to an atomic.
+    unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
+    let results = run_parallel(
+        &config,
+        &episodes,
+        o.threads,
+        false,
+        || load_planner(&config).expect("loaded once already"),
+        &|_, r: &EpisodeResult| {
+            eprintln!(
+                "  seed {:>5}: {} max coverage {:.3}{}",
+                r.seed,
+                if r.success { "success" } else { "failure" },
+                r.max_coverage,
+                r.time_to_success_s
+                    .map(|t| format!(" in {t:.1} s"))
+                    .unwrap_or_default()
+            )
+        },
+        &INTERRUPTED,
+    )?;
+    let done: Vec<&EpisodeResult> = results.iter().flatten().collect();
+    if done.is_empty() {
+        bail!("no episode finished");
+    }
+    let n = done.len() as f64;
+    let successes: Vec<f64> = done.iter().filter_map(|r| r.time_to_success_s).collect();
+    let weights = match o.method {
+        PlannerMethod::Dp => config.planner.policy_weights.clone(),
+        PlannerMethod::Mppi => config.planner.dynamics_weights.clone(),
+        PlannerMethod::Ndap => format!(
+            "{} + {}",
+            config.planner.policy_weights, config.planner.dynamics_weights
+        ),
+    };
+    let summary = EvalSummary {
+        label: o.label.unwrap_or_else(|| o.method.name().into()),
+        method: o.method.name().into(),
+        weights,
+        reset: describe_reset(&config.task),
+        episodes: done.len(),
+        success_rate: done.iter().filter(|r| r.success).count() as f64 / n,
+        mean_max_coverage: done.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+        mean_time_to_success_s: (!successes.is_empty())
+            .then(|| successes.iter().sum::<f64>() / successes.len() as f64),
+        planner_errors: done.iter().map(|r| r.planner_errors).sum(),
+        reflex_stops: done.iter().filter(|r| r.reflex_stop).count(),
+        interrupted: INTERRUPTED.load(Ordering::SeqCst),
+    };
+    print_summary(std::slice::from_ref(&summary));
+    if let Some(path) = o.json {
+        let json = EvalJson {
+            summary: &summary,
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            episodes: done,
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(summary)
+}
+
+pub fn print_summary(rows: &[EvalSummary]) {
+    println!(
+        "\n{:<24} {:<6} {:>8} {:>9} {:>13} {:>10}  reset",
+        "label", "method", "episodes", "success", "mean max cov", "t success"
+    );
+    for s in rows {
+        println!(
+            "{:<24} {:<6} {:>8} {:>9.3} {:>13.3} {:>10}  {}{}",
+            s.label,
+            s.method,
+            s.episodes,
+            s.success_rate,
+            s.mean_max_coverage,
+            s.mean_time_to_success_s
+                .map(|t| format!("{t:.1} s"))
+                .unwrap_or_else(|| "-".into()),
+            s.reset,
+            if s.interrupted { " (interrupted)" } else { "" }
+        );
+    }
+}

@@ -1,0 +1,315 @@
+//! `ndap`: the tool. One module per command family: `demo` (the simulator
+//! and the daemon as processes), `collect` (demonstrations and random
+//! interactions on the lockstep rig), `train`, `eval` and `bench`.
+
+mod collect;
+mod demo;
+mod eval;
+mod planners;
+mod procs;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use ndap_config::Config;
+use procs::sibling_binary;
+use std::path::{Path, PathBuf};
+
+// The same allocator as ndapd, so `ndap bench loop` measures the servo loop
+// exactly as the daemon runs it (and can count its allocations).
+#[global_allocator]
+static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPoolAllocator;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ndap",
+    version,
+    about = "ndap tool: demo, collect, train, eval, bench"
+)]
+struct Args {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCmd {
+    /// The servo loop's wake-up latency and cycle compute time, with
+    /// cyclictest at the same rate and priority in the same run.
+    Loop {
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1000)]
+        rate: u32,
+        #[arg(long, default_value_t = 80)]
+        priority: u8,
+        /// Pin the servo thread (and cyclictest) to this CPU.
+        #[arg(long)]
+        cpu: Option<u32>,
+        /// panda7 or gantry2.
+        #[arg(long, default_value = "panda7")]
+        profile: String,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum CollectCmd {
+    /// Expert demonstrations (privileged sampling planner on cloned physics).
+    Demos {
+        #[arg(long, default_value = "push-t")]
+        task: String,
+        #[arg(long)]
+        n: usize,
+        /// `config` ([task.region]), `reference` (full reset distribution) or
+        /// X_MM,Y_MM,THETA_DEG,HALF_X_MM,HALF_Y_MM,HALF_THETA_DEG.
+        #[arg(long, default_value = "config")]
+        region: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Give up after this many attempts (default 3 × n).
+        #[arg(long)]
+        max_attempts: Option<usize>,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Task-agnostic random pushes for the dynamics model.
+    Interactions {
+        #[arg(long, default_value = "push-t")]
+        task: String,
+        #[arg(long)]
+        episodes: usize,
+        /// Seconds per episode.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Collect trajectories on the in-process lockstep rig.
+    #[command(subcommand)]
+    Collect(CollectCmd),
+    /// Evaluate a method over seeded lockstep episodes (both cores).
+    Eval {
+        /// dp, mppi or ndap.
+        #[arg(long)]
+        method: String,
+        #[arg(long, default_value = "push-t")]
+        task: String,
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Initial states: `reference` (full distribution), `config`
+        /// ([task.region]) or X,Y,THETA,HX,HY,HTHETA.
+        #[arg(long, default_value = "reference")]
+        region: String,
+        /// Diffusion-policy weights (default: planner.policy_weights).
+        #[arg(long)]
+        policy: Option<String>,
+        /// Dynamics weights (default: planner.dynamics_weights).
+        #[arg(long)]
+        dynamics: Option<String>,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Row label in the summary table.
+        #[arg(long)]
+        label: Option<String>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Benchmarks that print distributions and ratios.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+    /// Start ndap-sim (realtime) and ndapd with the shipped config, drive the
+    /// pusher around the table with `goto`, print the daemon's status, stop both.
+    Demo {
+        /// Config file; default: the shipped config/ndap.toml (panda7, 1 kHz).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+fn main() {
+    let args = Args::parse();
+    let result = match args.command {
+        Cmd::Demo { config } => demo::demo(config),
+        Cmd::Collect(c) => run_collect(c),
+        Cmd::Eval {
+            method,
+            task,
+            episodes,
+            seed,
+            region,
+            policy,
+            dynamics,
+            threads,
+            label,
+            json,
+            config,
+        } => (|| {
+            let mut config = load_config(config.as_deref())?;
+            collect::check_task(&task, &config)?;
+            let method = parse_method(&method)?;
+            if let Some(p) = policy {
+                config.planner.policy_weights = p;
+            }
+            if let Some(d) = dynamics {
+                config.planner.dynamics_weights = d;
+            }
+            if episodes == 0 {
+                bail!("--episodes 0: evaluate at least one episode");
+            }
+            eval::eval(eval::EvalOptions {
+                config,
+                method,
+                episodes,
+                seed,
+                region: &region,
+                threads,
+                json: json.as_deref(),
+                label,
+            })
+            .map(|_| ())
+        })(),
+        Cmd::Bench(BenchCmd::Loop {
+            seconds,
+            rate,
+            priority,
+            cpu,
+            profile,
+            json,
+        }) => bench_loop(seconds, rate, priority, cpu, &profile, json),
+    };
+    if let Err(e) = result {
+        eprintln!("ndap: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn bench_loop(
+    seconds: f64,
+    rate: u32,
+    priority: u8,
+    cpu: Option<u32>,
+    profile: &str,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    let profile = match profile {
+        "panda7" => ndap_config::RobotProfile::Panda7,
+        "gantry2" => ndap_config::RobotProfile::Gantry2,
+        other => bail!("--profile {other:?}: valid profiles are panda7, gantry2"),
+    };
+    if !(1..=99).contains(&priority) {
+        bail!("--priority {priority}: must be in 1..=99");
+    }
+    let opts = ndap_daemon::bench::LoopBenchOptions {
+        seconds,
+        rate_hz: rate,
+        priority,
+        cpu,
+        profile,
+        sim_binary: sibling_binary("ndap-sim")?,
+    };
+    let report = ndap_daemon::bench::loop_bench(&opts)?;
+    if let Some(path) = json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// The config at `path`, or the shipped default.
+pub fn load_config(path: Option<&Path>) -> Result<Config> {
+    Ok(match path {
+        Some(p) => Config::load(p)?,
+        None => Config::shipped_default(),
+    })
+}
+
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
+fn run_collect(c: CollectCmd) -> Result<()> {
+    match c {
+        CollectCmd::Demos {
+            task,
+            n,
+            region,
+            seed,
+            out,
+            max_attempts,
+            threads,
+            config,
+        } => {
+            let config = load_config(config.as_deref())?;
+            collect::check_task(&task, &config)?;
+            if n == 0 {
+                bail!("--n 0: collect at least one demonstration");
+            }
+            collect::demos(&collect::DemoOptions {
+                config: &config,
+                n,
+                region: &region,
+                seed,
+                max_attempts: max_attempts.unwrap_or(3 * n),
+                threads,
+                out: &out,
+                command: command_line(),
+            })?;
+            Ok(())
+        }
+        CollectCmd::Interactions {
+            task,
+            episodes,
+            seconds,
+            seed,
+            out,
+            threads,
+            config,
+        } => {
+            let config = load_config(config.as_deref())?;
+            collect::check_task(&task, &config)?;
+            if episodes == 0 || !(1.0..=600.0).contains(&seconds) {
+                bail!("--episodes must be ≥ 1 and --seconds in 1..=600");
+            }
+            collect::interactions(
+                &config,
+                episodes,
+                seconds,
+                seed,
+                threads,
+                &out,
+                command_line(),
+            )?;
+            Ok(())
+        }
+    }
+}
+
+fn parse_method(m: &str) -> Result<ndap_config::PlannerMethod> {
+    use ndap_config::PlannerMethod::*;
+    Ok(match m {
+        "dp" => Dp,
+        "mppi" => Mppi,
+        "ndap" => Ndap,
+        other => bail!("--method {other:?}: valid methods are dp, mppi, ndap"),
+    })
+}

@@ -1,0 +1,299 @@
+//! `ndap bench mppi`: how fast MPPI replans on this machine, and how close
+//! its rollouts come to the machine's own single-core roof, measured in the
+//! same call (a 512³ sgemm through matrixmultiply, the kernel nalgebra
+//! uses). The same rollout through candle's batched ops runs alongside, as
+//! the "just use the training framework" reference.
+//!
+//! Timing depends on the machine and its load, so this reports numbers and
+//! ratios; it asserts nothing.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use ndap_config::MppiConfig;
+use ndap_rt::task::pusht::GOAL_POSE;
+use serde::Serialize;
+
+use super::{Mppi, MppiError};
+use crate::dynamics::{Backend, BatchDynamics, DynamicsModel, DynamicsRuntime, DynamicsWeights};
+use crate::obs::{ACTION_DIM, STATE_DIM};
+use crate::runtime::gemm;
+
+/// Percentiles of a set of durations, ms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Latency {
+    pub n: usize,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+}
+
+impl Latency {
+    fn of(mut v: Vec<f64>) -> Self {
+        v.sort_by(f64::total_cmp);
+        let pick = |q: f64| v[((v.len() as f64 * q).ceil() as usize).clamp(1, v.len()) - 1];
+        Self {
+            n: v.len(),
+            p50_ms: pick(0.5),
+            p99_ms: pick(0.99),
+            max_ms: *v.last().unwrap_or(&f64::NAN),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MppiBenchReport {
+    pub samples: usize,
+    pub horizon: usize,
+    pub iterations: usize,
+    pub layer_sizes: Vec<usize>,
+    /// Instruction set of the packed kernel.
+    pub isa: String,
+    /// Full replans (noise, bounds, rollouts, costs, update), closed loop
+    /// on the model's own predictions.
+    pub replan: Latency,
+    pub sample_steps_per_replan: u64,
+    /// Sample-steps per millisecond at the p50 replan latency.
+    pub sample_steps_per_ms: f64,
+    /// Model FLOPs in one replan's rollouts (2 × MACs × sample-steps).
+    pub model_gflop_per_replan: f64,
+    /// One iteration's rollout alone (K samples × H steps through the
+    /// model, packed kernels).
+    pub rollout: Latency,
+    pub rollout_gflops: f64,
+    /// Model FLOPs over the whole replan's p50 time.
+    pub replan_gflops: f64,
+    /// The roof: best of 10 single-threaded 512³ sgemms (matrixmultiply).
+    pub peak_gflops: f64,
+    pub rollout_fraction_of_peak: f64,
+    /// The same rollout through `runtime::gemm::sgemm_bt` (matrixmultiply,
+    /// which allocates per call) and through candle's batched ops.
+    pub rollout_matrixmultiply: Latency,
+    pub rollout_candle: Latency,
+    pub candle_threads: usize,
+    /// candle p50 / packed p50.
+    pub candle_over_packed: f64,
+}
+
+impl MppiBenchReport {
+    pub fn print_table(&self) {
+        println!(
+            "MPPI K={} H={} iterations={} on MLP {:?} ({})",
+            self.samples, self.horizon, self.iterations, self.layer_sizes, self.isa
+        );
+        println!(
+            "{:<34} {:>6} {:>10} {:>10} {:>10}",
+            "", "n", "p50 ms", "p99 ms", "max ms"
+        );
+        for (name, l) in [
+            ("replan", &self.replan),
+            ("rollout K×H, packed kernel", &self.rollout),
+            ("rollout K×H, matrixmultiply", &self.rollout_matrixmultiply),
+            ("rollout K×H, candle", &self.rollout_candle),
+        ] {
+            println!(
+                "{:<34} {:>6} {:>10.3} {:>10.3} {:>10.3}",
+                name, l.n, l.p50_ms, l.p99_ms, l.max_ms
+            );
+        }
+        println!(
+            "sample-steps/replan {}   sample-steps/ms {:.0}   model GFLOP/replan {:.3}",
+            self.sample_steps_per_replan, self.sample_steps_per_ms, self.model_gflop_per_replan
+        );
+        println!(
+            "rollout {:.1} GFLOP/s = {:.0} % of the measured roof {:.1} GFLOP/s (512³ sgemm); \
+             whole replan {:.1} GFLOP/s",
+            self.rollout_gflops,
+            100.0 * self.rollout_fraction_of_peak,
+            self.peak_gflops,
+            self.replan_gflops
+        );
+        println!(
+            "candle ({} threads) is {:.1}× the packed rollout's p50",
+            self.candle_threads, self.candle_over_packed
+        );
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Single-core sgemm roof, GFLOP/s: best of 10 products of 512³.
+pub fn measure_peak_gflops() -> f64 {
+    const N: usize = 512;
+    let a: Vec<f32> = (0..N * N).map(|i| (i % 97) as f32 * 0.01).collect();
+    let b: Vec<f32> = (0..N * N).map(|i| (i % 89) as f32 * 0.01).collect();
+    let mut c = vec![0.0f32; N * N];
+    gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
+    let best = (0..10)
+        .map(|_| {
+            let t = Instant::now();
+            gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    std::hint::black_box(&c);
+    2.0 * (N * N * N) as f64 / best / 1e9
+}
+
+/// A plausible batch: block near the middle, pushers and targets around it.
+fn scene(k: usize, h: usize) -> (Vec<[f32; STATE_DIM]>, Vec<[f32; ACTION_DIM]>) {
+    let states = (0..k)
+        .map(|j| {
+            let f = j as f32 / k as f32;
+            [200.0, 300.0, 0.3, 150.0 + 100.0 * f, 200.0 + 40.0 * f]
+        })
+        .collect();
+    let actions = (0..h * k)
+        .map(|i| {
+            let f = (i % k) as f32 / k as f32;
+            let t = (i / k) as f32;
+            [160.0 + 100.0 * f + 5.0 * t, 210.0 + 40.0 * f + 3.0 * t]
+        })
+        .collect();
+    (states, actions)
+}
+
+fn time_rollout(
+    rt: &mut DynamicsRuntime,
+    s0: &[[f32; STATE_DIM]],
+    acts: &[[f32; ACTION_DIM]],
+    reps: usize,
+) -> Latency {
+    let (k, h) = (s0.len(), acts.len() / s0.len());
+    let mut cur = s0.to_vec();
+    let mut next = s0.to_vec();
+    let mut v = Vec::with_capacity(reps);
+    for rep in 0..=reps {
+        cur.copy_from_slice(s0);
+        let t = Instant::now();
+        for step in 0..h {
+            rt.step_batch(&cur, &acts[step * k..(step + 1) * k], &mut next);
+            std::mem::swap(&mut cur, &mut next);
+        }
+        if rep > 0 {
+            v.push(ms(t));
+        }
+    }
+    std::hint::black_box(&cur);
+    Latency::of(v)
+}
+
+fn time_candle_rollout(
+    w: &DynamicsWeights,
+    s0: &[[f32; STATE_DIM]],
+    acts: &[[f32; ACTION_DIM]],
+    reps: usize,
+) -> Result<Latency, candle_core::Error> {
+    let dev = Device::Cpu;
+    let model = DynamicsModel::from_weights(w, &dev)?;
+    let (k, h) = (s0.len(), acts.len() / s0.len());
+    let s = Tensor::from_slice(s0.as_flattened(), (k, STATE_DIM), &dev)?;
+    let a: Vec<Tensor> = (0..h)
+        .map(|t| {
+            Tensor::from_slice(
+                acts[t * k..(t + 1) * k].as_flattened(),
+                (k, ACTION_DIM),
+                &dev,
+            )
+        })
+        .collect::<Result<_, _>>()?;
+    let mut v = Vec::with_capacity(reps);
+    for rep in 0..=reps {
+        let t = Instant::now();
+        let mut cur = s.clone();
+        for at in &a {
+            cur = model.step(&cur, at)?;
+        }
+        std::hint::black_box(cur.to_vec2::<f32>()?);
+        if rep > 0 {
+            v.push(ms(t));
+        }
+    }
+    Ok(Latency::of(v))
+}
+
+/// Benchmarks MPPI with `cfg` on `model`: `iters` closed-loop replans plus
+/// the rollout comparisons. Runs on the calling thread (one core for the
+/// packed and matrixmultiply paths; candle may use its thread pool, whose
+/// size is reported).
+pub fn bench_mppi(
+    cfg: &MppiConfig,
+    model: &DynamicsWeights,
+    iters: usize,
+) -> Result<MppiBenchReport, MppiError> {
+    let iters = iters.max(2);
+    let k = cfg.samples as usize;
+    let mut mppi = Mppi::new(cfg, DynamicsRuntime::new(model, k))?;
+    let (h, n_it) = (mppi.horizon(), mppi.iterations());
+    let peak = measure_peak_gflops();
+
+    // Closed loop on the model's own prediction of the first action, so
+    // the warm start sees the plan it would see on a robot.
+    let mut world = DynamicsRuntime::new(model, 1);
+    let goal = [
+        (GOAL_POSE.x * 1e3) as f32,
+        (GOAL_POSE.y * 1e3) as f32,
+        GOAL_POSE.theta as f32,
+    ];
+    let mut state = [200.0f32, 300.0, 0.3, 150.0, 200.0];
+    let mut lat = Vec::with_capacity(iters);
+    for i in 0..=iters {
+        let t = Instant::now();
+        let first = match mppi.replan(&state, &goal) {
+            Ok(plan) => plan[0],
+            Err(MppiError::NonFinite) => [state[3], state[4]],
+            Err(e) => return Err(e),
+        };
+        if i > 0 {
+            lat.push(ms(t));
+        }
+        let mut next = [state];
+        world.step_batch(&[state], &[first], &mut next);
+        state = next[0];
+        if !state.iter().all(|v| v.is_finite()) {
+            state = [200.0, 300.0, 0.3, 150.0, 200.0];
+        }
+    }
+    let replan = Latency::of(lat);
+
+    let (s0, acts) = scene(k, h);
+    let reps = iters.clamp(10, 200);
+    let mut packed = DynamicsRuntime::new(model, k);
+    let rollout = time_rollout(&mut packed, &s0, &acts, reps);
+    let mut mm = DynamicsRuntime::with_backend(model, k, Backend::Matrixmultiply);
+    let rollout_mm = time_rollout(&mut mm, &s0, &acts, reps);
+    let rollout_candle = time_candle_rollout(model, &s0, &acts, reps.min(50)).map_err(|e| {
+        MppiError::Config {
+            field: "candle",
+            why: e.to_string(),
+        }
+    })?;
+
+    let flops_step = packed.flops_per_sample_step() as f64;
+    let steps_replan = mppi.sample_steps_per_replan();
+    let gflop_replan = flops_step * steps_replan as f64 / 1e9;
+    let gflop_rollout = flops_step * (k * h) as f64 / 1e9;
+    let rollout_gflops = gflop_rollout / (rollout.p50_ms * 1e-3);
+    Ok(MppiBenchReport {
+        samples: k,
+        horizon: h,
+        iterations: n_it,
+        layer_sizes: model.meta.layer_sizes.clone(),
+        isa: packed.isa_name().into(),
+        replan,
+        sample_steps_per_replan: steps_replan,
+        sample_steps_per_ms: steps_replan as f64 / replan.p50_ms,
+        model_gflop_per_replan: gflop_replan,
+        rollout,
+        rollout_gflops,
+        replan_gflops: gflop_replan / (replan.p50_ms * 1e-3),
+        peak_gflops: peak,
+        rollout_fraction_of_peak: rollout_gflops / peak,
+        rollout_matrixmultiply: rollout_mm,
+        rollout_candle,
+        candle_threads: candle_core::utils::get_num_threads(),
+        candle_over_packed: rollout_candle.p50_ms / rollout.p50_ms,
+    })
+}

@@ -1,0 +1,296 @@
+//! Progressive distillation (Salimans & Ho, 2022) of the DDIM teacher down
+//! to one or two network evaluations.
+//!
+//! Why this method: it needs nothing beyond the teacher's own DDIM sampler
+//! and a regression loss, each round is a short supervised fit that starts
+//! from a network that already works, and its targets are exact (two
+//! deterministic teacher steps), so a round's quality is easy to check.
+//! Consistency distillation needs an ODE-solver teacher, a target network
+//! and a distance/schedule design of its own for comparable results.
+//!
+//! Each round halves the step count. The teacher samples with DDIM on
+//! timesteps τ₀ > τ₁ > … > τ_{N−1} (then the clean end); the student takes
+//! the even ones, so its step from τ_{2i} lands where two teacher steps
+//! (τ_{2i} → τ_{2i+1} → τ_{2i+2}) land. Training draws a window x₀, a
+//! student step i and ε, forms z = α x₀ + σ ε at t = τ_{2i}, runs the two
+//! teacher steps to z″ at t″, and solves for the x̃ that one DDIM step from
+//! z would need to reach z″:
+//!
+//! x̃ = (z″ − (σ″/σ) z) / (α″ − (σ″/σ) α)   (x̃ = z″ when t″ is the clean end).
+//!
+//! The student regresses the matching v-target ṽ = α ε̃ − σ x̃, with
+//! ε̃ = (z − α x̃)/σ; the v-loss is the x-loss weighted by 1 + SNR, the
+//! "SNR+1" weighting of the paper. The student predicts **v**, not ε: with
+//! ε-prediction x̂₀ = (z − σ ε̂)/α amplifies the network's error by 1/α at
+//! the first (noisiest) step, which is all a 1-step student has. The first
+//! student is initialised from the ε-teacher's weights (the features
+//! carry over; the output head re-learns its meaning), later ones from the
+//! previous student. The 8-step DDIM teacher (84, 72, …, 0) gives students
+//! on (84, 60, 36, 12), (84, 36) and (84).
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::PolicyError;
+use super::file::{PolicyMeta, TrainedPolicy};
+use super::init::{clone_varmap, unet_on};
+use super::noise::GaussianRng;
+use super::reference::{CoefTensors, ddim_step, diffuse};
+use super::schedule::{NoiseSchedule, Parameterisation, SamplerKind, SamplerSpec};
+use super::train::{Batches, OptimOptions, TrainLength, TrainSummary, optimize, progress_bar};
+use crate::data::TrajectorySet;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DistillOptions {
+    /// Network evaluations of the final student (1 or 2 in practice).
+    pub target_nfe: usize,
+    /// DDIM steps of the teacher when it is not already a distilled
+    /// student (a power-of-two multiple of `target_nfe`; DP's DDIM uses 8).
+    pub teacher_ddim_steps: usize,
+    /// Optimiser settings of each round (`length` per round).
+    pub optim: OptimOptions,
+}
+
+impl Default for DistillOptions {
+    fn default() -> Self {
+        Self {
+            target_nfe: 2,
+            teacher_ddim_steps: 8,
+            optim: OptimOptions {
+                length: TrainLength::Steps(5_000),
+                warmup_steps: 100,
+                // The student starts from a trained network: no EMA warm-up
+                // from scratch is needed, but averaging still smooths the end.
+                ..OptimOptions::default()
+            },
+        }
+    }
+}
+
+impl DistillOptions {
+    /// CI-sized: 60 steps per round at batch 64.
+    pub fn tiny() -> Self {
+        Self {
+            optim: OptimOptions {
+                length: TrainLength::Steps(60),
+                batch_size: 64,
+                lr: 1e-3,
+                warmup_steps: 5,
+                ..OptimOptions::default()
+            },
+            ..Self::default()
+        }
+    }
+}
+
+/// One round of distillation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoundRecord {
+    pub teacher_timesteps: Vec<usize>,
+    pub student_timesteps: Vec<usize>,
+    pub summary: TrainSummary,
+}
+
+/// What made a distilled student (stored in its file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DistillRecord {
+    pub options: DistillOptions,
+    /// The sampler of the network distillation started from.
+    pub teacher_sampler: SamplerSpec,
+    pub rounds: Vec<RoundRecord>,
+}
+
+/// The timesteps the teacher is distilled from.
+fn teacher_sampler(teacher: &TrainedPolicy, opts: &DistillOptions) -> SamplerSpec {
+    match teacher.meta.sampler.kind {
+        SamplerKind::Distilled => teacher.meta.sampler.clone(),
+        SamplerKind::Ddim | SamplerKind::Ddpm => SamplerSpec {
+            parameterisation: teacher.meta.sampler.parameterisation,
+            ..SamplerSpec::ddim(teacher.meta.schedule.train_steps, opts.teacher_ddim_steps)
+        },
+    }
+}
+
+/// Distils `teacher` to `opts.target_nfe` evaluations; returns every
+/// round's student, the last one with `target_nfe` steps (so one run gives
+/// both the 2-step and the 1-step policy).
+pub fn distill_rounds(
+    teacher: &TrainedPolicy,
+    opts: &DistillOptions,
+    data: &TrajectorySet,
+    progress: bool,
+) -> Result<Vec<TrainedPolicy>, PolicyError> {
+    opts.optim.validate()?;
+    let start = teacher_sampler(teacher, opts);
+    let n = start.nfe();
+    if opts.target_nfe == 0 || opts.target_nfe >= n || n % opts.target_nfe != 0
+        || !(n / opts.target_nfe).is_power_of_two()
+    {
+        return Err(PolicyError::options(
+            "target_nfe",
+            format!(
+                "{} must be the teacher's {n} steps halved one or more times",
+                opts.target_nfe
+            ),
+        ));
+    }
+    if data.content_hash() != teacher.meta.data_hash {
+        // Distilling on other data is legitimate, but then the student's
+        // normaliser (the teacher's) may not cover it; say so loudly.
+        return Err(PolicyError::Data(
+            "not the data the teacher was trained on (content hash differs)".into(),
+        ));
+    }
+    let schedule = teacher.meta.noise_schedule();
+    let mut batches = Batches::new(data, teacher.meta.horizons, &teacher.meta.normalizer)?;
+    let mut record = DistillRecord {
+        options: opts.clone(),
+        teacher_sampler: start.clone(),
+        rounds: Vec::new(),
+    };
+    let mut rng = GaussianRng::new(opts.optim.seed);
+    let mut students = Vec::new();
+    let mut cur_sampler = start;
+    let mut cur_weights = clone_varmap(&teacher.weights)?;
+    while cur_sampler.nfe() > opts.target_nfe {
+        let started = Instant::now();
+        let student_ts: Vec<usize> = cur_sampler.timesteps.iter().step_by(2).copied().collect();
+        let what = format!("distill {}→{}", cur_sampler.nfe(), student_ts.len());
+        let teacher_net = unet_on(&teacher.meta.unet, &cur_weights)?;
+        let student_weights = clone_varmap(&cur_weights)?;
+        let student_net = unet_on(&teacher.meta.unet, &student_weights)?;
+        let o = &opts.optim;
+        let steps = o.length.steps(batches.windows.len(), o.batch_size);
+        let pb = progress_bar(steps, progress, &what);
+        let tts = cur_sampler.timesteps.clone();
+        let t_param = cur_sampler.parameterisation;
+        let clip = cur_sampler.clip_sample;
+        let (weights, losses) = optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
+            let (x0, cond) = batches.next(o.batch_size, rng)?;
+            let b = x0.dim(0)?;
+            let i: Vec<usize> = (0..b)
+                .map(|_| rng.uniform().random_range(0..student_ts.len()))
+                .collect();
+            let at = |k: usize| tts.get(k).copied();
+            // Student step from τ[2i] to τ[2i+2]; the teacher's via τ[2i+1].
+            let c1: Vec<_> = i
+                .iter()
+                .map(|&i| schedule.coef(tts[2 * i], at(2 * i + 1), false))
+                .collect();
+            let c2: Vec<_> = i
+                .iter()
+                .map(|&i| schedule.coef(tts[2 * i + 1], at(2 * i + 2), false))
+                .collect();
+            let (c1, c2) = (CoefTensors::new(&c1)?, CoefTensors::new(&c2)?);
+            let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
+            let z = diffuse(&x0, &eps, &c1)?;
+            // Two deterministic teacher steps (no gradient through them).
+            let m1 = teacher_net.forward(&z, &c1.timestep, &cond)?.detach();
+            let z1 = ddim_step(&z, &m1, &c1, t_param, clip)?;
+            let m2 = teacher_net.forward(&z1, &c2.timestep, &cond)?.detach();
+            let z2 = ddim_step(&z1, &m2, &c2, t_param, clip)?;
+            // The x̃ one DDIM step from z must predict to land on z2.
+            // c2's "prev" columns are α″, σ″; c1's current columns α, σ.
+            let ratio = c2.sqrt_1m_ab_prev.broadcast_div(&c1.sqrt_1m_ab)?;
+            let num = (&z2 - z.broadcast_mul(&ratio)?)?;
+            let den = (&c2.sqrt_ab_prev - ratio.broadcast_mul(&c1.sqrt_ab)?)?;
+            let x_t = num.broadcast_div(&den)?;
+            let eps_t = (&z - x_t.broadcast_mul(&c1.sqrt_ab)?)?.broadcast_div(&c1.sqrt_1m_ab)?;
+            let v_t = (eps_t.broadcast_mul(&c1.sqrt_ab)? - x_t.broadcast_mul(&c1.sqrt_1m_ab)?)?;
+            let v = student_net.forward(&z, &c1.timestep, &cond)?;
+            (v - v_t.detach())?.sqr()?.mean_all()
+        })?;
+        let student_sampler = SamplerSpec {
+            kind: SamplerKind::Distilled,
+            timesteps: student_ts.clone(),
+            parameterisation: Parameterisation::V,
+            clip_sample: clip,
+        };
+        record.rounds.push(RoundRecord {
+            teacher_timesteps: tts,
+            student_timesteps: student_ts,
+            summary: TrainSummary::from_losses(
+                &losses,
+                batches.windows.len(),
+                started.elapsed().as_secs_f64(),
+            ),
+        });
+        let meta = PolicyMeta {
+            sampler: student_sampler.clone(),
+            distillation: Some(record.clone()),
+            ..teacher.meta.clone()
+        };
+        students.push(TrainedPolicy {
+            meta,
+            weights: clone_varmap(&weights)?,
+            losses,
+        });
+        cur_sampler = student_sampler;
+        cur_weights = weights;
+    }
+    Ok(students)
+}
+
+/// Distils `teacher` to `opts.target_nfe` evaluations (the last round of
+/// [`distill_rounds`]).
+pub fn distill(
+    teacher: &TrainedPolicy,
+    opts: &DistillOptions,
+    data: &TrajectorySet,
+) -> Result<TrainedPolicy, PolicyError> {
+    let mut rounds = distill_rounds(teacher, opts, data, false)?;
+    Ok(rounds.pop().expect("at least one round"))
+}
+
+/// Mean absolute difference (mm) between two policies' executed action
+/// slices on the same conditioning windows and the same initial noise:
+/// how closely a student follows its teacher. Uses up to `n` windows of
+/// `data`, the candle sampler and noise seeded by `seed`.
+pub fn chunk_gap_mm(
+    a: &TrainedPolicy,
+    b: &TrainedPolicy,
+    data: &TrajectorySet,
+    n: usize,
+    seed: u64,
+) -> Result<f64, PolicyError> {
+    let (sa, sb) = (sample_windows(a, data, n, seed)?, sample_windows(b, data, n, seed)?);
+    Ok(mean_abs(&sa, &sb))
+}
+
+pub(crate) fn mean_abs(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| f64::from((x - y).abs()))
+        .sum::<f64>()
+        / a.len().max(1) as f64
+}
+
+/// The executed slices (mm, `[n][n_action · 2]`) a policy samples for the
+/// first `n` windows of `data` (evenly spread), noise seeded by `seed`.
+pub fn sample_windows(
+    p: &TrainedPolicy,
+    data: &TrajectorySet,
+    n: usize,
+    seed: u64,
+) -> Result<Vec<f32>, PolicyError> {
+    let m = &p.meta;
+    let mut w = super::dataset::Windows::new(data, m.horizons)?;
+    w.normalize(&m.normalizer);
+    let n = n.min(w.len()).max(1);
+    let idx: Vec<usize> = (0..n).map(|k| k * w.len() / n).collect();
+    let cond: Vec<f32> = idx.iter().flat_map(|&i| w.cond_row(i).iter().copied()).collect();
+    let cond = Tensor::from_vec(cond, (n, w.cond_dim()), &Device::Cpu)?;
+    let net = p.network()?;
+    let mut rng = GaussianRng::new(seed);
+    let out = super::reference::sample(&net, &NoiseSchedule::new(&m.schedule), &m.sampler, &cond, &mut rng)?;
+    let mut v = out.flatten_all()?.to_vec1::<f32>()?;
+    m.normalizer.action.unnormalize(&mut v);
+    let h = &m.horizons;
+    let a = m.action_dim;
+    let lo = (h.n_obs_steps - 1) * a;
+    let hi = lo + h.n_action_steps * a;
+    Ok(v.chunks(h.horizon * a).flat_map(|c| c[lo..hi].iter().copied()).collect())
+}

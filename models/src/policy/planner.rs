@@ -1,0 +1,145 @@
+//! [`DiffusionPlanner`]: the diffusion policy behind the planner interface.
+//!
+//! Each 10 Hz tick it records the observation; every `n_action_steps`
+//! ticks (and on tick 0, or when the tick count jumps backwards: a new
+//! episode) it samples an action sequence and hands over the executed
+//! slice, steps `n_obs − 1 .. n_obs − 1 + n_action` of the sequence (DP's
+//! convention: step `n_obs − 1` is the action for the newest observation).
+//! After construction `step` never allocates: the history, conditioning and
+//! action buffers are owned, the sampler's too, and the noise comes from a
+//! stack RNG.
+
+use std::path::Path;
+
+use super::PolicyError;
+use super::dataset::Horizons;
+use super::file::TrainedPolicy;
+use super::noise::GaussianRng;
+use super::normalizer::PolicyNormalizer;
+use super::sampler::RuntimeSampler;
+use crate::obs::{ACTION_DIM, OBS_DIM, action_to_m, observation};
+use crate::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
+
+pub struct DiffusionPlanner {
+    sampler: RuntimeSampler,
+    normalizer: PolicyNormalizer,
+    horizons: Horizons,
+    seed: u64,
+    rng: GaussianRng,
+    /// The last `n_obs` observations, oldest first (raw, mm).
+    history: Vec<f32>,
+    has_history: bool,
+    /// The normalised conditioning and the sampled sequence.
+    cond: Vec<f32>,
+    actions: Vec<f32>,
+    /// Tick of the newest chunk.
+    planned_at: Option<u64>,
+}
+
+impl DiffusionPlanner {
+    /// Runs `policy` with its own sampler; `seed` seeds the sampling noise
+    /// (and is restored by `reset`).
+    pub fn new(policy: &TrainedPolicy, seed: u64) -> Result<Self, PolicyError> {
+        let sampler = RuntimeSampler::new(policy)?;
+        Ok(Self::with_sampler(sampler, policy, seed))
+    }
+
+    /// Loads a policy file (see [`TrainedPolicy::load`]).
+    pub fn load(path: &Path, seed: u64) -> Result<Self, PolicyError> {
+        Self::new(&TrainedPolicy::load(path)?, seed)
+    }
+
+    fn with_sampler(sampler: RuntimeSampler, policy: &TrainedPolicy, seed: u64) -> Self {
+        let h = policy.meta.horizons;
+        Self {
+            normalizer: policy.meta.normalizer.clone(),
+            history: vec![0.0; h.n_obs_steps * OBS_DIM],
+            has_history: false,
+            cond: vec![0.0; h.n_obs_steps * OBS_DIM],
+            actions: vec![0.0; sampler.sample_len()],
+            sampler,
+            horizons: h,
+            seed,
+            rng: GaussianRng::new(seed),
+            planned_at: None,
+        }
+    }
+
+    pub fn sampler(&self) -> &RuntimeSampler {
+        &self.sampler
+    }
+
+    fn push_observation(&mut self, obs: &[f32; OBS_DIM], restart: bool) {
+        if restart || !self.has_history {
+            // DP's environment wrapper pads the first window by repeating
+            // the first observation; the training windows do the same.
+            for slot in self.history.chunks_exact_mut(OBS_DIM) {
+                slot.copy_from_slice(obs);
+            }
+            self.has_history = true;
+        } else {
+            self.history.copy_within(OBS_DIM.., 0);
+            let n = self.history.len();
+            self.history[n - OBS_DIM..].copy_from_slice(obs);
+        }
+    }
+}
+
+impl Planner for DiffusionPlanner {
+    fn name(&self) -> &'static str {
+        "dp"
+    }
+
+    fn reset(&mut self) {
+        self.has_history = false;
+        self.planned_at = None;
+        self.rng.reseed(self.seed);
+    }
+
+    fn mode(&self) -> PlanMode {
+        PlanMode::Policy
+    }
+
+    fn step(
+        &mut self,
+        input: &PlanInput,
+        chunk: &mut ActionChunk,
+    ) -> Result<PlanOutcome, PlanError> {
+        if !input.state.is_finite() {
+            return Err(PlanError::BadInput);
+        }
+        let tick = input.tick;
+        let restart = tick == 0 || self.planned_at.is_some_and(|p| tick < p);
+        let mut obs = [0.0f32; OBS_DIM];
+        observation(&input.state, &mut obs);
+        self.push_observation(&obs, restart);
+        let due = match self.planned_at {
+            None => true,
+            Some(p) => restart || tick - p >= self.horizons.n_action_steps as u64,
+        };
+        if !due {
+            return Ok(PlanOutcome::Keep);
+        }
+        self.cond.copy_from_slice(&self.history);
+        self.normalizer.obs.normalize(&mut self.cond);
+        self.sampler
+            .sample(&self.cond, &mut self.rng, &mut self.actions);
+        if self.actions.iter().any(|v| !v.is_finite()) {
+            // Leave `planned_at` alone: the next tick tries again while the
+            // servo loop keeps executing the previous chunk.
+            return Err(PlanError::NonFinite);
+        }
+        self.normalizer.action.unnormalize(&mut self.actions);
+        let first = self.horizons.n_obs_steps - 1;
+        let n = self.horizons.n_action_steps;
+        for (i, a) in self.actions[first * ACTION_DIM..(first + n) * ACTION_DIM]
+            .chunks_exact(ACTION_DIM)
+            .enumerate()
+        {
+            chunk.targets_m[i] = action_to_m([a[0], a[1]]);
+        }
+        chunk.len = n;
+        self.planned_at = Some(tick);
+        Ok(PlanOutcome::NewChunk)
+    }
+}

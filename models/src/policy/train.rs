@@ -1,0 +1,403 @@
+//! DDPM training of the diffusion policy (Diffusion Policy's low-dim
+//! recipe): ε-prediction MSE at uniformly drawn timesteps, AdamW, a cosine
+//! learning rate with warm-up, and an EMA of the weights for inference.
+//!
+//! Determinism: the weights are initialised from the seed (see
+//! [`super::init`]), and the batch order, timesteps and noise come from one
+//! ChaCha8 stream, so two runs with the same options and data give the same
+//! weights bit for bit. That also holds across candle's CPU thread count
+//! as far as tested (see the report in `tests/policy_train.rs`): candle's
+//! matmul splits work over output tiles, so each sum is taken in one order.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::Rng;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use super::PolicyError;
+use super::dataset::{Horizons, Windows, fit_normalizer};
+use super::ema::Ema;
+use super::file::{FORMAT_VERSION, PolicyMeta, TrainedPolicy};
+use super::init::new_unet;
+use super::lr::cosine_with_warmup;
+use super::noise::GaussianRng;
+use super::normalizer::PolicyNormalizer;
+use super::reference::{CoefTensors, diffuse};
+use super::schedule::{NoiseSchedule, SamplerSpec, ScheduleSpec};
+use crate::data::TrajectorySet;
+use crate::nn::unet::UnetConfig;
+use crate::obs::{ACTION_DIM, OBS_DIM};
+
+/// How long to train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainLength {
+    /// Passes over the windows (the last batch of a pass may be short).
+    Epochs(usize),
+    /// Optimizer steps.
+    Steps(usize),
+}
+
+impl TrainLength {
+    /// Optimizer steps for `n_windows` windows in batches of `batch`.
+    pub fn steps(&self, n_windows: usize, batch: usize) -> usize {
+        match *self {
+            TrainLength::Steps(s) => s,
+            TrainLength::Epochs(e) => e * n_windows.div_ceil(batch.max(1)),
+        }
+    }
+}
+
+/// Optimiser settings shared by training and each distillation round.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OptimOptions {
+    pub length: TrainLength,
+    pub batch_size: usize,
+    /// Peak learning rate (after warm-up).
+    pub lr: f64,
+    pub betas: [f64; 2],
+    pub adam_eps: f64,
+    pub weight_decay: f64,
+    pub warmup_steps: usize,
+    /// Keep an EMA of the weights and return it (DP: on).
+    pub ema: bool,
+    pub ema_power: f64,
+    pub ema_max: f64,
+    /// Seeds the weight initialisation, batch order, timesteps and noise.
+    pub seed: u64,
+}
+
+impl Default for OptimOptions {
+    /// Diffusion Policy's: AdamW lr 1e-4, betas (0.95, 0.999), weight decay
+    /// 1e-6, 500 warm-up steps, batch 256, EMA power 0.75 / max 0.9999.
+    fn default() -> Self {
+        Self {
+            length: TrainLength::Steps(20_000),
+            batch_size: 256,
+            lr: 1e-4,
+            betas: [0.95, 0.999],
+            adam_eps: 1e-8,
+            weight_decay: 1e-6,
+            warmup_steps: 500,
+            ema: true,
+            ema_power: 0.75,
+            ema_max: 0.9999,
+            seed: 0,
+        }
+    }
+}
+
+impl OptimOptions {
+    /// The first bad field and why, if any.
+    pub fn validate(&self) -> Result<(), PolicyError> {
+        let bad = |f: &str, w: String| Err(PolicyError::options(f, w));
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if matches!(self.length, TrainLength::Steps(0) | TrainLength::Epochs(0)) {
+            return bad("length", "must be at least one step or epoch".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", format!("{} is not a positive number", self.lr));
+        }
+        if self.betas.iter().any(|b| !(0.0..1.0).contains(b)) {
+            return bad("betas", format!("{:?} must lie in [0, 1)", self.betas));
+        }
+        if !(self.weight_decay >= 0.0 && self.adam_eps > 0.0) {
+            return bad("weight_decay", "weight_decay ≥ 0 and adam_eps > 0".into());
+        }
+        if !(0.0..1.0).contains(&self.ema_max) || self.ema_power <= 0.0 {
+            return bad(
+                "ema_max",
+                format!(
+                    "ema_max {} must lie in [0, 1) and ema_power {} be > 0",
+                    self.ema_max, self.ema_power
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    fn adamw(&self, lr: f64) -> ParamsAdamW {
+        ParamsAdamW {
+            lr,
+            beta1: self.betas[0],
+            beta2: self.betas[1],
+            eps: self.adam_eps,
+            weight_decay: self.weight_decay,
+        }
+    }
+}
+
+/// Everything [`train_dp`] needs besides the data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub task: String,
+    pub unet: UnetConfig,
+    pub horizons: Horizons,
+    pub schedule: ScheduleSpec,
+    pub optim: OptimOptions,
+    /// Steps of the DDIM sampler written into the file (DP: 8). The network
+    /// can also be run by DDPM ([`TrainedPolicy::with_sampler`]).
+    pub ddim_steps: usize,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            task: "push-t".into(),
+            unet: UnetConfig::default(),
+            horizons: Horizons::default(),
+            schedule: ScheduleSpec::default(),
+            optim: OptimOptions::default(),
+            ddim_steps: 8,
+        }
+    }
+}
+
+impl TrainOptions {
+    /// A configuration for CI and tests: a two-level U-Net of 16/32
+    /// channels, 100 steps at batch 64 — seconds on one core.
+    pub fn tiny() -> Self {
+        Self {
+            unet: UnetConfig {
+                down_dims: vec![16, 32],
+                step_embed_dim: 16,
+                ..UnetConfig::default()
+            },
+            optim: OptimOptions {
+                length: TrainLength::Steps(100),
+                batch_size: 64,
+                lr: 1e-3,
+                warmup_steps: 10,
+                ..OptimOptions::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), PolicyError> {
+        self.unet
+            .validate()
+            .map_err(|e| PolicyError::options("unet", e))?;
+        if let Err((f, w)) = self.horizons.validate() {
+            return Err(PolicyError::options(&format!("horizons.{f}"), w));
+        }
+        if self.unet.horizon != self.horizons.horizon
+            || self.unet.action_dim != ACTION_DIM
+            || self.unet.global_cond_dim != self.horizons.n_obs_steps * OBS_DIM
+        {
+            return Err(PolicyError::options(
+                "unet",
+                format!(
+                    "horizon {}, action_dim {}, global_cond_dim {} must be {}, {ACTION_DIM}, {}",
+                    self.unet.horizon,
+                    self.unet.action_dim,
+                    self.unet.global_cond_dim,
+                    self.horizons.horizon,
+                    self.horizons.n_obs_steps * OBS_DIM
+                ),
+            ));
+        }
+        if let Err((f, w)) = self.schedule.validate() {
+            return Err(PolicyError::options(&format!("schedule.{f}"), w));
+        }
+        if self.ddim_steps == 0 || self.ddim_steps > self.schedule.train_steps {
+            return Err(PolicyError::options(
+                "ddim_steps",
+                format!("{} is outside 1..={}", self.ddim_steps, self.schedule.train_steps),
+            ));
+        }
+        self.optim.validate()
+    }
+}
+
+/// How a run went (stored in the file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSummary {
+    pub steps: usize,
+    pub windows: usize,
+    /// Mean loss over the first and the last tenth of the steps.
+    pub first_loss: f32,
+    pub final_loss: f32,
+    pub seconds: f64,
+}
+
+impl TrainSummary {
+    pub(crate) fn from_losses(losses: &[f32], windows: usize, seconds: f64) -> Self {
+        let k = (losses.len() / 10).max(1).min(losses.len().max(1));
+        let mean = |s: &[f32]| {
+            if s.is_empty() {
+                f32::NAN
+            } else {
+                s.iter().sum::<f32>() / s.len() as f32
+            }
+        };
+        Self {
+            steps: losses.len(),
+            windows,
+            first_loss: mean(&losses[..k.min(losses.len())]),
+            final_loss: mean(&losses[losses.len().saturating_sub(k)..]),
+            seconds,
+        }
+    }
+}
+
+/// Normalised training windows and their batches.
+pub(crate) struct Batches {
+    pub windows: Windows,
+    order: Vec<usize>,
+    pos: usize,
+}
+
+impl Batches {
+    pub fn new(data: &TrajectorySet, h: Horizons, n: &PolicyNormalizer) -> Result<Self, PolicyError> {
+        let mut windows = Windows::new(data, h)?;
+        windows.normalize(n);
+        let order = (0..windows.len()).collect();
+        Ok(Self {
+            windows,
+            order,
+            pos: usize::MAX,
+        })
+    }
+
+    /// The next batch as (x₀ `[B, H, A]`, cond `[B, G]`), reshuffling at
+    /// the start of each pass (the last batch of a pass may be short).
+    pub fn next(&mut self, batch: usize, rng: &mut GaussianRng) -> candle_core::Result<(Tensor, Tensor)> {
+        if self.pos >= self.order.len() {
+            self.order.shuffle(rng.uniform());
+            self.pos = 0;
+        }
+        let idx = &self.order[self.pos..(self.pos + batch).min(self.order.len())];
+        self.pos += idx.len();
+        let w = &self.windows;
+        let (h, g) = (w.horizons.horizon, w.cond_dim());
+        let x0: Vec<f32> = idx.iter().flat_map(|&i| w.action_row(i).iter().copied()).collect();
+        let cond: Vec<f32> = idx.iter().flat_map(|&i| w.cond_row(i).iter().copied()).collect();
+        Ok((
+            Tensor::from_vec(x0, (idx.len(), h, ACTION_DIM), &Device::Cpu)?,
+            Tensor::from_vec(cond, (idx.len(), g), &Device::Cpu)?,
+        ))
+    }
+}
+
+/// A progress bar showing the loss, or a hidden one.
+pub(crate) fn progress_bar(total: usize, show: bool, what: &str) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(total as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{elapsed_precise}<{eta_precise}] {wide_bar} {pos}/{len} loss {msg}",
+        )
+        .expect("valid template"),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// An optimizer loop over `steps` steps: `loss(step, rng)` builds the
+/// step's loss; AdamW with the cosine schedule, then the EMA. Returns the
+/// weights inference uses (the EMA, or the raw weights) and the losses.
+pub(crate) fn optimize(
+    weights: &VarMap,
+    o: &OptimOptions,
+    steps: usize,
+    rng: &mut GaussianRng,
+    pb: &ProgressBar,
+    mut loss: impl FnMut(usize, &mut GaussianRng) -> candle_core::Result<Tensor>,
+) -> Result<(VarMap, Vec<f32>), PolicyError> {
+    let mut opt = AdamW::new(weights.all_vars(), o.adamw(o.lr))?;
+    let mut ema = if o.ema {
+        Some(Ema::new(weights, o.ema_power, o.ema_max)?)
+    } else {
+        None
+    };
+    let mut losses = Vec::with_capacity(steps);
+    for step in 0..steps {
+        opt.set_learning_rate(o.lr * cosine_with_warmup(step, o.warmup_steps, steps));
+        let l = loss(step, rng)?;
+        opt.backward_step(&l)?;
+        if let Some(e) = ema.as_mut() {
+            e.update(weights)?;
+        }
+        let v = l.to_scalar::<f32>()?;
+        if !v.is_finite() {
+            return Err(PolicyError::Data(format!("loss became {v} at step {step}")));
+        }
+        losses.push(v);
+        pb.inc(1);
+        if step % 10 == 0 || step + 1 == steps {
+            pb.set_message(format!("{v:.4}"));
+        }
+    }
+    pb.finish();
+    let out = match ema {
+        Some(e) => e.to_varmap()?,
+        None => super::init::clone_varmap(weights)?,
+    };
+    Ok((out, losses))
+}
+
+/// Trains a diffusion policy on `data` (demonstrations).
+pub fn train_dp(
+    opts: &TrainOptions,
+    data: &TrajectorySet,
+    progress: bool,
+) -> Result<TrainedPolicy, PolicyError> {
+    opts.validate()?;
+    let started = Instant::now();
+    let normalizer = fit_normalizer(data);
+    let mut batches = Batches::new(data, opts.horizons, &normalizer)?;
+    let schedule = NoiseSchedule::new(&opts.schedule);
+    let o = &opts.optim;
+    let steps = o.length.steps(batches.windows.len(), o.batch_size);
+    let (net, weights) = new_unet(&opts.unet, o.seed)?;
+    let mut rng = GaussianRng::new(o.seed);
+    let pb = progress_bar(steps, progress, "train dp");
+    let t_max = schedule.train_steps();
+    let (final_weights, losses) = optimize(&weights, o, steps, &mut rng, &pb, |_, rng| {
+        let (x0, cond) = batches.next(o.batch_size, rng)?;
+        let b = x0.dim(0)?;
+        let ts: Vec<usize> = (0..b).map(|_| rng.uniform().random_range(0..t_max)).collect();
+        let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
+        let coefs: Vec<_> = ts.iter().map(|&t| schedule.coef(t, None, false)).collect();
+        let c = CoefTensors::new(&coefs)?;
+        let z = diffuse(&x0, &eps, &c)?;
+        let pred = net.forward(&z, &c.timestep, &cond)?;
+        (pred - eps)?.sqr()?.mean_all()
+    })?;
+    let summary = TrainSummary::from_losses(
+        &losses,
+        batches.windows.len(),
+        started.elapsed().as_secs_f64(),
+    );
+    let meta = PolicyMeta {
+        format_version: FORMAT_VERSION,
+        task: opts.task.clone(),
+        unet: opts.unet.clone(),
+        horizons: opts.horizons,
+        obs_dim: OBS_DIM,
+        action_dim: ACTION_DIM,
+        normalizer,
+        schedule: opts.schedule.clone(),
+        sampler: SamplerSpec::ddim(opts.schedule.train_steps, opts.ddim_steps),
+        training: opts.clone(),
+        training_summary: summary,
+        distillation: None,
+        data_hash: data.content_hash(),
+        n_demos: data.episodes.len(),
+        support_region: None,
+    };
+    Ok(TrainedPolicy {
+        meta,
+        weights: final_weights,
+        losses,
+    })
+}

@@ -1,0 +1,204 @@
+//! The support region R: where the few-shot policy can be trusted.
+//!
+//! NDAP defines R as the convex hull of the demonstrations' initial object
+//! configurations and s_R as their mean. Configurations are (x, y, θ); the
+//! hull lives in scaled coordinates (mm, mm, θ·[`MM_PER_RAD`]) so a degree
+//! of rotation weighs about as much as a millimetre of translation, and θ is
+//! unwrapped around the demonstrations' circular mean so a region that
+//! straddles ±180° stays one region.
+//!
+//! Membership is "within `margin` of the hull": the distance from a
+//! configuration to the hull, computed by Frank–Wolfe on the simplex of
+//! hull weights (no facet enumeration, so degenerate hulls — one, two or
+//! three demonstrations, all coplanar — work the same as full ones). The
+//! margin makes the region a little larger than the data, as the paper's
+//! region is a hull of *initial* states while the policy also copes with
+//! states its own pushes pass through.
+
+use ndap_rt::task::{Pose2, wrap_angle};
+use serde::{Deserialize, Serialize};
+
+/// Scale of θ in the hull's coordinates: 1 rad ≙ 57.3 mm, so 1° ≙ 1 mm.
+pub const MM_PER_RAD: f64 = 180.0 / core::f64::consts::PI;
+
+/// Most configurations a region holds (the paper uses up to 30 demos).
+pub const MAX_POINTS: usize = 256;
+
+/// Frank–Wolfe iterations per membership query: the distance it reports is
+/// an upper bound that tightens as 1/k; at 400 it is within a fraction of a
+/// millimetre for regions of a few tens of mm.
+const FW_ITERATIONS: usize = 400;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum RegionError {
+    #[error("a support region needs at least one configuration")]
+    Empty,
+    #[error("a support region holds at most {MAX_POINTS} configurations, got {0}")]
+    TooMany(usize),
+    #[error("configuration {0} is not finite")]
+    NotFinite(usize),
+    #[error("margin_mm = {0}: must be in 0..=200")]
+    Margin(f64),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SupportRegion {
+    /// Hull points in scaled coordinates [x mm, y mm, (θ − θ_ref)·MM_PER_RAD].
+    points: Vec<[f64; 3]>,
+    /// The circular mean of the configurations' angles, rad.
+    theta_ref: f64,
+    /// Slack around the hull, in scaled mm.
+    pub margin_mm: f64,
+}
+
+impl SupportRegion {
+    /// R from initial block poses (m, rad).
+    pub fn from_poses(poses: &[Pose2], margin_mm: f64) -> Result<Self, RegionError> {
+        if poses.is_empty() {
+            return Err(RegionError::Empty);
+        }
+        if poses.len() > MAX_POINTS {
+            return Err(RegionError::TooMany(poses.len()));
+        }
+        if let Some(i) = poses.iter().position(|p| !p.is_finite()) {
+            return Err(RegionError::NotFinite(i));
+        }
+        if !(0.0..=200.0).contains(&margin_mm) {
+            return Err(RegionError::Margin(margin_mm));
+        }
+        let (s, c) = poses.iter().fold((0.0, 0.0), |(s, c), p| {
+            (s + p.theta.sin(), c + p.theta.cos())
+        });
+        let theta_ref = s.atan2(c);
+        let points = poses.iter().map(|p| scaled(p, theta_ref)).collect();
+        Ok(Self {
+            points,
+            theta_ref,
+            margin_mm,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// s_R: the mean configuration.
+    pub fn center(&self) -> Pose2 {
+        let n = self.points.len() as f64;
+        let m = self
+            .points
+            .iter()
+            .fold([0.0; 3], |a, p| [a[0] + p[0], a[1] + p[1], a[2] + p[2]]);
+        Pose2::new(
+            m[0] / n * 1e-3,
+            m[1] / n * 1e-3,
+            wrap_angle(self.theta_ref + m[2] / n / MM_PER_RAD),
+        )
+    }
+
+    /// Distance (scaled mm) from `pose` to the hull; 0 inside. Does not
+    /// allocate: the planner calls it every tick.
+    pub fn distance_mm(&self, pose: &Pose2) -> f64 {
+        let q = scaled(pose, self.theta_ref);
+        let pts = &self.points;
+        // Start at the nearest hull point, then Frank–Wolfe on the
+        // weights: move toward the point that most decreases ‖x − q‖².
+        let d2 = |a: &[f64; 3]| (0..3).map(|k| (a[k] - q[k]).powi(2)).sum::<f64>();
+        let mut x = *pts
+            .iter()
+            .min_by(|a, b| d2(a).total_cmp(&d2(b)))
+            .expect("a region is never empty");
+        for _ in 0..FW_ITERATIONS {
+            let g = [x[0] - q[0], x[1] - q[1], x[2] - q[2]];
+            let dot = |a: &[f64; 3]| g[0] * a[0] + g[1] * a[1] + g[2] * a[2];
+            let s = pts
+                .iter()
+                .min_by(|a, b| dot(a).total_cmp(&dot(b)))
+                .expect("a region is never empty");
+            let d = [s[0] - x[0], s[1] - x[1], s[2] - x[2]];
+            let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            if dd < 1e-18 {
+                break;
+            }
+            // Exact line search on the segment x → s.
+            let t = (-(g[0] * d[0] + g[1] * d[1] + g[2] * d[2]) / dd).clamp(0.0, 1.0);
+            if t <= 0.0 {
+                break;
+            }
+            for k in 0..3 {
+                x[k] += t * d[k];
+            }
+        }
+        d2(&x).sqrt()
+    }
+
+    /// Inside R: within `margin_mm` (plus `extra_mm`, for hysteresis) of the hull.
+    pub fn contains(&self, pose: &Pose2, extra_mm: f64) -> bool {
+        self.distance_mm(pose) <= self.margin_mm + extra_mm
+    }
+}
+
+fn scaled(p: &Pose2, theta_ref: f64) -> [f64; 3] {
+    [
+        p.x * 1e3,
+        p.y * 1e3,
+        wrap_angle(p.theta - theta_ref) * MM_PER_RAD,
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::f64::consts::PI;
+
+    fn pose(x_mm: f64, y_mm: f64, deg: f64) -> Pose2 {
+        Pose2::new(x_mm * 1e-3, y_mm * 1e-3, deg.to_radians())
+    }
+
+    #[test]
+    fn a_box_of_corners_contains_its_inside_and_not_its_outside() {
+        let mut corners = Vec::new();
+        for x in [180.0, 220.0] {
+            for y in [280.0, 320.0] {
+                for t in [-20.0, 20.0] {
+                    corners.push(pose(x, y, t));
+                }
+            }
+        }
+        let r = SupportRegion::from_poses(&corners, 0.0).unwrap();
+        assert!(r.contains(&pose(200.0, 300.0, 0.0), 0.5));
+        assert!(r.contains(&pose(181.0, 319.0, 19.0), 0.5));
+        assert!(!r.contains(&pose(230.0, 300.0, 0.0), 0.5));
+        assert!(!r.contains(&pose(200.0, 300.0, 30.0), 0.5));
+        assert!((r.distance_mm(&pose(230.0, 300.0, 0.0)) - 10.0).abs() < 0.5);
+        let c = r.center();
+        assert!((c.x - 0.2).abs() < 1e-9 && (c.y - 0.3).abs() < 1e-9 && c.theta.abs() < 1e-9);
+    }
+
+    #[test]
+    fn angles_wrap_around_pi() {
+        let poses = [pose(100.0, 100.0, 170.0), pose(100.0, 100.0, -170.0)];
+        let r = SupportRegion::from_poses(&poses, 1.0).unwrap();
+        // 180° lies between them (through the wrap), 0° is far away.
+        assert!(r.contains(&pose(100.0, 100.0, 180.0), 0.0));
+        assert!(r.contains(&pose(100.0, 100.0, -175.0), 0.0));
+        assert!(!r.contains(&pose(100.0, 100.0, 0.0), 0.0));
+        assert!((r.center().theta.abs() - PI).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_single_demonstration_is_a_ball_of_the_margin() {
+        let r = SupportRegion::from_poses(&[pose(200.0, 300.0, 0.0)], 10.0).unwrap();
+        assert!(r.contains(&pose(206.0, 300.0, 6.0), 0.0)); // √72 ≈ 8.5
+        assert!(!r.contains(&pose(208.0, 300.0, 8.0), 0.0)); // √128 ≈ 11.3
+        assert_eq!(SupportRegion::from_poses(&[], 1.0), Err(RegionError::Empty));
+        assert_eq!(
+            SupportRegion::from_poses(&[pose(0.0, f64::NAN, 0.0)], 1.0),
+            Err(RegionError::NotFinite(0))
+        );
+    }
+}

@@ -118,7 +118,7 @@ impl Config {
         // Only meaningful once both rates are in range themselves.
         if (10..=10_000).contains(&servo_hz)
             && (1..=50).contains(&p.rate_hz)
-            && servo_hz % p.rate_hz != 0
+            && !servo_hz.is_multiple_of(p.rate_hz)
         {
             c.problem(
                 "planner.rate_hz",

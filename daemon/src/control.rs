@@ -24,11 +24,14 @@ pub struct ControlThread {
     notifier: Notifier,
     config_path: Option<PathBuf>,
     next_id: u64,
+    /// The task this daemon's planner runs (`ndapctl start TASK` must name it).
+    task: String,
 }
 
 impl ControlThread {
     pub fn open(
         instance: &str,
+        task: &str,
         channels: ControlChannels,
         config_path: Option<PathBuf>,
     ) -> anyhow::Result<Self> {
@@ -44,6 +47,7 @@ impl ControlThread {
             notifier: Notifier::from_env(),
             config_path,
             next_id: 1,
+            task: task.to_string(),
         })
     }
 
@@ -195,10 +199,10 @@ impl ControlThread {
                 "goto target must be inside the table, 0..=512 mm in x and y",
             );
         }
-        if request == Request::Start {
+        if request == Request::Start && req.text.as_str() != self.task {
             return reply(
-                control_result::REFUSED,
-                "start: no policy is loaded in this build (the planner arrives with the models); use goto/hold",
+                control_result::INVALID_ARGUMENT,
+                &format!("start {:?}: this daemon runs task {:?}", req.text.as_str(), self.task),
             );
         }
         let id = self.next_id;

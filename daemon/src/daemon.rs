@@ -3,16 +3,20 @@
 
 use crate::control::ControlThread;
 use crate::controller::Controller;
+use crate::planner_task::{self, PlannerDriver};
 use crate::rt_setup::{self, RtReport};
 use crate::servo::{self, LoopStats, ServoPorts, Shared};
 use anyhow::{Context, Result, bail};
-use ndap_config::Config;
+use ndap_config::{Config, Trigger};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
 
 /// Stack prefaulted for the servo thread.
 const SERVO_STACK: usize = 1024 * 1024;
+/// Stack prefaulted for the planner thread (the networks' buffers are on
+/// the heap, preallocated; the stack only holds the call frames).
+const PLANNER_STACK: usize = 1024 * 1024;
 
 pub struct DaemonOptions {
     pub config: Config,
@@ -32,6 +36,28 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     let instance = config.ipc.instance.clone();
     ndap_rt::signals::install_termination_handlers();
     ndap_rt::signals::install_reload_handler();
+
+    // The planner first: a missing or mismatched model stops start-up
+    // here, before any port or thread exists.
+    let planner = crate::planning::load_planner(&config).context("cannot load the planner")?;
+    let mut driver = PlannerDriver::new(planner);
+    driver.warm_up();
+    tracing::info!(
+        "planner: {} at {} Hz ({})",
+        driver.name(),
+        config.planner.rate_hz,
+        config.planner.method.name()
+    );
+    // Lockstep runs the planner inline on the servo thread, every planner
+    // period of cycles, so a lockstep run stays deterministic.
+    let lockstep = config.servo_loop.trigger == Trigger::Lockstep;
+    let mut inline_driver = None;
+    let mut thread_driver = None;
+    if lockstep {
+        inline_driver = Some(driver);
+    } else {
+        thread_driver = Some(driver);
+    }
 
     let mut report = RtReport::default();
     rt_setup::lock_memory(&mut report);
@@ -75,7 +101,9 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                 shared,
                 &mut servo_channels,
                 &mut stats,
-                max_cycles, None);
+                max_cycles,
+                inline_driver.as_mut(),
+            );
             ndap_rt::rt_alloc::leave_rt_pool();
             servo_done.store(true, Ordering::SeqCst);
         })
@@ -114,10 +142,38 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         config.servo_loop.trigger
     );
 
+    let planner_thread = match thread_driver {
+        Some(mut driver) => {
+            let planner_config = config.clone();
+            Some(
+                std::thread::Builder::new()
+                    .name("ndapd-planner".into())
+                    .stack_size(PLANNER_STACK * 2)
+                    .spawn(move || {
+                        let c = planner_config;
+                        // Soft real-time: below the servo loop, above
+                        // everything else.
+                        let mut rt = RtReport::default();
+                        rt_setup::set_fifo(c.servo_loop.priority.saturating_sub(10).max(1), &mut rt);
+                        if let Some(cpu) = c.planner.cpu {
+                            rt_setup::set_affinity(cpu, &mut rt);
+                        }
+                        for p in &rt.problems {
+                            tracing::warn!("planner thread: {p}");
+                        }
+                        rt_setup::prefault_stack(PLANNER_STACK);
+                        planner_task::run_thread(&mut driver, shared, c.planner.rate_hz);
+                    })
+                    .context("cannot spawn the planner thread")?,
+            )
+        }
+        None => None,
+    };
+
     // The servo thread inherited the process's policy and set its own; this
     // thread is not real-time.
     rt_setup::set_normal_scheduling();
-    let mut control = match ControlThread::open(&instance, control_channels, config_path) {
+    let mut control = match ControlThread::open(&instance, config.task.name.name(), control_channels, config_path) {
         Ok(c) => c,
         Err(e) => {
             shared.exit.store(true, Ordering::SeqCst);
@@ -129,6 +185,11 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     servo
         .join()
         .map_err(|_| anyhow::anyhow!("the servo thread panicked"))?;
+    shared.exit.store(true, Ordering::SeqCst);
+    if let Some(p) = planner_thread {
+        p.join()
+            .map_err(|_| anyhow::anyhow!("the planner thread panicked"))?;
+    }
     let s = crate::control::current_status(shared);
     tracing::info!(
         "ndapd: stopped in {} after {} cycles",

@@ -84,6 +84,20 @@ impl PlannerDriver {
         self.mode.map_or(0, PlanMode::code)
     }
 
+    /// Runs the planner on a plausible state and resets it, so buffers,
+    /// gemm packing space and lazy tables exist before the first real step.
+    pub fn warm_up(&mut self) {
+        let state = TaskState {
+            block: ndap_rt::task::pusht::GOAL_POSE,
+            pusher_xy: [0.1, 0.1],
+        };
+        let mut chunk = ActionChunk::default();
+        for tick in 0..2 {
+            let _ = self.planner.step(&PlanInput { state, tick }, &mut chunk);
+        }
+        self.planner.reset();
+    }
+
     /// One planner period. Returns a new chunk to hand over, if any.
     pub fn on_period(&mut self, input: &PlannerInput) -> Option<ChunkMsg> {
         if !input.running {

@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 
 use ndap_config::{Config, PlannerMethod};
 use ndap_models::planner::Planner;
+use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
+use ndap_models::policy::schedule::SamplerSpec;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerLoadError {
@@ -38,20 +40,66 @@ pub fn resolve_weights(path: &str) -> PathBuf {
     if root.exists() { root } else { p.to_path_buf() }
 }
 
-/// The diffusion policy at `path` (error names the config field).
-pub fn load_policy(path: &str, seed: u64) -> Result<DiffusionPlanner, PlannerLoadError> {
+/// The diffusion policy at `path` (error names the config field), run by
+/// the sampler its file names, or by `sampler` (a teacher's file can be
+/// run by DDPM or by DDIM with any step count).
+pub fn load_policy(
+    path: &str,
+    seed: u64,
+    sampler: Option<&SamplerChoice>,
+) -> Result<DiffusionPlanner, PlannerLoadError> {
     let resolved = resolve_weights(path);
-    DiffusionPlanner::load(&resolved, seed).map_err(|e| PlannerLoadError::Policy {
+    let err = |detail: String| PlannerLoadError::Policy {
         path: resolved.display().to_string(),
-        detail: e.to_string(),
-    })
+        detail,
+    };
+    let mut policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
+    if let Some(choice) = sampler {
+        let steps = policy.meta.schedule.train_steps;
+        let spec = match *choice {
+            SamplerChoice::Ddpm => SamplerSpec::ddpm(steps),
+            SamplerChoice::Ddim(n) => SamplerSpec::ddim(steps, n),
+        };
+        policy = policy.with_sampler(spec).map_err(|e| err(e.to_string()))?;
+    }
+    DiffusionPlanner::new(&policy, seed).map_err(|e| err(e.to_string()))
+}
+
+/// Another sampler for a teacher's network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SamplerChoice {
+    Ddpm,
+    Ddim(usize),
+}
+
+impl std::str::FromStr for SamplerChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ddpm" => Ok(SamplerChoice::Ddpm),
+            _ => s
+                .strip_prefix("ddim")
+                .and_then(|n| n.parse().ok())
+                .filter(|&n| n > 0)
+                .map(SamplerChoice::Ddim)
+                .ok_or_else(|| format!("sampler {s:?}: expected ddpm or ddimN (e.g. ddim8)")),
+        }
+    }
 }
 
 /// The planner `config.planner` asks for.
 pub fn load_planner(config: &Config) -> Result<Box<dyn Planner>, PlannerLoadError> {
+    load_planner_with(config, None)
+}
+
+/// As [`load_planner`], with the policy run by `sampler` instead of its own.
+pub fn load_planner_with(
+    config: &Config,
+    sampler: Option<&SamplerChoice>,
+) -> Result<Box<dyn Planner>, PlannerLoadError> {
     let p = &config.planner;
     match p.method {
-        PlannerMethod::Dp => Ok(Box::new(load_policy(&p.policy_weights, 0)?)),
+        PlannerMethod::Dp => Ok(Box::new(load_policy(&p.policy_weights, 0, sampler)?)),
         method => Err(PlannerLoadError::Method {
             method: method.name(),
             detail: "not available in this build yet".into(),

@@ -22,7 +22,8 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
     json!({
         "state": state_name(s.supervisor_state),
         "state_code": s.supervisor_state,
-        "mode": s.mode,
+        "mode": mode_name(s.mode),
+        "mode_code": s.mode,
         "uptime_s": s.uptime_ns as f64 / 1e9,
         "cycles": s.cycles,
         "configured_rate_hz": s.configured_rate_hz,
@@ -101,6 +102,15 @@ pub fn stats_json(s: &StatusSnapshot) -> Value {
     })
 }
 
+/// Name of a planner mode code (`StatusSnapshot::mode`).
+pub fn mode_name(code: u32) -> &'static str {
+    use ndap_models::planner::PlanMode;
+    [PlanMode::Policy, PlanMode::Mppi, PlanMode::Scripted]
+        .into_iter()
+        .find(|m| m.code() == code)
+        .map_or("none", PlanMode::name)
+}
+
 pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
     let age = if s.state_age_ns == u64::MAX {
         "no state received yet".to_string()
@@ -116,11 +126,7 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
         format!("ndapd '{instance}': {}", state_name(s.supervisor_state)),
         format!(
             "mode             {} ({} switches)",
-            if s.mode == 0 {
-                "none (no policy loaded)"
-            } else {
-                "policy"
-            },
+            mode_name(s.mode),
             s.mode_switches
         ),
         format!(

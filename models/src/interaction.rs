@@ -15,7 +15,12 @@
 //! Every target is at most `max_step_mm` from the previous one (the servo
 //! follows it within the 100 ms tick) and on the table
 //! ([`crate::mppi::ACTION_MIN_MM`]..=[`crate::mppi::ACTION_MAX_MM`]).
-//! Deterministic: the same seed and the same states give the same targets.
+//!
+//! Deterministic: through the [`Planner`] interface every episode draws
+//! its randomness from (the pusher's seed, the episode's first state), so
+//! an episode's pushes do not depend on which episodes the same pusher ran
+//! before; a collector that hands episodes to worker threads in whatever
+//! order they come gets the same data every time.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -100,10 +105,20 @@ enum Phase {
 
 pub struct RandomPusher {
     opts: RandomPusherOptions,
+    seed: u64,
     rng: ChaCha8Rng,
+    /// Reseed from the next `step`'s state (set by `reset`).
+    reseed_on_step: bool,
     phase: Phase,
     /// The previous target, mm (`None` at the start of an episode).
     prev: Option<[f32; 2]>,
+}
+
+/// SplitMix64's finaliser: mixes a seed with an episode's first state.
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 fn rotate(c: f32, s: f32, v: [f32; 2]) -> [f32; 2] {
@@ -111,7 +126,8 @@ fn rotate(c: f32, s: f32, v: [f32; 2]) -> [f32; 2] {
 }
 
 fn on_table(p: [f32; 2]) -> bool {
-    p.iter().all(|v| (ACTION_MIN_MM..=ACTION_MAX_MM).contains(v))
+    p.iter()
+        .all(|v| (ACTION_MIN_MM..=ACTION_MAX_MM).contains(v))
 }
 
 /// A step of at most `len` from `from` toward `to`; true when it arrives.
@@ -129,15 +145,28 @@ impl RandomPusher {
     pub fn new(opts: RandomPusherOptions, seed: u64) -> Self {
         Self {
             opts,
+            seed,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            reseed_on_step: true,
             phase: Phase::Idle,
             prev: None,
         }
     }
 
-    /// Restarts the random stream (e.g. one seed per collected episode).
+    /// Restarts the random stream from `seed` (for [`Self::next_target`]
+    /// callers; the [`Planner`] path reseeds per episode by itself).
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.reset_phase();
+    }
+
+    /// The episode's stream: the seed mixed with the first state's bits.
+    fn seed_episode(&mut self, first: &[f32; 5]) {
+        let mut h = mix(self.seed);
+        for v in first {
+            h = mix(h ^ u64::from(v.to_bits()));
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(h);
         self.reset_phase();
     }
 
@@ -207,7 +236,12 @@ impl RandomPusher {
             let w = rotate(c, s, start);
             if on_table([w[0] + block[0], w[1] + block[1]]) {
                 let [lo, hi] = self.opts.push_distance_mm;
-                let distance = back + if lo < hi { self.rng.random_range(lo..=hi) } else { hi };
+                let distance = back
+                    + if lo < hi {
+                        self.rng.random_range(lo..=hi)
+                    } else {
+                        hi
+                    };
                 let speed = self.speed();
                 return Phase::Approach {
                     start,
@@ -307,11 +341,11 @@ impl Planner for RandomPusher {
         "random"
     }
 
-    /// A new episode: forget the current push (the random stream goes on,
-    /// so consecutive episodes differ; use [`RandomPusher::reseed`] for one
-    /// seed per episode).
+    /// A new episode: forget the current push; the next step reseeds from
+    /// the episode's first state.
     fn reset(&mut self) {
         self.reset_phase();
+        self.reseed_on_step = true;
     }
 
     fn mode(&self) -> PlanMode {
@@ -327,6 +361,10 @@ impl Planner for RandomPusher {
             return Err(PlanError::BadInput);
         }
         let r = TaskState::to_row(&input.state);
+        if self.reseed_on_step || input.tick == 0 {
+            self.seed_episode(&r);
+            self.reseed_on_step = false;
+        }
         let a = self.next_target([r[0], r[1], r[2]], [r[3], r[4]]);
         chunk.targets_m[0] = action_to_m(a);
         chunk.len = 1;
@@ -346,7 +384,11 @@ mod tests {
         (0..ticks)
             .map(|t| {
                 let f = t as f32 * 0.01;
-                let block = [256.0 + 150.0 * f.sin(), 256.0 + 150.0 * (0.7 * f).cos(), 3.0 * f];
+                let block = [
+                    256.0 + 150.0 * f.sin(),
+                    256.0 + 150.0 * (0.7 * f).cos(),
+                    3.0 * f,
+                ];
                 let a = p.next_target(block, pusher);
                 pusher = [0.8 * a[0] + 0.2 * pusher[0], 0.8 * a[1] + 0.2 * pusher[1]];
                 a
@@ -369,6 +411,54 @@ mod tests {
         // It moves: not stuck holding.
         let moving = a.windows(2).filter(|w| w[0] != w[1]).count();
         assert!(moving > 2500, "{moving} moving ticks of 3000");
+    }
+
+    /// One episode through the Planner interface, the block held still and
+    /// the pusher following its targets exactly.
+    fn episode(p: &mut RandomPusher, first: [f32; 5]) -> Vec<[f64; 2]> {
+        p.reset();
+        let mut s = first;
+        let mut chunk = ActionChunk::default();
+        (0..60)
+            .map(|tick| {
+                let input = PlanInput {
+                    state: TaskState::from_row(&s),
+                    tick,
+                };
+                assert_eq!(p.step(&input, &mut chunk), Ok(PlanOutcome::NewChunk));
+                assert_eq!(chunk.len, 1);
+                let t = chunk.targets()[0];
+                s[3] = (t[0] * 1e3) as f32;
+                s[4] = (t[1] * 1e3) as f32;
+                t
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_episode_depends_only_on_the_seed_and_its_first_state() {
+        let (s1, s2) = (
+            [250.0, 260.0, 0.4, 100.0, 90.0],
+            [300.0, 200.0, -1.0, 400.0, 400.0],
+        );
+        let mut a = RandomPusher::new(RandomPusherOptions::default(), 5);
+        let first = episode(&mut a, s1);
+        // Another episode before it on the same pusher changes nothing.
+        let mut b = RandomPusher::new(RandomPusherOptions::default(), 5);
+        let other = episode(&mut b, s2);
+        assert_eq!(episode(&mut b, s1), first);
+        assert_ne!(other[..10], first[..10]);
+        // Another seed, other pushes.
+        let mut c = RandomPusher::new(RandomPusherOptions::default(), 6);
+        assert_ne!(episode(&mut c, s1), first);
+        let bad = PlanInput {
+            state: TaskState::from_row(&[f32::NAN, 0.0, 0.0, 0.0, 0.0]),
+            tick: 3,
+        };
+        assert_eq!(
+            c.step(&bad, &mut ActionChunk::default()),
+            Err(PlanError::BadInput)
+        );
     }
 
     #[test]

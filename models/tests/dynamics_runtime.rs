@@ -21,7 +21,11 @@ fn batch(n: usize, seed: u64) -> (Vec<[f32; 5]>, Vec<[f32; 2]>, Normaliser) {
     let data = common::collect(seed, 6, 60);
     let norm = Normaliser::fit(&data, &[0, 1, 2, 3, 4, 5]).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let all: Vec<[f32; 5]> = data.episodes.iter().flat_map(|e| e.states.clone()).collect();
+    let all: Vec<[f32; 5]> = data
+        .episodes
+        .iter()
+        .flat_map(|e| e.states.clone())
+        .collect();
     let states: Vec<[f32; 5]> = (0..n).map(|i| all[(i * 7) % all.len()]).collect();
     let actions = states
         .iter()
@@ -39,7 +43,10 @@ fn batch(n: usize, seed: u64) -> (Vec<[f32; 5]>, Vec<[f32; 2]>, Normaliser) {
 fn rel_err<const N: usize>(got: &[[f32; N]], want: &[[f32; N]]) -> f64 {
     (0..N)
         .map(|j| {
-            let scale = want.iter().map(|r| f64::from(r[j]).abs()).fold(1e-6, f64::max);
+            let scale = want
+                .iter()
+                .map(|r| f64::from(r[j]).abs())
+                .fold(1e-6, f64::max);
             let diff = got
                 .iter()
                 .zip(want)
@@ -74,7 +81,10 @@ fn the_runtime_matches_candle_within_1e_4_on_both_backends() {
             let e_state = rel_err(&got, &want);
             let e_motion = rel_err(&motion(&got), &motion(&want));
             assert!(e_state <= 1e-4, "{hidden:?} {backend:?}: state {e_state}");
-            assert!(e_motion <= 1e-4, "{hidden:?} {backend:?}: motion {e_motion}");
+            assert!(
+                e_motion <= 1e-4,
+                "{hidden:?} {backend:?}: motion {e_motion}"
+            );
             // A smaller batch through the same buffers gives the same rows.
             let mut few = vec![[0.0; 5]; 7];
             rt.step_batch(&states[..7], &actions[..7], &mut few);
@@ -140,4 +150,22 @@ fn matrixmultiply_allocates_on_every_call_which_is_why_the_packed_kernel_exists(
     let before = thread_allocations();
     rt.step_batch(&states, &actions, &mut next);
     assert_eq!(thread_allocations() - before, 3, "one per layer");
+}
+
+#[test]
+fn a_nan_inside_the_network_reaches_the_output_for_mppi_to_see() {
+    // ReLU as max(x, 0) would turn a NaN activation into 0 and hide a
+    // broken network; the runtime's activation keeps it.
+    let (states, actions, norm) = batch(16, 8);
+    let mut w = DynamicsWeights::random_init(&[32, 32], norm, 3);
+    w.layers[0].weight[0] = f32::NAN;
+    for backend in [Backend::Packed, Backend::Matrixmultiply] {
+        let mut rt = DynamicsRuntime::with_backend(&w, 16, backend);
+        let mut res = vec![[0.0; 5]; 16];
+        rt.residuals(&states, &actions, &mut res);
+        assert!(
+            res.iter().all(|r| r[3].is_nan() && r[4].is_nan()),
+            "{backend:?}: {res:?}"
+        );
+    }
 }

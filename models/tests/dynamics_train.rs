@@ -41,8 +41,16 @@ fn the_random_pusher_makes_contact_often_and_moves_the_block_every_way() {
         displaced += usize::from((s0[0] - s1[0]).hypot(s0[1] - s1[1]) > 20.0);
     }
     let frac = |c: usize| c as f64 / n as f64;
-    assert!(frac(contact) > 0.35, "contact on {:.2} of ticks", frac(contact));
-    assert!(frac(moved) > 0.25, "block moved on {:.2} of ticks", frac(moved));
+    assert!(
+        frac(contact) > 0.35,
+        "contact on {:.2} of ticks",
+        frac(contact)
+    );
+    assert!(
+        frac(moved) > 0.25,
+        "block moved on {:.2} of ticks",
+        frac(moved)
+    );
     // Off-centre pushes from both sides: the block turns both ways.
     assert!(
         frac(turned_pos) > 0.05 && frac(turned_neg) > 0.05,
@@ -50,7 +58,10 @@ fn the_random_pusher_makes_contact_often_and_moves_the_block_every_way() {
         frac(turned_pos),
         frac(turned_neg)
     );
-    assert!(displaced >= 32, "{displaced} of 40 episodes moved the block > 20 mm");
+    assert!(
+        displaced >= 32,
+        "{displaced} of 40 episodes moved the block > 20 mm"
+    );
 }
 
 #[test]
@@ -80,7 +91,11 @@ fn a_trained_model_beats_zero_motion_on_held_out_episodes() {
     // Where the block moved, the model must explain most of the motion, one
     // step ahead and over 10 steps of its own predictions.
     assert!(ratio(&r.one_step_moving) < 0.5, "{:?}", r.one_step_moving);
-    assert!(ratio(&r.multi_step_moving) < 0.6, "{:?}", r.multi_step_moving);
+    assert!(
+        ratio(&r.multi_step_moving) < 0.6,
+        "{:?}",
+        r.multi_step_moving
+    );
     assert!(ratio(&r.pusher_one_step) < 0.4, "{:?}", r.pusher_one_step);
     assert!(r.one_step.model.p90_mm < r.one_step.zero_motion.p90_mm);
     // The file records where the weights came from.
@@ -144,7 +159,9 @@ fn the_weights_file_round_trips_and_refuses_mismatches_naming_both_sides() {
         state_layout: "block_keypoints9_mm,pusher_xy_mm".into(),
         ..spec.clone()
     };
-    let err = DynamicsWeights::load(&path, &other).unwrap_err().to_string();
+    let err = DynamicsWeights::load(&path, &other)
+        .unwrap_err()
+        .to_string();
     for needle in [
         "dyn.safetensors",
         "state_layout",
@@ -158,14 +175,21 @@ fn the_weights_file_round_trips_and_refuses_mismatches_naming_both_sides() {
         normaliser_kind: "minmax".into(),
         ..spec.clone()
     };
-    let err = DynamicsWeights::load(&path, &other).unwrap_err().to_string();
+    let err = DynamicsWeights::load(&path, &other)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("zscore") && err.contains("minmax"), "{err}");
     let other = DynamicsSpec {
         feature_version: 9,
         ..spec.clone()
     };
-    let err = DynamicsWeights::load(&path, &other).unwrap_err().to_string();
-    assert!(err.contains("feature_version") && err.contains('9'), "{err}");
+    let err = DynamicsWeights::load(&path, &other)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("feature_version") && err.contains('9'),
+        "{err}"
+    );
 
     // A file whose normaliser has the wrong number of columns.
     let mut broken = w.clone();

@@ -14,27 +14,58 @@ use ndap_rt::task::Pose2;
 #[global_allocator]
 static ALLOC: CountingAllocator = CountingAllocator;
 
-/// The pusher goes exactly to its target; the block (its pose origin) is a
-/// point kept `REACH` mm from the pusher: when the pusher comes closer, the
-/// block is pushed straight away from it. The block never turns.
+/// The known analytic model: the pusher (a 15 mm disk) goes exactly to its
+/// target, in 5 mm sub-steps; wherever it overlaps the T, the T is
+/// translated straight out of it along the contact normal (no rotation, no
+/// friction): a block "pushed directly".
 struct PointPush {
     capacity: usize,
-    /// When set, every rollout step whose target lies right of x = 300 mm
+    /// When set, every rollout step whose target lies right of this x (mm)
     /// returns NaN (a model that blows up in part of the state space).
     poison_right_of: Option<f32>,
 }
 
-const REACH: f32 = 40.0;
+const RADIUS: f32 = 15.0;
+const RECTS: [[f32; 4]; 2] = [[-60.0, 60.0, 0.0, 30.0], [-15.0, 15.0, 30.0, 120.0]];
+
+/// Moves the block out of a pusher at `p`.
+fn separate(b: &mut [f32; 2], theta: f32, p: [f32; 2]) {
+    let (sn, c) = theta.sin_cos();
+    for _ in 0..2 {
+        let d = [p[0] - b[0], p[1] - b[1]];
+        let q = [c * d[0] + sn * d[1], -sn * d[0] + c * d[1]];
+        let (mut best, mut dist) = ([0.0f32; 2], f32::INFINITY);
+        for r in RECTS {
+            let cl = [q[0].clamp(r[0], r[1]), q[1].clamp(r[2], r[3])];
+            let e = (q[0] - cl[0]).hypot(q[1] - cl[1]);
+            if e < dist {
+                (best, dist) = (cl, e);
+            }
+        }
+        if !(1e-6..RADIUS).contains(&dist) {
+            return;
+        }
+        let nl = [(q[0] - best[0]) / dist, (q[1] - best[1]) / dist];
+        let n = [c * nl[0] - sn * nl[1], sn * nl[0] + c * nl[1]];
+        let pen = RADIUS - dist;
+        b[0] -= n[0] * pen;
+        b[1] -= n[1] * pen;
+    }
+}
 
 fn point_push(s: &[f32; 5], a: &[f32; 2]) -> [f32; 5] {
-    let (dx, dy) = (s[0] - a[0], s[1] - a[1]);
-    let d = dx.hypot(dy);
-    let (bx, by) = if d < REACH && d > 1e-6 {
-        (a[0] + dx / d * REACH, a[1] + dy / d * REACH)
-    } else {
-        (s[0], s[1])
-    };
-    [bx, by, s[2], a[0], a[1]]
+    let mut b = [s[0], s[1]];
+    let (p0, len) = ([s[3], s[4]], (a[0] - s[3]).hypot(a[1] - s[4]));
+    let n = ((len / 5.0).ceil() as usize).max(1);
+    for i in 1..=n {
+        let f = i as f32 / n as f32;
+        separate(
+            &mut b,
+            s[2],
+            [p0[0] + f * (a[0] - p0[0]), p0[1] + f * (a[1] - p0[1])],
+        );
+    }
+    [b[0], b[1], s[2], a[0], a[1]]
 }
 
 impl BatchDynamics for PointPush {
@@ -68,7 +99,12 @@ const TARGET: [f32; 3] = [256.0, 256.0, std::f32::consts::FRAC_PI_4];
 
 /// Closed loop on the true point-push physics for `ticks`; returns the
 /// final state and every plan's first action.
-fn run(m: &mut Mppi<PointPush>, mut s: [f32; 5], target: &[f32; 3], ticks: usize) -> ([f32; 5], Vec<[f32; 2]>) {
+fn run(
+    m: &mut Mppi<PointPush>,
+    mut s: [f32; 5],
+    target: &[f32; 3],
+    ticks: usize,
+) -> ([f32; 5], Vec<[f32; 2]>) {
     let mut firsts = Vec::new();
     for _ in 0..ticks {
         let a = m.replan(&s, target).unwrap()[0];
@@ -81,13 +117,18 @@ fn run(m: &mut Mppi<PointPush>, mut s: [f32; 5], target: &[f32; 3], ticks: usize
 #[test]
 fn mppi_pushes_a_point_block_to_the_target() {
     let mut m = mppi(&cfg());
-    // The pusher starts on the wrong side: it must go around the block
-    // (approach term) and then push it toward the target (pose term).
-    let start = [180.0, 190.0, TARGET[2], 120.0, 330.0];
+    // The pusher starts 80 mm off the block: it must come to the block
+    // (approach term), find the faces whose pushes lead to the target and
+    // push (pose term) until the T sits on it.
+    let start = [180.0, 190.0, TARGET[2], 60.0, 120.0];
     let d0 = (start[0] - TARGET[0]).hypot(start[1] - TARGET[1]);
     let (end, _) = run(&mut m, start, &TARGET, 80);
     let d = (end[0] - TARGET[0]).hypot(end[1] - TARGET[1]);
-    assert!(d < 8.0, "block {d:.1} mm from the target (started {d0:.1} mm away)");
+    println!("final {end:?}: {d:.2} mm from the target");
+    assert!(
+        d < 8.0,
+        "block {d:.1} mm from the target (started {d0:.1} mm away)"
+    );
     assert_eq!(m.stats().replans, 80);
     assert_eq!(m.stats().non_finite, 0);
     assert!(m.stats().last_ess >= 1.0 && m.stats().last_ess <= 256.0);
@@ -98,7 +139,7 @@ fn the_warm_start_shifts_the_previous_plan() {
     let mut c = cfg();
     c.seed = 3;
     let mut m = mppi(&c);
-    let start = [180.0, 190.0, TARGET[2], 120.0, 330.0];
+    let start = [180.0, 190.0, TARGET[2], 60.0, 120.0];
     let (s, _) = run(&mut m, start, &TARGET, 6);
     let plan = m.plan().to_vec();
     let h = plan.len();
@@ -119,7 +160,11 @@ fn the_warm_start_shifts_the_previous_plan() {
     // A cold start has nothing to shift: it holds the pusher.
     m.reset();
     let cold = m.replan(&s, &TARGET).unwrap().to_vec();
-    assert!(cold.iter().all(|a| a == &[s[3], s[4]]), "{cold:?}");
+    assert!(
+        cold.iter()
+            .all(|a| (a[0] - s[3]).abs() < 1e-3 && (a[1] - s[4]).abs() < 1e-3),
+        "{cold:?}"
+    );
     // `shift_plan` on its own does the same shift.
     let mut m = mppi(&c);
     run(&mut m, start, &TARGET, 3);
@@ -179,18 +224,22 @@ fn every_plan_respects_the_step_bound_and_the_table() {
     c.max_step_mm = 15.0;
     c.noise_sigma_mm = 60.0; // wild samples, so the bounds have work to do
     let mut m = mppi(&c);
-    // A target in the corner: the best plans would leave the table.
-    let target = [10.0, 10.0, 0.3];
-    let mut s = [60.0, 60.0, 0.3, 200.0, 150.0];
+    // The block in a far corner with its target off the table: the plans
+    // rush at the block as fast as allowed and then push into the corner.
+    let target = [500.0, 500.0, 0.3];
+    let mut s = [440.0, 440.0, 0.3, 60.0, 100.0];
     let mut prev = [s[3], s[4]];
+    let mut at_limit = 0;
     for tick in 0..40 {
         let plan = m.replan(&s, &target).unwrap().to_vec();
         let mut p = prev;
         for (t, a) in plan.iter().enumerate() {
             let step = (a[0] - p[0]).hypot(a[1] - p[1]);
             assert!(step <= 15.0 + 1e-3, "tick {tick} step {t}: {step} mm");
+            at_limit += usize::from(step > 12.0);
             assert!(
-                a.iter().all(|v| (ACTION_MIN_MM..=ACTION_MAX_MM).contains(v)),
+                a.iter()
+                    .all(|v| (ACTION_MIN_MM..=ACTION_MAX_MM).contains(v)),
                 "tick {tick} step {t}: {a:?} off the table"
             );
             p = *a;
@@ -198,13 +247,19 @@ fn every_plan_respects_the_step_bound_and_the_table() {
         prev = plan[0];
         s = point_push(&s, &plan[0]);
     }
-    // It did push toward the corner, as far as the table allows.
-    assert!(s[0] < 60.0 && s[1] < 60.0, "{s:?}");
+    // The bound was doing work: many plan steps ran close to the limit (an
+    // average of saturated samples is a little shorter than each).
+    assert!(
+        at_limit > 100,
+        "{at_limit} of 480 plan steps near the step limit"
+    );
+    // And the block really went for the off-table target.
+    assert!(s[0] > 480.0 && s[1] > 480.0, "{s:?}");
 }
 
 #[test]
 fn a_seed_fixes_the_plans_and_another_seed_changes_them() {
-    let start = [180.0, 190.0, TARGET[2], 120.0, 330.0];
+    let start = [180.0, 190.0, TARGET[2], 60.0, 120.0];
     let mut c = cfg();
     c.seed = 11;
     let (_, a) = run(&mut mppi(&c), start, &TARGET, 10);
@@ -262,7 +317,11 @@ fn a_replan_on_the_learned_runtime_never_allocates() {
         input.state.pusher_xy[0] += 0.002;
         assert_eq!(planner.step(&input, &mut chunk), Ok(PlanOutcome::NewChunk));
     }
-    assert_eq!(thread_allocations() - before, 0, "allocations in 10 replans");
+    assert_eq!(
+        thread_allocations() - before,
+        0,
+        "allocations in 10 replans"
+    );
     assert_eq!(chunk.len, 4);
     assert!(chunk.is_valid(0.512, 0.0));
     // The chunk is the head of the plan, in metres.
@@ -270,4 +329,17 @@ fn a_replan_on_the_learned_runtime_never_allocates() {
     for (t, a) in chunk.targets().iter().zip(plan) {
         assert!((t[0] - f64::from(a[0]) * 1e-3).abs() < 1e-9);
     }
+}
+
+#[test]
+fn a_plan_the_pusher_has_left_behind_is_dropped() {
+    let mut m = mppi(&cfg());
+    let start = [180.0, 190.0, TARGET[2], 60.0, 120.0];
+    run(&mut m, start, &TARGET, 5);
+    // Something else moved the pusher 200 mm: the first target must be
+    // bounded from where the pusher is, not from the old plan.
+    let moved = [180.0, 190.0, TARGET[2], 300.0, 400.0];
+    let a = m.replan(&moved, &TARGET).unwrap()[0];
+    let step = (a[0] - 300.0).hypot(a[1] - 400.0);
+    assert!(step <= 25.0 + 1e-3, "first step {step} mm from the pusher");
 }

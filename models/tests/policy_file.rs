@@ -29,6 +29,8 @@ fn trained() -> TrainedPolicy {
 }
 
 type Tensors = BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>;
+/// (case name, the edit, what the error must mention).
+type Case<'a, T> = (&'a str, Box<dyn FnOnce(&mut T)>, &'a str);
 
 /// Copies `src` to `dst`, editing the metadata JSON and the tensors.
 fn rewrite(
@@ -106,11 +108,18 @@ fn every_corruption_is_refused_with_the_file_and_the_field() {
     let v = TensorView::new(Dtype::F32, vec![2], &data).unwrap();
     safetensors::serialize_to_file(vec![("x", v)], None, &bare).unwrap();
     let (e, s) = load_err(&bare);
-    assert!(matches!(e, PolicyError::Format { .. }) && s.contains(META_KEY), "{s}");
+    assert!(
+        matches!(e, PolicyError::Format { .. }) && s.contains(META_KEY),
+        "{s}"
+    );
 
     // Metadata faults: (what to change, the field the error must name).
-    let cases: Vec<(&str, Box<dyn FnOnce(&mut Value)>, &str)> = vec![
-        ("version", Box::new(|m| m["format_version"] = 2.into()), "format_version"),
+    let cases: Vec<Case<Value>> = vec![
+        (
+            "version",
+            Box::new(|m| m["format_version"] = 2.into()),
+            "format_version",
+        ),
         (
             "horizon",
             Box::new(|m| m["horizons"]["horizon"] = 24.into()),
@@ -165,13 +174,14 @@ fn every_corruption_is_refused_with_the_file_and_the_field() {
         let path = d.join(format!("meta-{name}.safetensors"));
         rewrite(&good, &path, edit, |_| {});
         let (e, s) = load_err(&path);
+        println!("{s}");
         assert!(matches!(e, PolicyError::Field { .. }), "{name}: {s}");
         assert!(s.contains(field), "{name}: `{field}` not in: {s}");
     }
 
     // Tensor faults: each names the tensor.
     let victim = "final_conv.1.weight";
-    let tensor_cases: Vec<(&str, Box<dyn FnOnce(&mut Tensors)>, &str)> = vec![
+    let tensor_cases: Vec<Case<Tensors>> = vec![
         (
             "missing",
             Box::new(|t| {
@@ -216,6 +226,7 @@ fn every_corruption_is_refused_with_the_file_and_the_field() {
         let path = d.join(format!("tensor-{name}.safetensors"));
         rewrite(&good, &path, |_| {}, edit);
         let (e, s) = load_err(&path);
+        println!("{s}");
         assert!(matches!(e, PolicyError::Tensor { .. }), "{name}: {s}");
         assert!(s.contains(what), "{name}: `{what}` not in: {s}");
         if name != "extra" {

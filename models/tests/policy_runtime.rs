@@ -100,7 +100,9 @@ fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
     let mut outcomes = Vec::new();
     let mut first = None;
     for tick in 0..20u64 {
-        let o = planner.step(&input(tick, [0.1 + 0.001 * tick as f64, 0.3]), &mut chunk).unwrap();
+        let o = planner
+            .step(&input(tick, [0.1 + 0.001 * tick as f64, 0.3]), &mut chunk)
+            .unwrap();
         outcomes.push(o);
         if tick == 0 {
             first = Some(chunk);
@@ -124,9 +126,12 @@ fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
     rt.sample(&cond, &mut GaussianRng::new(5), &mut seq);
     p.meta.normalizer.action.unnormalize(&mut seq);
     for i in 0..8 {
-        let want = [f64::from(seq[2 * (i + 1)]) * 1e-3, f64::from(seq[2 * (i + 1) + 1]) * 1e-3];
-        for k in 0..2 {
-            assert!((first.targets_m[i][k] - want[k]).abs() < 1e-9, "step {i}");
+        let want = [
+            f64::from(seq[2 * (i + 1)]) * 1e-3,
+            f64::from(seq[2 * (i + 1) + 1]) * 1e-3,
+        ];
+        for (got, want) in first.targets_m[i].iter().zip(want) {
+            assert!((got - want).abs() < 1e-9, "step {i}");
         }
     }
 
@@ -159,7 +164,8 @@ fn bad_input_and_non_finite_output_are_errors() {
     {
         let data = p.weights.data().lock().unwrap();
         let b = &data["final_conv.1.bias"];
-        b.set(&Tensor::new(&[f32::NAN, 0.0], &Device::Cpu).unwrap()).unwrap();
+        b.set(&Tensor::new(&[f32::NAN, 0.0], &Device::Cpu).unwrap())
+            .unwrap();
     }
     let mut planner = DiffusionPlanner::new(&p, 0).unwrap();
     let before = chunk;

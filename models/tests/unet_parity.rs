@@ -121,8 +121,8 @@ fn parity(cfg: &UnetConfig, seed: u64, isa: Isa) -> f64 {
 }
 
 fn isas() -> Vec<Isa> {
-    let mut v = vec![Isa::Portable];
-    if Isa::detect() != Isa::Portable {
+    let mut v = vec![Isa::PORTABLE];
+    if Isa::detect() != Isa::PORTABLE {
         v.push(Isa::detect());
     }
     v
@@ -291,4 +291,28 @@ fn a_mis_shaped_or_missing_tensor_is_named_in_the_error() {
     let bad_cfg = UnetConfig { horizon: 7, ..cfg };
     let err = UnetRuntime::from_tensors(&bad_cfg, |n| host.get(n).cloned()).unwrap_err();
     assert!(err.to_string().contains("horizon"), "{err}");
+}
+
+#[test]
+fn a_nan_input_reaches_the_output_as_in_candle() {
+    // A broken observation must not be laundered into a plausible action
+    // (the planner checks the output for finiteness).
+    let cfg = UnetConfig {
+        down_dims: vec![16, 32],
+        horizon: 8,
+        ..UnetConfig::default()
+    };
+    let (vm, model) = seeded_model(&cfg, 7);
+    let mut rt = UnetRuntime::from_varmap(&cfg, &vm).unwrap();
+    let x = vec![0.1f32; 16];
+    let mut c = vec![0.2f32; 40];
+    c[3] = f32::NAN;
+    let mut out = vec![0.0; 16];
+    rt.forward(&x, 5.0, &c, &mut out);
+    assert!(out.iter().all(|v| v.is_nan()), "{out:?}");
+    assert!(
+        candle_forward(&model, &cfg, &x, 5.0, &c)
+            .iter()
+            .all(|v| v.is_nan())
+    );
 }

@@ -49,7 +49,10 @@ fn parse() -> Args {
                     .split(',')
                     .map(|x| x.parse().expect("--region: numbers"))
                     .collect();
-                a.region = Some(v.try_into().expect("--region: six numbers (mm, mm, deg, mm, mm, deg)"));
+                a.region = Some(
+                    v.try_into()
+                        .expect("--region: six numbers (mm, mm, deg, mm, mm, deg)"),
+                );
             }
             "--trace" => a.trace = it.next().and_then(|v| v.parse().ok()),
             "--set" => {
@@ -121,14 +124,24 @@ fn main() -> anyhow::Result<()> {
         if let Some(seed) = args.trace {
             let mut expert = Expert::new(params, &physics, seed);
             let o = lp.run_episode(&mut expert, seed, true)?;
-            let err = ndap_sim::expert::cost::PoseError::new(ndap_rt::task::pusht::GOAL_POSE, params.rotation_radius);
+            let err = ndap_sim::expert::cost::PoseError::new(
+                ndap_rt::task::pusht::GOAL_POSE,
+                params.rotation_radius,
+            );
             for (i, t) in o.trace.iter().enumerate() {
                 println!(
                     "{:5.1} block ({:6.1} {:6.1} {:7.1}°) pusher ({:6.1} {:6.1}) target ({:6.1} {:6.1}) E {:6.1} mm cov {:.3} {:?}",
                     i as f64 * 0.1,
-                    t.block.x * 1e3, t.block.y * 1e3, t.block.theta.to_degrees(),
-                    t.pusher[0] * 1e3, t.pusher[1] * 1e3, t.target[0] * 1e3, t.target[1] * 1e3,
-                    err.of(&t.block) * 1e3, t.coverage, t.phase
+                    t.block.x * 1e3,
+                    t.block.y * 1e3,
+                    t.block.theta.to_degrees(),
+                    t.pusher[0] * 1e3,
+                    t.pusher[1] * 1e3,
+                    t.target[0] * 1e3,
+                    t.target[1] * 1e3,
+                    err.of(&t.block) * 1e3,
+                    t.coverage,
+                    t.phase
                 );
             }
             println!("success {} at {:.1} s", o.success, o.time);
@@ -139,7 +152,7 @@ fn main() -> anyhow::Result<()> {
         for i in 0..args.n {
             let seed = args.seed + i;
             let mut expert = Expert::new(params, &physics, seed);
-            let o = lp.run_episode(&mut expert, seed, false)?;
+            let o = lp.run_episode(&mut expert, seed, true)?;
             if args.verbose {
                 let st = expert.stats();
                 println!(
@@ -160,9 +173,22 @@ fn main() -> anyhow::Result<()> {
         let ok: Vec<&EpisodeOutcome> = outcomes.iter().filter(|o| o.success).collect();
         let decisions: u64 = outcomes.iter().map(|o| o.decisions).sum();
         let decide: f64 = outcomes.iter().map(|o| o.decide_seconds).sum();
-        let worst = outcomes.iter().map(|o| o.worst_decide_seconds).fold(0.0, f64::max);
+        let worst = outcomes
+            .iter()
+            .map(|o| o.worst_decide_seconds)
+            .fold(0.0, f64::max);
+        let mut times: Vec<f64> = outcomes
+            .iter()
+            .flat_map(|o| o.trace.iter().map(|t| t.decide_seconds))
+            .collect();
+        times.sort_by(f64::total_cmp);
+        let pct = |q: f64| 1e3 * times[((times.len() - 1) as f64 * q).round() as usize];
         let mean_time = ok.iter().map(|o| o.time).sum::<f64>() / ok.len().max(1) as f64;
-        let failed: Vec<u64> = outcomes.iter().filter(|o| !o.success).map(|o| o.seed).collect();
+        let failed: Vec<u64> = outcomes
+            .iter()
+            .filter(|o| !o.success)
+            .map(|o| o.seed)
+            .collect();
         println!(
             "{name:6}: success {}/{} = {:.3}  mean time to success {:.2} s  decision mean {:.2} ms worst {:.1} ms  (wall {:.1} s) failed seeds {:?}",
             ok.len(),
@@ -173,6 +199,16 @@ fn main() -> anyhow::Result<()> {
             1e3 * worst,
             wall.elapsed().as_secs_f64(),
             failed
+        );
+        let times_to_success: Vec<f64> = ok.iter().map(|o| o.time).collect();
+        let max_time = times_to_success.iter().copied().fold(0.0, f64::max);
+        println!(
+            "        decision time p50 {:.3} ms  p90 {:.2} ms  p99 {:.1} ms  ({} decisions);  slowest success {:.1} s",
+            pct(0.5),
+            pct(0.9),
+            pct(0.99),
+            times.len(),
+            max_time
         );
     }
     Ok(())

@@ -447,10 +447,11 @@ fn status_json_is_complete_and_sane() {
         "commands_published",
         "last_fault",
         "mode_switches",
-        "mode",
+        "mode_code",
     ] {
         u64_field(&s1, key);
     }
+    assert_eq!(s1["mode"], "none", "no chunk planned outside RUN: {s1}");
     check_latency(&s1, "wakeup_latency", cycles1);
     check_latency(&s1, "cycle_time", cycles1);
     for f in LATENCY_FIELDS {
@@ -1071,4 +1072,83 @@ fn daemon_killed_and_restarted_reattaches_to_the_arm() {
         "{now:?}"
     );
     assert!(distance_mm(ee_mm(&now), [350.0, 300.0]) < 2.0, "{now:?}");
+}
+
+// ------------------------------------------------------- 14. the planner
+
+/// `ndapctl start push-t` with the shipped diffusion policy: the planner
+/// task runs at 10 Hz, its chunks go through IK and ruckig to the emulated
+/// arm, which moves and never stops; `ndapctl status` shows the mode and
+/// the planner's latency; `stop` brakes back to IDLE. A wrong task name is
+/// refused.
+#[test]
+fn start_runs_the_shipped_policy_and_stop_brakes() {
+    let mut rig = Rig::new(RobotProfile::Panda7, |c| {
+        c.task.reset = ndap_config::ResetDistribution::Region;
+    });
+    rig.start_sim();
+    let states = StateWatch::start(&rig.instance);
+    let ready = rig.start_daemon();
+    assert_eq!(ready["state"], "IDLE", "{ready}");
+    let wrong = rig.ctl(&["start", "insert-peg"]);
+    assert_ne!(wrong.code, 0, "a wrong task was accepted: {}", wrong.text());
+    assert!(wrong.text().contains("push-t"), "{}", wrong.text());
+
+    let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
+    let out = rig.ctl(&["start", "push-t"]);
+    assert_eq!(out.code, 0, "ndapctl start failed:\n{}{}", out.text(), rig.logs());
+    let (running, _) = rig.wait_status_for(MOTION_BOUND, "planned chunks", |s| {
+        (s["state"] == "RUN"
+            && s["mode"] == "dp"
+            && s["planner_latency"]["count"].as_u64().is_some_and(|n| n >= 10))
+        .then_some(())
+    });
+    assert!(
+        f64_field(&running["planner_latency"], "p50_us") > 0.0,
+        "{running}"
+    );
+    let moved = states.wait_for(MOTION_BOUND, "the pusher to move", |s| {
+        distance_mm(ee_mm(s), start_ee) > 10.0
+    });
+    assert!(moved.status_flags & status::REFLEX_STOP == 0);
+    assert_no_arm_stop(&states, &rig);
+
+    let out = rig.ctl(&["stop"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    rig.wait_status_for(MOTION_BOUND, "IDLE after stop", |s| {
+        (s["state"] == "IDLE").then_some(())
+    });
+    assert_no_arm_stop(&states, &rig);
+    let s = rig.status();
+    assert_eq!(u64_field(&s, "stale_events"), 0, "{s}");
+}
+
+/// A policy file that is missing, or not a policy, stops start-up with a
+/// message naming the config field and the file; nothing is left behind.
+#[test]
+fn a_bad_policy_file_names_field_and_file_and_starts_nothing() {
+    let instance = common::unique_instance();
+    let dir = TempDir::new();
+    let garbage = dir.write("garbage.safetensors", "not a safetensors file");
+    for (weights, needle) in [
+        (dir.path().join("missing.safetensors"), "missing.safetensors"),
+        (garbage, "garbage.safetensors"),
+    ] {
+        let config = common::write_config(&dir, "bad-policy.toml", SHIPPED_NDAP_TOML, |c| {
+            c.ipc.instance = instance.clone();
+            c.planner.policy_weights = weights.display().to_string();
+        });
+        let config = config.display().to_string();
+        let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
+        let exit = daemon.expect_exit(WAIT);
+        let err = plain(&daemon.stderr());
+        assert!(!exit.success(), "ndapd started with {needle}:\n{err}");
+        for n in ["planner.policy_weights", needle] {
+            assert!(err.contains(n), "stderr lacks {n:?}:\n{err}");
+        }
+    }
+    let mut services = SIM_SERVICES.to_vec();
+    services.push((wire::service::CONTROL, MessagingPattern::RequestResponse));
+    let left = common::existing_services(&instance, &services);
+    assert!(left.is_empty(), "a refused ndapd left services behind: {left:?}");
 }

@@ -108,8 +108,10 @@ pub fn keypoint_error_mm(a: &[f32; STATE_DIM], b: &[f32; STATE_DIM]) -> f64 {
     let (sb, cb) = f64::from(b[2]).sin_cos();
     let mut sum = 0.0;
     for k in KEYPOINTS9_LOCAL_MM {
-        let dx = (ca * k[0] - sa * k[1] + f64::from(a[0])) - (cb * k[0] - sb * k[1] + f64::from(b[0]));
-        let dy = (sa * k[0] + ca * k[1] + f64::from(a[1])) - (sb * k[0] + cb * k[1] + f64::from(b[1]));
+        let dx =
+            (ca * k[0] - sa * k[1] + f64::from(a[0])) - (cb * k[0] - sb * k[1] + f64::from(b[0]));
+        let dy =
+            (sa * k[0] + ca * k[1] + f64::from(a[1])) - (sb * k[0] + cb * k[1] + f64::from(b[1]));
         sum += dx.hypot(dy);
     }
     sum / 9.0
@@ -147,7 +149,9 @@ pub fn evaluate(model: &DynamicsWeights, held_out: &TrajectorySet) -> DynamicsRe
             .episodes
             .iter()
             .enumerate()
-            .flat_map(|(e, ep)| (0..(ep.actions.len() + 1).saturating_sub(len)).map(move |t| (e, t)))
+            .flat_map(|(e, ep)| {
+                (0..(ep.actions.len() + 1).saturating_sub(len)).map(move |t| (e, t))
+            })
             .collect()
     };
     let mut one = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -172,7 +176,10 @@ pub fn evaluate(model: &DynamicsWeights, held_out: &TrajectorySet) -> DynamicsRe
             for (j, &(e, t)) in chunk.iter().enumerate() {
                 let ep = &held_out.episodes[e];
                 let (start, truth) = (&ep.states[t], &ep.states[t + len]);
-                let (m, z) = (keypoint_error_mm(&cur[j], truth), keypoint_error_mm(start, truth));
+                let (m, z) = (
+                    keypoint_error_mm(&cur[j], truth),
+                    keypoint_error_mm(start, truth),
+                );
                 out.0.push(m);
                 out.1.push(z);
                 let moved = (0..len).any(|k| {

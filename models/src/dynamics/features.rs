@@ -16,6 +16,19 @@
 //! the free-table motion. The random pusher and MPPI keep their targets at
 //! least 20 mm inside the table, and the block's walls are rarely reached.
 //!
+//! # The contact gate
+//! The block moves only while it is pushed (quasi-static contact). When
+//! the pusher's whole path over the step (from where it is to its target)
+//! stays farther than [`CONTACT_GATE_MM`] from the T's centre, no contact
+//! is possible and the block's residual is set to exactly zero, in training
+//! and at run time alike ([`may_touch`]). Without it, a ReLU network
+//! extrapolates small motions to pushers far outside the data, and MPPI
+//! exploits exactly those phantom pushes (observed: plans that wave the
+//! pusher 100 mm away from the block, the update collapsing onto one
+//! sample). The gate radius covers the T's circumscribed circle (76.5 mm
+//! around (0, 45) mm), the pusher's radius (15 mm) and 10 mm of slack for
+//! the servo's path not being exactly straight.
+//!
 //! State rows are `[block x mm, block y mm, θ rad, pusher x mm, pusher y mm]`
 //! ([`STATE_LAYOUT`]); an action is the pusher target `[x mm, y mm]`.
 
@@ -33,6 +46,12 @@ action_local_y_mm,step_local_x_mm,step_local_y_mm";
 /// Names of the residual columns, recorded in the file.
 pub const RESIDUAL_NAMES: &str =
     "d_block_local_x_mm,d_block_local_y_mm,d_theta_rad,d_pusher_local_x_mm,d_pusher_local_y_mm";
+
+/// Centre of the T's circumscribed circle in the body frame, mm.
+pub const GATE_CENTRE_MM: [f32; 2] = [0.0, 45.0];
+/// Distance from [`GATE_CENTRE_MM`] beyond which the pusher cannot touch
+/// the block: 76.5 (circumradius) + 15 (pusher) + 10 (slack) mm.
+pub const CONTACT_GATE_MM: f32 = 101.5;
 
 /// Number of input features.
 pub const FEAT_DIM: usize = 6;
@@ -74,6 +93,27 @@ pub fn features_cs(
 pub fn features(s: &[f32; STATE_DIM], a: &[f32; ACTION_DIM]) -> [f32; FEAT_DIM] {
     let (sn, c) = s[2].sin_cos();
     features_cs(s, a, c, sn)
+}
+
+/// Whether the pusher's path over the step, from its position to its
+/// target (both block frame, features 0..2 and 2..4), comes within
+/// [`CONTACT_GATE_MM`] of the T's centre.
+#[inline(always)]
+pub fn may_touch(f: &[f32; FEAT_DIM]) -> bool {
+    let (p, d) = ([f[0], f[1]], [f[4], f[5]]);
+    let c = GATE_CENTRE_MM;
+    let (cx, cy) = (c[0] - p[0], c[1] - p[1]);
+    let dd = d[0] * d[0] + d[1] * d[1];
+    let u = if dd > 0.0 {
+        ((cx * d[0] + cy * d[1]) / dd).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let (ex, ey) = (cx - u * d[0], cy - u * d[1]);
+    // A NaN counts as "may touch", so it stays in the residual and the NaN
+    // check downstream sees it.
+    let d2 = ex * ex + ey * ey;
+    d2 <= CONTACT_GATE_MM * CONTACT_GATE_MM || d2.is_nan()
 }
 
 /// The next state from the current one and a block-frame residual.
@@ -127,7 +167,11 @@ mod tests {
         let s = [200.0, 150.0, 0.7, 260.0, 120.0];
         let a = [250.0, 140.0];
         let f0 = features(&s, &a);
-        for (phi, t) in [(1.3, [40.0, -20.0]), (-2.9, [0.0, 100.0]), (6.0, [-5.0, 3.0])] {
+        for (phi, t) in [
+            (1.3, [40.0, -20.0]),
+            (-2.9, [0.0, 100.0]),
+            (6.0, [-5.0, 3.0]),
+        ] {
             let (s2, a2) = moved(&s, &a, phi, t);
             let f = features(&s2, &a2);
             for i in 0..FEAT_DIM {
@@ -139,6 +183,21 @@ mod tests {
         // Unrotated block: local = table offsets.
         let f = features(&[100.0, 100.0, 0.0, 130.0, 90.0], &[140.0, 95.0]);
         assert_eq!(f, [30.0, -10.0, 40.0, -5.0, 10.0, 5.0]);
+    }
+
+    #[test]
+    fn the_gate_opens_only_near_the_block() {
+        let at = |p: [f32; 2], a: [f32; 2]| features(&[0.0, 0.0, 0.0, p[0], p[1]], &[a[0], a[1]]);
+        // Pusher touching the bar from below.
+        assert!(may_touch(&at([0.0, -15.0], [0.0, -5.0])));
+        // Far away and staying there.
+        assert!(!may_touch(&at([0.0, -150.0], [20.0, -140.0])));
+        // Far away, but the step sweeps past the block.
+        assert!(may_touch(&at([-150.0, 40.0], [150.0, 40.0])));
+        // Just outside the gate on the whole path (105 → 109 mm from the
+        // centre).
+        assert!(!may_touch(&at([0.0, -60.0], [30.0, -60.0])));
+        assert!(may_touch(&at([f32::NAN, 0.0], [0.0, 0.0])));
     }
 
     #[test]

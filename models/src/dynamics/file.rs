@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
 use super::features::{
-    ACTION_LAYOUT, FEAT_DIM, FEATURE_NAMES, FEATURE_VERSION, OUT_DIM, RESIDUAL_NAMES, STATE_LAYOUT,
+    ACTION_LAYOUT, CONTACT_GATE_MM, FEAT_DIM, FEATURE_NAMES, FEATURE_VERSION, OUT_DIM,
+    RESIDUAL_NAMES, STATE_LAYOUT,
 };
 use super::norm::{NORMALISER_KIND, Normaliser};
 use crate::obs::PLANNER_RATE_HZ;
@@ -86,6 +87,8 @@ pub struct DynamicsMeta {
     pub feature_version: u32,
     pub feature_names: String,
     pub residual_names: String,
+    /// The contact gate's radius, mm (part of the feature transform).
+    pub contact_gate_mm: f32,
     pub normaliser: Normaliser,
     /// Widths from input to output, e.g. `[6, 256, 256, 5]`.
     pub layer_sizes: Vec<usize>,
@@ -143,6 +146,7 @@ impl DynamicsWeights {
                 feature_version: FEATURE_VERSION,
                 feature_names: FEATURE_NAMES.into(),
                 residual_names: RESIDUAL_NAMES.into(),
+                contact_gate_mm: CONTACT_GATE_MM,
                 normaliser,
                 layer_sizes: sizes,
                 activation: ACTIVATION.into(),
@@ -192,11 +196,9 @@ impl DynamicsWeights {
                 source,
             })?;
         }
-        safetensors::serialize_to_file(views, Some(meta), path).map_err(|e| {
-            DynamicsError::Format {
-                path: p,
-                what: e.to_string(),
-            }
+        safetensors::serialize_to_file(views, Some(meta), path).map_err(|e| DynamicsError::Format {
+            path: p,
+            what: e.to_string(),
         })
     }
 
@@ -306,6 +308,13 @@ fn check_meta(meta: &DynamicsMeta, expect: &DynamicsSpec, path: &str) -> Result<
             "feature_version",
             meta.feature_version.to_string(),
             expect.feature_version.to_string(),
+        ));
+    }
+    if meta.contact_gate_mm != CONTACT_GATE_MM {
+        return Err(mismatch(
+            "contact_gate_mm",
+            meta.contact_gate_mm.to_string(),
+            CONTACT_GATE_MM.to_string(),
         ));
     }
     if meta.planner_rate_hz != expect.planner_rate_hz {

@@ -466,8 +466,13 @@ mod tests {
             isas.push(Isa::Avx2Fma);
         }
         for isa in isas {
-            for (m, n_in, n_out) in [(1, 6, 5), (13, 6, 40), (8, 33, 32), (21, 64, 48), (64, 256, 256)]
-            {
+            for (m, n_in, n_out) in [
+                (1, 6, 5),
+                (13, 6, 40),
+                (8, 33, 32),
+                (21, 64, 48),
+                (64, 256, 256),
+            ] {
                 check(m, n_in, n_out, false, isa);
                 check(m, n_in, n_out, true, isa);
             }

@@ -4,6 +4,7 @@
 
 use candle_core::{D, DType, Device, Result, Tensor, Var};
 
+use super::features::{CONTACT_GATE_MM, GATE_CENTRE_MM};
 use super::file::{DynamicsMeta, DynamicsWeights, Linear};
 
 pub struct DynamicsModel {
@@ -20,6 +21,23 @@ pub struct DynamicsModel {
 /// Column `i` of a `[B, n]` tensor, as `[B, 1]`.
 fn col(t: &Tensor, i: usize) -> Result<Tensor> {
     t.narrow(1, i, 1)
+}
+
+/// 1 where the pusher's path from `p` along `d` (block frame, `[B, 1]`
+/// columns) comes within the gate radius of the T's centre, else 0.
+fn contact_mask(px: &Tensor, py: &Tensor, dx: &Tensor, dy: &Tensor) -> Result<Tensor> {
+    let (px, py, dx, dy) = (px.detach(), py.detach(), dx.detach(), dy.detach());
+    let cx = px.affine(-1.0, f64::from(GATE_CENTRE_MM[0]))?;
+    let cy = py.affine(-1.0, f64::from(GATE_CENTRE_MM[1]))?;
+    let dd = (dx.sqr()? + dy.sqr()?)?;
+    let dot = ((&cx * &dx)? + (&cy * &dy)?)?;
+    // dd = 0 (no motion): u = 0 via the clamp of 0 / tiny.
+    let u = (dot / dd.affine(1.0, 1e-12)?)?.clamp(0f32, 1f32)?;
+    let ex = (cx - (&u * &dx)?)?;
+    let ey = (cy - (&u * &dy)?)?;
+    let d2 = (ex.sqr()? + ey.sqr()?)?;
+    let g2 = f64::from(CONTACT_GATE_MM * CONTACT_GATE_MM);
+    d2.le(g2)?.to_dtype(DType::F32)
 }
 
 impl DynamicsModel {
@@ -88,7 +106,9 @@ impl DynamicsModel {
         let last = self.layers.len() - 1;
         let mut h = x.clone();
         for (i, (w, b)) in self.layers.iter().enumerate() {
-            h = h.matmul(&w.as_tensor().t()?)?.broadcast_add(b.as_tensor())?;
+            h = h
+                .matmul(&w.as_tensor().t()?)?
+                .broadcast_add(b.as_tensor())?;
             if i != last {
                 h = h.relu()?;
             }
@@ -96,7 +116,8 @@ impl DynamicsModel {
         Ok(h)
     }
 
-    /// Raw features → raw block-frame residual, normalisation included.
+    /// Raw features → raw block-frame residual, normalisation included
+    /// (without the contact gate, which [`Self::step`] applies).
     pub fn residuals(&self, feats: &Tensor) -> Result<Tensor> {
         let x = feats
             .broadcast_sub(&self.in_mean)?
@@ -115,10 +136,7 @@ impl DynamicsModel {
         let (c, sn) = (th.cos()?, th.sin()?);
         // Table → block frame: (c·vx + s·vy, −s·vx + c·vy).
         let local = |vx: &Tensor, vy: &Tensor| -> Result<(Tensor, Tensor)> {
-            Ok((
-                ((&c * vx)? + (&sn * vy)?)?,
-                ((&c * vy)? - (&sn * vx)?)?,
-            ))
+            Ok((((&c * vx)? + (&sn * vy)?)?, ((&c * vy)? - (&sn * vx)?)?))
         };
         let (plx, ply) = local(&(&px - &bx)?, &(&py - &by)?)?;
         let (tlx, tly) = local(&(col(a, 0)? - &bx)?, &(col(a, 1)? - &by)?)?;
@@ -126,12 +144,16 @@ impl DynamicsModel {
         let step_y = (&tly - &ply)?;
         let feats = Tensor::cat(&[&plx, &ply, &tlx, &tly, &step_x, &step_y], D::Minus1)?;
         let r = self.residuals(&feats)?;
+        // The contact gate (see `features::may_touch`): a constant mask, so
+        // no gradient flows through it.
+        let gate = contact_mask(&plx, &ply, &step_x, &step_y)?;
+        let r = Tensor::cat(
+            &[r.narrow(1, 0, 3)?.broadcast_mul(&gate)?, r.narrow(1, 3, 2)?],
+            D::Minus1,
+        )?;
         // Block frame → table: (c·rx − s·ry, s·rx + c·ry).
         let table = |rx: &Tensor, ry: &Tensor| -> Result<(Tensor, Tensor)> {
-            Ok((
-                ((&c * rx)? - (&sn * ry)?)?,
-                ((&sn * rx)? + (&c * ry)?)?,
-            ))
+            Ok((((&c * rx)? - (&sn * ry)?)?, ((&sn * rx)? + (&c * ry)?)?))
         };
         let (dbx, dby) = table(&col(&r, 0)?, &col(&r, 1)?)?;
         let (dpx, dpy) = table(&col(&r, 3)?, &col(&r, 4)?)?;

@@ -43,10 +43,10 @@ impl<const N: usize> Moments<N> {
 
     fn push(&mut self, x: &[f32; N]) {
         self.n += 1.0;
-        for i in 0..N {
-            let v = f64::from(x[i]);
-            self.sum[i] += v;
-            self.sq[i] += v * v;
+        for ((s, q), &v) in self.sum.iter_mut().zip(&mut self.sq).zip(x) {
+            let v = f64::from(v);
+            *s += v;
+            *q += v * v;
         }
     }
 

@@ -7,7 +7,7 @@
 //! memory). The feature transform and the residual decoding are the same
 //! functions training uses ([`super::features`]).
 
-use super::features::{FEAT_DIM, OUT_DIM, decode_cs, features_cs};
+use super::features::{FEAT_DIM, OUT_DIM, decode_cs, features_cs, may_touch};
 use super::file::DynamicsWeights;
 use super::kernel::{PackedLinear, padded};
 use crate::obs::{ACTION_DIM, STATE_DIM};
@@ -69,6 +69,9 @@ pub struct DynamicsRuntime {
     h: [Vec<f32>; 2],
     /// (cos θ, sin θ) per sample, shared by the features and the decoding.
     trig: Vec<[f32; 2]>,
+    /// Per sample: can the pusher touch the block this step (the contact
+    /// gate of [`super::features`])?
+    touch: Vec<bool>,
     /// Dense input and output rows for [`Backend::Matrixmultiply`] (empty
     /// otherwise).
     mm_scratch: [Vec<f32>; 2],
@@ -103,7 +106,9 @@ impl DynamicsRuntime {
             })
             .collect();
         assert!(
-            layers.first().is_some_and(|l| l.packed.in_dim() == FEAT_DIM)
+            layers
+                .first()
+                .is_some_and(|l| l.packed.in_dim() == FEAT_DIM)
                 && layers.last().is_some_and(|l| l.packed.out_dim() == OUT_DIM)
         );
         let stride = layers
@@ -131,6 +136,7 @@ impl DynamicsRuntime {
             feat: vec![0.0; capacity * FEAT_STRIDE],
             h: [vec![0.0; capacity * stride], vec![0.0; capacity * stride]],
             trig: vec![[1.0, 0.0]; capacity],
+            touch: vec![true; capacity],
             mm_scratch,
             flops,
         };
@@ -158,9 +164,9 @@ impl DynamicsRuntime {
         self.step_batch(&s, &a, &mut out);
     }
 
-    /// The model's residuals (block frame, denormalised; see
-    /// [`super::features`]) for each (state, action), without applying
-    /// them. Never allocates with [`Backend::Packed`].
+    /// The model's residuals (block frame, denormalised, contact gate
+    /// applied; see [`super::features`]) for each (state, action), without
+    /// applying them. Never allocates with [`Backend::Packed`].
     pub fn residuals(
         &mut self,
         states: &[[f32; STATE_DIM]],
@@ -169,11 +175,10 @@ impl DynamicsRuntime {
     ) {
         let stride = self.stride();
         let (out_std, out_mean) = (self.out_std, self.out_mean);
-        let y = self.forward(states, actions);
+        self.forward(states, actions);
+        let y = &self.h[(self.layers.len() - 1) % 2];
         for (i, r) in out.iter_mut().enumerate().take(states.len()) {
-            for j in 0..OUT_DIM {
-                r[j] = y[i * stride + j] * out_std[j] + out_mean[j];
-            }
+            *r = denormalise(&y[i * stride..], &out_std, &out_mean, self.touch[i]);
         }
     }
 
@@ -181,9 +186,10 @@ impl DynamicsRuntime {
         self.h[0].len() / self.capacity
     }
 
-    /// Features → network outputs (normalised residuals), row stride
-    /// [`Self::stride`]; returns the buffer holding them.
-    fn forward(&mut self, states: &[[f32; STATE_DIM]], actions: &[[f32; ACTION_DIM]]) -> &[f32] {
+    /// Features → network outputs (normalised residuals, row stride
+    /// [`Self::stride`]) in `h[last layer % 2]`; also fills `trig` and
+    /// `touch` for the decoding.
+    fn forward(&mut self, states: &[[f32; STATE_DIM]], actions: &[[f32; ACTION_DIM]]) {
         let m = states.len();
         assert!(
             m == actions.len() && m <= self.capacity,
@@ -195,6 +201,7 @@ impl DynamicsRuntime {
             let (sn, c) = states[i][2].sin_cos();
             self.trig[i] = [c, sn];
             let f = features_cs(&states[i], &actions[i], c, sn);
+            self.touch[i] = may_touch(&f);
             let row = &mut self.feat[i * FEAT_STRIDE..i * FEAT_STRIDE + FEAT_DIM];
             for j in 0..FEAT_DIM {
                 row[j] = (f[j] - self.in_mean[j]) * self.in_inv_std[j];
@@ -220,7 +227,6 @@ impl DynamicsRuntime {
                 }
             }
         }
-        &self.h[last % 2]
     }
 }
 
@@ -253,6 +259,23 @@ fn mm_layer(
     }
 }
 
+/// A network output row → the residual; the block's part is exactly zero
+/// when the gate says no contact is possible.
+#[inline(always)]
+fn denormalise(
+    y: &[f32],
+    std: &[f32; OUT_DIM],
+    mean: &[f32; OUT_DIM],
+    touch: bool,
+) -> [f32; OUT_DIM] {
+    let mut r = [0.0; OUT_DIM];
+    let first = if touch { 0 } else { 3 };
+    for j in first..OUT_DIM {
+        r[j] = y[j] * std[j] + mean[j];
+    }
+    r
+}
+
 impl BatchDynamics for DynamicsRuntime {
     fn capacity(&self) -> usize {
         self.capacity
@@ -271,10 +294,7 @@ impl BatchDynamics for DynamicsRuntime {
         // `forward` leaves its result in h[last layer % 2].
         let y = &self.h[(self.layers.len() - 1) % 2];
         for i in 0..states.len() {
-            let mut r = [0.0; OUT_DIM];
-            for j in 0..OUT_DIM {
-                r[j] = y[i * stride + j] * out_std[j] + out_mean[j];
-            }
+            let r = denormalise(&y[i * stride..], &out_std, &out_mean, self.touch[i]);
             let [c, sn] = self.trig[i];
             next[i] = decode_cs(&states[i], &r, c, sn);
         }

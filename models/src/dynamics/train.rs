@@ -332,7 +332,11 @@ pub fn train_dynamics(
         if !v.is_finite() {
             return Err(DynamicsError::Diverged { step, loss: v });
         }
-        ema = if ema.is_nan() { v } else { 0.98 * ema + 0.02 * v };
+        ema = if ema.is_nan() {
+            v
+        } else {
+            0.98 * ema + 0.02 * v
+        };
         if step % 10 == 0 || step + 1 == opts.steps {
             bar.set_message(format!("loss {ema:.4}"));
         }

@@ -252,7 +252,14 @@ pub fn bench_mppi(
         let mut next = [state];
         world.step_batch(&[state], &[first], &mut next);
         state = next[0];
-        if !state.iter().all(|v| v.is_finite()) {
+        // An untrained or poor model can fling the block away; off the
+        // table the numbers (and `sin_cos` of huge angles) stop being
+        // representative, so start over.
+        let on_table = state[..2]
+            .iter()
+            .chain(&state[3..])
+            .all(|v| (0.0..=512.0).contains(v));
+        if !(on_table && state[2].abs() < 50.0) {
             state = [200.0, 300.0, 0.3, 150.0, 200.0];
         }
     }
@@ -264,12 +271,11 @@ pub fn bench_mppi(
     let rollout = time_rollout(&mut packed, &s0, &acts, reps);
     let mut mm = DynamicsRuntime::with_backend(model, k, Backend::Matrixmultiply);
     let rollout_mm = time_rollout(&mut mm, &s0, &acts, reps);
-    let rollout_candle = time_candle_rollout(model, &s0, &acts, reps.min(50)).map_err(|e| {
-        MppiError::Config {
+    let rollout_candle =
+        time_candle_rollout(model, &s0, &acts, reps.min(50)).map_err(|e| MppiError::Config {
             field: "candle",
             why: e.to_string(),
-        }
-    })?;
+        })?;
 
     let flops_step = packed.flops_per_sample_step() as f64;
     let steps_replan = mppi.sample_steps_per_replan();

@@ -1,8 +1,12 @@
-//! MPPI's cost terms, per sample and step, in one unit: **decimetres**
-//! (100 mm). `MppiConfig::temperature` (λ) is in that unit, so the default
-//! λ = 0.05 means a sample whose horizon-averaged keypoint distance is 5 mm
-//! worse gets e⁻¹ of the weight: selective enough to follow the best pushes,
-//! soft enough to average several of them.
+//! MPPI's cost terms, per sample and step, in one unit: **centimetres**
+//! (10 mm). `MppiConfig::temperature` (λ) is in that unit, so the default
+//! λ = 0.05 means a sample whose horizon-averaged keypoint distance is
+//! 0.5 mm worse gets e⁻¹ of the weight. That is selective (on the analytic
+//! push test the update averages the best ~2–5 % of 256 samples), which is
+//! what lets the plan keep improving when the block is within a few mm of
+//! its target and every sample's cost differs by fractions of a mm; a unit
+//! of 10 cm left the weights nearly uniform and the block stalled ~7 mm
+//! short (measured with `models/tests/mppi_planner.rs`'s analytic model).
 //!
 //! - pose: mean distance of the block's 9 keypoints to the target's (a
 //!   distance, not its square, so the weights keep resolving differences
@@ -17,7 +21,7 @@ use ndap_rt::task::pusht::{BAR, KEYPOINTS9_LOCAL_MM, PUSHER_RADIUS, STEM};
 use crate::obs::STATE_DIM;
 
 /// The cost unit, mm.
-pub const COST_UNIT_MM: f32 = 100.0;
+pub const COST_UNIT_MM: f32 = 10.0;
 
 /// The target's keypoints and the weights, prepared once per replan.
 #[derive(Debug, Clone, Copy)]
@@ -73,9 +77,8 @@ impl CostModel {
         let (s, c) = state[2].sin_cos();
         let kp = keypoints(state[0], state[1], c, s);
         let mut sum = 0.0;
-        for i in 0..9 {
-            let dx = kp[i][0] - self.target_kp[i][0];
-            let dy = kp[i][1] - self.target_kp[i][1];
+        for (p, t) in kp.iter().zip(&self.target_kp) {
+            let (dx, dy) = (p[0] - t[0], p[1] - t[1]);
             sum += (dx * dx + dy * dy).sqrt();
         }
         sum / (9.0 * COST_UNIT_MM)
@@ -126,18 +129,18 @@ mod tests {
         let m = CostModel::new(&target, 1.0, 1.0, 1.0);
         let at = [256.0, 256.0, 0.5, 0.0, 0.0];
         assert!(m.pose(&at) < 1e-5);
-        // A pure 10 mm shift moves every keypoint 10 mm: 0.1 units.
+        // A pure 10 mm shift moves every keypoint 10 mm: 1 unit.
         let shifted = [266.0, 256.0, 0.5, 0.0, 0.0];
-        assert!((m.pose(&shifted) - 0.1).abs() < 1e-4);
+        assert!((m.pose(&shifted) - 1.0).abs() < 1e-4);
         // Pusher 15 mm below the bar's outer edge (y = −15 local): touching.
         let touching = [100.0, 100.0, 0.0, 100.0, 85.0];
         assert_eq!(CostModel::approach(&touching), 0.0);
         let away = [100.0, 100.0, 0.0, 100.0, 35.0]; // 65 mm from the edge
-        assert!((CostModel::approach(&away) - 0.5).abs() < 1e-5);
+        assert!((CostModel::approach(&away) - 5.0).abs() < 1e-4);
         // Rotated block: pusher beyond the stem's tip (120 mm along local y).
         let rot = [100.0, 100.0, core::f32::consts::FRAC_PI_2, -55.0, 100.0];
-        assert!((CostModel::approach(&rot) - 0.2).abs() < 1e-4);
-        assert!((CostModel::smooth(&[30.0, 40.0], &[0.0, 0.0]) - 0.25).abs() < 1e-6);
+        assert!((CostModel::approach(&rot) - 2.0).abs() < 1e-3);
+        assert!((CostModel::smooth(&[30.0, 40.0], &[0.0, 0.0]) - 25.0).abs() < 1e-4);
         assert!(m.pose(&[f32::NAN, 0.0, 0.0, 0.0, 0.0]).is_nan());
         assert!(CostModel::approach(&[0.0, 0.0, 0.0, f32::NAN, 0.0]).is_nan());
     }

@@ -50,8 +50,8 @@ impl Gaussian {
 pub fn fill_ar1(g: &mut Gaussian, sigma: f32, rho: f32, h: usize, k: usize, out: &mut [[f32; 2]]) {
     assert!(out.len() >= h * k);
     let innov = sigma * (1.0 - rho * rho).max(0.0).sqrt();
-    for j in 0..k {
-        out[j] = [sigma * g.sample(), sigma * g.sample()];
+    for e in out.iter_mut().take(k) {
+        *e = [sigma * g.sample(), sigma * g.sample()];
     }
     for t in 1..h {
         for j in 0..k {
@@ -79,7 +79,11 @@ mod tests {
                 .map(|j| f64::from(out[t * k + j][0]).powi(2))
                 .sum::<f64>()
                 / k as f64;
-            assert!((var.sqrt() - 10.0).abs() < 0.5, "step {t}: σ {}", var.sqrt());
+            assert!(
+                (var.sqrt() - 10.0).abs() < 0.5,
+                "step {t}: σ {}",
+                var.sqrt()
+            );
         }
         let cov: f64 = (0..k)
             .map(|j| f64::from(out[3 * k + j][1]) * f64::from(out[4 * k + j][1]))

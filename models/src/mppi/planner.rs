@@ -4,7 +4,8 @@
 //! One replan:
 //! 1. **Warm start**: shift the previous plan one step (the first action
 //!    has been executed) and repeat its last action at the end; a cold
-//!    start holds the pusher where it is.
+//!    start (first replan, after `reset`, or when the pusher is far from
+//!    where the plan left it) holds the pusher where it is.
 //! 2. `iterations` times: draw K AR(1) noise sequences (sample 0 gets none,
 //!    so the current plan is always among the candidates), add them to the
 //!    plan, **clamp** each sequence to the action bounds (each step at most
@@ -29,7 +30,14 @@ use super::noise::{Gaussian, fill_ar1};
 use super::{ACTION_MAX_MM, ACTION_MIN_MM, MppiError};
 use crate::dynamics::{BatchDynamics, DynamicsRuntime};
 use crate::obs::{ACTION_DIM, STATE_DIM, TaskState, action_to_m};
-use crate::planner::{ActionChunk, MAX_CHUNK, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
+use crate::planner::{
+    ActionChunk, MAX_CHUNK, PlanError, PlanInput, PlanMode, PlanOutcome, Planner,
+};
+
+/// A warm start is dropped when the pusher is more than this many step
+/// bounds away from the plan's last executed target (the servo follows a
+/// target within about one tick, so a healthy loop is well inside it).
+const STALE_STEPS: f32 = 3.0;
 
 /// Counters and the last replan's numbers, for status and logs.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -249,7 +257,13 @@ impl<D: BatchDynamics> Mppi<D> {
         self.u_saved.copy_from_slice(&self.u);
         self.prev_saved = self.prev_action;
         let pusher = [state[3], state[4]];
-        if self.prev_action.is_some() {
+        // A plan the pusher is nowhere near (another planner drove it
+        // meanwhile, or the servo held it) would anchor the step bound at
+        // a stale point: start cold instead.
+        let stale = self.prev_action.is_some_and(|p| {
+            (p[0] - pusher[0]).hypot(p[1] - pusher[1]) > STALE_STEPS * self.max_step
+        });
+        if self.prev_action.is_some() && !stale {
             self.shift_plan();
         } else {
             self.u.fill(pusher);
@@ -306,13 +320,13 @@ impl<D: BatchDynamics> Mppi<D> {
         for t in 0..h {
             let acts = &self.samples[t * k..(t + 1) * k];
             self.model.step_batch(&self.cur, acts, &mut self.next);
-            for j in 0..k {
+            for (j, a) in acts.iter().enumerate() {
                 let prev = if t == 0 {
                     anchor
                 } else {
                     self.samples[(t - 1) * k + j]
                 };
-                self.cost[j] += inv_h * cost.running(&self.next[j], &acts[j], &prev);
+                self.cost[j] += inv_h * cost.running(&self.next[j], a, &prev);
             }
             std::mem::swap(&mut self.cur, &mut self.next);
         }

@@ -114,7 +114,7 @@ impl UnetConfig {
             return Err("n_groups must be > 0".into());
         }
         for (i, &c) in self.down_dims.iter().enumerate() {
-            if c == 0 || c % self.n_groups != 0 {
+            if c == 0 || !c.is_multiple_of(self.n_groups) {
                 return Err(format!(
                     "down_dims[{i}] = {c} must be a positive multiple of n_groups = {}",
                     self.n_groups
@@ -122,16 +122,16 @@ impl UnetConfig {
             }
         }
         let factor = 1usize << (self.down_dims.len() - 1);
-        if self.horizon == 0 || self.horizon % factor != 0 {
+        if self.horizon == 0 || !self.horizon.is_multiple_of(factor) {
             return Err(format!(
                 "horizon = {} must be a positive multiple of 2^(levels-1) = {factor}",
                 self.horizon
             ));
         }
-        if self.kernel_size == 0 || self.kernel_size % 2 == 0 {
+        if self.kernel_size.is_multiple_of(2) {
             return Err(format!("kernel_size = {} must be odd", self.kernel_size));
         }
-        if self.step_embed_dim < 4 || self.step_embed_dim % 2 != 0 {
+        if self.step_embed_dim < 4 || !self.step_embed_dim.is_multiple_of(2) {
             return Err(format!(
                 "step_embed_dim = {} must be even and >= 4",
                 self.step_embed_dim
@@ -524,17 +524,35 @@ mod tests {
     #[test]
     fn default_config_is_valid_and_bad_fields_are_named() {
         UnetConfig::default().validate().unwrap();
-        let mut c = UnetConfig::default();
-        c.horizon = 10;
-        assert!(c.validate().unwrap_err().contains("horizon"));
-        let mut c = UnetConfig::default();
-        c.down_dims = vec![64, 100];
-        assert!(c.validate().unwrap_err().contains("down_dims[1]"));
-        let mut c = UnetConfig::default();
-        c.kernel_size = 4;
-        assert!(c.validate().unwrap_err().contains("kernel_size"));
-        let mut c = UnetConfig::default();
-        c.step_embed_dim = 7;
+        let bad = |c: UnetConfig| c.validate().unwrap_err();
+        let d = UnetConfig::default;
+        assert!(bad(UnetConfig { horizon: 10, ..d() }).contains("horizon"));
+        assert!(
+            bad(UnetConfig {
+                down_dims: vec![64, 100],
+                ..d()
+            })
+            .contains("down_dims[1]")
+        );
+        assert!(
+            bad(UnetConfig {
+                kernel_size: 4,
+                ..d()
+            })
+            .contains("kernel_size")
+        );
+        assert!(bad(UnetConfig { n_groups: 0, ..d() }).contains("n_groups"));
+        assert!(
+            bad(UnetConfig {
+                action_dim: 0,
+                ..d()
+            })
+            .contains("action_dim")
+        );
+        let c = UnetConfig {
+            step_embed_dim: 7,
+            ..d()
+        };
         assert!(c.validate().unwrap_err().contains("step_embed_dim"));
     }
 

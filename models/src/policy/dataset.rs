@@ -245,7 +245,10 @@ mod tests {
         assert_eq!(w.origin[13], (2, 0));
         let a = act_x(w.action_row(13));
         assert_eq!(a[0], 200.0);
-        assert_eq!(&a[1..9], &(200..208).map(|v| v as f32).collect::<Vec<_>>()[..]);
+        assert_eq!(
+            &a[1..9],
+            &(200..208).map(|v| v as f32).collect::<Vec<_>>()[..]
+        );
         assert_eq!(a[15], 207.0);
 
         assert!(matches!(
@@ -262,6 +265,11 @@ mod tests {
         assert_eq!((n.obs.min[18], n.obs.max[18]), (0.0, 108.0));
         let mut w = Windows::new(&set, Horizons::default()).unwrap();
         w.normalize(&n);
-        assert!(w.cond.iter().chain(&w.actions).all(|v| (-1.0..=1.0).contains(v)));
+        assert!(
+            w.cond
+                .iter()
+                .chain(&w.actions)
+                .all(|v| (-1.0..=1.0).contains(v))
+        );
     }
 }

@@ -22,11 +22,14 @@
 //! ε̃ = (z − α x̃)/σ; the v-loss is the x-loss weighted by 1 + SNR, the
 //! "SNR+1" weighting of the paper. The student predicts **v**, not ε: with
 //! ε-prediction x̂₀ = (z − σ ε̂)/α amplifies the network's error by 1/α at
-//! the first (noisiest) step, which is all a 1-step student has. The first
-//! student is initialised from the ε-teacher's weights (the features
-//! carry over; the output head re-learns its meaning), later ones from the
-//! previous student. The 8-step DDIM teacher (84, 72, …, 0) gives students
-//! on (84, 60, 36, 12), (84, 36) and (84).
+//! the first (noisiest) step, which is all a 1-step student has.
+//!
+//! Because the teacher predicts ε, a first round re-parameterises it: a
+//! v-student on the teacher's own timesteps learns to take the teacher's
+//! single steps (the same target with one teacher step instead of two).
+//! Every student starts from the previous network's weights (the features
+//! carry over). The 8-step DDIM teacher (84, 72, …, 0) gives students on
+//! (84, 72, …, 0) with v, then (84, 60, 36, 12), (84, 36) and (84).
 
 use std::time::Instant;
 
@@ -50,7 +53,14 @@ pub struct DistillOptions {
     /// DDIM steps of the teacher when it is not already a distilled
     /// student (a power-of-two multiple of `target_nfe`; DP's DDIM uses 8).
     pub teacher_ddim_steps: usize,
-    /// Optimiser settings of each round (`length` per round).
+    /// What the students predict. `V` (the default) is what a 1-step
+    /// student needs; `Epsilon` skips the re-parameterisation round and
+    /// starts the first halving from the teacher itself.
+    pub student_parameterisation: Parameterisation,
+    /// Length of the ε→v re-parameterisation round (it re-learns the output
+    /// head, so it needs more steps than a halving round).
+    pub reparam_length: TrainLength,
+    /// Optimiser settings of each round (`length` per halving round).
     pub optim: OptimOptions,
 }
 
@@ -59,6 +69,8 @@ impl Default for DistillOptions {
         Self {
             target_nfe: 2,
             teacher_ddim_steps: 8,
+            student_parameterisation: Parameterisation::V,
+            reparam_length: TrainLength::Steps(10_000),
             optim: OptimOptions {
                 length: TrainLength::Steps(5_000),
                 warmup_steps: 100,
@@ -71,12 +83,14 @@ impl Default for DistillOptions {
 }
 
 impl DistillOptions {
-    /// CI-sized: 60 steps per round at batch 64.
+    /// CI-sized: 100 steps per halving round (400 to re-parameterise) at
+    /// batch 32.
     pub fn tiny() -> Self {
         Self {
+            reparam_length: TrainLength::Steps(400),
             optim: OptimOptions {
-                length: TrainLength::Steps(60),
-                batch_size: 64,
+                length: TrainLength::Steps(100),
+                batch_size: 32,
                 lr: 1e-3,
                 warmup_steps: 5,
                 ..OptimOptions::default()
@@ -126,7 +140,9 @@ pub fn distill_rounds(
     opts.optim.validate()?;
     let start = teacher_sampler(teacher, opts);
     let n = start.nfe();
-    if opts.target_nfe == 0 || opts.target_nfe >= n || n % opts.target_nfe != 0
+    if opts.target_nfe == 0
+        || opts.target_nfe >= n
+        || !n.is_multiple_of(opts.target_nfe)
         || !(n / opts.target_nfe).is_power_of_two()
     {
         return Err(PolicyError::options(
@@ -155,15 +171,27 @@ pub fn distill_rounds(
     let mut students = Vec::new();
     let mut cur_sampler = start;
     let mut cur_weights = clone_varmap(&teacher.weights)?;
-    while cur_sampler.nfe() > opts.target_nfe {
+    // A teacher with another parameterisation than the students' is first
+    // re-parameterised: a student on the same timesteps learns to take the
+    // teacher's single steps (k = 1). The halving rounds (k = 2) then start
+    // from a network that already predicts the students' quantity, so each
+    // only has to learn to skip a step.
+    let student_param = opts.student_parameterisation;
+    let mut k = if cur_sampler.parameterisation == student_param {
+        2
+    } else {
+        1
+    };
+    while cur_sampler.nfe() > opts.target_nfe || k == 1 {
         let started = Instant::now();
-        let student_ts: Vec<usize> = cur_sampler.timesteps.iter().step_by(2).copied().collect();
+        let student_ts: Vec<usize> = cur_sampler.timesteps.iter().step_by(k).copied().collect();
         let what = format!("distill {}→{}", cur_sampler.nfe(), student_ts.len());
         let teacher_net = unet_on(&teacher.meta.unet, &cur_weights)?;
         let student_weights = clone_varmap(&cur_weights)?;
         let student_net = unet_on(&teacher.meta.unet, &student_weights)?;
         let o = &opts.optim;
-        let steps = o.length.steps(batches.windows.len(), o.batch_size);
+        let length = if k == 1 { opts.reparam_length } else { o.length };
+        let steps = length.steps(batches.windows.len(), o.batch_size);
         let pb = progress_bar(steps, progress, &what);
         let tts = cur_sampler.timesteps.clone();
         let t_param = cur_sampler.parameterisation;
@@ -174,39 +202,44 @@ pub fn distill_rounds(
             let i: Vec<usize> = (0..b)
                 .map(|_| rng.uniform().random_range(0..student_ts.len()))
                 .collect();
-            let at = |k: usize| tts.get(k).copied();
-            // Student step from τ[2i] to τ[2i+2]; the teacher's via τ[2i+1].
-            let c1: Vec<_> = i
-                .iter()
-                .map(|&i| schedule.coef(tts[2 * i], at(2 * i + 1), false))
-                .collect();
-            let c2: Vec<_> = i
-                .iter()
-                .map(|&i| schedule.coef(tts[2 * i + 1], at(2 * i + 2), false))
-                .collect();
-            let (c1, c2) = (CoefTensors::new(&c1)?, CoefTensors::new(&c2)?);
+            let at = |j: usize| tts.get(j).copied();
+            // Student step from τ[k·i] to τ[k·i + k]; the teacher's k steps
+            // pass through the timesteps in between.
+            let coefs = (0..k)
+                .map(|j| {
+                    let c: Vec<_> = i
+                        .iter()
+                        .map(|&i| schedule.coef(tts[k * i + j], at(k * i + j + 1), false))
+                        .collect();
+                    CoefTensors::new(&c)
+                })
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            let (first, last) = (&coefs[0], &coefs[k - 1]);
             let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
-            let z = diffuse(&x0, &eps, &c1)?;
-            // Two deterministic teacher steps (no gradient through them).
-            let m1 = teacher_net.forward(&z, &c1.timestep, &cond)?.detach();
-            let z1 = ddim_step(&z, &m1, &c1, t_param, clip)?;
-            let m2 = teacher_net.forward(&z1, &c2.timestep, &cond)?.detach();
-            let z2 = ddim_step(&z1, &m2, &c2, t_param, clip)?;
-            // The x̃ one DDIM step from z must predict to land on z2.
-            // c2's "prev" columns are α″, σ″; c1's current columns α, σ.
-            let ratio = c2.sqrt_1m_ab_prev.broadcast_div(&c1.sqrt_1m_ab)?;
-            let num = (&z2 - z.broadcast_mul(&ratio)?)?;
-            let den = (&c2.sqrt_ab_prev - ratio.broadcast_mul(&c1.sqrt_ab)?)?;
+            let z = diffuse(&x0, &eps, first)?;
+            // Deterministic teacher steps (no gradient through them).
+            let mut z_end = z.clone();
+            for c in &coefs {
+                let m = teacher_net.forward(&z_end, &c.timestep, &cond)?.detach();
+                z_end = ddim_step(&z_end, &m, c, t_param, clip)?;
+            }
+            // The x̃ one DDIM step from z must predict to land on z_end:
+            // α″, σ″ are the last step's target, α, σ the first step's start.
+            let ratio = last.sqrt_1m_ab_prev.broadcast_div(&first.sqrt_1m_ab)?;
+            let num = (&z_end - z.broadcast_mul(&ratio)?)?;
+            let den = (&last.sqrt_ab_prev - ratio.broadcast_mul(&first.sqrt_ab)?)?;
             let x_t = num.broadcast_div(&den)?;
-            let eps_t = (&z - x_t.broadcast_mul(&c1.sqrt_ab)?)?.broadcast_div(&c1.sqrt_1m_ab)?;
-            let v_t = (eps_t.broadcast_mul(&c1.sqrt_ab)? - x_t.broadcast_mul(&c1.sqrt_1m_ab)?)?;
-            let v = student_net.forward(&z, &c1.timestep, &cond)?;
+            let eps_t =
+                (&z - x_t.broadcast_mul(&first.sqrt_ab)?)?.broadcast_div(&first.sqrt_1m_ab)?;
+            let v_t =
+                (eps_t.broadcast_mul(&first.sqrt_ab)? - x_t.broadcast_mul(&first.sqrt_1m_ab)?)?;
+            let v = student_net.forward(&z, &first.timestep, &cond)?;
             (v - v_t.detach())?.sqr()?.mean_all()
         })?;
         let student_sampler = SamplerSpec {
             kind: SamplerKind::Distilled,
             timesteps: student_ts.clone(),
-            parameterisation: Parameterisation::V,
+            parameterisation: student_param,
             clip_sample: clip,
         };
         record.rounds.push(RoundRecord {
@@ -230,6 +263,7 @@ pub fn distill_rounds(
         });
         cur_sampler = student_sampler;
         cur_weights = weights;
+        k = 2;
     }
     Ok(students)
 }
@@ -256,7 +290,10 @@ pub fn chunk_gap_mm(
     n: usize,
     seed: u64,
 ) -> Result<f64, PolicyError> {
-    let (sa, sb) = (sample_windows(a, data, n, seed)?, sample_windows(b, data, n, seed)?);
+    let (sa, sb) = (
+        sample_windows(a, data, n, seed)?,
+        sample_windows(b, data, n, seed)?,
+    );
     Ok(mean_abs(&sa, &sb))
 }
 
@@ -281,16 +318,27 @@ pub fn sample_windows(
     w.normalize(&m.normalizer);
     let n = n.min(w.len()).max(1);
     let idx: Vec<usize> = (0..n).map(|k| k * w.len() / n).collect();
-    let cond: Vec<f32> = idx.iter().flat_map(|&i| w.cond_row(i).iter().copied()).collect();
+    let cond: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| w.cond_row(i).iter().copied())
+        .collect();
     let cond = Tensor::from_vec(cond, (n, w.cond_dim()), &Device::Cpu)?;
     let net = p.network()?;
     let mut rng = GaussianRng::new(seed);
-    let out = super::reference::sample(&net, &NoiseSchedule::new(&m.schedule), &m.sampler, &cond, &mut rng)?;
+    let out = super::reference::sample(
+        &net,
+        &NoiseSchedule::new(&m.schedule),
+        &m.sampler,
+        &cond,
+        &mut rng,
+    )?;
     let mut v = out.flatten_all()?.to_vec1::<f32>()?;
     m.normalizer.action.unnormalize(&mut v);
     let h = &m.horizons;
     let a = m.action_dim;
     let lo = (h.n_obs_steps - 1) * a;
     let hi = lo + h.n_action_steps * a;
-    Ok(v.chunks(h.horizon * a).flat_map(|c| c[lo..hi].iter().copied()).collect())
+    Ok(v.chunks(h.horizon * a)
+        .flat_map(|c| c[lo..hi].iter().copied())
+        .collect())
 }

@@ -60,10 +60,14 @@ impl Ema {
                 .as_tensor();
             // `copy`/affine make fresh storage: the optimizer updates a Var's
             // storage in place, so sharing it would alias the average.
+            // `detach`: the weights are variables, so without it every
+            // average would record the op graph back to all earlier ones
+            // and memory would grow with every step.
+            let w = w.detach();
             *avg = if d == 0.0 {
                 w.copy()?
             } else {
-                ((&*avg * d)? + (w * (1.0 - d))?)?
+                ((&*avg * d)? + (w * (1.0 - d))?)?.detach()
             };
         }
         self.updates += 1;
@@ -101,7 +105,13 @@ mod tests {
     fn the_average_tracks_the_weights() {
         let vm = VarMap::new();
         let w = vm
-            .get(2, "w", candle_nn::Init::Const(1.0), DType::F32, &Device::Cpu)
+            .get(
+                2,
+                "w",
+                candle_nn::Init::Const(1.0),
+                DType::F32,
+                &Device::Cpu,
+            )
             .unwrap();
         let mut ema = Ema::new(&vm, 0.75, 0.9999).unwrap();
         let set = |v: f32| {
@@ -110,10 +120,12 @@ mod tests {
                 .set(&Tensor::new(&[v, v], &Device::Cpu).unwrap())
                 .unwrap();
         };
-        let avg = |e: &Ema| e.to_varmap().unwrap().data().lock().unwrap()["w"]
-            .as_tensor()
-            .to_vec1::<f32>()
-            .unwrap()[0];
+        let avg = |e: &Ema| {
+            e.to_varmap().unwrap().data().lock().unwrap()["w"]
+                .as_tensor()
+                .to_vec1::<f32>()
+                .unwrap()[0]
+        };
         set(3.0);
         ema.update(&vm).unwrap();
         assert_eq!(avg(&ema), 3.0, "the first update copies");

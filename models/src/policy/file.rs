@@ -8,7 +8,7 @@
 //! contradicts itself, and missing, extra, mis-typed, mis-shaped or
 //! non-finite tensors; every error names the file and the field or tensor.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use super::PolicyError;
 use super::dataset::Horizons;
 use super::distill::DistillRecord;
-use super::init::{expected_shapes, unet_on, weights_by_name};
+use super::init::{NamedWeights, expected_shapes, unet_on, weights_by_name};
 use super::normalizer::PolicyNormalizer;
 use super::schedule::{NoiseSchedule, SamplerSpec, ScheduleSpec};
 use super::train::{TrainOptions, TrainSummary};
@@ -263,7 +263,8 @@ impl TrainedPolicy {
             return Err(field(&f, what));
         }
 
-        let st = SafeTensors::deserialize(&bytes).map_err(|e| format(format!("safetensors: {e}")))?;
+        let st =
+            SafeTensors::deserialize(&bytes).map_err(|e| format(format!("safetensors: {e}")))?;
         let tensor_err = |name: &str, what: String| PolicyError::Tensor {
             path: p.clone(),
             name: name.to_string(),
@@ -286,7 +287,10 @@ impl TrainedPolicy {
                     .tensor(name)
                     .map_err(|_| tensor_err(name, format!("missing (expected shape {shape:?})")))?;
                 if t.dtype() != Dtype::F32 {
-                    return Err(tensor_err(name, format!("dtype {:?}, expected F32", t.dtype())));
+                    return Err(tensor_err(
+                        name,
+                        format!("dtype {:?}, expected F32", t.dtype()),
+                    ));
                 }
                 if t.shape() != shape.as_slice() {
                     return Err(tensor_err(
@@ -314,7 +318,7 @@ impl TrainedPolicy {
     }
 
     /// Weights by name, for [`crate::runtime::UnetRuntime::from_tensors`].
-    pub fn tensors(&self) -> Result<BTreeMap<String, (Vec<usize>, Vec<f32>)>, PolicyError> {
+    pub fn tensors(&self) -> Result<NamedWeights, PolicyError> {
         Ok(weights_by_name(&self.weights)?)
     }
 }

@@ -45,7 +45,7 @@ pub fn seeded_tensor(init: Init, shape: &Shape, seed: u64) -> Result<Tensor> {
     };
     let normal = |rng: &mut GaussianRng, mean: f64, std: f64| -> Vec<f32> {
         (0..n)
-            .map(|_| (mean + std * f64::from(rng.next())) as f32)
+            .map(|_| (mean + std * f64::from(rng.draw())) as f32)
             .collect()
     };
     let data = match init {
@@ -91,7 +91,11 @@ impl SimpleBackend for SeededBackend<'_> {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.map.data().lock().expect("varmap lock").contains_key(name)
+        self.map
+            .data()
+            .lock()
+            .expect("varmap lock")
+            .contains_key(name)
     }
 }
 
@@ -138,8 +142,11 @@ pub fn clone_varmap(vm: &VarMap) -> Result<VarMap> {
     Ok(out)
 }
 
+/// Weights by name: (shape, row-major f32), sorted.
+pub type NamedWeights = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
 /// Every weight, sorted by name, as (shape, row-major f32).
-pub fn weights_by_name(vm: &VarMap) -> Result<BTreeMap<String, (Vec<usize>, Vec<f32>)>> {
+pub fn weights_by_name(vm: &VarMap) -> Result<NamedWeights> {
     let data = vm.data().lock().expect("varmap lock");
     data.iter()
         .map(|(k, v)| {
@@ -174,6 +181,9 @@ mod tests {
         // PyTorch's default: uniform ±1/√fan_in, fan-in 4.
         let v = &a["x"].1;
         assert!(v.iter().all(|v| v.abs() <= 0.5));
-        assert!(v.iter().any(|v| v.abs() > 0.3), "spread over the range: {v:?}");
+        assert!(
+            v.iter().any(|v| v.abs() > 0.3),
+            "spread over the range: {v:?}"
+        );
     }
 }

@@ -11,8 +11,7 @@ pub fn cosine_with_warmup(step: usize, warmup: usize, total: usize) -> f64 {
     }
     // diffusers lets the cosine rise again past `total`; clamping keeps a
     // caller that overruns at rate 0 instead.
-    let progress =
-        ((step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64).min(1.0);
+    let progress = ((step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64).min(1.0);
     (0.5 * (1.0 + (std::f64::consts::PI * progress).cos())).max(0.0)
 }
 
@@ -28,6 +27,10 @@ mod tests {
         assert!((cosine_with_warmup(60, 10, 110) - 0.5).abs() < 1e-12);
         assert!(cosine_with_warmup(110, 10, 110).abs() < 1e-12);
         assert_eq!(cosine_with_warmup(0, 0, 100), 1.0, "no warm-up");
-        assert_eq!(cosine_with_warmup(200, 10, 110), 0.0, "clamped after the end");
+        assert_eq!(
+            cosine_with_warmup(200, 10, 110),
+            0.0,
+            "clamped after the end"
+        );
     }
 }

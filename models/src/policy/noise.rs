@@ -35,7 +35,7 @@ impl GaussianRng {
     }
 
     /// One standard-normal value.
-    pub fn next(&mut self) -> f32 {
+    pub fn draw(&mut self) -> f32 {
         if let Some(v) = self.spare.take() {
             return v;
         }
@@ -52,7 +52,7 @@ impl GaussianRng {
     /// Fills `out` with standard-normal values.
     pub fn fill(&mut self, out: &mut [f32]) {
         for v in out {
-            *v = self.next();
+            *v = self.draw();
         }
     }
 
@@ -75,15 +75,19 @@ mod tests {
         assert_ne!(a[..10], GaussianRng::new(8).vec(10)[..]);
         let n = a.len() as f64;
         let mean = a.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
-        let var = a.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum::<f64>() / n;
+        let var = a
+            .iter()
+            .map(|&v| (f64::from(v) - mean).powi(2))
+            .sum::<f64>()
+            / n;
         // 20k draws: the mean's standard error is 0.007, the variance's 0.01.
         assert!(mean.abs() < 0.03, "mean {mean}");
         assert!((var - 1.0).abs() < 0.05, "variance {var}");
         let tail = a.iter().filter(|v| v.abs() > 1.96).count() as f64 / n;
         assert!((tail - 0.05).abs() < 0.01, "two-sided 5% tail {tail}");
         let mut r = GaussianRng::new(7);
-        r.next();
+        r.draw();
         r.reseed(7);
-        assert_eq!(r.next(), a[0]);
+        assert_eq!(r.draw(), a[0]);
     }
 }

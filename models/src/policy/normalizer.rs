@@ -88,9 +88,7 @@ impl MinMaxNormalizer {
                 self.max.len()
             ));
         }
-        if let Some(i) =
-            (0..dim).find(|&i| !(self.min[i].is_finite() && self.max[i].is_finite()))
-        {
+        if let Some(i) = (0..dim).find(|&i| !(self.min[i].is_finite() && self.max[i].is_finite())) {
             return Err(format!("dimension {i} is not finite"));
         }
         if let Some(i) = (0..dim).find(|&i| self.max[i] < self.min[i]) {
@@ -124,7 +122,11 @@ mod tests {
         let mut flat: Vec<f32> = rows.iter().flatten().copied().collect();
         let orig = flat.clone();
         n.normalize(&mut flat);
-        assert_eq!(&flat[..3], &[-1.0, 1.0, 0.0], "extremes on the box, constant at 0");
+        assert_eq!(
+            &flat[..3],
+            &[-1.0, 1.0, 0.0],
+            "extremes on the box, constant at 0"
+        );
         assert_eq!(&flat[3..6], &[1.0, -1.0, 0.0]);
         assert_eq!(flat[6], 0.0);
         n.unnormalize(&mut flat);

@@ -166,7 +166,10 @@ mod tests {
                 let mut got = z.clone();
                 step_in_place(&c, kind, param, true, &mut got, &m, &noise);
                 for (a, b) in got.iter().zip(&want) {
-                    assert!((a - b).abs() < 1e-5, "{param:?} {kind:?}: {got:?} vs {want:?}");
+                    assert!(
+                        (a - b).abs() < 1e-5,
+                        "{param:?} {kind:?}: {got:?} vs {want:?}"
+                    );
                 }
             }
         }

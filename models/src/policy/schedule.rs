@@ -81,7 +81,11 @@ impl NoiseSchedule {
             panic!("invalid schedule: {field}: {what}");
         }
         let n = spec.train_steps;
-        let alpha_bar = |t: f64| ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2).cos().powi(2);
+        let alpha_bar = |t: f64| {
+            ((t + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2)
+                .cos()
+                .powi(2)
+        };
         let betas: Vec<f32> = (0..n)
             .map(|i| {
                 let (t1, t2) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);

@@ -90,7 +90,8 @@ mod tests {
         for ep in &set.episodes {
             let last = TaskState::from_row(ep.states.last().unwrap());
             let g = last.block.transform_point(APPROACH_LOCAL);
-            let d = ((last.pusher_xy[0] - g[0]).powi(2) + (last.pusher_xy[1] - g[1]).powi(2)).sqrt();
+            let d =
+                ((last.pusher_xy[0] - g[0]).powi(2) + (last.pusher_xy[1] - g[1]).powi(2)).sqrt();
             assert!(d < 1e-3, "{d} m from the approach point after 30 ticks");
             assert_eq!(ep.states.len(), 31);
         }

@@ -5,9 +5,9 @@
 //! Determinism: the weights are initialised from the seed (see
 //! [`super::init`]), and the batch order, timesteps and noise come from one
 //! ChaCha8 stream, so two runs with the same options and data give the same
-//! weights bit for bit. That also holds across candle's CPU thread count
-//! as far as tested (see the report in `tests/policy_train.rs`): candle's
-//! matmul splits work over output tiles, so each sum is taken in one order.
+//! weights bit for bit. The same digest came out with RAYON_NUM_THREADS=1
+//! and 2 (tiny config, batch 16): candle's CPU matmul splits work over
+//! output tiles, so each sum is still taken in one order.
 
 use std::time::Instant;
 
@@ -161,7 +161,9 @@ impl Default for TrainOptions {
 
 impl TrainOptions {
     /// A configuration for CI and tests: a two-level U-Net of 16/32
-    /// channels, 100 steps at batch 64 — seconds on one core.
+    /// channels, 100 steps at batch 32 and a high learning rate — seconds
+    /// on one core (a tiny net tolerates lr 3e-3; DP's 1e-4 suits 65 M
+    /// parameters and hours of training).
     pub fn tiny() -> Self {
         Self {
             unet: UnetConfig {
@@ -171,8 +173,8 @@ impl TrainOptions {
             },
             optim: OptimOptions {
                 length: TrainLength::Steps(100),
-                batch_size: 64,
-                lr: 1e-3,
+                batch_size: 32,
+                lr: 3e-3,
                 warmup_steps: 10,
                 ..OptimOptions::default()
             },
@@ -209,7 +211,10 @@ impl TrainOptions {
         if self.ddim_steps == 0 || self.ddim_steps > self.schedule.train_steps {
             return Err(PolicyError::options(
                 "ddim_steps",
-                format!("{} is outside 1..={}", self.ddim_steps, self.schedule.train_steps),
+                format!(
+                    "{} is outside 1..={}",
+                    self.ddim_steps, self.schedule.train_steps
+                ),
             ));
         }
         self.optim.validate()
@@ -255,7 +260,11 @@ pub(crate) struct Batches {
 }
 
 impl Batches {
-    pub fn new(data: &TrajectorySet, h: Horizons, n: &PolicyNormalizer) -> Result<Self, PolicyError> {
+    pub fn new(
+        data: &TrajectorySet,
+        h: Horizons,
+        n: &PolicyNormalizer,
+    ) -> Result<Self, PolicyError> {
         let mut windows = Windows::new(data, h)?;
         windows.normalize(n);
         let order = (0..windows.len()).collect();
@@ -268,7 +277,11 @@ impl Batches {
 
     /// The next batch as (x₀ `[B, H, A]`, cond `[B, G]`), reshuffling at
     /// the start of each pass (the last batch of a pass may be short).
-    pub fn next(&mut self, batch: usize, rng: &mut GaussianRng) -> candle_core::Result<(Tensor, Tensor)> {
+    pub fn next(
+        &mut self,
+        batch: usize,
+        rng: &mut GaussianRng,
+    ) -> candle_core::Result<(Tensor, Tensor)> {
         if self.pos >= self.order.len() {
             self.order.shuffle(rng.uniform());
             self.pos = 0;
@@ -277,8 +290,14 @@ impl Batches {
         self.pos += idx.len();
         let w = &self.windows;
         let (h, g) = (w.horizons.horizon, w.cond_dim());
-        let x0: Vec<f32> = idx.iter().flat_map(|&i| w.action_row(i).iter().copied()).collect();
-        let cond: Vec<f32> = idx.iter().flat_map(|&i| w.cond_row(i).iter().copied()).collect();
+        let x0: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| w.action_row(i).iter().copied())
+            .collect();
+        let cond: Vec<f32> = idx
+            .iter()
+            .flat_map(|&i| w.cond_row(i).iter().copied())
+            .collect();
         Ok((
             Tensor::from_vec(x0, (idx.len(), h, ACTION_DIM), &Device::Cpu)?,
             Tensor::from_vec(cond, (idx.len(), g), &Device::Cpu)?,
@@ -365,7 +384,9 @@ pub fn train_dp(
     let (final_weights, losses) = optimize(&weights, o, steps, &mut rng, &pb, |_, rng| {
         let (x0, cond) = batches.next(o.batch_size, rng)?;
         let b = x0.dim(0)?;
-        let ts: Vec<usize> = (0..b).map(|_| rng.uniform().random_range(0..t_max)).collect();
+        let ts: Vec<usize> = (0..b)
+            .map(|_| rng.uniform().random_range(0..t_max))
+            .collect();
         let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
         let coefs: Vec<_> = ts.iter().map(|&t| schedule.coef(t, None, false)).collect();
         let c = CoefTensors::new(&coefs)?;

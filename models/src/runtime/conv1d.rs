@@ -12,7 +12,7 @@ use super::act::Act;
 use super::isa::Isa;
 use super::packed::PackedB;
 
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Conv1d {
     c_in: usize,
     c_out: usize,
@@ -135,9 +135,9 @@ mod tests {
 
     #[test]
     fn matches_the_definition_for_stride_one_and_two() {
-        let mut isas = vec![Isa::Portable];
-        if Isa::detect() == Isa::Avx512 {
-            isas.push(Isa::Avx512);
+        let mut isas = vec![Isa::PORTABLE];
+        if Isa::detect() != Isa::PORTABLE {
+            isas.push(Isa::detect());
         }
         for isa in isas {
             for &(t, ci, co, k, s, pad) in &[

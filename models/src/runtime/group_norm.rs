@@ -8,7 +8,7 @@
 //! same pass as Mish and the epilogue: one read and one write per element.
 
 use super::film::film_row;
-use super::isa::Isa;
+use super::isa::{Isa, IsaKind};
 use super::mish::mish;
 
 /// Learned parameters of one GroupNorm.
@@ -58,14 +58,14 @@ pub fn group_norm_mish(
 ) {
     let c = p.gamma.len();
     assert!(
-        c > 0 && x.len() % c == 0 && c % p.groups == 0,
+        c > 0 && x.len().is_multiple_of(c) && c.is_multiple_of(p.groups),
         "GroupNorm shape"
     );
     assert!(s.sum.len() >= c, "GnScratch too small");
-    match isa {
+    match isa.kind() {
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: Isa::Avx512 is only produced after run-time detection.
-        Isa::Avx512 => unsafe { body_avx512(x, p, s, then) },
+        // SAFETY: an AVX-512 `Isa` only comes from run-time detection.
+        IsaKind::Avx512 => unsafe { body_avx512(x, p, s, then) },
         _ => body(x, p, s, then),
     }
 }
@@ -179,9 +179,9 @@ mod tests {
             .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.7 + 3.0)
             .collect();
         let want = naive(&x, t, &p);
-        let mut isas = vec![Isa::Portable];
-        if Isa::detect() == Isa::Avx512 {
-            isas.push(Isa::Avx512);
+        let mut isas = vec![Isa::PORTABLE];
+        if Isa::detect() != Isa::PORTABLE {
+            isas.push(Isa::detect());
         }
         for isa in isas {
             let mut s = GnScratch::new(32);

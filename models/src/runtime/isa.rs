@@ -6,25 +6,38 @@
 //! accumulators in registers; the portable kernels run the same packed
 //! layout in plain Rust, so every machine gets the same numbers (to rounding).
 
-/// Instruction-set flavour of the runtime kernels.
+/// The flavours.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum Isa {
-    /// x86-64 AVX-512F intrinsics (detected at run time).
+pub enum IsaKind {
+    /// x86-64 AVX-512F intrinsics.
     Avx512,
     /// Plain Rust on the same packed layout (any target).
     Portable,
 }
 
+/// A kernel flavour this CPU is known to support. The field is private so
+/// the AVX-512 flavour can only come from [`Isa::detect`]: safe code can
+/// never run AVX-512 instructions on a CPU without them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct Isa(IsaKind);
+
 impl Isa {
+    /// The portable kernels (always available).
+    pub const PORTABLE: Isa = Isa(IsaKind::Portable);
+
     /// The fastest flavour this CPU supports. Detection happens here, at
     /// construction, never on the real-time path.
     pub fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
+                return Isa(IsaKind::Avx512);
             }
         }
-        Isa::Portable
+        Isa::PORTABLE
+    }
+
+    pub fn kind(self) -> IsaKind {
+        self.0
     }
 }

@@ -8,7 +8,7 @@
 use super::isa::Isa;
 use super::packed::PackedB;
 
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Linear {
     w: PackedB,
 }
@@ -52,9 +52,9 @@ mod tests {
     fn computes_w_x_plus_b() {
         let w = [1.0, 2.0, 3.0, -1.0, 0.5, 0.0]; // [2][3]
         let l = Linear::new(3, 2, &w, &[0.25, -0.25]);
-        let mut isas = vec![Isa::Portable];
-        if Isa::detect() == Isa::Avx512 {
-            isas.push(Isa::Avx512);
+        let mut isas = vec![Isa::PORTABLE];
+        if Isa::detect() != Isa::PORTABLE {
+            isas.push(Isa::detect());
         }
         for isa in isas {
             let mut y = [0.0; 2];

@@ -22,18 +22,24 @@ pub fn exp(x: f32) -> f32 {
     // ln 2 split in two so n·ln2 is subtracted without rounding error.
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding 1.5·2²³ rounds x·log2(e) to an integer held in the low mantissa
+    // bits; reading it back through the bits (not an `as i32` cast, whose
+    // saturating semantics LLVM cannot vectorise) keeps the loop SIMD.
+    const ROUND: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2E + 0.5).floor();
+    let z = x * LOG2E + ROUND;
+    let n = z - ROUND;
+    let ni = (z.to_bits() as i32).wrapping_sub(0x4B40_0000);
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.987_569_1e-4_f32;
     let p = p * r + 1.398_199_9e-3;
     let p = p * r + 8.333_452e-3;
     let p = p * r + 4.166_579_6e-2;
     let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
+    let p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
     // 2ⁿ by building the exponent bits; n ∈ [−126, 127] after the clamp.
-    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let two_n = f32::from_bits(((ni + 127) as u32) << 23);
     y * two_n
 }
 

@@ -94,7 +94,7 @@ impl<F: Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>> Weights<'_, F> {
 }
 
 /// conv → GroupNorm → Mish.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct BlockRt {
     conv: Conv1d,
     norm: GroupNormParams,
@@ -102,7 +102,7 @@ struct BlockRt {
 
 /// ConditionalResidualBlock1D. Its FiLM rows live in the stacked encoder at
 /// `film_off` (scale: `c_out` values, then bias: `c_out`).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct ResRt {
     t: usize,
     c_out: usize,
@@ -148,14 +148,14 @@ impl ResRt {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct DownRt {
     res0: ResRt,
     res1: ResRt,
     downsample: Option<Conv1d>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct UpRt {
     res0: ResRt,
     res1: ResRt,
@@ -212,7 +212,7 @@ impl UnetRuntime {
     }
 
     /// As [`Self::from_tensors`] with a chosen kernel flavour (tests use
-    /// [`Isa::Portable`] to check the fallback path on an AVX-512 machine).
+    /// [`Isa::PORTABLE`] to check the fallback path on an AVX-512 machine).
     pub fn from_tensors_isa(
         cfg: &UnetConfig,
         get: impl Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>,

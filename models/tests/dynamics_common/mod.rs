@@ -58,7 +58,7 @@ fn resolve(b: &mut [f32; 3], p: [f32; 2]) {
         let d = [p[0] - b[0], p[1] - b[1]];
         let q = [c * d[0] + sn * d[1], -sn * d[0] + c * d[1]];
         let (cl, dist) = closest_on_t(q);
-        if dist >= PUSHER_R || dist < 1e-4 {
+        if !(1e-4..PUSHER_R).contains(&dist) {
             return;
         }
         let pen = PUSHER_R - dist;
@@ -87,7 +87,10 @@ pub fn toy_step(s: &[f32; 5], a: &[f32; 2]) -> [f32; 5] {
     let n = ((len / 2.0).ceil() as usize).max(1);
     for i in 1..=n {
         let f = i as f32 / n as f32;
-        resolve(&mut b, [p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1])]);
+        resolve(
+            &mut b,
+            [p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1])],
+        );
     }
     [b[0], b[1], b[2], p1[0], p1[1]]
 }

@@ -47,6 +47,8 @@ pub struct TraceStep {
     pub coverage: f64,
     /// The expert's phase after the decision.
     pub phase: Phase,
+    /// Wall-clock time of the decision, s.
+    pub decide_seconds: f64,
 }
 
 /// What one episode did.
@@ -173,6 +175,7 @@ impl GantryLoop {
                         target: s.ee_xy,
                         coverage: s.coverage,
                         phase: expert.phase(),
+                        decide_seconds: 0.0,
                     });
                 }
                 return Ok(out);
@@ -191,6 +194,7 @@ impl GantryLoop {
                         target,
                         coverage: s.coverage,
                         phase: expert.phase(),
+                        decide_seconds: dt,
                     });
                 }
             }

@@ -71,7 +71,10 @@ mod tests {
             let (nx, ny) = ((r.width() / h) as usize, (r.height() / h) as usize);
             for i in 0..nx {
                 for j in 0..ny {
-                    let p = [r.x_min + (i as f64 + 0.5) * h, r.y_min + (j as f64 + 0.5) * h];
+                    let p = [
+                        r.x_min + (i as f64 + 0.5) * h,
+                        r.y_min + (j as f64 + 0.5) * h,
+                    ];
                     let a = GOAL_POSE.transform_point(p);
                     let b = other.transform_point(p);
                     sum += ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)) * h * h;
@@ -80,7 +83,11 @@ mod tests {
             }
         }
         let rms = (sum / area).sqrt();
-        assert!((rms - e.of(&other)).abs() < 1e-5, "{rms} vs {}", e.of(&other));
+        assert!(
+            (rms - e.of(&other)).abs() < 1e-5,
+            "{rms} vs {}",
+            e.of(&other)
+        );
         assert!(e.of(&GOAL_POSE) < 1e-12);
         assert!((TRUE_COM[1] - 0.040714).abs() < 1e-5);
     }

@@ -26,9 +26,21 @@ pub const FACES: [Face; 8] = [
     face([BAR.x_min, 0.0], [BAR.x_max, 0.0], [0.0, -1.0]),
     face([BAR.x_max, 0.0], [BAR.x_max, BAR.y_max], [1.0, 0.0]),
     face([BAR.x_max, BAR.y_max], [STEM.x_max, BAR.y_max], [0.0, 1.0]),
-    face([STEM.x_max, STEM.y_min], [STEM.x_max, STEM.y_max], [1.0, 0.0]),
-    face([STEM.x_max, STEM.y_max], [STEM.x_min, STEM.y_max], [0.0, 1.0]),
-    face([STEM.x_min, STEM.y_max], [STEM.x_min, STEM.y_min], [-1.0, 0.0]),
+    face(
+        [STEM.x_max, STEM.y_min],
+        [STEM.x_max, STEM.y_max],
+        [1.0, 0.0],
+    ),
+    face(
+        [STEM.x_max, STEM.y_max],
+        [STEM.x_min, STEM.y_max],
+        [0.0, 1.0],
+    ),
+    face(
+        [STEM.x_min, STEM.y_max],
+        [STEM.x_min, STEM.y_min],
+        [-1.0, 0.0],
+    ),
     face([STEM.x_min, BAR.y_max], [BAR.x_min, BAR.y_max], [0.0, 1.0]),
     face([BAR.x_min, BAR.y_max], [BAR.x_min, 0.0], [-1.0, 0.0]),
 ];
@@ -185,7 +197,7 @@ pub fn travel_ring(offset: f64, max_arc: f64) -> Vec<[f64; 2]> {
         [d[1] / l, -d[0] / l]
     };
     let mut ring = Vec::new();
-    for i in 0..n {
+    for (i, &vertex) in HULL.iter().enumerate() {
         // Vertex i joins edge i-1 (incoming) and edge i (outgoing).
         let n_in = normal((i + n - 1) % n);
         let n_out = normal(i);
@@ -200,7 +212,7 @@ pub fn travel_ring(offset: f64, max_arc: f64) -> Vec<[f64; 2]> {
         let r = offset / (0.5 * turn / k as f64).cos();
         for j in 0..=k {
             let a = a_in + turn * j as f64 / k as f64;
-            ring.push(add(HULL[i], [r * a.cos(), r * a.sin()]));
+            ring.push(add(vertex, [r * a.cos(), r * a.sin()]));
         }
     }
     ring
@@ -270,12 +282,12 @@ impl TravelPlanner {
             self.usable[i] = on_table(self.ring[i], 0.0);
             self.done[i] = false;
             self.prev[i] = FROM_START;
-            self.cost[i] = if self.usable[i] && self.clear(start, self.ring[i], self.start_clearance)
-            {
-                dist(start, self.ring[i])
-            } else {
-                f64::INFINITY
-            };
+            self.cost[i] =
+                if self.usable[i] && self.clear(start, self.ring[i], self.start_clearance) {
+                    dist(start, self.ring[i])
+                } else {
+                    f64::INFINITY
+                };
         }
         loop {
             let mut best = None;
@@ -305,11 +317,7 @@ impl TravelPlanner {
     /// the ring vertex it enters `goal` from (`None`: straight there).
     fn route(&self, goal: [f64; 2]) -> Option<(f64, Option<usize>)> {
         let goal_clearance = self.clearance_at(goal);
-        if self.clear(
-            self.start,
-            goal,
-            self.start_clearance.min(goal_clearance),
-        ) {
+        if self.clear(self.start, goal, self.start_clearance.min(goal_clearance)) {
             return Some((dist(self.start, goal), None));
         }
         let mut best: Option<(f64, Option<usize>)> = None;
@@ -379,7 +387,10 @@ mod tests {
             let mid = scale(add(f.a, f.b), 0.5);
             assert!(distance_to_block(&pose, mid) < 1e-12);
             assert!(distance_to_block(&pose, add(mid, scale(f.normal, 1e-3))) > 0.9e-3);
-            assert_eq!(distance_to_block(&pose, sub(mid, scale(f.normal, 1e-3))), 0.0);
+            assert_eq!(
+                distance_to_block(&pose, sub(mid, scale(f.normal, 1e-3))),
+                0.0
+            );
         }
     }
 
@@ -388,7 +399,9 @@ mod tests {
         let pose = Pose2::new(0.25, 0.25, 0.7);
         let mut rng = 12345u64;
         let mut next = || {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (rng >> 11) as f64 / (1u64 << 53) as f64
         };
         for _ in 0..500 {

@@ -21,8 +21,9 @@
 //! 2. **Ground truth.** Each candidate is rolled out on a private
 //!    [`PushTWorld`] with the simulator's physics parameters, at a coarse
 //!    step ([`ExpertParams::rollout_step`] of pusher travel per rapier
-//!    step; the block's motion then stays within ~0.3 mm / 0.3° of the
-//!    1 kHz simulation over a 60 mm push). Because the block is at rest
+//!    step, 8× the arm's 0.25 mm per tick; the block then ends within
+//!    0.6 mm / 0.4° of where the 1 kHz simulation puts it after a 70 mm
+//!    push, see the test in [`rollout`]). Because the block is at rest
 //!    whenever the pusher stops, every prefix of a rollout is itself an
 //!    action: one rollout scores all push lengths.
 //! 3. **Score.** The rate of progress `ln(E / E₀) / time`, where `E` is
@@ -43,17 +44,23 @@
 //!    by the next push.
 //!
 //! # Why not MPPI over target sequences
-//! Sampling target sequences spends almost all of its rollouts on pusher
-//! motions that never touch the block, or that touch it at random places,
-//! and its cost needs a hand-made term to bring the pusher to a good contact.
-//! Sampling *contacts* instead puts every rollout at the block, the travel is
-//! solved exactly by geometry, and a greedy choice among a few hundred pushes
-//! with an exact physics preview is enough to reach sub-millimetre accuracy.
+//! Sampling target sequences spends most of its rollouts on pusher motions
+//! that never touch the block, or touch it at random places, and its cost
+//! needs a hand-made term to bring the pusher to a good contact. Sampling
+//! *contacts* puts every rollout at the block, geometry solves the travel
+//! exactly, and a greedy choice among ~150 pushes with an exact physics
+//! preview reaches the 1-2 mm / 1-2° that coverage > 0.95 needs.
 //!
-//! # Timing
-//! Only decisions that plan run rollouts (a few hundred, mostly 30-40 rapier
-//! steps of ~3 µs); decisions that continue a travel or a push cost
-//! microseconds. `examples/expert_eval.rs` reports both.
+//! # Timing and results
+//! Only decisions that plan run rollouts (~150 of 10-40 rapier steps of
+//! ~3 µs, 10-30 ms); decisions that continue a travel or a push cost
+//! microseconds, and an episode plans only when a push ends (5-10 times).
+//! `cargo run --release -p ndap-sim --example expert_eval -- --n 300` on the
+//! gantry2 closed loop ([`closed_loop`]) solved 300/300 episodes from the
+//! region R (mean 3.8 s to success, slowest 6.2 s) and 300/300 from the full
+//! reset distribution (mean 5.7 s, slowest 11.2 s). Decisions took 1.3-1.5 ms
+//! on average on the idle 2-core machine; with it loaded 2.5× over, the mean
+//! was 2.3-2.9 ms and the 99th percentile 30 ms (planning decisions).
 
 pub mod closed_loop;
 pub mod cost;
@@ -62,7 +69,9 @@ pub mod rollout;
 
 use crate::physics::{PhysicsParams, PushTWorld};
 use cost::PoseError;
-use geometry::{FACES, TravelPlanner, add, dist, dot, nearest_on_block, on_table, rotate, scale, sub};
+use geometry::{
+    FACES, TravelPlanner, add, dist, dot, nearest_on_block, on_table, rotate, scale, sub,
+};
 use ndap_rt::task::Pose2;
 use ndap_rt::task::pusht::{PUSHER_RADIUS, TABLE_SIZE, distance_to_block};
 use rand::{Rng, SeedableRng};
@@ -128,7 +137,8 @@ pub struct ExpertParams {
     /// A push is over when the pusher is this close to its end, m.
     pub done_tolerance: f64,
     /// A travel is re-planned when the block moved this much since the
-    /// plan (m, and the same in rad·0.06 m).
+    /// plan, m; a turn counts as the arc it sweeps 60 mm from the origin
+    /// (the T's size).
     pub replan_shift: f64,
 }
 
@@ -184,7 +194,12 @@ impl ExpertParams {
         };
         let pos = |v: f64| v.is_finite() && v > 0.0;
         let nonneg = |v: f64| v.is_finite() && v >= 0.0;
-        check(pos(self.rollout_dt) && self.rollout_dt <= 0.1, "rollout_dt", self.rollout_dt, "in (0, 0.1] s")?;
+        check(
+            pos(self.rollout_dt) && self.rollout_dt <= 0.1,
+            "rollout_dt",
+            self.rollout_dt,
+            "in (0, 0.1] s",
+        )?;
         check(
             pos(self.rollout_step) && self.rollout_step <= 0.01,
             "rollout_step",
@@ -239,9 +254,24 @@ impl ExpertParams {
             self.continue_angle,
             "in [0, 1.5) rad",
         )?;
-        check((0.0..=1.0).contains(&self.jitter), "jitter", self.jitter, "in [0, 1]")?;
-        check(pos(self.max_push) && self.max_push <= 0.3, "max_push", self.max_push, "in (0, 0.3] m")?;
-        check(pos(self.min_time), "min_time", self.min_time, "finite and > 0")?;
+        check(
+            (0.0..=1.0).contains(&self.jitter),
+            "jitter",
+            self.jitter,
+            "in [0, 1]",
+        )?;
+        check(
+            pos(self.max_push) && self.max_push <= 0.3,
+            "max_push",
+            self.max_push,
+            "in (0, 0.3] m",
+        )?;
+        check(
+            pos(self.min_time),
+            "min_time",
+            self.min_time,
+            "finite and > 0",
+        )?;
         check(
             nonneg(self.travel_overhead),
             "travel_overhead",
@@ -254,7 +284,12 @@ impl ExpertParams {
             self.rotation_radius,
             "finite and >= 0",
         )?;
-        check(pos(self.error_floor), "error_floor", self.error_floor, "finite and > 0")?;
+        check(
+            pos(self.error_floor),
+            "error_floor",
+            self.error_floor,
+            "finite and > 0",
+        )?;
         check(
             (0.0..=1.0).contains(&self.success_coverage),
             "success_coverage",
@@ -273,7 +308,29 @@ impl ExpertParams {
             self.done_tolerance,
             "finite and > 0",
         )?;
-        check(pos(self.replan_shift), "replan_shift", self.replan_shift, "finite and > 0")
+        check(
+            pos(self.replan_shift),
+            "replan_shift",
+            self.replan_shift,
+            "finite and > 0",
+        )
+    }
+}
+
+/// The physics of the expert's rollouts: the simulator's `physics` with the
+/// tick replaced by [`ExpertParams::rollout_dt`], rapier every tick, and a
+/// contact prediction distance that covers one rollout step.
+pub fn rollout_physics(params: &ExpertParams, physics: &PhysicsParams) -> PhysicsParams {
+    PhysicsParams {
+        tick_dt: params.rollout_dt,
+        ticks_per_step: 1,
+        // Contacts must be found before the pusher's next step reaches the
+        // block, and a rollout step is far longer than a 1 ms tick.
+        prediction_distance: physics
+            .prediction_distance
+            .max(1.5 * params.rollout_step)
+            .min(0.049),
+        ..*physics
     }
 }
 
@@ -338,6 +395,7 @@ pub struct Expert {
     seed: u64,
     rng: ChaCha8Rng,
     mode: Mode,
+    last_target: [f64; 2],
     stats: ExpertStats,
 }
 
@@ -362,17 +420,7 @@ impl Expert {
         seed: u64,
     ) -> Result<Self, ExpertError> {
         params.validate()?;
-        let rollout_physics = PhysicsParams {
-            tick_dt: params.rollout_dt,
-            ticks_per_step: 1,
-            // Contacts must be found before the pusher's next step reaches
-            // the block, and a rollout step is far longer than a 1 ms tick.
-            prediction_distance: physics
-                .prediction_distance
-                .max(1.5 * params.rollout_step)
-                .min(0.049),
-            ..*physics
-        };
+        let rollout_physics = rollout_physics(&params, physics);
         let world = PushTWorld::try_new(&rollout_physics)?;
         Ok(Self {
             params,
@@ -384,6 +432,7 @@ impl Expert {
             seed,
             rng: ChaCha8Rng::seed_from_u64(seed),
             mode: Mode::Idle,
+            last_target: [0.5 * TABLE_SIZE; 2],
             stats: ExpertStats::default(),
         })
     }
@@ -392,6 +441,7 @@ impl Expert {
     /// seed, so an episode's actions depend only on the seed and the states.
     pub fn reset(&mut self) {
         self.mode = Mode::Idle;
+        self.last_target = [0.5 * TABLE_SIZE; 2];
         self.rng = ChaCha8Rng::seed_from_u64(self.seed);
     }
 
@@ -430,10 +480,19 @@ impl Expert {
     /// One 10 Hz decision: the pusher target (table frame, metres) to hold
     /// for the next 100 ms, given the measured block pose and pusher
     /// position (metres, radians) and the goal.
+    ///
+    /// Non-finite inputs (a corrupt measurement) drop the plan and repeat
+    /// the previous target (the table centre before the first), so the
+    /// output is always a finite point on the table.
     pub fn act(&mut self, block: Pose2, pusher_xy: [f64; 2], goal: Pose2) -> [f64; 2] {
         self.stats.decisions += 1;
+        if !(block.is_finite() && goal.is_finite() && pusher_xy.iter().all(|v| v.is_finite())) {
+            self.mode = Mode::Idle;
+            return self.last_target;
+        }
         let t = self.decide(&block, pusher_xy, &goal);
-        [t[0].clamp(0.0, TABLE_SIZE), t[1].clamp(0.0, TABLE_SIZE)]
+        self.last_target = [t[0].clamp(0.0, TABLE_SIZE), t[1].clamp(0.0, TABLE_SIZE)];
+        self.last_target
     }
 
     fn decide(&mut self, block: &Pose2, p: [f64; 2], goal: &Pose2) -> [f64; 2] {
@@ -441,6 +500,9 @@ impl Expert {
         loop {
             match self.mode {
                 Mode::Travel(mut plan) => {
+                    // The push was planned for the block where it was: if
+                    // the travel grazed it, plan again. A travel that takes
+                    // over 8 s is lost: plan again too.
                     let moved = dist(plan.block.xy(), block.xy()) > self.params.replan_shift
                         || (plan.block.theta - block.theta).abs() * 0.06 > self.params.replan_shift;
                     if moved || plan.age > 80 {
@@ -512,6 +574,8 @@ impl Expert {
             min_time: prm.min_time,
             lead_time,
             push_speed,
+            // Coverage > 0.95 needs E below ~3 mm; the bound only saves
+            // polygon clipping on hopeless poses.
             success_check_below: 0.008,
             success_coverage: prm.success_coverage,
         };
@@ -530,11 +594,19 @@ impl Expert {
             let (_, out) = nearest_on_block(block, p);
             let inward = scale(out, -1.0);
             let n = prm.continue_angles;
-            let spacing = if n > 1 { 2.0 * prm.continue_angle / (n - 1) as f64 } else { 0.0 };
+            let spacing = if n > 1 {
+                2.0 * prm.continue_angle / (n - 1) as f64
+            } else {
+                0.0
+            };
             let sc = score(0.0);
             for k in 0..n {
                 let jitter = self.rng.random_range(-0.5..=0.5) * prm.jitter * spacing;
-                let angle = if n > 1 { -prm.continue_angle + spacing * k as f64 } else { 0.0 } + jitter;
+                let angle = if n > 1 {
+                    -prm.continue_angle + spacing * k as f64
+                } else {
+                    0.0
+                } + jitter;
                 let push = Push {
                     start: p,
                     dir: rotate(inward, angle),
@@ -550,7 +622,11 @@ impl Expert {
         self.travel.prepare(block, p);
         let standoff = PUSHER_RADIUS + prm.clearance;
         let n_ang = prm.push_angles;
-        let ang_spacing = if n_ang > 1 { 2.0 * prm.push_angle / (n_ang - 1) as f64 } else { 0.0 };
+        let ang_spacing = if n_ang > 1 {
+            2.0 * prm.push_angle / (n_ang - 1) as f64
+        } else {
+            0.0
+        };
         for face in FACES {
             let along = sub(face.b, face.a);
             let len = geometry::norm(along);
@@ -561,9 +637,7 @@ impl Expert {
                 let contact = add(face.a, scale(unit, t));
                 t += prm.contact_spacing;
                 let start = block.transform_point(add(contact, scale(face.normal, standoff)));
-                if !on_table(start, 0.0)
-                    || distance_to_block(block, start) < standoff - 1e-4
-                {
+                if !on_table(start, 0.0) || distance_to_block(block, start) < standoff - 1e-4 {
                     continue;
                 }
                 let Some(travel) = self.travel.length_to(start) else {
@@ -572,8 +646,11 @@ impl Expert {
                 let sc = score(travel / travel_speed + prm.travel_overhead);
                 for k in 0..n_ang {
                     let jitter = self.rng.random_range(-0.5..=0.5) * prm.jitter * ang_spacing;
-                    let angle = if n_ang > 1 { -prm.push_angle + ang_spacing * k as f64 } else { 0.0 }
-                        + jitter;
+                    let angle = if n_ang > 1 {
+                        -prm.push_angle + ang_spacing * k as f64
+                    } else {
+                        0.0
+                    } + jitter;
                     let dir_body = rotate(scale(face.normal, -1.0), angle);
                     let push = Push {
                         start,

@@ -59,11 +59,7 @@ pub fn evaluate(
     while s < push.max_length - 1e-9 {
         let pose = world.block_pose();
         let gap = distance_to_block(&pose, world.pusher_xy()) - PUSHER_RADIUS;
-        let ds = if gap > 3.0 * step {
-            gap - step
-        } else {
-            step
-        };
+        let ds = if gap > 3.0 * step { gap - step } else { step };
         s = (s + ds).min(push.max_length);
         world.step(add(push.start, scale(push.dir, s)));
         let pose = world.block_pose();
@@ -126,5 +122,81 @@ impl Score for LogErrorRate<'_> {
             return SUCCESS_SCORE + time;
         }
         ((e + self.floor).ln() - self.log_e0) / time
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::expert::geometry::rotate;
+    use crate::expert::{ExpertParams, rollout_physics};
+    use crate::physics::PhysicsParams;
+
+    struct Final;
+    impl Score for Final {
+        /// Prefers the longest push, so the outcome is the push's end.
+        fn score(&self, _: &Pose2, length: f64) -> f64 {
+            -length
+        }
+    }
+
+    /// The coarse rollout (2 mm of travel per 10 ms rapier step) lands the
+    /// block where the simulator's 1 kHz physics does, with the pusher moving
+    /// 0.25 mm per tick as the arm does at 0.25 m/s.
+    #[test]
+    fn coarse_rollouts_agree_with_the_1khz_simulation() {
+        let sim = PhysicsParams::default();
+        let params = ExpertParams::default();
+        let mut coarse = PushTWorld::new(&rollout_physics(&params, &sim));
+        let mut fine = PushTWorld::new(&sim);
+        let block = Pose2::new(0.25, 0.25, 0.3);
+        let mut worst: (f64, f64) = (0.0, 0.0);
+        // Pushes on the bar's outer edge, its end, the stem's side and into
+        // the notch beside the stem, straight and at an angle.
+        for (local, normal) in [
+            ([0.04, 0.0], [0.0, -1.0]),
+            ([-0.05, 0.0], [0.0, -1.0]),
+            ([0.06, 0.015], [1.0, 0.0]),
+            ([-0.015, 0.09], [-1.0, 0.0]),
+            ([0.04, 0.03], [0.0, 1.0]),
+        ] {
+            for angle in [-0.5f64, 0.0, 0.5] {
+                let n = block.rotate_vector(normal);
+                let start = block.transform_point(local);
+                let start = [start[0] + 0.025 * n[0], start[1] + 0.025 * n[1]];
+                let dir = rotate([-n[0], -n[1]], angle);
+                let push = Push {
+                    start,
+                    dir,
+                    max_length: 0.07,
+                };
+                let Some(o) = evaluate(&mut coarse, &block, &push, params.rollout_step, &Final)
+                else {
+                    continue;
+                };
+                fine.reset(block, start);
+                // The rollout may end early, once the pusher slid off.
+                let ticks = (o.length / 0.25e-3).round() as usize;
+                for k in 1..=ticks {
+                    let s = o.length * k as f64 / ticks as f64;
+                    fine.step(add(start, scale(dir, s)));
+                }
+                let f = fine.block_pose();
+                assert!(o.length > 0.02, "{:.1} mm", o.length * 1e3);
+                worst.0 = worst.0.max(f.distance(&o.block));
+                worst.1 = worst.1.max(f.angle_error(&o.block));
+            }
+        }
+        assert!(
+            worst.0 < 1.0e-3 && worst.1 < 1f64.to_radians(),
+            "worst error {:.2} mm, {:.2}°",
+            worst.0 * 1e3,
+            worst.1.to_degrees()
+        );
+        eprintln!(
+            "worst error {:.2} mm, {:.2}°",
+            worst.0 * 1e3,
+            worst.1.to_degrees()
+        );
     }
 }

@@ -5,7 +5,7 @@
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::lockstep::{EpisodeResult, run_parallel};
-use ndap_daemon::planning::load_planner;
+use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use serde::Serialize;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,6 +21,7 @@ pub struct EvalOptions<'a> {
     pub threads: usize,
     pub json: Option<&'a Path>,
     pub label: Option<String>,
+    pub sampler: Option<SamplerChoice>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -56,7 +57,8 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
     config.planner.method = o.method;
     config.task = parse_region(o.region, &config)?;
     // Load once up front: a bad file fails before any episode runs.
-    load_planner(&config).context("cannot load the planner")?;
+    let sampler = o.sampler.as_ref();
+    load_planner_with(&config, sampler).context("cannot load the planner")?;
     let episodes = initial_states(&config.task, o.seed, o.episodes);
     // SAFETY: the handler only stores to an atomic.
     unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
@@ -65,7 +67,7 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
         &episodes,
         o.threads,
         false,
-        || load_planner(&config).expect("loaded once already"),
+        || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, r: &EpisodeResult| {
             eprintln!(
                 "  seed {:>5}: {} max coverage {:.3}{}",

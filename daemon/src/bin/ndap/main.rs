@@ -7,6 +7,7 @@ mod demo;
 mod eval;
 mod planners;
 mod procs;
+mod train;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -98,7 +99,63 @@ enum CollectCmd {
 }
 
 #[derive(Subcommand, Debug)]
+enum TrainCmd {
+    /// The diffusion policy (DDPM teacher; its file also runs DDIM).
+    Dp {
+        /// Demonstrations from `ndap collect demos`.
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, conflicts_with = "steps")]
+        epochs: Option<usize>,
+        #[arg(long)]
+        batch: Option<usize>,
+        #[arg(long)]
+        lr: Option<f64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The CI-sized network and schedule (seconds).
+        #[arg(long)]
+        tiny: bool,
+        /// U-Net channels per level, e.g. 64,128,256.
+        #[arg(long, value_delimiter = ',')]
+        down_dims: Option<Vec<usize>>,
+        /// Slack of the support region around the demos' hull (mm; 1° = 1 mm).
+        #[arg(long, default_value_t = 5.0)]
+        region_margin_mm: f64,
+        /// Use only the first N demonstrations.
+        #[arg(long)]
+        demos: Option<usize>,
+    },
+    /// Progressive distillation of a teacher to 2 and 1 network evaluations.
+    Distill {
+        #[arg(long)]
+        teacher: PathBuf,
+        #[arg(long)]
+        data: PathBuf,
+        /// Where the 2-step student goes.
+        #[arg(long)]
+        out2: PathBuf,
+        /// Where the 1-step student goes.
+        #[arg(long)]
+        out1: PathBuf,
+        #[arg(long)]
+        steps_per_round: Option<usize>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        tiny: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 enum Cmd {
+    /// Train a model with candle.
+    #[command(subcommand)]
+    Train(TrainCmd),
     /// Collect trajectories on the in-process lockstep rig.
     #[command(subcommand)]
     Collect(CollectCmd),
@@ -128,6 +185,9 @@ enum Cmd {
         /// Row label in the summary table.
         #[arg(long)]
         label: Option<String>,
+        /// Run the policy's network with another sampler: ddpm or ddimN.
+        #[arg(long)]
+        sampler: Option<ndap_daemon::planning::SamplerChoice>,
         #[arg(long)]
         json: Option<PathBuf>,
         #[arg(long)]
@@ -150,6 +210,49 @@ fn main() {
     let result = match args.command {
         Cmd::Demo { config } => demo::demo(config),
         Cmd::Collect(c) => run_collect(c),
+        Cmd::Train(TrainCmd::Dp {
+            data,
+            out,
+            steps,
+            epochs,
+            batch,
+            lr,
+            seed,
+            tiny,
+            down_dims,
+            region_margin_mm,
+            demos,
+        }) => train::dp(&train::DpArgs {
+            data: &data,
+            out: &out,
+            steps,
+            epochs,
+            batch,
+            lr,
+            seed,
+            tiny,
+            down_dims,
+            region_margin_mm,
+            demos,
+        })
+        .map(|_| ()),
+        Cmd::Train(TrainCmd::Distill {
+            teacher,
+            data,
+            out2,
+            out1,
+            steps_per_round,
+            seed,
+            tiny,
+        }) => train::distill(&train::DistillArgs {
+            teacher: &teacher,
+            data: &data,
+            out2: &out2,
+            out1: &out1,
+            steps_per_round,
+            seed,
+            tiny,
+        }),
         Cmd::Eval {
             method,
             task,
@@ -160,6 +263,7 @@ fn main() {
             dynamics,
             threads,
             label,
+            sampler,
             json,
             config,
         } => (|| {
@@ -184,6 +288,7 @@ fn main() {
                 threads,
                 json: json.as_deref(),
                 label,
+                sampler,
             })
             .map(|_| ())
         })(),

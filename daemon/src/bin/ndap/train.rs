@@ -1,0 +1,151 @@
+//! `ndap train dp|distill|dynamics`: candle training, safetensors out.
+
+use anyhow::{Context, Result, bail};
+use ndap_models::data::TrajectorySet;
+use ndap_models::obs::TaskState;
+use ndap_models::policy::distill::{DistillOptions, distill_rounds};
+use ndap_models::policy::file::TrainedPolicy;
+use ndap_models::policy::train::{TrainLength, TrainOptions, train_dp};
+use ndap_models::region::SupportRegion;
+use std::path::Path;
+
+pub fn load_set(path: &Path, kind: &str) -> Result<TrajectorySet> {
+    let set = TrajectorySet::load(path)?;
+    if set.meta.kind != kind {
+        bail!(
+            "{}: holds {:?}, expected {kind:?} (make one with `ndap collect {kind}`)",
+            path.display(),
+            set.meta.kind
+        );
+    }
+    if set.episodes.is_empty() {
+        bail!("{}: no episodes", path.display());
+    }
+    Ok(set)
+}
+
+/// R of a demonstration set: the hull of its initial block poses.
+pub fn support_region(set: &TrajectorySet, margin_mm: f64) -> Result<SupportRegion> {
+    let poses: Vec<_> = set
+        .episodes
+        .iter()
+        .map(|e| TaskState::from_row(&e.states[0]).block)
+        .collect();
+    Ok(SupportRegion::from_poses(&poses, margin_mm)?)
+}
+
+pub struct DpArgs<'a> {
+    pub data: &'a Path,
+    pub out: &'a Path,
+    pub steps: Option<usize>,
+    pub epochs: Option<usize>,
+    pub batch: Option<usize>,
+    pub lr: Option<f64>,
+    pub seed: u64,
+    pub tiny: bool,
+    pub down_dims: Option<Vec<usize>>,
+    pub region_margin_mm: f64,
+    pub demos: Option<usize>,
+}
+
+pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
+    let mut set = load_set(a.data, "demos")?;
+    if let Some(n) = a.demos {
+        if n == 0 || n > set.episodes.len() {
+            bail!("--demos {n}: {} holds {} demonstrations", a.data.display(), set.episodes.len());
+        }
+        // The first n: data-efficiency runs use nested subsets.
+        set.episodes.truncate(n);
+    }
+    let mut opts = if a.tiny { TrainOptions::tiny() } else { TrainOptions::default() };
+    opts.task = set.meta.task.clone();
+    if let Some(s) = a.steps {
+        opts.optim.length = TrainLength::Steps(s);
+    }
+    if let Some(e) = a.epochs {
+        opts.optim.length = TrainLength::Epochs(e);
+    }
+    if let Some(b) = a.batch {
+        opts.optim.batch_size = b;
+    }
+    if let Some(lr) = a.lr {
+        opts.optim.lr = lr;
+    }
+    if let Some(d) = &a.down_dims {
+        opts.unet.down_dims = d.clone();
+    }
+    opts.optim.seed = a.seed;
+    let region = support_region(&set, a.region_margin_mm)?;
+    println!(
+        "train dp: {} demos, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
+        set.episodes.len(),
+        set.total_actions(),
+        opts.unet.down_dims,
+        opts.unet.n_params(),
+        opts.optim.length,
+        opts.optim.batch_size
+    );
+    let mut policy = train_dp(&opts, &set, true)?;
+    policy.meta.support_region = Some(serde_json::to_string(&region)?);
+    policy.save(a.out)?;
+    let s = &policy.meta.training_summary;
+    println!(
+        "wrote {}: {} steps in {:.0} s, loss {:.4} -> {:.4}; support region of {} demos, s_R = ({:.1} mm, {:.1} mm, {:.1}°)",
+        a.out.display(),
+        s.steps,
+        s.seconds,
+        s.first_loss,
+        s.final_loss,
+        region.len(),
+        region.center().x * 1e3,
+        region.center().y * 1e3,
+        region.center().theta.to_degrees()
+    );
+    Ok(policy)
+}
+
+pub struct DistillArgs<'a> {
+    pub teacher: &'a Path,
+    pub data: &'a Path,
+    pub out2: &'a Path,
+    pub out1: &'a Path,
+    pub steps_per_round: Option<usize>,
+    pub seed: u64,
+    pub tiny: bool,
+}
+
+/// Progressive rounds from the teacher's DDIM sampler down to one step;
+/// writes the 2-step and the 1-step students.
+pub fn distill(a: &DistillArgs) -> Result<()> {
+    let teacher = TrainedPolicy::load(a.teacher)?;
+    let set = load_set(a.data, "demos")?;
+    let mut opts = if a.tiny { DistillOptions::tiny() } else { DistillOptions::default() };
+    opts.target_nfe = 1;
+    opts.optim.seed = a.seed;
+    if let Some(s) = a.steps_per_round {
+        opts.optim.length = TrainLength::Steps(s);
+    }
+    let mut rounds = distill_rounds(&teacher, &opts, &set, true)?;
+    let region = teacher.meta.support_region.clone();
+    let mut wrote = 0;
+    for student in rounds.iter_mut() {
+        student.meta.support_region = region.clone();
+        let out = match student.meta.sampler.nfe() {
+            2 => a.out2,
+            1 => a.out1,
+            _ => continue,
+        };
+        student.save(out).with_context(|| format!("cannot write {}", out.display()))?;
+        wrote += 1;
+        println!(
+            "wrote {}: {}-step student {:?}",
+            out.display(),
+            student.meta.sampler.nfe(),
+            student.meta.sampler.timesteps
+        );
+    }
+    if wrote != 2 {
+        bail!("distillation did not produce both a 2-step and a 1-step student");
+    }
+    Ok(())
+}

@@ -1,0 +1,58 @@
+//! The MPPI benchmark's report is internally consistent (a tiny config, so
+//! it runs in the test suite); the full default-config benchmark is
+//! `--ignored` (timing is a benchmark's job, never a test's assertion):
+//!
+//! `cargo test --release -p ndap-models --test mppi_bench -- --ignored --nocapture`
+
+use ndap_config::MppiConfig;
+use ndap_models::dynamics::{DynamicsWeights, Normaliser};
+use ndap_models::mppi::bench_mppi;
+
+#[test]
+fn the_bench_report_adds_up() {
+    let cfg = MppiConfig {
+        samples: 32,
+        horizon_steps: 4,
+        iterations: 3,
+        ..MppiConfig::default()
+    };
+    let w = DynamicsWeights::random_init(&[48, 32], Normaliser::identity(), 1);
+    let r = bench_mppi(&cfg, &w, 5).unwrap();
+    assert_eq!((r.samples, r.horizon, r.iterations), (32, 4, 3));
+    assert_eq!(r.sample_steps_per_replan, 32 * 4 * 3);
+    let macs = 6 * 48 + 48 * 32 + 32 * 5;
+    let want = 2.0 * macs as f64 * (32 * 4 * 3) as f64 / 1e9;
+    assert!((r.model_gflop_per_replan - want).abs() < 1e-12);
+    assert_eq!(r.layer_sizes, vec![6, 48, 32, 5]);
+    for l in [
+        r.replan,
+        r.rollout,
+        r.rollout_matrixmultiply,
+        r.rollout_candle,
+    ] {
+        assert!(l.n >= 5 && l.p50_ms > 0.0 && l.p50_ms <= l.p99_ms && l.p99_ms <= l.max_ms);
+    }
+    assert!(r.peak_gflops > 0.5, "roof {}", r.peak_gflops);
+    assert!((r.rollout_fraction_of_peak - r.rollout_gflops / r.peak_gflops).abs() < 1e-9);
+    assert!((r.candle_over_packed - r.rollout_candle.p50_ms / r.rollout.p50_ms).abs() < 1e-9);
+    let json = serde_json::to_string(&r).unwrap();
+    assert!(json.contains("rollout_fraction_of_peak"));
+}
+
+#[test]
+#[ignore = "benchmark: run with --ignored --nocapture"]
+fn bench_the_default_config() {
+    let cfg = MppiConfig::default();
+    // Untrained weights (the cost of a forward pass does not depend on
+    // them) with a trained model's scales: features of ~100 mm, motions of
+    // a few mm, so the closed loop stays on the table.
+    let norm = Normaliser {
+        in_std: vec![100.0; 6],
+        out_std: vec![1.0, 1.0, 0.01, 5.0, 5.0],
+        ..Normaliser::identity()
+    };
+    let w = DynamicsWeights::random_init(&[256, 256], norm, 1);
+    let r = bench_mppi(&cfg, &w, 300).unwrap();
+    r.print_table();
+    println!("{}", serde_json::to_string_pretty(&r).unwrap());
+}

@@ -1,0 +1,79 @@
+//! The learning pipeline end to end, at CI size, through the `ndap` tool as
+//! a user runs it: collect expert demonstrations and random interactions,
+//! train a tiny diffusion policy, distil it to 2 and 1 steps, train a tiny
+//! dynamics model, and evaluate them in lockstep. It checks that every
+//! stage produces what the next consumes and that bad inputs are refused
+//! with useful messages — not the quality of the tiny models (that is
+//! `docs/results.md`'s job, with the shipped weights).
+
+mod common;
+
+use common::{NDAP, Proc, TempDir};
+use std::path::Path;
+use std::time::Duration;
+
+/// Bound on one tool run (seconds in practice).
+const STEP: Duration = Duration::from_secs(600);
+
+fn ndap(args: &[&str]) -> (bool, String) {
+    let mut p = Proc::spawn(NDAP, args);
+    let status = p.expect_exit(STEP);
+    (status.success(), format!("{}{}", p.stdout(), p.stderr()))
+}
+
+fn ok(args: &[&str]) -> String {
+    let (success, out) = ndap(args);
+    assert!(success, "ndap {} failed:\n{out}", args.join(" "));
+    out
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn collect_train_distill_and_evaluate_a_tiny_policy() {
+    let dir = TempDir::new();
+    let demos = dir.path().join("demos.safetensors");
+    let teacher = dir.path().join("dp.safetensors");
+    let two = dir.path().join("dp2.safetensors");
+    let one = dir.path().join("dp1.safetensors");
+    let eval_json = dir.path().join("eval.json");
+
+    let out = ok(&["collect", "demos", "--n", "3", "--region", "config", "--seed", "7", "--out", &s(&demos)]);
+    assert!(out.contains("expert: 3 successes"), "{out}");
+    ok(&["train", "dp", "--data", &s(&demos), "--out", &s(&teacher), "--tiny"]);
+    ok(&[
+        "train", "distill", "--teacher", &s(&teacher), "--data", &s(&demos), "--out2", &s(&two),
+        "--out1", &s(&one), "--tiny",
+    ]);
+    for policy in [&teacher, &two, &one] {
+        let out = ok(&[
+            "eval", "--method", "dp", "--policy", &s(policy), "--episodes", "2", "--region",
+            "config", "--json", &s(&eval_json),
+        ]);
+        assert!(out.contains("success"), "{out}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&eval_json).unwrap()).unwrap();
+        assert_eq!(json["summary"]["episodes"], 2, "{json}");
+        let episodes = json["episodes"].as_array().unwrap();
+        assert_eq!(episodes.len(), 2);
+        for e in episodes {
+            // Whatever the tiny policy does, the arm never reflex-stops
+            // and the episode ran to its end in RUN.
+            assert_eq!(e["reflex_stop"], false, "{e}");
+            assert_eq!(e["completed_in_run"], true, "{e}");
+            let cov = e["max_coverage"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&cov), "{e}");
+        }
+    }
+
+    // Bad input: a demonstration set where a policy is expected, an unknown
+    // method, and an interactions set passed as demonstrations.
+    let (success, out) = ndap(&["eval", "--method", "dp", "--policy", &s(&demos), "--episodes", "1"]);
+    assert!(!success && out.contains("planner.policy_weights") && out.contains("demos.safetensors"), "{out}");
+    let (success, out) = ndap(&["eval", "--method", "magic", "--episodes", "1"]);
+    assert!(!success && out.contains("dp, mppi, ndap"), "{out}");
+    let (success, out) = ndap(&["train", "dp", "--data", &s(&teacher), "--out", &s(&one)]);
+    assert!(!success && out.contains("dp.safetensors"), "{out}");
+}

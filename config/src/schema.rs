@@ -309,6 +309,17 @@ impl PlannerMethod {
     }
 }
 
+/// What `method = "mppi"` plans toward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MppiTarget {
+    /// The task's goal pose (the paper's model-based planning baseline).
+    Goal,
+    /// The support region's centre s_R, stored with the policy weights
+    /// (what NDAP's MPPI mode does).
+    Region,
+}
+
 /// `[planner]`: the 10 Hz planner task and the models it loads at start-up.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -323,6 +334,7 @@ pub struct PlannerConfig {
     pub dynamics_weights: String,
     /// CPU the planner thread is pinned to; `None` leaves placement to the kernel.
     pub cpu: Option<u32>,
+    pub mppi_target: MppiTarget,
 }
 
 impl Default for PlannerConfig {
@@ -333,6 +345,7 @@ impl Default for PlannerConfig {
             policy_weights: "models/weights/pusht_fewshot.safetensors".into(),
             dynamics_weights: "models/weights/pusht_dynamics.safetensors".into(),
             cpu: None,
+            mppi_target: MppiTarget::Goal,
         }
     }
 }
@@ -375,7 +388,7 @@ impl Default for MppiConfig {
             noise_correlation: 0.5,
             max_step_mm: 25.0,
             weight_pose: 1.0,
-            weight_approach: 0.2,
+            weight_approach: 3.0,
             weight_smooth: 0.05,
             seed: 0,
         }

@@ -15,6 +15,7 @@ use ndap_config::Config;
 use ndap_models::data::Trajectory;
 use ndap_models::obs::{TaskState, action_from_m};
 use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
+use ndap_models::region::SupportRegion;
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
 use ndap_rt::wire::status;
@@ -61,6 +62,10 @@ pub struct EpisodeResult {
     pub reflex_stop: bool,
     /// The episode ended in RUN (no fault, no brake).
     pub completed_in_run: bool,
+    /// With a region to watch: simulated seconds until the block first was
+    /// inside it, and whether it was inside at the end.
+    pub entered_region_s: Option<f64>,
+    pub inside_region_at_end: Option<bool>,
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
 }
@@ -96,6 +101,7 @@ impl LockstepRig {
         init: InitialState,
         planner: &mut dyn Planner,
         record: bool,
+        region: Option<&SupportRegion>,
     ) -> Result<EpisodeResult, LockstepError> {
         let mut exhausted = 0u64;
         let mut on_event = |e: Event| {
@@ -165,6 +171,7 @@ impl LockstepRig {
         let mut cycle_in_step = 0u32;
         let mut reflex = false;
         let mut time_to_success = None;
+        let mut entered_region = None;
         let dt = self.sim.tick_dt();
         loop {
             if cycle_in_step == 0 {
@@ -172,6 +179,12 @@ impl LockstepRig {
                     block: pose_of(self.sim.state().object_pose),
                     pusher_xy: self.sim.state().ee_xy,
                 });
+                if let Some(r) = region
+                    && entered_region.is_none()
+                    && r.contains(&state.block, 0.0)
+                {
+                    entered_region = Some((self.sim.episode().ticks - start_tick) as f64 * dt);
+                }
                 let input = PlanInput { state, tick };
                 match planner.step(&input, &mut chunk) {
                     Ok(PlanOutcome::NewChunk) => match self.controller.set_chunk(&chunk) {
@@ -246,6 +259,8 @@ impl LockstepRig {
             mode_switches,
             reflex_stop: reflex,
             completed_in_run: self.controller.supervisor().state() == SupervisorState::Run,
+            entered_region_s: entered_region,
+            inside_region_at_end: region.map(|r| r.contains(&final_state.block, 0.0)),
             trajectory: traj,
         })
     }
@@ -265,6 +280,7 @@ pub fn run_parallel<F>(
     threads: usize,
     record: bool,
     make_planner: F,
+    region: Option<&SupportRegion>,
     on_done: &(dyn Fn(usize, &EpisodeResult) + Sync),
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<Vec<Option<EpisodeResult>>, LockstepError>
@@ -295,7 +311,7 @@ where
                     let Some(&(seed, init)) = episodes.get(i) else {
                         return;
                     };
-                    match rig.run_episode(seed, init, planner.as_mut(), record) {
+                    match rig.run_episode(seed, init, planner.as_mut(), record, region) {
                         Ok(r) => {
                             on_done(i, &r);
                             results.lock().unwrap()[i] = Some(r);

@@ -5,8 +5,14 @@
 
 use std::path::{Path, PathBuf};
 
-use ndap_config::{Config, PlannerMethod};
+use ndap_config::{Config, MppiTarget, PlannerMethod};
+use ndap_rt::task::pusht::GOAL_POSE;
+use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
+use ndap_models::dynamics::runtime::DynamicsRuntime;
+use ndap_models::mppi::{Mppi, MppiPlanner};
+use ndap_models::ndap::{DEFAULT_HYSTERESIS_MM, NdapPlanner};
 use ndap_models::planner::Planner;
+use ndap_models::region::SupportRegion;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
 use ndap_models::policy::schedule::SamplerSpec;
@@ -45,6 +51,7 @@ pub fn resolve_weights(path: &str) -> PathBuf {
 /// run by DDPM or by DDIM with any step count).
 pub fn load_policy(
     path: &str,
+    task: &str,
     seed: u64,
     sampler: Option<&SamplerChoice>,
 ) -> Result<DiffusionPlanner, PlannerLoadError> {
@@ -54,6 +61,12 @@ pub fn load_policy(
         detail,
     };
     let mut policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
+    if policy.meta.task != task {
+        return Err(err(format!(
+            "trained for task {:?}, but task.name is {task:?}; train one with `ndap collect demos --task {task}` and `ndap train dp`",
+            policy.meta.task
+        )));
+    }
     if let Some(choice) = sampler {
         let steps = policy.meta.schedule.train_steps;
         let spec = match *choice {
@@ -99,10 +112,66 @@ pub fn load_planner_with(
 ) -> Result<Box<dyn Planner>, PlannerLoadError> {
     let p = &config.planner;
     match p.method {
-        PlannerMethod::Dp => Ok(Box::new(load_policy(&p.policy_weights, 0, sampler)?)),
-        method => Err(PlannerLoadError::Method {
-            method: method.name(),
-            detail: "not available in this build yet".into(),
-        }),
+        PlannerMethod::Dp => Ok(Box::new(load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?)),
+        PlannerMethod::Mppi => {
+            let mppi = load_mppi(config)?;
+            let target = match p.mppi_target {
+                MppiTarget::Goal => GOAL_POSE,
+                MppiTarget::Region => load_region(&p.policy_weights)?.center(),
+            };
+            let planner = MppiPlanner::new(mppi, target, MPPI_CHUNK_STEPS)
+                .map_err(|e| method_err(p.method, e.to_string()))?;
+            Ok(Box::new(planner))
+        }
+        PlannerMethod::Ndap => {
+            let policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
+            let region = load_region(&p.policy_weights)?;
+            let mppi = MppiPlanner::new(load_mppi(config)?, region.center(), MPPI_CHUNK_STEPS)
+                .map_err(|e| method_err(p.method, e.to_string()))?;
+            Ok(Box::new(NdapPlanner::new(
+                policy,
+                mppi,
+                region,
+                DEFAULT_HYSTERESIS_MM,
+            )))
+        }
     }
+}
+
+/// MPPI hands over this many plan steps per replan, so the pusher keeps
+/// following the plan if a replan is late (it replans every tick).
+pub const MPPI_CHUNK_STEPS: usize = 4;
+
+fn method_err(method: PlannerMethod, detail: String) -> PlannerLoadError {
+    PlannerLoadError::Method {
+        method: method.name(),
+        detail,
+    }
+}
+
+/// MPPI over the dynamics model of `planner.dynamics_weights`, sized by `[mppi]`.
+pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
+    let resolved = resolve_weights(&config.planner.dynamics_weights);
+    let err = |detail: String| PlannerLoadError::Dynamics {
+        path: resolved.display().to_string(),
+        detail,
+    };
+    let weights =
+        DynamicsWeights::load(&resolved, &DynamicsSpec::current()).map_err(|e| err(e.to_string()))?;
+    let runtime = DynamicsRuntime::new(&weights, config.mppi.samples as usize);
+    Mppi::new(&config.mppi, runtime).map_err(|e| err(e.to_string()))
+}
+
+/// The support region stored with the policy at `path`.
+pub fn load_region(path: &str) -> Result<SupportRegion, PlannerLoadError> {
+    let resolved = resolve_weights(path);
+    let err = |detail: String| PlannerLoadError::Policy {
+        path: resolved.display().to_string(),
+        detail,
+    };
+    let policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
+    let json = policy.meta.support_region.ok_or_else(|| {
+        err("holds no support region (field `support_region`); train the policy with `ndap train dp`, which stores it".into())
+    })?;
+    serde_json::from_str(&json).map_err(|e| err(format!("field `support_region`: {e}")))
 }

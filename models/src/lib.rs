@@ -16,6 +16,7 @@ pub mod data;
 pub mod dynamics;
 pub mod interaction;
 pub mod mppi;
+pub mod ndap;
 pub mod nn;
 pub mod obs;
 pub mod planner;

@@ -51,7 +51,9 @@
 //! (`[b, a, 1]`, `[b]`, only when `a ≠ b`).
 
 use candle_core::{D, DType, Module, Result, Tensor};
-use candle_nn::{Conv1d, Conv1dConfig, GroupNorm, Linear, VarBuilder};
+use candle_nn::{Conv1dConfig, GroupNorm, Linear, VarBuilder};
+
+use super::conv1d::{Conv1d, conv1d};
 
 use super::mish::mish;
 
@@ -231,7 +233,7 @@ impl Conv1dBlock {
             padding: k / 2,
             ..Default::default()
         };
-        let conv = candle_nn::conv1d(c_in, c_out, k, cfg, vb.pp("block.0"))?;
+        let conv = conv1d(c_in, c_out, k, cfg, vb.pp("block.0"))?;
         let norm = candle_nn::group_norm(groups, c_out, GROUP_NORM_EPS, vb.pp("block.1"))?;
         Ok(Self { conv, norm })
     }
@@ -258,7 +260,7 @@ impl ResBlock {
         let block1 = Conv1dBlock::new(vb.pp("blocks.1"), s.c_out, s.c_out, k, g)?;
         let cond_encoder = candle_nn::linear(cfg.cond_dim(), 2 * s.c_out, vb.pp("cond_encoder.1"))?;
         let residual = if s.c_in != s.c_out {
-            Some(candle_nn::conv1d(
+            Some(conv1d(
                 s.c_in,
                 s.c_out,
                 1,
@@ -361,7 +363,7 @@ impl ConditionalUnet1d {
                 res0: res(format!("down_modules.{i}.0"), a, b)?,
                 res1: res(format!("down_modules.{i}.1"), b, b)?,
                 downsample: if i + 1 < n {
-                    Some(candle_nn::conv1d(
+                    Some(conv1d(
                         b,
                         b,
                         3,
@@ -383,19 +385,13 @@ impl ConditionalUnet1d {
             up.push(UpLevel {
                 res0: res(format!("up_modules.{j}.0"), 2 * b, a)?,
                 res1: res(format!("up_modules.{j}.1"), a, a)?,
-                upsample_conv: candle_nn::conv1d(
-                    a,
-                    a,
-                    3,
-                    same3,
-                    vb.pp(format!("up_modules.{j}.2.conv")),
-                )?,
+                upsample_conv: conv1d(a, a, 3, same3, vb.pp(format!("up_modules.{j}.2.conv")))?,
             });
         }
         let c0 = cfg.down_dims[0];
         let final_block =
             Conv1dBlock::new(vb.pp("final_conv.0"), c0, c0, cfg.kernel_size, cfg.n_groups)?;
-        let final_conv = candle_nn::conv1d(
+        let final_conv = conv1d(
             c0,
             cfg.action_dim,
             1,

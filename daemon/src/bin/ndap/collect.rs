@@ -122,6 +122,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
             o.threads,
             true,
             || Box::new(ExpertPlanner::new(&config, 0)),
+            None,
             &|i, r: &EpisodeResult| {
                 eprintln!(
                     "  demo seed {:>5}: {} max coverage {:.3}{}",
@@ -209,6 +210,7 @@ pub fn interactions(
         threads,
         true,
         || crate::planners::random_pusher(seed),
+        None,
         &|i, _r: &EpisodeResult| {
             if (i + 1) % 10 == 0 {
                 eprintln!("  interactions: episode {} of {episodes}", i + 1);

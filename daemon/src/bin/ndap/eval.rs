@@ -22,6 +22,10 @@ pub struct EvalOptions<'a> {
     pub json: Option<&'a Path>,
     pub label: Option<String>,
     pub sampler: Option<SamplerChoice>,
+    /// Watch the policy's support region: report when the block enters it.
+    pub watch_region: bool,
+    /// Episode length override, s.
+    pub seconds: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -36,6 +40,12 @@ pub struct EvalSummary {
     pub mean_time_to_success_s: Option<f64>,
     pub planner_errors: u64,
     pub reflex_stops: usize,
+    /// With a watched region: the fraction of episodes whose block entered
+    /// R, and the fraction inside R at the end.
+    pub entered_region_rate: Option<f64>,
+    pub inside_region_at_end_rate: Option<f64>,
+    pub mean_time_to_region_s: Option<f64>,
+    pub seconds_per_episode: f64,
     pub interrupted: bool,
 }
 
@@ -56,6 +66,17 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
     let mut config = o.config.clone();
     config.planner.method = o.method;
     config.task = parse_region(o.region, &config)?;
+    if let Some(t) = o.seconds {
+        if !(1.0..=600.0).contains(&t) {
+            bail!("--seconds {t}: must be in 1..=600");
+        }
+        config.task.max_seconds = t;
+    }
+    let region = if o.watch_region {
+        Some(ndap_daemon::planning::load_region(&config.planner.policy_weights)?)
+    } else {
+        None
+    };
     // Load once up front: a bad file fails before any episode runs.
     let sampler = o.sampler.as_ref();
     load_planner_with(&config, sampler).context("cannot load the planner")?;
@@ -68,15 +89,19 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
         o.threads,
         false,
         || load_planner_with(&config, sampler).expect("loaded once already"),
+        region.as_ref(),
         &|_, r: &EpisodeResult| {
             eprintln!(
-                "  seed {:>5}: {} max coverage {:.3}{}",
+                "  seed {:>5}: {} max coverage {:.3}{}{}",
                 r.seed,
                 if r.success { "success" } else { "failure" },
                 r.max_coverage,
-                r.time_to_success_s
-                    .map(|t| format!(" in {t:.1} s"))
-                    .unwrap_or_default()
+                r.time_to_success_s.map(|t| format!(" in {t:.1} s")).unwrap_or_default(),
+                match r.entered_region_s {
+                    Some(t) => format!(", entered R at {t:.1} s"),
+                    None if r.inside_region_at_end.is_some() => ", never in R".into(),
+                    None => String::new(),
+                }
             )
         },
         &INTERRUPTED,
@@ -107,6 +132,17 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
             .then(|| successes.iter().sum::<f64>() / successes.len() as f64),
         planner_errors: done.iter().map(|r| r.planner_errors).sum(),
         reflex_stops: done.iter().filter(|r| r.reflex_stop).count(),
+        entered_region_rate: region
+            .as_ref()
+            .map(|_| done.iter().filter(|r| r.entered_region_s.is_some()).count() as f64 / n),
+        inside_region_at_end_rate: region.as_ref().map(|_| {
+            done.iter().filter(|r| r.inside_region_at_end == Some(true)).count() as f64 / n
+        }),
+        mean_time_to_region_s: {
+            let t: Vec<f64> = done.iter().filter_map(|r| r.entered_region_s).collect();
+            (!t.is_empty()).then(|| t.iter().sum::<f64>() / t.len() as f64)
+        },
+        seconds_per_episode: config.task.max_seconds,
         interrupted: INTERRUPTED.load(Ordering::SeqCst),
     };
     print_summary(std::slice::from_ref(&summary));
@@ -142,5 +178,15 @@ pub fn print_summary(rows: &[EvalSummary]) {
             s.reset,
             if s.interrupted { " (interrupted)" } else { "" }
         );
+        if let Some(entered) = s.entered_region_rate {
+            println!(
+                "{:<24} reach R within {:.0} s: {:.3} (inside at the end {:.3}, mean time {})",
+                "",
+                s.seconds_per_episode,
+                entered,
+                s.inside_region_at_end_rate.unwrap_or(0.0),
+                s.mean_time_to_region_s.map_or("-".into(), |t| format!("{t:.1} s"))
+            );
+        }
     }
 }

@@ -2,6 +2,7 @@
 //! and the daemon as processes), `collect` (demonstrations and random
 //! interactions on the lockstep rig), `train`, `eval` and `bench`.
 
+mod bench_models;
 mod collect;
 mod demo;
 mod eval;
@@ -33,6 +34,18 @@ struct Args {
 
 #[derive(Subcommand, Debug)]
 enum BenchCmd {
+    /// The diffusion policy's chunk latency on one core, runtime vs candle.
+    Inference {
+        /// Policy file (default: planner.policy_weights of the config).
+        #[arg(long)]
+        policy: Option<String>,
+        #[arg(long, default_value_t = 300)]
+        iters: usize,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// The servo loop's wake-up latency and cycle compute time, with
     /// cyclictest at the same rate and priority in the same run.
     Loop {
@@ -130,6 +143,28 @@ enum TrainCmd {
         #[arg(long)]
         demos: Option<usize>,
     },
+    /// The neural dynamics model, on random interactions.
+    Dynamics {
+        /// Interactions from `ndap collect interactions`.
+        #[arg(long)]
+        data: PathBuf,
+        /// Held-out interactions to report the open-loop errors on.
+        #[arg(long)]
+        held_out: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long)]
+        batch: Option<usize>,
+        /// Hidden widths, e.g. 256,256.
+        #[arg(long, value_delimiter = ',')]
+        hidden: Option<Vec<usize>>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        tiny: bool,
+    },
     /// Progressive distillation of a teacher to 2 and 1 network evaluations.
     Distill {
         #[arg(long)]
@@ -185,6 +220,15 @@ enum Cmd {
         /// Row label in the summary table.
         #[arg(long)]
         label: Option<String>,
+        /// Report when the block enters the policy's support region R.
+        #[arg(long)]
+        watch_region: bool,
+        /// Episode length, s (default: task.max_seconds).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// What MPPI plans toward: goal or region (s_R).
+        #[arg(long)]
+        mppi_target: Option<String>,
         /// Run the policy's network with another sampler: ddpm or ddimN.
         #[arg(long)]
         sampler: Option<ndap_daemon::planning::SamplerChoice>,
@@ -206,6 +250,14 @@ enum Cmd {
 }
 
 fn main() {
+    // candle's CPU thread pool spins; on a 2-core machine one thread trains
+    // several times faster than two (measured: 42 ms against 261 ms per
+    // dynamics step), and `ndap eval` already runs one episode per core.
+    // Set before any candle op creates the pool; an explicit setting wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: single-threaded here, before any thread exists.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     let args = Args::parse();
     let result = match args.command {
         Cmd::Demo { config } => demo::demo(config),
@@ -236,6 +288,25 @@ fn main() {
             demos,
         })
         .map(|_| ()),
+        Cmd::Train(TrainCmd::Dynamics {
+            data,
+            held_out,
+            out,
+            steps,
+            batch,
+            hidden,
+            seed,
+            tiny,
+        }) => train::dynamics(&train::DynamicsArgs {
+            data: &data,
+            held_out: held_out.as_deref(),
+            out: &out,
+            steps,
+            batch,
+            hidden,
+            seed,
+            tiny,
+        }),
         Cmd::Train(TrainCmd::Distill {
             teacher,
             data,
@@ -264,6 +335,9 @@ fn main() {
             threads,
             label,
             sampler,
+            watch_region,
+            seconds,
+            mppi_target,
             json,
             config,
         } => (|| {
@@ -275,6 +349,13 @@ fn main() {
             }
             if let Some(d) = dynamics {
                 config.planner.dynamics_weights = d;
+            }
+            if let Some(t) = mppi_target {
+                config.planner.mppi_target = match t.as_str() {
+                    "goal" => ndap_config::MppiTarget::Goal,
+                    "region" => ndap_config::MppiTarget::Region,
+                    other => bail!("--mppi-target {other:?}: valid targets are goal, region"),
+                };
             }
             if episodes == 0 {
                 bail!("--episodes 0: evaluate at least one episode");
@@ -289,9 +370,23 @@ fn main() {
                 json: json.as_deref(),
                 label,
                 sampler,
+                watch_region,
+                seconds,
             })
             .map(|_| ())
         })(),
+        Cmd::Bench(BenchCmd::Inference {
+            policy,
+            iters,
+            json,
+            config,
+        }) => load_config(config.as_deref()).and_then(|c| {
+            bench_models::inference(
+                policy.as_deref().unwrap_or(&c.planner.policy_weights),
+                iters.max(10),
+                json.as_deref(),
+            )
+        }),
         Cmd::Bench(BenchCmd::Loop {
             seconds,
             rate,

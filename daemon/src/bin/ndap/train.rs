@@ -149,3 +149,63 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
     }
     Ok(())
 }
+
+pub struct DynamicsArgs<'a> {
+    pub data: &'a Path,
+    pub held_out: Option<&'a Path>,
+    pub out: &'a Path,
+    pub steps: Option<usize>,
+    pub batch: Option<usize>,
+    pub hidden: Option<Vec<usize>>,
+    pub seed: u64,
+    pub tiny: bool,
+}
+
+/// The dynamics MLP on random interactions; reports the 1- and 10-step
+/// open-loop errors on held-out episodes next to zero motion.
+pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
+    use ndap_models::dynamics::eval::evaluate;
+    use ndap_models::dynamics::train::{TrainOptions as DynOptions, train_dynamics};
+    let set = load_set(a.data, "interactions")?;
+    let mut opts = DynOptions::default();
+    if a.tiny {
+        opts.hidden = vec![32, 32];
+        opts.steps = 60;
+        opts.batch = 32;
+        opts.warmup_steps = 5;
+    }
+    if let Some(s) = a.steps {
+        opts.steps = s;
+    }
+    if let Some(b) = a.batch {
+        opts.batch = b;
+    }
+    if let Some(h) = &a.hidden {
+        opts.hidden = h.clone();
+    }
+    opts.seed = a.seed;
+    println!(
+        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}",
+        set.episodes.len(),
+        set.total_actions(),
+        opts.hidden,
+        opts.steps,
+        opts.batch
+    );
+    let (model, summary) = train_dynamics(&opts, &set, true)?;
+    model.save(a.out)?;
+    println!(
+        "wrote {}: final train loss {:.4}, validation rollout loss {:.4} (zero motion {:.4}), {:.0} s",
+        a.out.display(),
+        summary.final_train_loss,
+        summary.val_loss,
+        summary.val_baseline_loss,
+        summary.seconds
+    );
+    if let Some(h) = a.held_out {
+        let held = load_set(h, "interactions")?;
+        println!("held-out episodes: {}", h.display());
+        evaluate(&model, &held).print_table();
+    }
+    Ok(())
+}

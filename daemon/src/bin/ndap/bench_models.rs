@@ -1,0 +1,108 @@
+//! `ndap bench inference` and `ndap bench mppi`: the models' hot paths on
+//! one core, side by side with candle, printed as distributions and ratios
+//! (same conventions as `ndap bench loop`).
+
+use anyhow::{Context, Result};
+use ndap_daemon::planning::resolve_weights;
+use ndap_models::bench_inference::bench_unet;
+use ndap_models::obs::TaskState;
+use ndap_models::planner::{ActionChunk, PlanInput, Planner};
+use ndap_models::policy::file::TrainedPolicy;
+use ndap_models::policy::planner::DiffusionPlanner;
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+/// Pins the calling thread — and every thread it starts later, such as
+/// candle's worker pool, which inherits the mask — to the CPU it runs on.
+pub fn pin_to_one_core() -> Option<u32> {
+    // SAFETY: plain syscalls on the calling thread with a zeroed cpu_set_t.
+    unsafe {
+        let cpu = libc::sched_getcpu();
+        if cpu < 0 {
+            return None;
+        }
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        libc::CPU_SET(cpu as usize, &mut set);
+        (libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) == 0)
+            .then_some(cpu as u32)
+    }
+}
+
+#[derive(Serialize)]
+struct PlannerStepLatency {
+    /// One replanning step of the planner (normalise, all network
+    /// evaluations, unnormalise, write the chunk), µs.
+    p50_us: f64,
+    p99_us: f64,
+    max_us: f64,
+    steps: usize,
+}
+
+#[derive(Serialize)]
+struct InferenceJson<'a> {
+    policy: String,
+    cpu: Option<u32>,
+    sampler: &'a ndap_models::policy::schedule::SamplerSpec,
+    network: ndap_models::bench_inference::InferenceReport,
+    planner_step: PlannerStepLatency,
+}
+
+pub fn inference(policy_path: &str, iters: usize, json: Option<&Path>) -> Result<()> {
+    let cpu = pin_to_one_core();
+    let path = resolve_weights(policy_path);
+    let policy = TrainedPolicy::load(&path)
+        .with_context(|| format!("cannot load the policy {}", path.display()))?;
+    let nfe = policy.meta.sampler.nfe();
+    println!(
+        "ndap bench inference: {} ({}-step {:?} sampler), on CPU {}",
+        path.display(),
+        nfe,
+        policy.meta.sampler.kind,
+        cpu.map_or("?".into(), |c| c.to_string())
+    );
+    let report = bench_unet(&policy.meta.unet, &policy.weights, nfe, iters)?;
+    report.print_table();
+
+    // The whole replanning step as the planner thread runs it.
+    let mut planner = DiffusionPlanner::new(&policy, 0)?;
+    let mut chunk = ActionChunk::default();
+    let n_action = policy.meta.horizons.n_action_steps as u64;
+    let mut samples = Vec::with_capacity(iters);
+    for i in 0..iters as u64 {
+        let state = TaskState {
+            block: ndap_rt::task::Pose2::new(0.2 + 1e-4 * (i % 50) as f64, 0.3, 0.1),
+            pusher_xy: [0.15, 0.2],
+        };
+        // Only ticks 0, n_action, 2·n_action, … sample; time those.
+        let tick = i * n_action;
+        let t0 = Instant::now();
+        planner.step(&PlanInput { state, tick }, &mut chunk)?;
+        samples.push(t0.elapsed().as_nanos() as u64);
+    }
+    samples.sort_unstable();
+    let q = |p: f64| samples[((samples.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
+    let step = PlannerStepLatency {
+        p50_us: q(0.5),
+        p99_us: q(0.99),
+        max_us: q(1.0),
+        steps: samples.len(),
+    };
+    println!(
+        "planner step (sampler + normalisation, {nfe} NFE): p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs over {} replans",
+        step.p50_us, step.p99_us, step.max_us, step.steps
+    );
+    if let Some(p) = json {
+        let out = InferenceJson {
+            policy: path.display().to_string(),
+            cpu,
+            sampler: &policy.meta.sampler,
+            network: report,
+            planner_step: step,
+        };
+        std::fs::write(p, serde_json::to_string_pretty(&out)?)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

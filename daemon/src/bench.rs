@@ -326,7 +326,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         shared,
         &mut servo_ch,
         &mut warm,
-        Some(rate / 2), None);
+        Some(rate / 2),
+        None,
+    );
     if controller.supervisor().state().name() != "IDLE" {
         bail!(
             "the servo loop did not reach IDLE (state {}); is ndap-sim running?",
@@ -361,7 +363,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
             shared,
             &mut servo_ch,
             &mut stats,
-            Some(n), None);
+            Some(n),
+            None,
+        );
         done += n;
         while control_ch.replies.dequeue().is_some() {}
         while control_ch.events.dequeue().is_some() {}

@@ -202,7 +202,11 @@ impl ControlThread {
         if request == Request::Start && req.text.as_str() != self.task {
             return reply(
                 control_result::INVALID_ARGUMENT,
-                &format!("start {:?}: this daemon runs task {:?}", req.text.as_str(), self.task),
+                &format!(
+                    "start {:?}: this daemon runs task {:?}",
+                    req.text.as_str(),
+                    self.task
+                ),
             );
         }
         let id = self.next_id;

@@ -154,7 +154,10 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                         // Soft real-time: below the servo loop, above
                         // everything else.
                         let mut rt = RtReport::default();
-                        rt_setup::set_fifo(c.servo_loop.priority.saturating_sub(10).max(1), &mut rt);
+                        rt_setup::set_fifo(
+                            c.servo_loop.priority.saturating_sub(10).max(1),
+                            &mut rt,
+                        );
                         if let Some(cpu) = c.planner.cpu {
                             rt_setup::set_affinity(cpu, &mut rt);
                         }
@@ -173,7 +176,12 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     // The servo thread inherited the process's policy and set its own; this
     // thread is not real-time.
     rt_setup::set_normal_scheduling();
-    let mut control = match ControlThread::open(&instance, config.task.name.name(), control_channels, config_path) {
+    let mut control = match ControlThread::open(
+        &instance,
+        config.task.name.name(),
+        control_channels,
+        config_path,
+    ) {
         Ok(c) => c,
         Err(e) => {
             shared.exit.store(true, Ordering::SeqCst);

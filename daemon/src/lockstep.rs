@@ -270,23 +270,38 @@ fn pose_of(p: [f64; 3]) -> Pose2 {
     Pose2::new(p[0], p[1], p[2])
 }
 
-/// Runs `seeds` on `threads` rigs in parallel (each with its own planner
+/// A batch of independent episodes for [`run_parallel`].
+pub struct EpisodeBatch<'a> {
+    pub config: &'a Config,
+    pub episodes: &'a [(u64, InitialState)],
+    pub threads: usize,
+    /// Keep each episode's 10 Hz trajectory.
+    pub record: bool,
+    /// Watch when the block enters this region.
+    pub region: Option<&'a SupportRegion>,
+}
+
+/// Runs the batch on `threads` rigs in parallel (each with its own planner
 /// from `make_planner`), calling `on_done` in completion order. Results come
-/// back in seed order. Episodes are independent, so the split over threads
+/// back in episode order; `stop` ends the run early (Ctrl-C), leaving `None`
+/// for episodes not run. Episodes are independent, so the split over threads
 /// does not change any result.
 pub fn run_parallel<F>(
-    config: &Config,
-    episodes: &[(u64, InitialState)],
-    threads: usize,
-    record: bool,
+    batch: &EpisodeBatch<'_>,
     make_planner: F,
-    region: Option<&SupportRegion>,
     on_done: &(dyn Fn(usize, &EpisodeResult) + Sync),
     stop: &std::sync::atomic::AtomicBool,
 ) -> Result<Vec<Option<EpisodeResult>>, LockstepError>
 where
     F: Fn() -> Box<dyn Planner> + Sync,
 {
+    let EpisodeBatch {
+        config,
+        episodes,
+        threads,
+        record,
+        region,
+    } = *batch;
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
     let next = AtomicUsize::new(0);

@@ -6,16 +6,16 @@
 use std::path::{Path, PathBuf};
 
 use ndap_config::{Config, MppiTarget, PlannerMethod};
-use ndap_rt::task::pusht::GOAL_POSE;
 use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
 use ndap_models::dynamics::runtime::DynamicsRuntime;
 use ndap_models::mppi::{Mppi, MppiPlanner};
 use ndap_models::ndap::{DEFAULT_HYSTERESIS_MM, NdapPlanner};
 use ndap_models::planner::Planner;
-use ndap_models::region::SupportRegion;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
 use ndap_models::policy::schedule::SamplerSpec;
+use ndap_models::region::SupportRegion;
+use ndap_rt::task::pusht::GOAL_POSE;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerLoadError {
@@ -112,7 +112,12 @@ pub fn load_planner_with(
 ) -> Result<Box<dyn Planner>, PlannerLoadError> {
     let p = &config.planner;
     match p.method {
-        PlannerMethod::Dp => Ok(Box::new(load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?)),
+        PlannerMethod::Dp => Ok(Box::new(load_policy(
+            &p.policy_weights,
+            config.task.name.name(),
+            0,
+            sampler,
+        )?)),
         PlannerMethod::Mppi => {
             let mppi = load_mppi(config)?;
             let target = match p.mppi_target {
@@ -156,8 +161,8 @@ pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
         path: resolved.display().to_string(),
         detail,
     };
-    let weights =
-        DynamicsWeights::load(&resolved, &DynamicsSpec::current()).map_err(|e| err(e.to_string()))?;
+    let weights = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
+        .map_err(|e| err(e.to_string()))?;
     let runtime = DynamicsRuntime::new(&weights, config.mppi.samples as usize);
     Mppi::new(&config.mppi, runtime).map_err(|e| err(e.to_string()))
 }

@@ -335,6 +335,9 @@ fn planner_input(controller: &Controller) -> PlannerInput {
 /// Cycles the rest position is still published after an exit-braking stop.
 pub const EXIT_HOLD_CYCLES: u32 = 20;
 
+// The loop's parts are owned separately by the thread that runs it (and by
+// the benchmarks and tests that drive it), so they come in one by one.
+#[allow(clippy::too_many_arguments)]
 /// Runs the loop until the controller has braked to a stop after an exit
 /// request. `cycle_hook` sees every cycle's timing (benchmarks).
 pub fn run(
@@ -405,7 +408,7 @@ pub fn run(
         // The planner's newest chunk, if it is for this RUN. In lockstep the
         // planner steps right here, every planner period of cycles.
         if let Some(driver) = inline_planner.as_deref_mut()
-            && cycles % cycles_per_plan == 0
+            && cycles.is_multiple_of(cycles_per_plan)
         {
             let started = monotonic_ns();
             let input = planner_input(controller);

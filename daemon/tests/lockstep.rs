@@ -29,7 +29,7 @@ impl Planner for Square {
         input: &PlanInput,
         chunk: &mut ActionChunk,
     ) -> Result<PlanOutcome, PlanError> {
-        if input.tick % 8 != 0 {
+        if !input.tick.is_multiple_of(8) {
             return Ok(PlanOutcome::Keep);
         }
         // 150 mm per 0.8 s chunk: a speed the arm follows at limit_scale 0.5.
@@ -68,7 +68,9 @@ fn chunks_drive_the_arm_without_a_reflex_and_episodes_repeat_bit_for_bit() {
     for profile in [RobotProfile::Panda7, RobotProfile::Gantry2] {
         let mut rig = LockstepRig::new(&config(profile)).unwrap();
         let mut planner = Square { chunks: 0 };
-        let a = rig.run_episode(1, init(), &mut planner, true, None).unwrap();
+        let a = rig
+            .run_episode(1, init(), &mut planner, true, None)
+            .unwrap();
         assert!(!a.reflex_stop, "{profile:?}: the arm reflex-stopped");
         assert!(a.completed_in_run, "{profile:?}");
         assert_eq!(a.planner_errors, 0);
@@ -92,7 +94,9 @@ fn chunks_drive_the_arm_without_a_reflex_and_episodes_repeat_bit_for_bit() {
             );
         }
         // A second episode on the same rig, from the same state, repeats it.
-        let b = rig.run_episode(1, init(), &mut planner, true, None).unwrap();
+        let b = rig
+            .run_episode(1, init(), &mut planner, true, None)
+            .unwrap();
         assert_eq!(a.trajectory, b.trajectory, "{profile:?}");
     }
 }

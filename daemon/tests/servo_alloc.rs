@@ -94,7 +94,9 @@ fn run_case(profile: RobotProfile) {
         shared,
         &mut servo_ch,
         &mut stats,
-        Some(2000), None);
+        Some(2000),
+        None,
+    );
     assert_eq!(
         controller.supervisor().state().name(),
         "IDLE",
@@ -114,7 +116,9 @@ fn run_case(profile: RobotProfile) {
         shared,
         &mut servo_ch,
         &mut stats,
-        Some(1000), None);
+        Some(1000),
+        None,
+    );
     while control_ch.events.dequeue().is_some() {}
 
     let (in_use_before, _, _) = rt_alloc::pool_usage();
@@ -129,7 +133,9 @@ fn run_case(profile: RobotProfile) {
         shared,
         &mut servo_ch,
         &mut stats,
-        Some(10_000), None);
+        Some(10_000),
+        None,
+    );
     let sys = rt_alloc::thread_system_allocations() - sys_before;
     let pool = rt_alloc::thread_pool_allocations() - pool_before;
     let (minor, major) = rt_setup::thread_page_faults();

@@ -285,7 +285,7 @@ mod tests {
                 .map(|i| [i as f32, 1.0, 0.5, 2.0, 3.0 + seed as f32])
                 .collect(),
             actions: (0..n).map(|i| [i as f32 * 2.0, 7.0]).collect(),
-            success: seed % 2 == 0,
+            success: seed.is_multiple_of(2),
             max_coverage: 0.5,
             seed,
         };

@@ -20,6 +20,6 @@ pub mod ndap;
 pub mod nn;
 pub mod obs;
 pub mod planner;
-pub mod region;
 pub mod policy;
+pub mod region;
 pub mod runtime;

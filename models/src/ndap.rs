@@ -98,7 +98,11 @@ impl Planner for NdapPlanner {
         let left = d > self.region.margin_mm + self.hysteresis_mm;
         if input.tick == 0 {
             // A new episode starts in whichever mode its state calls for.
-            self.mode = if inside { PlanMode::Policy } else { PlanMode::Mppi };
+            self.mode = if inside {
+                PlanMode::Policy
+            } else {
+                PlanMode::Mppi
+            };
             self.mode_tick = 0;
         } else if self.mode == PlanMode::Mppi && inside {
             self.switch_to(PlanMode::Policy);

@@ -1096,11 +1096,19 @@ fn start_runs_the_shipped_policy_and_stop_brakes() {
 
     let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     let out = rig.ctl(&["start", "push-t"]);
-    assert_eq!(out.code, 0, "ndapctl start failed:\n{}{}", out.text(), rig.logs());
+    assert_eq!(
+        out.code,
+        0,
+        "ndapctl start failed:\n{}{}",
+        out.text(),
+        rig.logs()
+    );
     let (running, _) = rig.wait_status_for(MOTION_BOUND, "planned chunks", |s| {
         (s["state"] == "RUN"
             && s["mode"] == "dp"
-            && s["planner_latency"]["count"].as_u64().is_some_and(|n| n >= 10))
+            && s["planner_latency"]["count"]
+                .as_u64()
+                .is_some_and(|n| n >= 10))
         .then_some(())
     });
     assert!(
@@ -1131,7 +1139,10 @@ fn a_bad_policy_file_names_field_and_file_and_starts_nothing() {
     let dir = TempDir::new();
     let garbage = dir.write("garbage.safetensors", "not a safetensors file");
     for (weights, needle) in [
-        (dir.path().join("missing.safetensors"), "missing.safetensors"),
+        (
+            dir.path().join("missing.safetensors"),
+            "missing.safetensors",
+        ),
         (garbage, "garbage.safetensors"),
     ] {
         let config = common::write_config(&dir, "bad-policy.toml", SHIPPED_NDAP_TOML, |c| {
@@ -1150,5 +1161,8 @@ fn a_bad_policy_file_names_field_and_file_and_starts_nothing() {
     let mut services = SIM_SERVICES.to_vec();
     services.push((wire::service::CONTROL, MessagingPattern::RequestResponse));
     let left = common::existing_services(&instance, &services);
-    assert!(left.is_empty(), "a refused ndapd left services behind: {left:?}");
+    assert!(
+        left.is_empty(),
+        "a refused ndapd left services behind: {left:?}"
+    );
 }

@@ -40,17 +40,54 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
     let one = dir.path().join("dp1.safetensors");
     let eval_json = dir.path().join("eval.json");
 
-    let out = ok(&["collect", "demos", "--n", "3", "--region", "config", "--seed", "7", "--out", &s(&demos)]);
+    let out = ok(&[
+        "collect",
+        "demos",
+        "--n",
+        "3",
+        "--region",
+        "config",
+        "--seed",
+        "7",
+        "--out",
+        &s(&demos),
+    ]);
     assert!(out.contains("expert: 3 successes"), "{out}");
-    ok(&["train", "dp", "--data", &s(&demos), "--out", &s(&teacher), "--tiny"]);
     ok(&[
-        "train", "distill", "--teacher", &s(&teacher), "--data", &s(&demos), "--out2", &s(&two),
-        "--out1", &s(&one), "--tiny",
+        "train",
+        "dp",
+        "--data",
+        &s(&demos),
+        "--out",
+        &s(&teacher),
+        "--tiny",
+    ]);
+    ok(&[
+        "train",
+        "distill",
+        "--teacher",
+        &s(&teacher),
+        "--data",
+        &s(&demos),
+        "--out2",
+        &s(&two),
+        "--out1",
+        &s(&one),
+        "--tiny",
     ]);
     for policy in [&teacher, &two, &one] {
         let out = ok(&[
-            "eval", "--method", "dp", "--policy", &s(policy), "--episodes", "2", "--region",
-            "config", "--json", &s(&eval_json),
+            "eval",
+            "--method",
+            "dp",
+            "--policy",
+            &s(policy),
+            "--episodes",
+            "2",
+            "--region",
+            "config",
+            "--json",
+            &s(&eval_json),
         ]);
         assert!(out.contains("success"), "{out}");
         let json: serde_json::Value =
@@ -68,10 +105,102 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         }
     }
 
+    // The dynamics side: random interactions, a tiny model, MPPI toward the
+    // goal and NDAP (MPPI toward s_R, the policy inside R).
+    let interactions = dir.path().join("interactions.safetensors");
+    let dynamics = dir.path().join("dynamics.safetensors");
+    let out = ok(&[
+        "collect",
+        "interactions",
+        "--episodes",
+        "6",
+        "--seconds",
+        "5",
+        "--seed",
+        "3",
+        "--out",
+        &s(&interactions),
+    ]);
+    assert!(out.contains("6 episodes"), "{out}");
+    let out = ok(&[
+        "train",
+        "dynamics",
+        "--data",
+        &s(&interactions),
+        "--held-out",
+        &s(&interactions),
+        "--out",
+        &s(&dynamics),
+        "--tiny",
+    ]);
+    assert!(out.contains("10-step open loop"), "{out}");
+    for method in ["mppi", "ndap"] {
+        let out = ok(&[
+            "eval",
+            "--method",
+            method,
+            "--policy",
+            &s(&two),
+            "--dynamics",
+            &s(&dynamics),
+            "--episodes",
+            "2",
+            "--seconds",
+            "4",
+            "--watch-region",
+            "--json",
+            &s(&eval_json),
+        ]);
+        assert!(out.contains("reach R within 4 s"), "{out}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&eval_json).unwrap()).unwrap();
+        for e in json["episodes"].as_array().unwrap() {
+            assert_eq!(e["reflex_stop"], false, "{method}: {e}");
+            assert_eq!(e["completed_in_run"], true, "{method}: {e}");
+        }
+    }
+    // A dynamics file where a policy belongs, and the other way round.
+    let (success, out) = ndap(&[
+        "eval",
+        "--method",
+        "ndap",
+        "--policy",
+        &s(&dynamics),
+        "--dynamics",
+        &s(&dynamics),
+        "--episodes",
+        "1",
+    ]);
+    assert!(!success && out.contains("planner.policy_weights"), "{out}");
+    let (success, out) = ndap(&[
+        "eval",
+        "--method",
+        "mppi",
+        "--dynamics",
+        &s(&two),
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        !success && out.contains("planner.dynamics_weights"),
+        "{out}"
+    );
+
     // Bad input: a demonstration set where a policy is expected, an unknown
     // method, and an interactions set passed as demonstrations.
-    let (success, out) = ndap(&["eval", "--method", "dp", "--policy", &s(&demos), "--episodes", "1"]);
-    assert!(!success && out.contains("planner.policy_weights") && out.contains("demos.safetensors"), "{out}");
+    let (success, out) = ndap(&[
+        "eval",
+        "--method",
+        "dp",
+        "--policy",
+        &s(&demos),
+        "--episodes",
+        "1",
+    ]);
+    assert!(
+        !success && out.contains("planner.policy_weights") && out.contains("demos.safetensors"),
+        "{out}"
+    );
     let (success, out) = ndap(&["eval", "--method", "magic", "--episodes", "1"]);
     assert!(!success && out.contains("dp, mppi, ndap"), "{out}");
     let (success, out) = ndap(&["train", "dp", "--data", &s(&teacher), "--out", &s(&one)]);

@@ -190,7 +190,11 @@ pub fn distill_rounds(
         let student_weights = clone_varmap(&cur_weights)?;
         let student_net = unet_on(&teacher.meta.unet, &student_weights)?;
         let o = &opts.optim;
-        let length = if k == 1 { opts.reparam_length } else { o.length };
+        let length = if k == 1 {
+            opts.reparam_length
+        } else {
+            o.length
+        };
         let steps = length.steps(batches.windows.len(), o.batch_size);
         let pb = progress_bar(steps, progress, &what);
         let tts = cur_sampler.timesteps.clone();

@@ -106,3 +106,34 @@ pub fn inference(policy_path: &str, iters: usize, json: Option<&Path>) -> Result
     }
     Ok(())
 }
+
+/// MPPI replans with the config's `[mppi]` on the dynamics model at `path`.
+pub fn mppi(
+    config: &ndap_config::Config,
+    path: &str,
+    iters: usize,
+    json: Option<&Path>,
+) -> Result<()> {
+    use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
+    let cpu = pin_to_one_core();
+    let resolved = resolve_weights(path);
+    let model = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
+        .with_context(|| format!("cannot load the dynamics model {}", resolved.display()))?;
+    let m = &config.mppi;
+    println!(
+        "ndap bench mppi: {} samples × {} steps × {} iterations on {}, CPU {}",
+        m.samples,
+        m.horizon_steps,
+        m.iterations,
+        resolved.display(),
+        cpu.map_or("?".into(), |c| c.to_string())
+    );
+    let report = ndap_models::mppi::bench_mppi(m, &model, iters)?;
+    report.print_table();
+    if let Some(p) = json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}

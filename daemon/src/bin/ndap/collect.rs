@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RegionConfig, ResetDistribution, TaskConfig};
-use ndap_daemon::lockstep::{EpisodeResult, run_parallel};
+use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_models::data::{SetMeta, TrajectorySet};
 use ndap_sim::episode::{InitialState, sample_initial_state};
 use std::path::Path;
@@ -117,12 +117,14 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
         next_seed += want as u64;
         attempted += want;
         let results = run_parallel(
-            &config,
-            &batch,
-            o.threads,
-            true,
+            &EpisodeBatch {
+                config: &config,
+                episodes: &batch,
+                threads: o.threads,
+                record: true,
+                region: None,
+            },
             || Box::new(ExpertPlanner::new(&config, 0)),
-            None,
             &|i, r: &EpisodeResult| {
                 eprintln!(
                     "  demo seed {:>5}: {} max coverage {:.3}{}",
@@ -205,12 +207,14 @@ pub fn interactions(
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(
-        &config,
-        &batch,
-        threads,
-        true,
+        &EpisodeBatch {
+            config: &config,
+            episodes: &batch,
+            threads,
+            record: true,
+            region: None,
+        },
         || crate::planners::random_pusher(seed),
-        None,
         &|i, _r: &EpisodeResult| {
             if (i + 1) % 10 == 0 {
                 eprintln!("  interactions: episode {} of {episodes}", i + 1);

@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::lockstep::{EpisodeResult, run_parallel};
+use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use serde::Serialize;
 use std::path::Path;
@@ -73,7 +73,9 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
         config.task.max_seconds = t;
     }
     let region = if o.watch_region {
-        Some(ndap_daemon::planning::load_region(&config.planner.policy_weights)?)
+        Some(ndap_daemon::planning::load_region(
+            &config.planner.policy_weights,
+        )?)
     } else {
         None
     };
@@ -84,19 +86,23 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
     // SAFETY: the handler only stores to an atomic.
     unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
     let results = run_parallel(
-        &config,
-        &episodes,
-        o.threads,
-        false,
+        &EpisodeBatch {
+            config: &config,
+            episodes: &episodes,
+            threads: o.threads,
+            record: false,
+            region: region.as_ref(),
+        },
         || load_planner_with(&config, sampler).expect("loaded once already"),
-        region.as_ref(),
         &|_, r: &EpisodeResult| {
             eprintln!(
                 "  seed {:>5}: {} max coverage {:.3}{}{}",
                 r.seed,
                 if r.success { "success" } else { "failure" },
                 r.max_coverage,
-                r.time_to_success_s.map(|t| format!(" in {t:.1} s")).unwrap_or_default(),
+                r.time_to_success_s
+                    .map(|t| format!(" in {t:.1} s"))
+                    .unwrap_or_default(),
                 match r.entered_region_s {
                     Some(t) => format!(", entered R at {t:.1} s"),
                     None if r.inside_region_at_end.is_some() => ", never in R".into(),
@@ -136,7 +142,10 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
             .as_ref()
             .map(|_| done.iter().filter(|r| r.entered_region_s.is_some()).count() as f64 / n),
         inside_region_at_end_rate: region.as_ref().map(|_| {
-            done.iter().filter(|r| r.inside_region_at_end == Some(true)).count() as f64 / n
+            done.iter()
+                .filter(|r| r.inside_region_at_end == Some(true))
+                .count() as f64
+                / n
         }),
         mean_time_to_region_s: {
             let t: Vec<f64> = done.iter().filter_map(|r| r.entered_region_s).collect();
@@ -185,7 +194,8 @@ pub fn print_summary(rows: &[EvalSummary]) {
                 s.seconds_per_episode,
                 entered,
                 s.inside_region_at_end_rate.unwrap_or(0.0),
-                s.mean_time_to_region_s.map_or("-".into(), |t| format!("{t:.1} s"))
+                s.mean_time_to_region_s
+                    .map_or("-".into(), |t| format!("{t:.1} s"))
             );
         }
     }

@@ -34,6 +34,19 @@ struct Args {
 
 #[derive(Subcommand, Debug)]
 enum BenchCmd {
+    /// MPPI replan latency on one core, its GFLOP/s against the measured
+    /// single-core peak, and the same rollout on candle.
+    Mppi {
+        /// Dynamics file (default: planner.dynamics_weights of the config).
+        #[arg(long)]
+        dynamics: Option<String>,
+        #[arg(long, default_value_t = 200)]
+        iters: usize,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// The diffusion policy's chunk latency on one core, runtime vs candle.
     Inference {
         /// Policy file (default: planner.policy_weights of the config).
@@ -179,6 +192,8 @@ enum TrainCmd {
         out1: PathBuf,
         #[arg(long)]
         steps_per_round: Option<usize>,
+        #[arg(long)]
+        batch: Option<usize>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -313,6 +328,7 @@ fn main() {
             out2,
             out1,
             steps_per_round,
+            batch,
             seed,
             tiny,
         }) => train::distill(&train::DistillArgs {
@@ -321,6 +337,7 @@ fn main() {
             out2: &out2,
             out1: &out1,
             steps_per_round,
+            batch,
             seed,
             tiny,
         }),
@@ -375,6 +392,15 @@ fn main() {
             })
             .map(|_| ())
         })(),
+        Cmd::Bench(BenchCmd::Mppi {
+            dynamics,
+            iters,
+            json,
+            config,
+        }) => load_config(config.as_deref()).and_then(|c| {
+            let path = dynamics.unwrap_or_else(|| c.planner.dynamics_weights.clone());
+            bench_models::mppi(&c, &path, iters.max(10), json.as_deref())
+        }),
         Cmd::Bench(BenchCmd::Inference {
             policy,
             iters,

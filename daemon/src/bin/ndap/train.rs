@@ -52,12 +52,20 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     let mut set = load_set(a.data, "demos")?;
     if let Some(n) = a.demos {
         if n == 0 || n > set.episodes.len() {
-            bail!("--demos {n}: {} holds {} demonstrations", a.data.display(), set.episodes.len());
+            bail!(
+                "--demos {n}: {} holds {} demonstrations",
+                a.data.display(),
+                set.episodes.len()
+            );
         }
         // The first n: data-efficiency runs use nested subsets.
         set.episodes.truncate(n);
     }
-    let mut opts = if a.tiny { TrainOptions::tiny() } else { TrainOptions::default() };
+    let mut opts = if a.tiny {
+        TrainOptions::tiny()
+    } else {
+        TrainOptions::default()
+    };
     opts.task = set.meta.task.clone();
     if let Some(s) = a.steps {
         opts.optim.length = TrainLength::Steps(s);
@@ -110,6 +118,7 @@ pub struct DistillArgs<'a> {
     pub out2: &'a Path,
     pub out1: &'a Path,
     pub steps_per_round: Option<usize>,
+    pub batch: Option<usize>,
     pub seed: u64,
     pub tiny: bool,
 }
@@ -119,11 +128,22 @@ pub struct DistillArgs<'a> {
 pub fn distill(a: &DistillArgs) -> Result<()> {
     let teacher = TrainedPolicy::load(a.teacher)?;
     let set = load_set(a.data, "demos")?;
-    let mut opts = if a.tiny { DistillOptions::tiny() } else { DistillOptions::default() };
+    let mut opts = if a.tiny {
+        DistillOptions::tiny()
+    } else {
+        DistillOptions::default()
+    };
     opts.target_nfe = 1;
     opts.optim.seed = a.seed;
     if let Some(s) = a.steps_per_round {
         opts.optim.length = TrainLength::Steps(s);
+        // The first round re-parameterises the ε-teacher as a v-student on
+        // the teacher's own timesteps; it has the most to learn, so twice
+        // a halving round's steps.
+        opts.reparam_length = TrainLength::Steps(2 * s);
+    }
+    if let Some(b) = a.batch {
+        opts.optim.batch_size = b;
     }
     let mut rounds = distill_rounds(&teacher, &opts, &set, true)?;
     let region = teacher.meta.support_region.clone();
@@ -135,7 +155,9 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
             1 => a.out1,
             _ => continue,
         };
-        student.save(out).with_context(|| format!("cannot write {}", out.display()))?;
+        student
+            .save(out)
+            .with_context(|| format!("cannot write {}", out.display()))?;
         wrote += 1;
         println!(
             "wrote {}: {}-step student {:?}",

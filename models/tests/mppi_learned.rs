@@ -24,7 +24,15 @@ fn mppi_on_a_learned_model_pushes_the_real_block_to_its_target() {
         ..TrainOptions::default()
     };
     let (weights, _) = train_dynamics(&opts, &data, false).unwrap();
-    let cfg = MppiConfig::default();
+    // The approach weight trades getting to the block against pushing it
+    // well: the shipped 3.0 was tuned on the simulator, where the pusher
+    // often starts far from the block (docs/results.md); this test's
+    // pusher starts next to it, where 0.2 (the value it was written for)
+    // lets the pose term lead.
+    let cfg = MppiConfig {
+        weight_approach: 0.2,
+        ..MppiConfig::default()
+    };
     // A slide, and a slide with a 0.8 rad turn.
     for (target, start) in [
         ([300.0f32, 250.0, 0.5], [240.0f32, 230.0, 0.5, 150.0, 300.0]),

@@ -83,8 +83,14 @@ impl BatchDynamics for PointPush {
     }
 }
 
+/// The defaults, with the approach weight these analytic cases were
+/// written for (the shipped 3.0 is tuned for the simulator, where the
+/// pusher starts far from the block; here it starts next to it).
 fn cfg() -> MppiConfig {
-    MppiConfig::default()
+    MppiConfig {
+        weight_approach: 0.2,
+        ..MppiConfig::default()
+    }
 }
 
 fn mppi(cfg: &MppiConfig) -> Mppi<PointPush> {

@@ -117,34 +117,15 @@ impl LockstepRig {
             .request(Request::Stop, &mut on_event)
             .is_ok()
         {
-            for _ in 0..STOP_CYCLES {
-                let cmd = self
-                    .controller
-                    .cycle(Some(self.sim.state()), &mut on_event)
-                    .copied();
-                self.sim.tick(cmd.as_ref());
-                if self.controller.supervisor().state() == SupervisorState::Idle {
-                    break;
-                }
-            }
+            self.cycle_until_idle(STOP_CYCLES, &mut on_event);
         }
         self.sim.reset(init, self.sim.episode().index + 1)?;
         planner.reset();
-        let mut started = false;
-        for _ in 0..START_CYCLES {
-            let cmd = self
+        let started = self.cycle_until_idle(START_CYCLES, &mut on_event)
+            && self
                 .controller
-                .cycle(Some(self.sim.state()), &mut on_event)
-                .copied();
-            self.sim.tick(cmd.as_ref());
-            if self.controller.supervisor().state() == SupervisorState::Idle {
-                started = self
-                    .controller
-                    .request(Request::Start, &mut on_event)
-                    .is_ok();
-                break;
-            }
-        }
+                .request(Request::Start, &mut on_event)
+                .is_ok();
         if !started {
             return Err(LockstepError::NotRunning(
                 self.controller.supervisor().state().name(),
@@ -263,6 +244,24 @@ impl LockstepRig {
             inside_region_at_end: region.map(|r| r.contains(&final_state.block, 0.0)),
             trajectory: traj,
         })
+    }
+}
+
+impl LockstepRig {
+    /// Steps controller and simulator together until the supervisor is
+    /// IDLE (at most `limit` cycles); whether it got there.
+    fn cycle_until_idle(&mut self, limit: u32, on_event: &mut impl FnMut(Event)) -> bool {
+        for _ in 0..limit {
+            let cmd = self
+                .controller
+                .cycle(Some(self.sim.state()), on_event)
+                .copied();
+            self.sim.tick(cmd.as_ref());
+            if self.controller.supervisor().state() == SupervisorState::Idle {
+                return true;
+            }
+        }
+        false
     }
 }
 

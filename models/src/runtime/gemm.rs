@@ -1,8 +1,12 @@
 //! Row-major single-precision matrix products into caller-owned buffers,
-//! on `matrixmultiply`'s packed SIMD kernels (nalgebra's backend). Its
-//! packing buffers are thread-local and allocated once per thread, on the
-//! first call; a warm-up call at start-up therefore keeps the real-time path
-//! allocation-free.
+//! on `matrixmultiply`'s packed SIMD kernels (nalgebra's backend).
+//!
+//! Not for the real-time path: `matrixmultiply` 0.3 allocates a packing
+//! buffer on every call (measured: one allocation per product, see
+//! `models/tests/dynamics_runtime.rs`). The runtime's networks use kernels
+//! on weights packed once at load (`runtime::packed`, `dynamics::kernel`);
+//! this module stays as the reference backend they are compared with, and
+//! for the single-core roof the benchmarks measure.
 
 /// `c[m×n] = alpha · a[m×k] · b[k×n] + beta · c`, all row-major and dense.
 ///

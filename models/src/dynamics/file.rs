@@ -74,9 +74,10 @@ pub struct TrainingMeta {
     pub loss_scale_mm2: f64,
     pub final_train_loss: f64,
     /// Rollout loss on the held-out episodes, and the zero-motion
-    /// baseline's, in the same unit (NaN when no episode was held out).
-    pub val_loss: f64,
-    pub val_baseline_loss: f64,
+    /// baseline's, in the same unit (None when no episode was held out:
+    /// JSON has no NaN, so a NaN here would not load back).
+    pub val_loss: Option<f64>,
+    pub val_baseline_loss: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

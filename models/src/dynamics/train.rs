@@ -363,8 +363,8 @@ pub fn train_dynamics(
         weight_decay: opts.weight_decay,
         loss_scale_mm2: scale,
         final_train_loss: ema,
-        val_loss,
-        val_baseline_loss: val_base,
+        val_loss: val_loss.is_finite().then_some(val_loss),
+        val_baseline_loss: val_base.is_finite().then_some(val_base),
     };
     let weights = model.to_weights()?;
     let summary = TrainSummary {

@@ -214,20 +214,7 @@ pub fn bench_unet(
 /// The one-core compute roof of FACTS.md: 512³ sgemm on `matrixmultiply`,
 /// best of 5 after a warm-up.
 pub fn sgemm_roof_gflops() -> f64 {
-    const N: usize = 512;
-    let a: Vec<f32> = (0..N * N).map(|i| (i % 7) as f32 * 0.1).collect();
-    let b: Vec<f32> = (0..N * N).map(|i| (i % 5) as f32 * 0.1).collect();
-    let mut c = vec![0.0f32; N * N];
-    crate::runtime::gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
-    let best = (0..5)
-        .map(|_| {
-            let t0 = Instant::now();
-            crate::runtime::gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
-            t0.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    std::hint::black_box(&c);
-    2.0 * (N * N * N) as f64 / best / 1e9
+    crate::runtime::gemm::single_core_roof_gflops()
 }
 
 #[cfg(test)]

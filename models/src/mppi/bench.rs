@@ -17,7 +17,6 @@ use serde::Serialize;
 use super::{Mppi, MppiError};
 use crate::dynamics::{Backend, BatchDynamics, DynamicsModel, DynamicsRuntime, DynamicsWeights};
 use crate::obs::{ACTION_DIM, STATE_DIM};
-use crate::runtime::gemm;
 
 /// Percentiles of a set of durations, ms.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -121,20 +120,7 @@ fn ms(t: Instant) -> f64 {
 
 /// Single-core sgemm roof, GFLOP/s: best of 10 products of 512³.
 pub fn measure_peak_gflops() -> f64 {
-    const N: usize = 512;
-    let a: Vec<f32> = (0..N * N).map(|i| (i % 97) as f32 * 0.01).collect();
-    let b: Vec<f32> = (0..N * N).map(|i| (i % 89) as f32 * 0.01).collect();
-    let mut c = vec![0.0f32; N * N];
-    gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
-    let best = (0..10)
-        .map(|_| {
-            let t = Instant::now();
-            gemm::sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
-            t.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    std::hint::black_box(&c);
-    2.0 * (N * N * N) as f64 / best / 1e9
+    crate::runtime::gemm::single_core_roof_gflops()
 }
 
 /// A plausible batch: block near the middle, pushers and targets around it.

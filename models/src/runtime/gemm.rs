@@ -81,6 +81,25 @@ pub fn sgemm_bt(
     }
 }
 
+/// The single-core roof the benchmarks quote their GFLOP/s against: the
+/// best of ten 512³ products on this thread (after one warm-up), GFLOP/s.
+pub fn single_core_roof_gflops() -> f64 {
+    const N: usize = 512;
+    let a: Vec<f32> = (0..N * N).map(|i| (i % 97) as f32 * 0.01).collect();
+    let b: Vec<f32> = (0..N * N).map(|i| (i % 89) as f32 * 0.01).collect();
+    let mut c = vec![0.0f32; N * N];
+    sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
+    let best = (0..10)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            sgemm(N, N, N, 1.0, &a, &b, 0.0, &mut c);
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    std::hint::black_box(&c);
+    2.0 * (N * N * N) as f64 / best / 1e9
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,18 +2,20 @@
 //! and the daemon as processes), `collect` (demonstrations and random
 //! interactions on the lockstep rig), `train`, `eval` and `bench`.
 
+mod bench_cli;
 mod bench_models;
 mod collect;
 mod demo;
 mod eval;
 mod planners;
 mod procs;
+mod replay;
+mod soak;
 mod train;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use ndap_config::Config;
-use procs::sibling_binary;
 use std::path::{Path, PathBuf};
 
 // The same allocator as ndapd, so `ndap bench loop` measures the servo loop
@@ -30,54 +32,6 @@ static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPool
 struct Args {
     #[command(subcommand)]
     command: Cmd,
-}
-
-#[derive(Subcommand, Debug)]
-enum BenchCmd {
-    /// MPPI replan latency on one core, its GFLOP/s against the measured
-    /// single-core peak, and the same rollout on candle.
-    Mppi {
-        /// Dynamics file (default: planner.dynamics_weights of the config).
-        #[arg(long)]
-        dynamics: Option<String>,
-        #[arg(long, default_value_t = 200)]
-        iters: usize,
-        #[arg(long)]
-        json: Option<PathBuf>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-    },
-    /// The diffusion policy's chunk latency on one core, runtime vs candle.
-    Inference {
-        /// Policy file (default: planner.policy_weights of the config).
-        #[arg(long)]
-        policy: Option<String>,
-        #[arg(long, default_value_t = 300)]
-        iters: usize,
-        #[arg(long)]
-        json: Option<PathBuf>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-    },
-    /// The servo loop's wake-up latency and cycle compute time, with
-    /// cyclictest at the same rate and priority in the same run.
-    Loop {
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        #[arg(long, default_value_t = 1000)]
-        rate: u32,
-        #[arg(long, default_value_t = 80)]
-        priority: u8,
-        /// Pin the servo thread (and cyclictest) to this CPU.
-        #[arg(long)]
-        cpu: Option<u32>,
-        /// panda7 or gantry2.
-        #[arg(long, default_value = "panda7")]
-        profile: String,
-        /// Write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -254,7 +208,11 @@ enum Cmd {
     },
     /// Benchmarks that print distributions and ratios.
     #[command(subcommand)]
-    Bench(BenchCmd),
+    Bench(bench_cli::BenchCmd),
+    /// Re-run the controller on a flight-recorder dump and check every command.
+    Replay(replay::ReplayArgs),
+    /// Run the simulator, the daemon and NDAP episodes continuously.
+    Soak(soak::SoakArgs),
     /// Start ndap-sim (realtime) and ndapd with the shipped config, drive the
     /// pusher around the table with `goto`, print the daemon's status, stop both.
     Demo {
@@ -392,73 +350,14 @@ fn main() {
             })
             .map(|_| ())
         })(),
-        Cmd::Bench(BenchCmd::Mppi {
-            dynamics,
-            iters,
-            json,
-            config,
-        }) => load_config(config.as_deref()).and_then(|c| {
-            let path = dynamics.unwrap_or_else(|| c.planner.dynamics_weights.clone());
-            bench_models::mppi(&c, &path, iters.max(10), json.as_deref())
-        }),
-        Cmd::Bench(BenchCmd::Inference {
-            policy,
-            iters,
-            json,
-            config,
-        }) => load_config(config.as_deref()).and_then(|c| {
-            bench_models::inference(
-                policy.as_deref().unwrap_or(&c.planner.policy_weights),
-                iters.max(10),
-                json.as_deref(),
-            )
-        }),
-        Cmd::Bench(BenchCmd::Loop {
-            seconds,
-            rate,
-            priority,
-            cpu,
-            profile,
-            json,
-        }) => bench_loop(seconds, rate, priority, cpu, &profile, json),
+        Cmd::Bench(b) => bench_cli::run(b),
+        Cmd::Replay(r) => replay::run(r),
+        Cmd::Soak(s) => soak::run(s),
     };
     if let Err(e) = result {
         eprintln!("ndap: error: {e:#}");
         std::process::exit(1);
     }
-}
-
-fn bench_loop(
-    seconds: f64,
-    rate: u32,
-    priority: u8,
-    cpu: Option<u32>,
-    profile: &str,
-    json: Option<PathBuf>,
-) -> Result<()> {
-    let profile = match profile {
-        "panda7" => ndap_config::RobotProfile::Panda7,
-        "gantry2" => ndap_config::RobotProfile::Gantry2,
-        other => bail!("--profile {other:?}: valid profiles are panda7, gantry2"),
-    };
-    if !(1..=99).contains(&priority) {
-        bail!("--priority {priority}: must be in 1..=99");
-    }
-    let opts = ndap_daemon::bench::LoopBenchOptions {
-        seconds,
-        rate_hz: rate,
-        priority,
-        cpu,
-        profile,
-        sim_binary: sibling_binary("ndap-sim")?,
-    };
-    let report = ndap_daemon::bench::loop_bench(&opts)?;
-    if let Some(path) = json {
-        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        println!("wrote {}", path.display());
-    }
-    Ok(())
 }
 
 /// The config at `path`, or the shipped default.

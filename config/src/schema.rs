@@ -24,6 +24,8 @@ pub struct Config {
     pub planner: PlannerConfig,
     #[serde(default)]
     pub mppi: MppiConfig,
+    #[serde(default)]
+    pub recorder: RecorderConfig,
 }
 
 /// What wakes the servo loop.
@@ -392,5 +394,38 @@ impl Default for MppiConfig {
             weight_smooth: 0.05,
             seed: 0,
         }
+    }
+}
+
+/// `[recorder]`: the flight recorder, a preallocated ring of the last
+/// cycles (inputs, command, mode, timings) dumped to a file on FAULT and on
+/// `ndapctl dump` (docs/flight-recorder.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// Seconds of servo cycles kept, 0..=60 (0 turns the recorder off). The
+    /// ring holds `seconds × loop.rate_hz` records of 880 bytes, allocated
+    /// and touched at start-up: 10 s at 1 kHz is 8.8 MB.
+    pub seconds: f64,
+    /// Directory the dumps are written to (created if missing).
+    pub dump_dir: String,
+    /// Dump automatically when the supervisor enters FAULT.
+    pub dump_on_fault: bool,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            seconds: 10.0,
+            dump_dir: "/var/tmp/ndap".into(),
+            dump_on_fault: true,
+        }
+    }
+}
+
+impl RecorderConfig {
+    /// Records the ring holds at `rate_hz` (0: the recorder is off).
+    pub fn capacity(&self, rate_hz: u32) -> usize {
+        (self.seconds * f64::from(rate_hz)).round() as usize
     }
 }

@@ -150,6 +150,12 @@ impl Config {
         c.range("mppi.weight_approach", m.weight_approach, 0.0..=1000.0);
         c.range("mppi.weight_smooth", m.weight_smooth, 0.0..=1000.0);
 
+        let r = &self.recorder;
+        c.range("recorder.seconds", r.seconds, 0.0..=60.0);
+        if r.dump_dir.is_empty() {
+            c.problem("recorder.dump_dir", "\"\"", "must name a directory");
+        }
+
         if c.problems.is_empty() {
             Ok(())
         } else {

@@ -4,6 +4,7 @@
 
 use crate::controller::Event;
 use crate::notify::Notifier;
+use crate::recording::Dumper;
 use crate::servo::{ControlChannels, Shared, Tagged};
 use iceoryx2::port::server::Server;
 use ndap_config::Config;
@@ -14,6 +15,7 @@ use ndap_rt::wire::{
     monotonic_ns,
 };
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -26,6 +28,12 @@ pub struct ControlThread {
     next_id: u64,
     /// The task this daemon's planner runs (`ndapctl start TASK` must name it).
     task: String,
+    /// The flight recorder's dumper (None: `recorder.seconds = 0`), and
+    /// whether a FAULT dumps it.
+    dumper: Option<Arc<Dumper>>,
+    dump_on_fault: bool,
+    /// The supervisor state seen last, to catch the entry into FAULT.
+    last_state: u32,
 }
 
 impl ControlThread {
@@ -48,7 +56,71 @@ impl ControlThread {
             config_path,
             next_id: 1,
             task: task.to_string(),
+            dumper: None,
+            dump_on_fault: false,
+            last_state: 0,
         })
+    }
+
+    /// Serves `ndapctl dump` from `dumper`, and dumps on every entry into
+    /// FAULT if `dump_on_fault`.
+    pub fn with_recorder(mut self, dumper: Dumper, dump_on_fault: bool) -> Self {
+        self.dumper = Some(Arc::new(dumper));
+        self.dump_on_fault = dump_on_fault;
+        self
+    }
+
+    /// Dumps the flight recorder once per entry into FAULT, within a
+    /// millisecond or so of it (so the window ends just after the fault),
+    /// on a thread of its own: writing and syncing megabytes must not hold
+    /// up ndapctl's requests or the watchdog.
+    fn watch_for_fault(&mut self, shared: &Shared) {
+        let state = shared.status.read().supervisor_state;
+        let fault = SupervisorState::Fault.code();
+        let entered = state == fault && self.last_state != fault;
+        self.last_state = state;
+        if !(entered && self.dump_on_fault) {
+            return;
+        }
+        if let Some(d) = &self.dumper {
+            let d = d.clone();
+            let spawned = std::thread::Builder::new()
+                .name("ndapd-dump".into())
+                .spawn(move || match d.dump(ndap_rt::recorder::reason::FAULT) {
+                    Ok(s) => tracing::warn!("FAULT: flight recorder dumped to {}", s.describe()),
+                    Err(e) => tracing::error!("FAULT: the flight-recorder dump failed: {e}"),
+                });
+            if let Err(e) = spawned {
+                tracing::error!("FAULT: cannot start the flight-recorder dump: {e}");
+            }
+        }
+    }
+
+    fn dump_reply(&self) -> (u32, String) {
+        let Some(d) = &self.dumper else {
+            return (
+                control_result::REFUSED,
+                "dump: the flight recorder is off (recorder.seconds = 0)".into(),
+            );
+        };
+        match d.dump(ndap_rt::recorder::reason::MANUAL) {
+            Ok(s) => {
+                tracing::info!("flight recorder dumped to {}", s.describe());
+                // The reply's message holds 127 bytes: drop the window
+                // summary, then the directory, rather than cut the path.
+                let fits = |t: &String| t.len() < 128;
+                let path = s.path.display().to_string();
+                let name = s.path.file_name().map_or(String::new(), |n| {
+                    format!("{} in recorder.dump_dir", n.to_string_lossy())
+                });
+                let message = [s.describe(), path, name]
+                    .into_iter()
+                    .find(fits)
+                    .unwrap_or_else(|| "written to recorder.dump_dir".into());
+                (control_result::OK, message)
+            }
+            Err(e) => (control_result::REFUSED, format!("dump failed: {e}")),
+        }
     }
 
     /// Runs until the servo thread has finished (`servo_done` returns true).
@@ -86,6 +158,7 @@ impl ControlThread {
                 last_watchdog = Instant::now();
             }
             self.drain_events(shared);
+            self.watch_for_fault(shared);
             self.serve(shared);
             std::thread::sleep(Duration::from_millis(1));
         }
@@ -184,10 +257,8 @@ impl ControlThread {
             control_op::STOP => Request::Stop,
             control_op::RESET => Request::Reset,
             control_op::DUMP => {
-                return reply(
-                    control_result::UNSUPPORTED,
-                    "dump: the flight recorder is not built yet",
-                );
+                let (result, message) = self.dump_reply();
+                return reply(result, &message);
             }
             _ => return reply(control_result::UNSUPPORTED, "unknown op"),
         };

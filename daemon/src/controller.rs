@@ -6,7 +6,17 @@
 //! targets), smooth it with ruckig under the planning limits, enforce the
 //! hardware limits, and emit the command. Because it holds no clock and does
 //! no I/O, the same inputs always give the same commands, which is what the
-//! allocation test and (later) the flight-recorder replay rely on.
+//! allocation test and the flight-recorder replay rely on.
+//!
+//! Flight recorder: every input handed to the controller between two cycles
+//! (operator requests, a state-source change, the exit request, a planner
+//! chunk) and every cycle's received state and command are collected into
+//! one [`CycleRecord`] per cycle, written to the attached recorder ring
+//! (allocation-free), and [`Controller::replay`] re-applies such a record.
+//! Replay applies a record's inputs in the canonical order (requests,
+//! source change, exit, chunk, then the cycle), which is the order the
+//! servo loop and the lockstep rig use; a caller that deviates is flagged
+//! in the record (`ORDER_VIOLATED`) rather than replayed wrongly.
 
 use ndap_config::Config;
 use ndap_models::obs::TaskState;
@@ -14,6 +24,9 @@ use ndap_models::planner::{ActionChunk, MAX_CHUNK};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{JointSmoother, TrackError};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
+use ndap_rt::recorder::{
+    CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, flags as rec_flags, outcome,
+};
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
     CommandMode, CycleFacts, Request, Supervisor, SupervisorConfig, SupervisorState, Transition,
@@ -73,6 +86,59 @@ pub enum Event {
     },
 }
 
+/// Why a recorded cycle cannot be replayed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayRefusal {
+    #[error(
+        "cycle {cycle}: {dropped} operator requests arrived between two cycles beyond the {MAX_REQUESTS} a record keeps, so its inputs are incomplete"
+    )]
+    RequestsDropped { cycle: u64, dropped: u32 },
+    #[error(
+        "cycle {cycle}: its inputs were handed over out of the canonical order (requests, source change, exit, chunk)"
+    )]
+    OrderViolated { cycle: u64 },
+    #[error("cycle {cycle}: request {index} has unknown op code {op}")]
+    UnknownRequest { cycle: u64, index: usize, op: u32 },
+}
+
+/// Inputs handed over between two cycles, in the order they must come.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum InputStage {
+    Requests,
+    SourceChange,
+    Exit,
+    Chunk,
+}
+
+fn request_op(r: &Request) -> RecordedRequest {
+    use ndap_rt::wire::control_op as op;
+    let (code, [x, y]) = match *r {
+        Request::Goto(t) => (op::GOTO, t),
+        Request::Hold => (op::HOLD, [0.0; 2]),
+        Request::Start => (op::START, [0.0; 2]),
+        Request::Stop => (op::STOP, [0.0; 2]),
+        Request::Reset => (op::RESET, [0.0; 2]),
+    };
+    RecordedRequest {
+        op: code,
+        result: outcome::OK,
+        x,
+        y,
+    }
+}
+
+fn request_from(r: &RecordedRequest) -> Option<Request> {
+    use ndap_rt::wire::control_op as op;
+    Some(match r.op {
+        op::GOTO => Request::Goto([r.x, r.y]),
+        op::HOLD => Request::Hold,
+        op::START => Request::Start,
+        op::STOP => Request::Stop,
+        op::RESET => Request::Reset,
+        _ => return None,
+    })
+}
+
 /// Why a chunk was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ChunkRefused {
@@ -122,6 +188,12 @@ pub struct Controller {
     chunk: Option<ChunkCursor>,
     /// Entries into RUN so far: tags the planner's chunks with their RUN.
     run_id: u64,
+    /// Flight recorder: the inputs collected since the last cycle (becomes
+    /// that cycle's record), the last finished record, and the ring.
+    pending: CycleRecord,
+    stage: InputStage,
+    record: CycleRecord,
+    recorder: Option<RecordWriter>,
 }
 
 impl Controller {
@@ -157,14 +229,104 @@ impl Controller {
                 .max(1),
             chunk: None,
             run_id: 0,
+            pending: CycleRecord::zeroed(),
+            stage: InputStage::Requests,
+            record: CycleRecord::zeroed(),
+            recorder: None,
             kin,
         }
+    }
+
+    /// Every cycle from now on is written to `writer`'s ring. Attach before
+    /// the first cycle: replay starts from a controller just built.
+    pub fn attach_recorder(&mut self, writer: RecordWriter) {
+        self.recorder = Some(writer);
+    }
+
+    /// The record of the last cycle (its inputs, command and mode).
+    pub fn last_record(&self) -> &CycleRecord {
+        &self.record
+    }
+
+    /// The next cycle's timings, for its record (the controller itself
+    /// reads no clock).
+    pub fn note_timing(&mut self, wake_ns: u64, latency_ns: u64, prev_compute_ns: u64) {
+        self.pending.wake_ns = wake_ns;
+        self.pending.latency_ns = latency_ns;
+        self.pending.prev_compute_ns = prev_compute_ns;
+    }
+
+    /// Notes that an input of `stage` was handed over.
+    fn input_stage(&mut self, stage: InputStage) {
+        if stage < self.stage {
+            self.pending.flags |= rec_flags::ORDER_VIOLATED;
+        }
+        self.stage = stage;
+    }
+
+    /// Re-runs one recorded cycle on this controller: its requests, source
+    /// change, exit request and chunk in the canonical order, then the
+    /// cycle on its recorded state. Returns the record this run made, to
+    /// compare with the recorded one.
+    pub fn replay(&mut self, rec: &CycleRecord) -> Result<&CycleRecord, ReplayRefusal> {
+        let cycle = rec.cycle;
+        if rec.requests_dropped > 0 {
+            return Err(ReplayRefusal::RequestsDropped {
+                cycle,
+                dropped: rec.requests_dropped,
+            });
+        }
+        if rec.has(rec_flags::ORDER_VIOLATED) {
+            return Err(ReplayRefusal::OrderViolated { cycle });
+        }
+        let mut ignore = |_: Event| {};
+        let n = (rec.n_requests as usize).min(MAX_REQUESTS);
+        for (index, r) in rec.requests[..n].iter().enumerate() {
+            let request = request_from(r).ok_or(ReplayRefusal::UnknownRequest {
+                cycle,
+                index,
+                op: r.op,
+            })?;
+            let _ = self.request(request, &mut ignore);
+        }
+        if rec.has(rec_flags::SOURCE_CHANGED) {
+            self.state_source_changed(&mut ignore);
+        }
+        if rec.has(rec_flags::EXIT_REQUESTED) {
+            self.request_exit();
+        }
+        if rec.has(rec_flags::CHUNK_OFFERED) {
+            let chunk = ActionChunk {
+                len: rec.chunk_len as usize,
+                targets_m: rec.chunk_targets_m,
+            };
+            let _ = self.set_chunk(&chunk);
+        }
+        self.note_timing(rec.wake_ns, rec.latency_ns, rec.prev_compute_ns);
+        let received = rec.has(rec_flags::STATE_RECEIVED).then_some(&rec.state);
+        self.cycle(received, &mut ignore);
+        Ok(&self.record)
     }
 
     /// Hands RUN a new action chunk; it replaces the current one from this
     /// cycle on. Refused outside RUN and for a chunk that is not finite and
     /// on the table: a bad plan never reaches a command.
     pub fn set_chunk(&mut self, chunk: &ActionChunk) -> Result<(), ChunkRefused> {
+        let result = self.take_chunk(chunk);
+        self.input_stage(InputStage::Chunk);
+        let p = &mut self.pending;
+        p.flags |= rec_flags::CHUNK_OFFERED;
+        p.chunk_len = u32::try_from(chunk.len).unwrap_or(u32::MAX);
+        p.chunk_targets_m = chunk.targets_m;
+        p.chunk_result = match result {
+            Ok(()) => outcome::OK,
+            Err(ChunkRefused::NotRunning) => outcome::CHUNK_NOT_RUNNING,
+            Err(ChunkRefused::Invalid) => outcome::CHUNK_INVALID,
+        };
+        result
+    }
+
+    fn take_chunk(&mut self, chunk: &ActionChunk) -> Result<(), ChunkRefused> {
         if self.supervisor.state() != SupervisorState::Run {
             return Err(ChunkRefused::NotRunning);
         }
@@ -253,6 +415,31 @@ impl Controller {
         request: Request,
         events: &mut impl FnMut(Event),
     ) -> Result<(), &'static str> {
+        let result = self.apply_request(request, events);
+        self.input_stage(InputStage::Requests);
+        let p = &mut self.pending;
+        let n = p.n_requests as usize;
+        if n < MAX_REQUESTS {
+            p.requests[n] = RecordedRequest {
+                result: if result.is_ok() {
+                    outcome::OK
+                } else {
+                    outcome::REFUSED
+                },
+                ..request_op(&request)
+            };
+            p.n_requests += 1;
+        } else {
+            p.requests_dropped += 1;
+        }
+        result
+    }
+
+    fn apply_request(
+        &mut self,
+        request: Request,
+        events: &mut impl FnMut(Event),
+    ) -> Result<(), &'static str> {
         let cycle = self.counters.cycles;
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
@@ -287,6 +474,8 @@ impl Controller {
 
     /// SIGTERM: brake to a stop, then [`Self::wants_exit`] turns true.
     pub fn request_exit(&mut self) {
+        self.input_stage(InputStage::Exit);
+        self.pending.flags |= rec_flags::EXIT_REQUESTED;
         self.exit_requested = true;
     }
 
@@ -297,6 +486,8 @@ impl Controller {
     /// A new publisher appeared on the state service (robot driver or
     /// simulator restarted): its sequence numbers start again.
     pub fn state_source_changed(&mut self, events: &mut impl FnMut(Event)) {
+        self.input_stage(InputStage::SourceChange);
+        self.pending.flags |= rec_flags::SOURCE_CHANGED;
         self.last_seq = None;
         self.counters.source_changes += 1;
         events(Event::StateSourceChanged {
@@ -311,6 +502,36 @@ impl Controller {
         received: Option<&RobotState>,
         events: &mut impl FnMut(Event),
     ) -> Option<&JointCommand> {
+        let cycle = self.counters.cycles;
+        let produced = self.step(received, events);
+        self.finish_record(cycle, received, produced);
+        produced.then_some(&self.command)
+    }
+
+    /// Closes this cycle's record and hands it to the ring (no allocation:
+    /// a few hundred bytes copied).
+    fn finish_record(&mut self, cycle: u64, received: Option<&RobotState>, produced: bool) {
+        let p = &mut self.pending;
+        p.cycle = cycle;
+        if let Some(s) = received {
+            p.flags |= rec_flags::STATE_RECEIVED;
+            p.state = *s;
+        }
+        if produced {
+            p.flags |= rec_flags::COMMAND;
+            p.command = self.command;
+        }
+        p.supervisor_state = self.supervisor.state().code();
+        if let Some(w) = &self.recorder {
+            w.write(p);
+        }
+        self.record = *p;
+        self.pending = CycleRecord::zeroed();
+        self.stage = InputStage::Requests;
+    }
+
+    /// The cycle proper; true if it produced a command.
+    fn step(&mut self, received: Option<&RobotState>, events: &mut impl FnMut(Event)) -> bool {
         let cycle = self.counters.cycles;
         self.counters.cycles += 1;
 
@@ -365,18 +586,20 @@ impl Controller {
             // INIT: nothing to command from. FAULT after a reflex: the arm
             // ignores commands; follow it so a recovery starts where it
             // stands, but publish nothing.
-            CommandMode::Silent => return None,
+            CommandMode::Silent => return false,
             CommandMode::FollowMeasured => {
                 let _ = self.smoother.sync_to(&self.state.q);
                 self.ik_q = self.state.q;
                 self.ik_converged = false;
-                return None;
+                return false;
             }
             // FAULT after a stale stream or a smoothing failure: the
             // braking already came to rest. A faulted daemon commands
             // nothing; the arm holds by itself and stops after its
             // missed-command limit.
-            CommandMode::Brake if self.supervisor.state() == SupervisorState::Fault => return None,
+            CommandMode::Brake if self.supervisor.state() == SupervisorState::Fault => {
+                return false;
+            }
             CommandMode::Brake => self.smoother.brake(&mut q, &mut dq),
             CommandMode::Track => match self.track_target(events) {
                 Some(target) => {
@@ -421,7 +644,7 @@ impl Controller {
                     self.stopped = report.status == SmoothingStatus::Finished;
                 }
             }
-            Err(TrackError::NotSynced) => return None,
+            Err(TrackError::NotSynced) => return false,
             Err(error) => {
                 // The outputs already hold a braking command.
                 self.counters.smoothing_errors += 1;
@@ -443,7 +666,7 @@ impl Controller {
         c.dq = dq;
         c.mode_flags = flags;
         self.counters.commands_published += 1;
-        Some(&self.command)
+        true
     }
 
     fn after_transition(&mut self, t: &Transition) {
@@ -630,6 +853,94 @@ mod tests {
         let c = rig.cycle(None).unwrap();
         assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
         assert!((c.q[0] - rig.state.q[0]).abs() < 1e-9);
+    }
+
+    /// Records of a run through GOTO, rejected states, a stale FAULT and a
+    /// reset replay bit for bit on a fresh controller.
+    #[test]
+    fn records_replay_bit_for_bit_on_a_fresh_controller() {
+        let mut rig = Rig::new();
+        let mut records = Vec::new();
+        let mut keep = |rig: &Rig| records.push(*rig.controller.last_record());
+        rig.cycle(None);
+        keep(&rig);
+        rig.request(Request::Goto([0.3, 0.35])).unwrap();
+        for k in 0..400 {
+            let corrupt: Option<fn(&mut RobotState)> =
+                (k % 97 == 5).then_some(|s| s.q[0] = f64::NAN);
+            rig.cycle(corrupt);
+            keep(&rig);
+        }
+        for _ in 0..300 {
+            if let Some(c) = rig.silent_cycle() {
+                rig.state.q = c.q;
+            }
+            keep(&rig);
+        }
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Fault);
+        assert!(
+            rig.request(Request::Goto([0.1, 0.1])).is_err(),
+            "refused in FAULT"
+        );
+        rig.cycle(None);
+        keep(&rig);
+        rig.request(Request::Reset).unwrap();
+        rig.request(Request::Goto([0.2, 0.3])).unwrap();
+        for _ in 0..300 {
+            rig.cycle(None);
+            keep(&rig);
+        }
+        assert!(records.iter().any(|r| r.n_requests == 2));
+        assert!(
+            records
+                .iter()
+                .any(|r| r.requests[0].result == outcome::REFUSED)
+        );
+
+        let mut config = Config::shipped_default();
+        config.robot.profile = RobotProfile::Gantry2;
+        let mut fresh = Controller::new(&config);
+        for r in &records {
+            let replayed = fresh.replay(r).unwrap();
+            assert_eq!(crate::recording::compare(r, replayed), None);
+        }
+        // And a changed input is noticed: a state made invalid is rejected
+        // on replay, so that cycle's command answers the previous state.
+        let mut fresh = Controller::new(&config);
+        let mut bad = records.clone();
+        assert!(bad[150].has(rec_flags::STATE_RECEIVED) && bad[150].state.q[0].is_finite());
+        bad[150].state.q[0] = f64::NAN;
+        let first = bad
+            .iter()
+            .find_map(|r| crate::recording::compare(r, fresh.replay(r).unwrap()))
+            .expect("a mismatch");
+        assert_eq!(
+            (first.cycle, first.field.as_str()),
+            (150, "command.state_seq")
+        );
+    }
+
+    #[test]
+    fn inputs_out_of_canonical_order_are_flagged_and_not_replayed() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        rig.request(Request::Start).unwrap();
+        rig.cycle(None);
+        let chunk = ActionChunk {
+            len: 1,
+            ..ActionChunk::default()
+        };
+        let _ = rig.controller.set_chunk(&chunk);
+        rig.request(Request::Stop).unwrap();
+        rig.cycle(None);
+        let r = *rig.controller.last_record();
+        assert!(r.has(rec_flags::ORDER_VIOLATED));
+        let mut config = Config::shipped_default();
+        config.robot.profile = RobotProfile::Gantry2;
+        assert_eq!(
+            Controller::new(&config).replay(&r).unwrap_err(),
+            ReplayRefusal::OrderViolated { cycle: r.cycle }
+        );
     }
 
     #[test]

@@ -63,6 +63,11 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     rt_setup::lock_memory(&mut report);
 
     let shared: &'static Shared = Shared::leak_new();
+    // The flight recorder's ring: allocated and touched here (mlockall
+    // above keeps it resident), written by the servo thread only.
+    let capacity = config.recorder.capacity(config.servo_loop.rate_hz);
+    let recorder = (capacity > 0).then(|| ndap_rt::recorder::FlightRecorder::new(capacity));
+    let record_writer = recorder.as_ref().and_then(|r| r.writer());
     let (mut servo_channels, control_channels) = servo::channels();
     let (ready_tx, ready_rx) = mpsc::channel::<Result<RtReport, String>>();
     let done = Arc::new(AtomicBool::new(false));
@@ -89,6 +94,9 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                 }
             };
             let mut controller = Controller::new(&config);
+            if let Some(w) = record_writer {
+                controller.attach_recorder(w);
+            }
             let mut stats = LoopStats::new();
             let _ = ready_tx.send(Ok(rt));
             // From here on, small allocations (iceoryx2's per-loan cell)
@@ -182,7 +190,13 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         control_channels,
         config_path,
     ) {
-        Ok(c) => c,
+        Ok(c) => match recorder {
+            Some(r) => c.with_recorder(
+                crate::recording::Dumper::new(&config, r),
+                config.recorder.dump_on_fault,
+            ),
+            None => c,
+        },
         Err(e) => {
             shared.exit.store(true, Ordering::SeqCst);
             let _ = servo.join();

@@ -8,6 +8,7 @@
 //! - [`notify`]: the systemd notification protocol (READY, WATCHDOG).
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
+//! - [`recording`]: flight-recorder dumps and their bit-for-bit replay.
 
 pub mod bench;
 pub mod client;
@@ -19,6 +20,7 @@ pub mod lockstep;
 pub mod notify;
 pub mod planner_task;
 pub mod planning;
+pub mod recording;
 pub mod rt_setup;
 pub mod servo;
 pub mod status_text;

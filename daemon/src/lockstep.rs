@@ -40,7 +40,7 @@ pub enum LockstepError {
 }
 
 /// One finished episode.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EpisodeResult {
     pub seed: u64,
     /// Initial block pose (x mm, y mm, θ deg) and pusher (mm).
@@ -91,6 +91,12 @@ impl LockstepRig {
 
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The controller, e.g. to attach a flight recorder before the first
+    /// episode.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.controller
     }
 
     /// Runs one episode from `init` with `planner`; `record` keeps the 10 Hz

@@ -358,6 +358,8 @@ pub fn run(
     let mut exit_requested = false;
     let mut exit_hold = 0u32;
     let mut cycles = 0u64;
+    // The previous cycle's compute time, for the flight recorder.
+    let mut prev_compute = 0u64;
     loop {
         // Wake up.
         let (wake_ns, latency_ns) = match config.servo_loop.trigger {
@@ -432,6 +434,7 @@ pub fn run(
             }
         }
         // Update and write.
+        controller.note_timing(wake_ns, latency, prev_compute);
         let before_rejected = controller.counters().rejected_states;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
@@ -458,6 +461,7 @@ pub fn run(
         }
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
+        prev_compute = compute;
         shared.wakeup.record(latency);
         shared.cycle.record(compute);
         stats.tick_rate(done_ns);

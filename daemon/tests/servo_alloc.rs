@@ -4,7 +4,8 @@
 //! The test runs the real servo loop (`servo::run`: iceoryx2 ports, clock,
 //! validation, supervisor, IK, ruckig, limits, publish) in-process against a
 //! fake robot thread, warms it up, then measures 10 000 more cycles in GOTO
-//! (so IK and smoothing do real work every cycle).
+//! (so IK and smoothing do real work every cycle). The flight recorder is
+//! attached, as in ndapd, so its per-cycle write is measured too.
 
 use ndap_config::{Config, RobotProfile};
 use ndap_daemon::controller::Controller;
@@ -12,6 +13,7 @@ use ndap_daemon::rt_setup;
 use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
 use ndap_rt::ipc;
 use ndap_rt::profile::{kinematics_for, settle_ik};
+use ndap_rt::recorder::FlightRecorder;
 use ndap_rt::rt_alloc::{self, RtPoolAllocator};
 use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{self, RobotState};
@@ -82,6 +84,9 @@ fn run_case(profile: RobotProfile) {
     let (mut servo_ch, mut control_ch) = servo::channels();
     let mut ports = ServoPorts::open(&instance).unwrap();
     let mut controller = Controller::new(&config);
+    // The ring is allocated and touched here, at start-up, as in ndapd.
+    let recorder = FlightRecorder::new(4_000);
+    controller.attach_recorder(recorder.writer().unwrap());
     let mut stats = LoopStats::new();
     rt_setup::prefault_stack(512 * 1024);
     rt_alloc::enter_rt_pool();
@@ -126,6 +131,7 @@ fn run_case(profile: RobotProfile) {
     let pool_before = rt_alloc::thread_pool_allocations();
     let (minor_before, major_before) = rt_setup::thread_page_faults();
     let published_before = controller.counters().commands_published;
+    let recorded_before = recorder.written();
     servo::run(
         &config,
         &mut ports,
@@ -141,6 +147,7 @@ fn run_case(profile: RobotProfile) {
     let (minor, major) = rt_setup::thread_page_faults();
     let (in_use_after, _, _) = rt_alloc::pool_usage();
     let published = controller.counters().commands_published - published_before;
+    let recorded = recorder.written() - recorded_before;
     rt_alloc::leave_rt_pool();
     stop.store(true, Ordering::Relaxed);
     robot.join().unwrap();
@@ -153,6 +160,18 @@ fn run_case(profile: RobotProfile) {
         major - major_before
     );
     assert_eq!(published, 10_000, "every cycle publishes in GOTO");
+    assert_eq!(recorded, 10_000, "every cycle is recorded");
+    let window = recorder.snapshot();
+    assert_eq!(
+        window.values.len(),
+        4_000,
+        "the ring wrapped and kept its capacity"
+    );
+    assert_eq!(
+        window.values.last().unwrap().cycle + 1,
+        controller.counters().cycles,
+        "the newest record is the last cycle"
+    );
     assert_eq!(sys, 0, "the servo loop allocated from the system allocator");
     // iceoryx2's one cell per loaned sample, from the pool, and nothing else.
     assert_eq!(pool, published, "pool allocations per cycle");

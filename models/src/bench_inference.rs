@@ -28,8 +28,10 @@ pub enum BenchError {
 /// Latency distribution of one chunk, in microseconds.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Latency {
+    pub count: usize,
     pub p50_us: f64,
     pub p99_us: f64,
+    pub p999_us: f64,
     pub mean_us: f64,
     pub max_us: f64,
 }
@@ -39,8 +41,10 @@ impl Latency {
         ns.sort_unstable();
         let q = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
         Self {
+            count: ns.len(),
             p50_us: q(0.5),
             p99_us: q(0.99),
+            p999_us: q(0.999),
             mean_us: ns.iter().sum::<u64>() as f64 / ns.len() as f64 / 1e3,
             max_us: *ns.last().expect("non-empty") as f64 / 1e3,
         }

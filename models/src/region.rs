@@ -86,6 +86,12 @@ impl SupportRegion {
         self.points.is_empty()
     }
 
+    /// The configurations' positions (x, y) in mm: R's projection on the
+    /// table, for plots.
+    pub fn xy_mm(&self) -> impl Iterator<Item = [f64; 2]> + '_ {
+        self.points.iter().map(|p| [p[0], p[1]])
+    }
+
     /// s_R: the mean configuration.
     pub fn center(&self) -> Pose2 {
         let n = self.points.len() as f64;

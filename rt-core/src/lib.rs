@@ -5,6 +5,7 @@
 //! - [`task`]: task geometry (the Push-T block, keypoints, exact coverage).
 //! - [`kinematics`]: forward/inverse kinematics for the robot profiles.
 //! - [`smoothing`]: allocation-free jerk-limited smoothing over ruckig's C++ core.
+//! - [`recorder`]: the flight recorder's ring and its dump file.
 //! - [`alloc_count`]: a counting allocator that tests use to prove zero allocations.
 
 pub mod alloc_count;
@@ -13,6 +14,7 @@ pub mod ipc;
 pub mod kinematics;
 pub mod limits;
 pub mod profile;
+pub mod recorder;
 pub mod rt_alloc;
 pub mod signals;
 pub mod smoothing;

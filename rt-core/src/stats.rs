@@ -139,6 +139,16 @@ impl Histogram {
         self.sum += other.sum;
     }
 
+    /// Non-empty buckets as (largest value in the bucket, count), in
+    /// increasing order: for exporting a distribution (plots, JSON).
+    pub fn buckets(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        self.counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(b, c)| (bucket_upper(b), *c))
+    }
+
     pub fn summary(&self) -> LatencySummary {
         LatencySummary {
             count: self.total,

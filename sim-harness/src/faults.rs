@@ -12,6 +12,9 @@ pub enum Outgoing {
     Publish(RobotState),
     /// Publish nothing this tick.
     Drop,
+    /// Publish every state of [`FaultInjector::released_burst`], oldest
+    /// first, back to back (this tick's state is the last of them).
+    Burst,
     /// Kill the process now, like a crash.
     Crash,
 }
@@ -22,10 +25,19 @@ pub struct FaultInjector {
     freeze: u64,
     frozen: Option<RobotState>,
     nan: u64,
+    inf: u64,
     out_of_range: u64,
     bad_abi: u64,
     delay_us: u64,
     delay_ticks: u64,
+    /// States still to hold back before the burst is released.
+    burst_left: u64,
+    /// The held-back states (capacity reserved when the burst is armed).
+    burst: Vec<RobotState>,
+    /// Normal ticks left before the replay starts, and the replays left.
+    replay_warmup: u64,
+    replay: u64,
+    replayed: Option<RobotState>,
     crash: bool,
     /// Faults take effect from this tick on (for CLI flags).
     start_tick: u64,
@@ -45,7 +57,8 @@ impl FaultInjector {
     }
 
     /// Arms a fault (`ndap_rt::wire::sim_fault` kind, count or µs). Returns
-    /// false for an unknown kind.
+    /// false for an unknown kind, or a burst longer than
+    /// [`sim_fault::MAX_BURST`].
     pub fn arm(&mut self, kind: u32, count: u64) -> bool {
         match kind {
             sim_fault::NONE => *self = Self::default(),
@@ -59,9 +72,23 @@ impl FaultInjector {
                 self.delay_ticks = DELAY_TICKS;
             }
             sim_fault::NAN => self.nan = count,
+            sim_fault::INF => self.inf = count,
             sim_fault::OUT_OF_RANGE => self.out_of_range = count,
             sim_fault::CRASH => self.crash = true,
             sim_fault::BAD_ABI => self.bad_abi = count,
+            sim_fault::BURST => {
+                if count > sim_fault::MAX_BURST {
+                    return false;
+                }
+                self.burst_left = count;
+                self.burst.clear();
+                self.burst.reserve(count as usize);
+            }
+            sim_fault::REPLAY => {
+                self.replay = count;
+                self.replay_warmup = sim_fault::REPLAY_WARMUP;
+                self.replayed = None;
+            }
             _ => return false,
         }
         true
@@ -74,6 +101,11 @@ impl FaultInjector {
         }
         self.delay_ticks -= 1;
         self.delay_us
+    }
+
+    /// The states an [`Outgoing::Burst`] publishes, oldest first.
+    pub fn released_burst(&self) -> &[RobotState] {
+        &self.burst
     }
 
     /// Applies the armed faults to this tick's state.
@@ -93,10 +125,31 @@ impl FaultInjector {
             let frozen = *self.frozen.get_or_insert(*state);
             return Outgoing::Publish(frozen);
         }
+        if self.burst_left > 0 {
+            self.burst_left -= 1;
+            self.burst.push(*state);
+            return if self.burst_left == 0 {
+                Outgoing::Burst
+            } else {
+                Outgoing::Drop
+            };
+        }
+        if self.replay > 0 {
+            let old = *self.replayed.get_or_insert(*state);
+            if self.replay_warmup > 0 {
+                self.replay_warmup -= 1;
+                return Outgoing::Publish(*state);
+            }
+            self.replay -= 1;
+            return Outgoing::Publish(old);
+        }
         let mut s = *state;
         if self.nan > 0 {
             self.nan -= 1;
             s.q[0] = f64::NAN;
+        } else if self.inf > 0 {
+            self.inf -= 1;
+            s.q[0] = f64::INFINITY;
         } else if self.out_of_range > 0 {
             self.out_of_range -= 1;
             s.q[0] = 1e9;
@@ -146,9 +199,46 @@ mod tests {
         };
         assert_ne!(s.abi_version, ndap_rt::wire::ABI_VERSION);
 
+        f.arm(sim_fault::INF, 1);
+        let Outgoing::Publish(s) = f.apply(9, &st(9)) else {
+            panic!()
+        };
+        assert_eq!(s.q[0], f64::INFINITY);
+        assert_eq!(f.apply(10, &st(10)), Outgoing::Publish(st(10)));
+
         f.arm(sim_fault::CRASH, 0);
-        assert_eq!(f.apply(9, &st(9)), Outgoing::Crash);
+        assert_eq!(f.apply(11, &st(11)), Outgoing::Crash);
         assert!(!f.arm(99, 0));
+        assert!(!f.arm(sim_fault::LAST + 1, 0));
+    }
+
+    #[test]
+    fn a_burst_holds_states_back_then_releases_them_in_order() {
+        let mut f = FaultInjector::new();
+        assert!(f.arm(sim_fault::BURST, 3));
+        assert_eq!(f.apply(0, &st(0)), Outgoing::Drop);
+        assert_eq!(f.apply(1, &st(1)), Outgoing::Drop);
+        assert_eq!(f.apply(2, &st(2)), Outgoing::Burst);
+        assert_eq!(f.released_burst(), &[st(0), st(1), st(2)]);
+        assert_eq!(f.apply(3, &st(3)), Outgoing::Publish(st(3)));
+        assert!(!f.arm(sim_fault::BURST, sim_fault::MAX_BURST + 1));
+    }
+
+    #[test]
+    fn a_replay_republishes_an_older_state_after_the_warmup() {
+        let mut f = FaultInjector::new();
+        f.arm(sim_fault::REPLAY, 2);
+        let warmup = sim_fault::REPLAY_WARMUP;
+        for k in 0..warmup {
+            assert_eq!(f.apply(k, &st(k)), Outgoing::Publish(st(k)));
+        }
+        assert_eq!(f.apply(warmup, &st(warmup)), Outgoing::Publish(st(0)));
+        assert_eq!(
+            f.apply(warmup + 1, &st(warmup + 1)),
+            Outgoing::Publish(st(0))
+        );
+        let next = warmup + 2;
+        assert_eq!(f.apply(next, &st(next)), Outgoing::Publish(st(next)));
     }
 
     #[test]

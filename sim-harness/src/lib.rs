@@ -8,12 +8,14 @@
 //! - [`faults`]: fault injection on the state stream.
 //! - [`simulator`]: the I/O-free core that ticks all of the above.
 //! - [`ports`]: its iceoryx2 ports.
+//! - [`latency_probe`]: state → answering command latency (`ndap bench latency`).
 
 pub mod arm;
 pub mod episode;
 pub mod expert;
 pub mod faults;
 pub mod gripper;
+pub mod latency_probe;
 pub mod physics;
 pub mod ports;
 pub mod simulator;

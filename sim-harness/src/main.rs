@@ -12,6 +12,7 @@ use ndap_rt::wire::{
 use ndap_rt::{profile, signals};
 use ndap_sim::Simulator;
 use ndap_sim::faults::{FaultInjector, Outgoing};
+use ndap_sim::latency_probe::LatencyProbe;
 use ndap_sim::ports::SimPorts;
 use std::time::{Duration, Instant};
 
@@ -68,9 +69,28 @@ struct Args {
     /// Fault injection: publish a wrong abi_version for N ticks.
     #[arg(long, value_name = "N")]
     bad_abi_states: Option<u64>,
+    /// Fault injection: publish +Inf joint positions for N ticks.
+    #[arg(long, value_name = "N")]
+    inf_states: Option<u64>,
+    /// Fault injection: hold back N states (at most 256), then publish them
+    /// back to back in one tick.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(0..=wire::sim_fault::MAX_BURST))]
+    burst_states: Option<u64>,
+    /// Fault injection: after 20 normal ticks, re-publish an older state
+    /// (a regressed sequence number) for N ticks.
+    #[arg(long, value_name = "N")]
+    replay_states: Option<u64>,
     /// Fault injection: exit abruptly (SIGKILL itself) at --fault-at-tick.
     #[arg(long)]
     crash: bool,
+    /// Benchmark (realtime mode): measure state → answering command latency
+    /// and write it as JSON to PATH (see `ndap bench latency`).
+    #[arg(long, value_name = "PATH")]
+    latency_probe: Option<std::path::PathBuf>,
+    /// Length of the --latency-probe window, s (it starts 1 s after the
+    /// first answered state).
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    latency_probe_seconds: f64,
 }
 
 fn load_config(args: &Args) -> Result<Config> {
@@ -117,6 +137,9 @@ fn faults_from(args: &Args) -> FaultInjector {
         (NAN, args.nan_states),
         (OUT_OF_RANGE, args.out_of_range_states),
         (BAD_ABI, args.bad_abi_states),
+        (INF, args.inf_states),
+        (BURST, args.burst_states),
+        (REPLAY, args.replay_states),
     ] {
         if let Some(n) = n {
             f.arm(kind, n);
@@ -157,8 +180,30 @@ fn run(args: Args) -> Result<()> {
         config.sim.seed
     );
     let max_ticks = args.max_ticks.unwrap_or(u64::MAX);
+    let mut probe = match &args.latency_probe {
+        Some(path) => {
+            if config.sim.mode != SimMode::Realtime {
+                bail!("--latency-probe needs --realtime (lockstep waits for every command anyway)");
+            }
+            if !(args.latency_probe_seconds > 0.0 && args.latency_probe_seconds <= 3600.0) {
+                bail!(
+                    "--latency-probe-seconds {}: must be in (0, 3600]",
+                    args.latency_probe_seconds
+                );
+            }
+            Some(LatencyProbe::new(path.clone(), args.latency_probe_seconds))
+        }
+        None => None,
+    };
     match config.sim.mode {
-        SimMode::Realtime => run_realtime(&config, &mut sim, &mut ports, &mut faults, max_ticks),
+        SimMode::Realtime => run_realtime(
+            &config,
+            &mut sim,
+            &mut ports,
+            &mut faults,
+            max_ticks,
+            probe.as_mut(),
+        ),
         SimMode::Lockstep => run_lockstep(&config, &mut sim, &mut ports, &mut faults, max_ticks),
     }
     eprintln!("ndap-sim: stopped after {} ticks", sim.tick_count());
@@ -173,6 +218,11 @@ fn publish(ports: &SimPorts, faults: &mut FaultInjector, tick: u64, state: &Robo
     match faults.apply(tick, state) {
         Outgoing::Publish(s) => ports.publish(&s),
         Outgoing::Drop => {}
+        Outgoing::Burst => {
+            for s in faults.released_burst() {
+                ports.publish(s);
+            }
+        }
         Outgoing::Crash => {
             // SAFETY: plain syscall; we want to die exactly like `kill -9`.
             unsafe { libc::kill(libc::getpid(), libc::SIGKILL) };
@@ -194,15 +244,61 @@ fn run_realtime(
     ports: &mut SimPorts,
     faults: &mut FaultInjector,
     max_ticks: u64,
+    mut probe: Option<&mut LatencyProbe>,
 ) {
     let mut clock = PeriodicClock::from_rate_hz(config.sim.rate_hz);
+    let period_ns = 1e9 / f64::from(config.sim.rate_hz);
+    // A command the probe's wait picked up, applied at the next tick unless
+    // a newer one arrives first.
+    let mut held: Option<JointCommand> = None;
     publish(ports, faults, sim.tick_count(), sim.state());
     while !signals::terminate_requested() && sim.tick_count() < max_ticks {
         clock.wait();
-        let command = take_command(ports, sim);
+        let mut command = take_command(ports, sim);
+        if let (Some(p), Some(c)) = (probe.as_deref_mut(), &command) {
+            p.received(c, wire::monotonic_ns(), true, u64::MAX);
+        }
+        if command.is_none() {
+            command = held.take();
+        }
+        held = None;
         let state = *sim.tick(command.as_ref());
         publish(ports, faults, sim.tick_count(), &state);
+        if let Some(p) = probe.as_deref_mut() {
+            p.published(&state);
+            held = wait_for_answer(ports, sim, p, &state, period_ns);
+            if let Err(e) = p.maybe_write(wire::monotonic_ns()) {
+                eprintln!("ndap-sim: cannot write the latency probe: {e}");
+            }
+        }
         serve(ports, sim, faults);
+    }
+}
+
+/// Busy-waits (up to a fraction of the period) for the command answering
+/// `state`, so its receive time is exact; returns the newest command seen.
+fn wait_for_answer(
+    ports: &mut SimPorts,
+    sim: &mut Simulator,
+    probe: &mut LatencyProbe,
+    state: &RobotState,
+    period_ns: f64,
+) -> Option<JointCommand> {
+    let deadline = state.stamp_ns + (period_ns * ndap_sim::latency_probe::SPIN_FRACTION) as u64;
+    let mut newest = None;
+    loop {
+        let now = wire::monotonic_ns();
+        if let Some(c) = take_command(ports, sim) {
+            let answers = probe.received(&c, now, false, state.seq);
+            newest = Some(c);
+            if answers {
+                return newest;
+            }
+        }
+        if now >= deadline {
+            return newest;
+        }
+        std::hint::spin_loop();
     }
 }
 
@@ -251,6 +347,9 @@ fn run_lockstep(
     }
 }
 
+/// The refusal of an unknown fault kind (or a burst that is too long).
+const FAULT_KINDS: &str = "fault: unknown kind (valid 0..=10) or burst over 256 states";
+
 fn serve(ports: &SimPorts, sim: &mut Simulator, faults: &mut FaultInjector) {
     ports.serve(|req| handle_request(req, sim, faults));
 }
@@ -285,11 +384,7 @@ fn handle_request(
             if faults.arm(req.fault, req.fault_count) {
                 sim.response(req.seq, control_result::OK, "fault armed")
             } else {
-                sim.response(
-                    req.seq,
-                    control_result::INVALID_ARGUMENT,
-                    "fault: unknown kind, valid 0..=7",
-                )
+                sim.response(req.seq, control_result::INVALID_ARGUMENT, FAULT_KINDS)
             }
         }
         sim_op::RECOVER => {

@@ -47,6 +47,8 @@ pub struct Simulator {
     rejected_commands: u32,
     last_command_seq: u64,
     last_command: Option<u64>,
+    /// Sequence number of the first state of the current episode.
+    episode_first_seq: u64,
 }
 
 impl Simulator {
@@ -82,6 +84,7 @@ impl Simulator {
             rejected_commands: 0,
             last_command_seq: 0,
             last_command: None,
+            episode_first_seq: 0,
         };
         sim.reset(sample_initial_state(&config.task, config.sim.seed), 0)?;
         Ok(sim)
@@ -111,6 +114,7 @@ impl Simulator {
         // A reset is a new state: it gets its own sequence number, so a
         // lockstep daemon sees it as fresh and answers it.
         self.tick += 1;
+        self.episode_first_seq = self.tick;
         self.publishable_state(false);
         Ok(())
     }
@@ -142,6 +146,13 @@ impl Simulator {
     /// set-point (extrapolated) and stops after the missed-command limit.
     pub fn tick(&mut self, command: Option<&JointCommand>) -> &RobotState {
         let mut setpoint = None;
+        // In realtime mode a command computed from a state before a reset
+        // can arrive after it: it steers the arm from where it no longer
+        // is, and a real arm would reflex-stop on the jump. It answers a
+        // state that no longer exists, so it counts as missing. (A client
+        // that leaves `state_seq` at 0 does not answer states; its commands
+        // are taken as they come.)
+        let command = command.filter(|c| c.state_seq == 0 || c.state_seq >= self.episode_first_seq);
         if let Some(c) = command {
             let gripper_range = (0.0, GRIPPER_MAX_WIDTH);
             let fresh = check_sequence(c.seq, self.last_command);

@@ -159,6 +159,106 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
             assert_eq!(e["completed_in_run"], true, "{method}: {e}");
         }
     }
+    // Several methods on the same seeds, one JSON, the figures; then the
+    // same figures again from the saved JSON.
+    let plots = dir.path().join("plots");
+    let out = ok(&[
+        "eval",
+        "--method",
+        "dp,mppi",
+        "--policy",
+        &s(&two),
+        "--dynamics",
+        &s(&dynamics),
+        "--episodes",
+        "2",
+        "--seconds",
+        "2",
+        "--json",
+        &s(&eval_json),
+        "--plot",
+        &s(&plots),
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&eval_json).unwrap()).unwrap();
+    let runs = json["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "{out}");
+    assert_eq!(runs[1]["summary"]["method"], "mppi");
+    assert_eq!(
+        runs[0]["episodes"][0]["seed"],
+        runs[1]["episodes"][0]["seed"]
+    );
+    let svg = |name: &str| {
+        let text = std::fs::read_to_string(plots.join(name))
+            .unwrap_or_else(|e| panic!("{name}: {e}\n{out}"));
+        assert!(text.starts_with("<svg"), "{name}");
+        text
+    };
+    assert!(svg("success_by_method.svg").contains(">\nmppi\n<"));
+    svg("initial_poses_dp.svg");
+    std::fs::remove_dir_all(&plots).unwrap();
+    ok(&[
+        "plot",
+        &s(&eval_json),
+        "--policy",
+        &s(&two),
+        "--out",
+        &s(&plots),
+    ]);
+    svg("initial_poses_mppi.svg");
+    let (success, out) = ndap(&["plot", &s(&demos), "--out", &s(&plots)]);
+    assert!(
+        !success && out.contains("not an `ndap eval --json` file"),
+        "{out}"
+    );
+
+    // Data efficiency at CI size: nested subsets of the demonstrations.
+    let eff = dir.path().join("efficiency");
+    let out = ok(&[
+        "efficiency",
+        "--data",
+        &s(&demos),
+        "--demos",
+        "1,3",
+        "--tiny",
+        "--steps",
+        "10",
+        "--episodes",
+        "1",
+        "--seconds",
+        "2",
+        "--dynamics",
+        &s(&dynamics),
+        "--out",
+        &s(&eff),
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(eff.join("efficiency.json")).unwrap())
+            .unwrap_or_else(|e| panic!("{e}\n{out}"));
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["demos"], 1);
+    assert_eq!(rows[1]["ndap"]["method"], "ndap");
+    assert!(eff.join("dp_3demos.safetensors").exists());
+    assert!(
+        std::fs::read_to_string(eff.join("data_efficiency.svg"))
+            .unwrap()
+            .starts_with("<svg")
+    );
+    let (success, out) = ndap(&[
+        "efficiency",
+        "--data",
+        &s(&demos),
+        "--demos",
+        "1,5",
+        "--out",
+        &s(&eff),
+    ]);
+    assert!(
+        !success && out.contains("holds 3 demonstrations") && out.contains("ndap collect demos"),
+        "{out}"
+    );
+
     // A dynamics file where a policy belongs, and the other way round.
     let (success, out) = ndap(&[
         "eval",

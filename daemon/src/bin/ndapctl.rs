@@ -48,7 +48,9 @@ enum Command {
     Stop,
     /// Leave FAULT once the state stream is healthy.
     Reset,
-    /// Write the flight recorder to a file.
+    /// Write the flight recorder (the last `recorder.seconds` of cycles) to
+    /// a file in the daemon's `recorder.dump_dir`; prints its path and
+    /// whether `ndap replay` can check it.
     Dump,
 }
 
@@ -123,6 +125,7 @@ fn main() {
                 status_text::stats_text(&args.instance, &response.status)
             )
         }
+        Command::Dump => println!("dumped: {}", response.message.as_str()),
         _ => println!(
             "ok: {}",
             ndap_daemon::control::state_name(response.status.supervisor_state)

@@ -24,6 +24,7 @@ pub struct Latency {
     pub n: usize,
     pub p50_ms: f64,
     pub p99_ms: f64,
+    pub p999_ms: f64,
     pub max_ms: f64,
 }
 
@@ -35,6 +36,7 @@ impl Latency {
             n: v.len(),
             p50_ms: pick(0.5),
             p99_ms: pick(0.99),
+            p999_ms: pick(0.999),
             max_ms: *v.last().unwrap_or(&f64::NAN),
         }
     }
@@ -72,6 +74,9 @@ pub struct MppiBenchReport {
     pub candle_threads: usize,
     /// candle p50 / packed p50.
     pub candle_over_packed: f64,
+    /// Every replan's latency, ms, in run order (for the histogram figure).
+    #[serde(skip)]
+    pub replan_samples_ms: Vec<f64>,
 }
 
 impl MppiBenchReport {
@@ -249,6 +254,7 @@ pub fn bench_mppi(
             state = [200.0, 300.0, 0.3, 150.0, 200.0];
         }
     }
+    let replan_samples_ms = lat.clone();
     let replan = Latency::of(lat);
 
     let (s0, acts) = scene(k, h);
@@ -287,5 +293,6 @@ pub fn bench_mppi(
         rollout_candle,
         candle_threads: candle_core::utils::get_num_threads(),
         candle_over_packed: rollout_candle.p50_ms / rollout.p50_ms,
+        replan_samples_ms,
     })
 }

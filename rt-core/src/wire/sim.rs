@@ -33,6 +33,23 @@ pub mod sim_fault {
     pub const CRASH: u32 = 6;
     /// Publish states with a wrong `abi_version` for `count` ticks.
     pub const BAD_ABI: u32 = 7;
+    /// Publish +Inf joint positions for `count` ticks.
+    pub const INF: u32 = 8;
+    /// Hold back the next `count` states (at most [`MAX_BURST`]), then
+    /// publish them back to back in one tick, as a driver flushing a backlog.
+    pub const BURST: u32 = 9;
+    /// After [`REPLAY_WARMUP`] normal ticks, re-publish the state of the
+    /// tick the fault began at (an older sequence number) for `count` ticks,
+    /// as a delayed duplicate would arrive.
+    pub const REPLAY: u32 = 10;
+    /// The largest kind; kinds above it are refused.
+    pub const LAST: u32 = REPLAY;
+
+    /// The longest [`BURST`] the simulator holds back.
+    pub const MAX_BURST: u64 = 256;
+    /// Normal ticks between capturing the state a [`REPLAY`] re-publishes
+    /// and the first replay, so a reader has seen newer states by then.
+    pub const REPLAY_WARMUP: u64 = 20;
 }
 
 /// tests/evaluation → simulator, on `ndap/<instance>/sim` (request-response).

@@ -136,7 +136,8 @@ pub fn validate_state(s: &RobotState, bounds: &JointBounds) -> Result<(), WireEr
     check_finite("q", &s.q[..n])?;
     check_finite("dq", &s.dq[..n])?;
     check_finite("tau", &s.tau[..n])?;
-    check_finite("gripper_width", &[s.gripper_width, s.gripper_force])?;
+    check_finite("gripper_width", &[s.gripper_width])?;
+    check_finite("gripper_force", &[s.gripper_force])?;
     check_finite("ee_xy", &s.ee_xy)?;
     if s.object_valid != 0 {
         check_finite("object_pose", &s.object_pose)?;
@@ -166,7 +167,8 @@ pub fn validate_command(
     let n = check_joints(c.n_joints, bounds)?;
     check_finite("q", &c.q[..n])?;
     check_finite("dq", &c.dq[..n])?;
-    check_finite("gripper_width", &[c.gripper_width, c.gripper_speed])?;
+    check_finite("gripper_width", &[c.gripper_width])?;
+    check_finite("gripper_speed", &[c.gripper_speed])?;
     for i in 0..n {
         check_range("q", i, c.q[i], bounds.q_min[i], bounds.q_max[i])?;
         check_range("dq", i, c.dq[i], -bounds.dq_max[i], bounds.dq_max[i])?;

@@ -737,6 +737,8 @@ pub fn write_config(
     edit: impl FnOnce(&mut ndap_config::Config),
 ) -> PathBuf {
     let mut config = ndap_config::Config::from_toml_str(base, name).expect("a shipped config");
+    // Flight-recorder dumps (on FAULT) stay in the test's temp dir.
+    config.recorder.dump_dir = dir.path().join("dumps").display().to_string();
     edit(&mut config);
     config
         .validate()

@@ -18,6 +18,9 @@ pub enum BenchCmd {
         iters: usize,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write the replan latency histogram here (SVG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -30,28 +33,53 @@ pub enum BenchCmd {
         iters: usize,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write the planner-step latency histogram here (SVG).
+        #[arg(long)]
+        plot: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// The servo loop's wake-up latency and cycle compute time, with
-    /// cyclictest at the same rate and priority in the same run.
-    Loop {
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
-        #[arg(long, default_value_t = 1000)]
-        rate: u32,
-        #[arg(long, default_value_t = 80)]
-        priority: u8,
-        /// Pin the servo thread (and cyclictest) to this CPU.
-        #[arg(long)]
-        cpu: Option<u32>,
-        /// panda7 or gantry2.
-        #[arg(long, default_value = "panda7")]
-        profile: String,
-        /// Write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    /// Wake-up and end-to-end latency of the servo loop, side by side with
+    /// cyclictest at the same rate, priority and CPU in the same run:
+    /// the servo loop in-process (allocations, stage costs), then real
+    /// ndapd and ndap-sim processes for each trigger.
+    #[command(alias = "loop")]
+    Latency(LatencyArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct LatencyArgs {
+    /// Length of each phase's measurement window, s (1..=600).
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// Servo (and simulator, and cyclictest) rate, Hz (10..=10000).
+    #[arg(long, default_value_t = 1000)]
+    rate: u32,
+    /// Trigger of the ndapd phase: clock or state (default: both, one
+    /// after the other).
+    #[arg(long, value_parser = ["clock", "state"])]
+    trigger: Option<String>,
+    /// Also load the other CPUs with a bounded stress-ng CPU + memory load.
+    #[arg(long)]
+    stress: bool,
+    /// SCHED_FIFO priority of the servo thread and of cyclictest (1..=99).
+    #[arg(long, default_value_t = 80)]
+    priority: u8,
+    /// CPU of the servo thread and cyclictest (default: the last CPU).
+    #[arg(long)]
+    cpu: Option<u32>,
+    /// panda7 or gantry2.
+    #[arg(long, default_value = "panda7")]
+    profile: String,
+    /// Skip the in-process servo phase (its allocation count and stages).
+    #[arg(long)]
+    no_servo_phase: bool,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the latency histograms here (SVG).
+    #[arg(long)]
+    plot: Option<PathBuf>,
 }
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
@@ -60,60 +88,72 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
             dynamics,
             iters,
             json,
+            plot,
             config,
         } => load_config(config.as_deref()).and_then(|c| {
             let path = dynamics.unwrap_or_else(|| c.planner.dynamics_weights.clone());
-            bench_models::mppi(&c, &path, iters.max(10), json.as_deref())
+            bench_models::mppi(&c, &path, iters.max(10), json.as_deref(), plot.as_deref())
         }),
         BenchCmd::Inference {
             policy,
             iters,
             json,
+            plot,
             config,
         } => load_config(config.as_deref()).and_then(|c| {
             bench_models::inference(
                 policy.as_deref().unwrap_or(&c.planner.policy_weights),
                 iters.max(10),
                 json.as_deref(),
+                plot.as_deref(),
             )
         }),
-        BenchCmd::Loop {
-            seconds,
-            rate,
-            priority,
-            cpu,
-            profile,
-            json,
-        } => bench_loop(seconds, rate, priority, cpu, &profile, json),
+        BenchCmd::Latency(args) => bench_latency(args),
     }
 }
 
-fn bench_loop(
-    seconds: f64,
-    rate: u32,
-    priority: u8,
-    cpu: Option<u32>,
-    profile: &str,
-    json: Option<PathBuf>,
-) -> Result<()> {
-    let profile = match profile {
+fn bench_latency(a: LatencyArgs) -> Result<()> {
+    let profile = match a.profile.as_str() {
         "panda7" => ndap_config::RobotProfile::Panda7,
         "gantry2" => ndap_config::RobotProfile::Gantry2,
         other => bail!("--profile {other:?}: valid profiles are panda7, gantry2"),
     };
-    if !(1..=99).contains(&priority) {
-        bail!("--priority {priority}: must be in 1..=99");
-    }
-    let opts = ndap_daemon::bench::LoopBenchOptions {
-        seconds,
-        rate_hz: rate,
-        priority,
-        cpu,
-        profile,
-        sim_binary: sibling_binary("ndap-sim")?,
+    use ndap_config::Trigger;
+    let triggers = match a.trigger.as_deref() {
+        None => vec![Trigger::Clock, Trigger::State],
+        Some("clock") => vec![Trigger::Clock],
+        Some("state") => vec![Trigger::State],
+        Some(other) => bail!("--trigger {other:?}: valid triggers are clock, state"),
     };
-    let report = ndap_daemon::bench::loop_bench(&opts)?;
-    if let Some(path) = json {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
+    let opts = ndap_daemon::bench::suite::LatencyOptions {
+        seconds: a.seconds,
+        rate_hz: a.rate,
+        priority: a.priority,
+        cpu: Some(a.cpu.unwrap_or(cpus - 1)),
+        profile,
+        triggers,
+        stress: a.stress,
+        servo_phase: !a.no_servo_phase,
+        sim_binary: sibling_binary("ndap-sim")?,
+        daemon_binary: sibling_binary("ndapd")?,
+        plot: a.plot,
+    };
+    // Settings are checked before the JSON path is touched or anything starts.
+    ndap_daemon::bench::suite::validate(&opts)?;
+    if let Some(p) = &a.json
+        && let Some(dir) = p.parent()
+        && !dir.as_os_str().is_empty()
+        && !dir.is_dir()
+    {
+        bail!(
+            "--json {}: directory {} does not exist",
+            p.display(),
+            dir.display()
+        );
+    }
+    let report = ndap_daemon::bench::suite::run(&opts)?;
+    if let Some(path) = a.json {
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
         println!("wrote {}", path.display());

@@ -1,15 +1,19 @@
 //! `ndap bench inference` and `ndap bench mppi`: the models' hot paths on
 //! one core, side by side with candle, printed as distributions and ratios
-//! (same conventions as `ndap bench loop`).
+//! (same conventions as `ndap bench latency`: a table of p50/p99/p99.9/max,
+//! `--json PATH`, `--plot PATH.svg` for the latency histogram).
 
 use anyhow::{Context, Result};
+use ndap_daemon::bench::summary_json;
 use ndap_daemon::planning::resolve_weights;
 use ndap_models::bench_inference::bench_unet;
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, PlanInput, Planner};
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
+use ndap_rt::stats::Histogram;
 use serde::Serialize;
+use serde_json::Value;
 use std::path::Path;
 use std::time::Instant;
 
@@ -29,14 +33,34 @@ pub fn pin_to_one_core() -> Option<u32> {
     }
 }
 
-#[derive(Serialize)]
-struct PlannerStepLatency {
-    /// One replanning step of the planner (normalise, all network
-    /// evaluations, unnormalise, write the chunk), µs.
-    p50_us: f64,
-    p99_us: f64,
-    max_us: f64,
-    steps: usize,
+/// Samples (ns) as a histogram, for the figure.
+fn histogram_of(ns: impl IntoIterator<Item = u64>) -> Histogram {
+    let mut h = Histogram::new();
+    for v in ns {
+        h.record(v);
+    }
+    h
+}
+
+fn write_plot(path: Option<&Path>, title: &str, series: &[(String, Histogram)]) -> Result<()> {
+    if let Some(p) = path {
+        ndap_daemon::bench::plot::latency_histograms(p, title, series)?;
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+/// Same check as `ndap bench latency --plot`: the figure is SVG.
+pub fn check_plot_path(path: Option<&Path>) -> Result<()> {
+    if let Some(p) = path
+        && p.extension().and_then(|e| e.to_str()) != Some("svg")
+    {
+        anyhow::bail!(
+            "--plot {}: the figure is written as SVG; give a path ending in .svg",
+            p.display()
+        );
+    }
+    Ok(())
 }
 
 #[derive(Serialize)]
@@ -45,10 +69,19 @@ struct InferenceJson<'a> {
     cpu: Option<u32>,
     sampler: &'a ndap_models::policy::schedule::SamplerSpec,
     network: ndap_models::bench_inference::InferenceReport,
-    planner_step: PlannerStepLatency,
+    /// One replanning step of the planner (normalise, all network
+    /// evaluations, unnormalise, write the chunk): the latency summary
+    /// every bench command uses (count, p50_us, p99_us, p999_us, max_us).
+    planner_step: Value,
 }
 
-pub fn inference(policy_path: &str, iters: usize, json: Option<&Path>) -> Result<()> {
+pub fn inference(
+    policy_path: &str,
+    iters: usize,
+    json: Option<&Path>,
+    plot: Option<&Path>,
+) -> Result<()> {
+    check_plot_path(plot)?;
     let cpu = pin_to_one_core();
     let path = resolve_weights(policy_path);
     let policy = TrainedPolicy::load(&path)
@@ -80,25 +113,28 @@ pub fn inference(policy_path: &str, iters: usize, json: Option<&Path>) -> Result
         planner.step(&PlanInput { state, tick }, &mut chunk)?;
         samples.push(t0.elapsed().as_nanos() as u64);
     }
-    samples.sort_unstable();
-    let q = |p: f64| samples[((samples.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
-    let step = PlannerStepLatency {
-        p50_us: q(0.5),
-        p99_us: q(0.99),
-        max_us: q(1.0),
-        steps: samples.len(),
-    };
+    let hist = histogram_of(samples.iter().copied());
+    let step = hist.summary();
     println!(
-        "planner step (sampler + normalisation, {nfe} NFE): p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs over {} replans",
-        step.p50_us, step.p99_us, step.max_us, step.steps
+        "planner step (sampler + normalisation, {nfe} NFE): p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs over {} replans",
+        step.p50_ns as f64 / 1e3,
+        step.p99_ns as f64 / 1e3,
+        step.p999_ns as f64 / 1e3,
+        step.max_ns as f64 / 1e3,
+        step.count
     );
+    write_plot(
+        plot,
+        &format!("ndap bench inference: planner step, {nfe} NFE"),
+        &[("planner step".into(), hist)],
+    )?;
     if let Some(p) = json {
         let out = InferenceJson {
             policy: path.display().to_string(),
             cpu,
             sampler: &policy.meta.sampler,
             network: report,
-            planner_step: step,
+            planner_step: summary_json(&step),
         };
         std::fs::write(p, serde_json::to_string_pretty(&out)?)
             .with_context(|| format!("cannot write {}", p.display()))?;
@@ -113,8 +149,10 @@ pub fn mppi(
     path: &str,
     iters: usize,
     json: Option<&Path>,
+    plot: Option<&Path>,
 ) -> Result<()> {
     use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
+    check_plot_path(plot)?;
     let cpu = pin_to_one_core();
     let resolved = resolve_weights(path);
     let model = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
@@ -130,6 +168,17 @@ pub fn mppi(
     );
     let report = ndap_models::mppi::bench_mppi(m, &model, iters)?;
     report.print_table();
+    write_plot(
+        plot,
+        &format!(
+            "ndap bench mppi: replan, K={} H={} x{}",
+            m.samples, m.horizon_steps, m.iterations
+        ),
+        &[(
+            "replan".into(),
+            histogram_of(report.replan_samples_ms.iter().map(|ms| (ms * 1e6) as u64)),
+        )],
+    )?;
     if let Some(p) = json {
         std::fs::write(p, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", p.display()))?;

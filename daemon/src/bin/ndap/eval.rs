@@ -1,12 +1,13 @@
-//! `ndap eval`: seeded lockstep episodes of a method on the in-process rig,
-//! both cores, per-episode JSON and a summary table. Ctrl-C stops taking
-//! new episodes; the ones already finished are still written.
+//! `ndap eval`: seeded lockstep episodes of one or more methods on the
+//! in-process rig, both cores, per-episode JSON, a summary table and SVG
+//! figures. Ctrl-C stops taking new episodes; the ones already finished are
+//! still written.
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -14,7 +15,7 @@ use crate::collect::{describe_reset, initial_states, parse_region};
 
 pub struct EvalOptions<'a> {
     pub config: Config,
-    pub method: PlannerMethod,
+    pub methods: Vec<PlannerMethod>,
     pub episodes: usize,
     pub seed: u64,
     pub region: &'a str,
@@ -26,11 +27,16 @@ pub struct EvalOptions<'a> {
     pub watch_region: bool,
     /// Episode length override, s.
     pub seconds: Option<f64>,
+    /// Write the figures (success by method, initial-pose maps) here.
+    pub plot_dir: Option<&'a Path>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalSummary {
     pub label: String,
+    /// Empty in files written before the task was recorded.
+    #[serde(default)]
+    pub task: String,
     pub method: String,
     pub weights: String,
     pub reset: String,
@@ -49,11 +55,25 @@ pub struct EvalSummary {
     pub interrupted: bool,
 }
 
+/// One method's results: the JSON of `ndap eval --json` for one method, and
+/// an element of `runs` for several.
+#[derive(Serialize, Deserialize)]
+pub struct MethodRun {
+    pub summary: EvalSummary,
+    pub episodes: Vec<EpisodeResult>,
+}
+
 #[derive(Serialize)]
-struct EvalJson<'a> {
+struct OneMethodJson<'a> {
     summary: &'a EvalSummary,
-    command: String,
-    episodes: Vec<&'a EpisodeResult>,
+    command: &'a str,
+    episodes: &'a [EpisodeResult],
+}
+
+#[derive(Serialize)]
+struct MethodsJson<'a> {
+    command: &'a str,
+    runs: &'a [MethodRun],
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -62,9 +82,87 @@ extern "C" fn on_sigint(_: libc::c_int) {
     INTERRUPTED.store(true, Ordering::SeqCst);
 }
 
-pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
+/// Every method of `o`, one after the other on the same seeds, then the
+/// combined table, the JSON and the figures.
+pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
+    let mut runs = Vec::new();
+    for &method in &o.methods {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            break;
+        }
+        if o.methods.len() > 1 {
+            eprintln!("== {}", method.name());
+        }
+        runs.push(eval_one(&o, method)?);
+    }
+    let summaries: Vec<EvalSummary> = runs.iter().map(|r| r.summary.clone()).collect();
+    print_summary(&summaries);
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if let Some(path) = o.json {
+        let text = match runs.as_slice() {
+            [one] => serde_json::to_string_pretty(&OneMethodJson {
+                summary: &one.summary,
+                command: &command,
+                episodes: &one.episodes,
+            })?,
+            _ => serde_json::to_string_pretty(&MethodsJson {
+                command: &command,
+                runs: &runs,
+            })?,
+        };
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(dir) = o.plot_dir {
+        let region = ndap_daemon::planning::load_region(&o.config.planner.policy_weights).ok();
+        write_figures(&runs, region.as_ref(), o.config.task.name.name(), dir)?;
+    }
+    Ok(runs)
+}
+
+/// `success_by_method.svg` and one `initial_poses_<label>.svg` per run.
+pub fn write_figures(
+    runs: &[MethodRun],
+    region: Option<&ndap_models::region::SupportRegion>,
+    task: &str,
+    dir: &Path,
+) -> Result<()> {
+    crate::plots::ensure_dir(dir)?;
+    let summaries: Vec<EvalSummary> = runs.iter().map(|r| r.summary.clone()).collect();
+    let path = dir.join("success_by_method.svg");
+    let n = summaries.iter().map(|s| s.episodes).max().unwrap_or(0);
+    crate::plots::success_by_method(
+        &summaries,
+        &format!("{task}: success by method ({n} episodes)"),
+        &path,
+    )?;
+    println!("wrote {}", path.display());
+    for r in runs {
+        let slug: String = r
+            .summary
+            .label
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let path = dir.join(format!("initial_poses_{slug}.svg"));
+        let s = &r.summary;
+        crate::plots::initial_pose_map(
+            &r.episodes,
+            region,
+            &format!(
+                "{}: success {:.2} over {} episodes",
+                s.label, s.success_rate, s.episodes
+            ),
+            &path,
+        )?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     let mut config = o.config.clone();
-    config.planner.method = o.method;
+    config.planner.method = method;
     config.task = parse_region(o.region, &config)?;
     if let Some(t) = o.seconds {
         if !(1.0..=600.0).contains(&t) {
@@ -118,7 +216,7 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
     }
     let n = done.len() as f64;
     let successes: Vec<f64> = done.iter().filter_map(|r| r.time_to_success_s).collect();
-    let weights = match o.method {
+    let weights = match method {
         PlannerMethod::Dp => config.planner.policy_weights.clone(),
         PlannerMethod::Mppi => config.planner.dynamics_weights.clone(),
         PlannerMethod::Ndap => format!(
@@ -127,8 +225,13 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
         ),
     };
     let summary = EvalSummary {
-        label: o.label.unwrap_or_else(|| o.method.name().into()),
-        method: o.method.name().into(),
+        label: match &o.label {
+            Some(l) if o.methods.len() > 1 => format!("{l} {}", method.name()),
+            Some(l) => l.clone(),
+            None => method.name().into(),
+        },
+        method: method.name().into(),
+        task: config.task.name.name().into(),
         weights,
         reset: describe_reset(&config.task),
         episodes: done.len(),
@@ -154,18 +257,42 @@ pub fn eval(o: EvalOptions) -> Result<EvalSummary> {
         seconds_per_episode: config.task.max_seconds,
         interrupted: INTERRUPTED.load(Ordering::SeqCst),
     };
-    print_summary(std::slice::from_ref(&summary));
-    if let Some(path) = o.json {
-        let json = EvalJson {
-            summary: &summary,
-            command: std::env::args().collect::<Vec<_>>().join(" "),
-            episodes: done,
-        };
-        std::fs::write(path, serde_json::to_string_pretty(&json)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        println!("wrote {}", path.display());
+    Ok(MethodRun {
+        summary,
+        episodes: done.into_iter().cloned().collect(),
+    })
+}
+
+/// `ndap plot`: the figures of `ndap eval --plot` from saved JSON files.
+pub fn plot_files(files: &[std::path::PathBuf], policy: Option<&str>, dir: &Path) -> Result<()> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum EvalFile {
+        Several { runs: Vec<MethodRun> },
+        One(Box<MethodRun>),
     }
-    Ok(summary)
+    let mut runs = Vec::new();
+    for f in files {
+        let bytes = std::fs::read(f).with_context(|| format!("cannot read {}", f.display()))?;
+        match serde_json::from_slice::<EvalFile>(&bytes) {
+            Ok(EvalFile::Several { runs: r }) => runs.extend(r),
+            Ok(EvalFile::One(r)) => runs.push(*r),
+            Err(e) => bail!(
+                "{}: not an `ndap eval --json` file ({e}); expected `summary` and `episodes`, or `runs`",
+                f.display()
+            ),
+        }
+    }
+    let region = policy
+        .map(ndap_daemon::planning::load_region)
+        .transpose()
+        .context("--policy")?;
+    let task = runs
+        .first()
+        .map(|r| r.summary.task.clone())
+        .filter(|t| !t.is_empty())
+        .unwrap_or_else(|| "push-t".into());
+    write_figures(&runs, region.as_ref(), &task, dir)
 }
 
 pub fn print_summary(rows: &[EvalSummary]) {

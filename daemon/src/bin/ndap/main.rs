@@ -6,10 +6,14 @@ mod bench_cli;
 mod bench_models;
 mod collect;
 mod demo;
+mod efficiency;
 mod eval;
+mod live;
 mod planners;
+mod plots;
 mod procs;
 mod replay;
+mod sim_client;
 mod soak;
 mod train;
 
@@ -165,9 +169,10 @@ enum Cmd {
     Collect(CollectCmd),
     /// Evaluate a method over seeded lockstep episodes (both cores).
     Eval {
-        /// dp, mppi or ndap.
-        #[arg(long)]
-        method: String,
+        /// dp, mppi or ndap, or several separated by commas (run one after
+        /// the other on the same seeds).
+        #[arg(long, value_delimiter = ',', required = true)]
+        method: Vec<String>,
         #[arg(long, default_value = "push-t")]
         task: String,
         #[arg(long, default_value_t = 50)]
@@ -203,8 +208,71 @@ enum Cmd {
         sampler: Option<ndap_daemon::planning::SamplerChoice>,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write SVG figures here: success by method, initial-pose maps.
+        #[arg(long)]
+        plot: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
+    },
+    /// Data efficiency: train a policy on the first 1, 3, 5, 10, 30
+    /// demonstrations, evaluate dp and ndap with each (the paper's Fig. 5).
+    Efficiency {
+        /// Demonstrations from `ndap collect demos` (at least the largest count).
+        #[arg(long)]
+        data: PathBuf,
+        /// Numbers of demonstrations.
+        #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,30")]
+        demos: Vec<usize>,
+        #[arg(long, default_value = "push-t")]
+        task: String,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Initial states of the evaluation (as `ndap eval --region`).
+        #[arg(long, default_value = "reference")]
+        region: String,
+        /// Training steps per policy (the same for every count).
+        #[arg(long, default_value_t = 1500)]
+        steps: usize,
+        #[arg(long)]
+        batch: Option<usize>,
+        #[arg(long)]
+        lr: Option<f64>,
+        #[arg(long, value_delimiter = ',')]
+        down_dims: Option<Vec<usize>>,
+        /// The CI-sized network and schedule.
+        #[arg(long)]
+        tiny: bool,
+        /// Sampler for the policies (default: the file's own, DDPM for a teacher).
+        #[arg(long)]
+        sampler: Option<ndap_daemon::planning::SamplerChoice>,
+        /// Episode length, s (default: task.max_seconds).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Dynamics weights for ndap (default: planner.dynamics_weights).
+        #[arg(long)]
+        dynamics: Option<String>,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Policies, per-count eval JSON, efficiency.json and data_efficiency.svg.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Figures from earlier `ndap eval --json` files (one or several methods
+    /// each), drawn together as one comparison.
+    Plot {
+        /// `ndap eval --json` outputs.
+        #[arg(required = true)]
+        json: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Outline this policy's support region on the pose maps.
+        #[arg(long)]
+        policy: Option<String>,
     },
     /// Benchmarks that print distributions and ratios.
     #[command(subcommand)]
@@ -213,13 +281,10 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
-    /// Start ndap-sim (realtime) and ndapd with the shipped config, drive the
-    /// pusher around the table with `goto`, print the daemon's status, stop both.
-    Demo {
-        /// Config file; default: the shipped config/ndap.toml (panda7, 1 kHz).
-        #[arg(long)]
-        config: Option<PathBuf>,
-    },
+    /// Start ndap-sim (realtime) and ndapd with the shipped config and
+    /// weights, run NDAP episodes from seeded resets with live progress,
+    /// print a summary with the daemon's loop timing, stop both.
+    Demo(demo::DemoArgs),
 }
 
 fn main() {
@@ -233,7 +298,7 @@ fn main() {
     }
     let args = Args::parse();
     let result = match args.command {
-        Cmd::Demo { config } => demo::demo(config),
+        Cmd::Demo(d) => demo::run(d),
         Cmd::Collect(c) => run_collect(c),
         Cmd::Train(TrainCmd::Dp {
             data,
@@ -314,11 +379,15 @@ fn main() {
             seconds,
             mppi_target,
             json,
+            plot,
             config,
         } => (|| {
             let mut config = load_config(config.as_deref())?;
             collect::check_task(&task, &config)?;
-            let method = parse_method(&method)?;
+            let methods = method
+                .iter()
+                .map(|m| parse_method(m))
+                .collect::<Result<Vec<_>>>()?;
             if let Some(p) = policy {
                 config.planner.policy_weights = p;
             }
@@ -337,7 +406,7 @@ fn main() {
             }
             eval::eval(eval::EvalOptions {
                 config,
-                method,
+                methods,
                 episodes,
                 seed,
                 region: &region,
@@ -347,9 +416,56 @@ fn main() {
                 sampler,
                 watch_region,
                 seconds,
+                plot_dir: plot.as_deref(),
             })
             .map(|_| ())
         })(),
+        Cmd::Efficiency {
+            data,
+            demos,
+            task,
+            episodes,
+            seed,
+            region,
+            steps,
+            batch,
+            lr,
+            down_dims,
+            tiny,
+            sampler,
+            seconds,
+            dynamics,
+            threads,
+            out,
+            config,
+        } => (|| {
+            let mut config = load_config(config.as_deref())?;
+            if let Some(d) = dynamics {
+                config.planner.dynamics_weights = d;
+            }
+            collect::check_task(&task, &config)?;
+            if episodes == 0 || steps == 0 {
+                bail!("--episodes and --steps must be ≥ 1");
+            }
+            efficiency::efficiency(efficiency::EfficiencyOptions {
+                config,
+                demos_file: data,
+                counts: demos,
+                episodes,
+                seed,
+                region,
+                steps,
+                batch,
+                lr,
+                down_dims,
+                tiny,
+                sampler,
+                seconds,
+                threads,
+                out_dir: out,
+            })
+        })(),
+        Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Replay(r) => replay::run(r),
         Cmd::Soak(s) => soak::run(s),

@@ -1,47 +1,161 @@
 //! Child processes the tool starts: found next to the ndap binary, and
 //! never left behind.
+//!
+//! Each child runs in its own process group, so a Ctrl-C on the terminal
+//! reaches only `ndap`, which then stops the children in order (the daemon
+//! first, so it brakes the arm while the simulator still answers). Each child
+//! also gets SIGTERM from the kernel if `ndap` itself dies (PR_SET_PDEATHSIG),
+//! so not even a SIGKILL of the tool leaves them running.
 
 use anyhow::{Context, Result, bail};
-use std::path::PathBuf;
-use std::process::{Child, Command};
+use iceoryx2::prelude::*;
+use ndap_rt::ipc::Ipc;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// Kills the child on drop, so the demo never leaves processes behind.
+/// How long a child may take to stop after SIGTERM before it is killed
+/// (ndapd brakes first: a few hundred ms at the shipped limits).
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Kills the child on drop, so the tool never leaves processes behind.
 pub struct Proc {
     pub name: &'static str,
     pub child: Child,
 }
 
+/// How a child ended when asked to stop.
+#[derive(Debug, Clone, Copy)]
+pub enum Stopped {
+    /// It exited by itself within [`STOP_TIMEOUT`] of SIGTERM (or earlier).
+    Exited(ExitStatus),
+    /// It had to be SIGKILLed.
+    Killed,
+}
+
+impl Stopped {
+    pub fn clean(&self) -> bool {
+        matches!(self, Stopped::Exited(s) if s.success())
+    }
+}
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Stopped::Exited(s) => write!(f, "{s}"),
+            Stopped::Killed => write!(
+                f,
+                "killed (no exit within {} s of SIGTERM)",
+                STOP_TIMEOUT.as_secs()
+            ),
+        }
+    }
+}
+
 impl Proc {
-    pub fn terminate(&mut self) -> Result<std::process::ExitStatus> {
-        // SIGTERM first: both processes stop cleanly on it.
+    /// Starts `program args…` with stdout/stderr inherited, in its own
+    /// process group, with SIGTERM on the tool's death. `env` adds variables.
+    pub fn spawn(
+        name: &'static str,
+        program: &Path,
+        args: &[&str],
+        env: &[(&str, String)],
+    ) -> Result<Self> {
+        let mut cmd = Command::new(program);
+        cmd.args(args).stdin(Stdio::null()).process_group(0);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        // SAFETY: prctl is async-signal-safe; nothing else runs between
+        // fork and exec.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {name} ({})", program.display()))?;
+        Ok(Self { name, child })
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Its exit status, if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// SIGTERM, wait up to [`STOP_TIMEOUT`], then SIGKILL.
+    pub fn terminate(&mut self) -> Stopped {
+        if let Some(status) = self.exited() {
+            return Stopped::Exited(status);
+        }
+        // SAFETY: plain syscall on our own child's pid (not yet reaped).
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + Duration::from_secs(5);
+        let deadline = Instant::now() + STOP_TIMEOUT;
         while Instant::now() < deadline {
-            if let Some(status) = self.child.try_wait()? {
-                return Ok(status);
+            if let Some(status) = self.exited() {
+                return Stopped::Exited(status);
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        self.child.kill()?;
-        bail!("{} did not stop within 5 s of SIGTERM; killed", self.name)
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        Stopped::Killed
+    }
+
+    /// Resident set size, KiB (`VmRSS` of /proc/<pid>/status).
+    pub fn rss_kib(&self) -> Option<u64> {
+        rss_kib(self.pid())
     }
 }
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
+        if self.exited().is_none() {
+            let _ = self.terminate();
         }
     }
+}
+
+/// `VmRSS` of a process, KiB.
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Removes the iceoryx2 resources of dead nodes (a child that had to be
+/// SIGKILLed cannot clean up after itself); returns how many were removed.
+pub fn remove_dead_nodes() -> usize {
+    let mut removed = 0;
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
 }
 
 pub fn sibling_binary(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let dir = exe.parent().context("the ndap binary has no directory")?;
-    // Under `cargo run`, make sure the sibling binaries are built and current.
-    if let Ok(cargo) = std::env::var("CARGO") {
+    // Under `cargo run --bin ndap`, make sure the sibling binaries are built
+    // and current. (Only then: a test that runs the built binary inherits
+    // CARGO from `cargo test`, and must not take cargo's build lock.)
+    let under_cargo_run = std::env::var("CARGO_PKG_NAME").is_ok_and(|p| p == "ndap-daemon");
+    if let (true, Ok(cargo)) = (under_cargo_run, std::env::var("CARGO")) {
         let profile = if dir.ends_with("release") {
             vec!["--release"]
         } else {

@@ -1,6 +1,8 @@
-//! `ndap bench loop`: the servo loop's timing, side by side with cyclictest.
+//! The servo loop in the benchmark's own process, side by side with
+//! cyclictest: the part of `ndap bench latency` that counts allocations
+//! (through the process's counting allocator) and times each stage.
 //!
-//! One command runs, at the same time, on the same machine:
+//! One phase runs, at the same time, on the same machine:
 //! - `ndap-sim --realtime` as a separate process (the robot);
 //! - the real servo loop (`servo::run`: ports, validation, supervisor, IK,
 //!   ruckig, limits, publish) on a SCHED_FIFO thread at the configured rate,
@@ -12,6 +14,9 @@
 //! shared VM is noisy: read the numbers as distributions and ratios
 //! measured together, not as absolute guarantees.
 
+use super::children::{BenchChild, output_to};
+use super::cyclictest::{Cyclictest, INSTALL_HINT};
+use super::summary_json;
 use crate::controller::Controller;
 use crate::rt_setup::{self, RtReport};
 use crate::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
@@ -24,7 +29,6 @@ use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{JointCommand, LatencySummary};
 use serde_json::{Value, json};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 pub struct LoopBenchOptions {
@@ -34,81 +38,20 @@ pub struct LoopBenchOptions {
     pub cpu: Option<u32>,
     pub profile: RobotProfile,
     pub sim_binary: PathBuf,
+    /// Where the phase's config, logs and cyclictest output go.
+    pub work_dir: PathBuf,
 }
 
-struct KillOnDrop(Child);
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+/// What the phase measured: its JSON report (also printed as a table) and
+/// the distributions for the plot.
+pub struct LoopBenchResult {
+    pub report: Value,
+    pub wakeup: Histogram,
+    pub cyclictest: Option<Histogram>,
 }
 
-fn summary_json(l: &LatencySummary) -> Value {
-    json!({
-        "count": l.count,
-        "p50_us": l.p50_ns as f64 / 1e3,
-        "p99_us": l.p99_ns as f64 / 1e3,
-        "p999_us": l.p999_ns as f64 / 1e3,
-        "max_us": l.max_ns as f64 / 1e3,
-    })
-}
-
-/// Runs cyclictest and returns its wake-up latency histogram (1 µs buckets).
-fn cyclictest(
-    opts: &LoopBenchOptions,
-) -> Option<std::thread::JoinHandle<Result<Histogram, String>>> {
-    if Command::new("cyclictest")
-        .arg("--help")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_err()
-    {
-        return None;
-    }
-    let period_us = 1_000_000 / opts.rate_hz;
-    let loops = (opts.seconds * f64::from(opts.rate_hz)) as u64;
-    let mut cmd = Command::new("cyclictest");
-    cmd.args(["-m", "-q", "-h", "5000"])
-        .arg(format!("-p{}", opts.priority))
-        .arg(format!("-i{period_us}"))
-        .arg(format!("-l{loops}"));
-    if let Some(cpu) = opts.cpu {
-        cmd.arg(format!("-a{cpu}"));
-    }
-    Some(std::thread::spawn(move || {
-        let out = cmd.output().map_err(|e| e.to_string())?;
-        if !out.status.success() {
-            return Err(format!(
-                "cyclictest failed: {}",
-                String::from_utf8_lossy(&out.stderr)
-            ));
-        }
-        let mut h = Histogram::new();
-        let mut overflow_max = 0u64;
-        for line in String::from_utf8_lossy(&out.stdout).lines() {
-            if let Some(rest) = line.strip_prefix("# Max Latencies:") {
-                overflow_max = rest.trim().parse().unwrap_or(0);
-                continue;
-            }
-            let mut cols = line.split_whitespace();
-            if let (Some(b), Some(c)) = (cols.next(), cols.next())
-                && let (Ok(us), Ok(n)) = (b.parse::<u64>(), c.parse::<u64>())
-            {
-                h.record_n(us * 1000, n);
-            }
-        }
-        // Samples beyond the histogram's range only show up in the maximum.
-        if overflow_max * 1000 > h.max() {
-            h.record(overflow_max * 1000);
-        }
-        Ok(h)
-    }))
-}
-
-/// The whole benchmark; returns the JSON report (also printed as a table).
-pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
+/// The whole phase.
+pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     if !(10..=10_000).contains(&opts.rate_hz) {
         bail!("--rate {}: must be in 10..=10000 Hz", opts.rate_hz);
     }
@@ -126,20 +69,31 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
     config
         .validate()
         .map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;
-    let file = std::env::temp_dir().join(format!("ndap-{instance}.toml"));
+    let file = opts.work_dir.join("servo-phase.toml");
     std::fs::write(&file, config.to_toml_string())?;
-    let _sim = KillOnDrop(
-        Command::new(&opts.sim_binary)
-            .args(["--config", file.to_str().unwrap(), "--realtime"])
-            .stderr(Stdio::null())
-            .spawn()
-            .context("cannot start ndap-sim")?,
-    );
+    let sim_log = opts.work_dir.join("servo-phase-ndap-sim.log");
+    let _sim = BenchChild::spawn(
+        "ndap-sim",
+        &opts.sim_binary,
+        &[
+            "--config".into(),
+            file.display().to_string(),
+            "--realtime".into(),
+        ],
+        output_to(Some(&sim_log))?,
+        None,
+    )?;
     std::thread::sleep(Duration::from_millis(300));
 
     let mut rt = RtReport::default();
     rt_setup::lock_memory(&mut rt);
-    let cyclic = cyclictest(opts);
+    let cyclic = Cyclictest::start(
+        opts.rate_hz,
+        opts.priority,
+        opts.cpu,
+        opts.seconds,
+        &opts.work_dir.join("servo-phase-cyclictest.txt"),
+    )?;
     let thread_config = config.clone();
     let seconds = opts.seconds;
     let servo = std::thread::Builder::new()
@@ -150,13 +104,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
     let servo_result = servo
         .join()
         .map_err(|_| anyhow::anyhow!("the servo thread panicked"))??;
-    let cyclic_hist = match cyclic {
-        Some(h) => Some(
-            h.join()
-                .map_err(|_| anyhow::anyhow!("cyclictest thread panicked"))?,
-        ),
-        None => None,
-    };
+    let cyclic_result = cyclic.map(|c| c.finish(Duration::from_secs(10)));
     let _ = std::fs::remove_file(&file);
 
     let ServoResult {
@@ -182,7 +130,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
     let ours = wakeup.summary();
     let cyc = cycle.summary();
     println!(
-        "ndap bench loop: {} at {} Hz, priority {}, {:.1} s, {} cycles ({}), GOTO sweeps across the table",
+        "servo loop in-process: {} at {} Hz, priority {}, {:.1} s, {} cycles ({}), GOTO sweeps across the table",
         opts.profile.name(),
         opts.rate_hz,
         opts.priority,
@@ -209,9 +157,9 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
         )
     };
     row("ndapd servo loop", &ours);
-    let cyclic_json = match &cyclic_hist {
-        Some(Ok(h)) => {
-            let c = h.summary();
+    let cyclic_json = match &cyclic_result {
+        Some(Ok(r)) => {
+            let c = r.latency.summary();
             row("cyclictest", &c);
             println!(
                 "  ratio p99 ndapd/cyclictest {:.2}; p99 difference {:+.1} µs (target ≤ +20 µs)",
@@ -225,11 +173,17 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
             Value::Null
         }
         None => {
-            println!("  cyclictest: not installed (apt-get install rt-tests); column skipped");
+            println!("  {INSTALL_HINT}");
             Value::Null
         }
     };
-    println!("  overruns {overruns} ({missed} deadlines skipped)");
+    println!(
+        "  overruns: servo loop {overruns} ({missed} deadlines skipped); cyclictest wake-ups ≥ 1 period late: {}",
+        match &cyclic_result {
+            Some(Ok(r)) => r.over_period.to_string(),
+            _ => "-".into(),
+        }
+    );
     println!();
     println!(
         "servo cycle compute (µs) {:>7} {:>9} {:>9} {:>9}",
@@ -262,21 +216,30 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<Value> {
             ndap_rt::wire::fault::name(robot_fault)
         );
     }
-    Ok(json!({
+    let report = json!({
         "profile": opts.profile.name(),
         "rate_hz": opts.rate_hz,
         "priority": opts.priority,
         "seconds": opts.seconds,
         "cycles": cycles,
         "rt_problems": rt_problems,
-        "wakeup_latency": { "ndapd": summary_json(&ours), "cyclictest": cyclic_json },
+        "wakeup_latency": { "ndapd_servo_loop": summary_json(&ours), "cyclictest": cyclic_json },
         "overruns": overruns,
+        "cyclictest_over_period": match &cyclic_result { Some(Ok(r)) => json!(r.over_period), _ => Value::Null },
         "missed_cycles": missed,
         "cycle_compute": summary_json(&cyc),
         "stages": stages.iter().map(|(n, h)| (n.to_string(), summary_json(&h.summary()))).collect::<serde_json::Map<_, _>>(),
         "steady_state": { "system_allocations": allocs, "pool_allocations": pool, "minor_faults": faults.0, "major_faults": faults.1 },
         "robot_fault": robot_fault,
-    }))
+    });
+    Ok(LoopBenchResult {
+        report,
+        wakeup,
+        cyclictest: match cyclic_result {
+            Some(Ok(r)) => Some(r.latency),
+            _ => None,
+        },
+    })
 }
 
 struct ServoResult {
@@ -347,7 +310,8 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let mut done = 0;
     let mut k = 0;
     let hold_only = std::env::var_os("NDAP_BENCH_HOLD_ONLY").is_some();
-    while done < total {
+    // A Ctrl-C ends the measurement early; the caller stops everything.
+    while done < total && !ndap_rt::signals::terminate_requested() {
         if !hold_only {
             let _ = control_ch.requests.enqueue(Tagged {
                 id: k,
@@ -401,7 +365,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     }
     let mut reference = Histogram::new();
     let mut clock = ndap_rt::clock::PeriodicClock::from_rate_hz(config.servo_loop.rate_hz);
-    for _ in 0..total {
+    for _ in 0..done {
         clock.wait();
         let t = Instant::now();
         std::hint::black_box(spin(iters));
@@ -460,7 +424,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         faults: (f1.0 - f0.0, f1.1 - f0.1),
         allocs,
         pool,
-        cycles: total,
+        cycles: done,
         rt_problems: rt.problems,
         robot_fault,
         published,

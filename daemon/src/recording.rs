@@ -1,0 +1,338 @@
+//! The flight recorder off the real-time path: writing the ring to a dump
+//! file (on FAULT, on `ndapctl dump`), and replaying a dump through a fresh
+//! [`Controller`] to check that it reproduces every command bit for bit.
+//!
+//! Replay starts from `Controller::new(config)`: the dump must hold the
+//! window from the controller's first cycle (cycle 0) on. A dump whose
+//! window starts mid-run (the daemon ran longer than `recorder.seconds`)
+//! is still a readable record of the last cycles, but replay refuses it
+//! rather than pretend: the controller's internal state at the window's
+//! start (ruckig's cached trajectory among it) is not in the file.
+
+use crate::controller::{Controller, ReplayRefusal};
+use ndap_config::Config;
+use ndap_rt::recorder::{
+    CycleRecord, Dump, DumpError, DumpHeader, FlightRecorder, MAX_REQUESTS, flags, reason,
+    write_dump,
+};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// File name extension of a dump.
+pub const EXTENSION: &str = "ndaprec";
+
+/// Writes a daemon's recorder ring to files in `recorder.dump_dir`.
+pub struct Dumper {
+    recorder: Arc<FlightRecorder>,
+    dir: PathBuf,
+    instance: String,
+    config_toml: String,
+    profile: String,
+    n_joints: u32,
+    rate_hz: u32,
+}
+
+/// What one dump wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DumpSummary {
+    pub path: PathBuf,
+    pub records: u64,
+    pub first_cycle: u64,
+    /// Records lost to the writer while the ring was copied.
+    pub dropped: u64,
+}
+
+impl DumpSummary {
+    /// The window starts at the controller's first cycle, so `ndap replay`
+    /// can check it.
+    pub fn replayable(&self) -> bool {
+        self.records > 0 && self.first_cycle == 0
+    }
+
+    /// One line for ndapctl and the log.
+    pub fn describe(&self) -> String {
+        let window = if self.records == 0 {
+            "no cycles recorded yet".to_string()
+        } else {
+            format!(
+                "cycles {}..={}",
+                self.first_cycle,
+                self.first_cycle + self.records - 1
+            )
+        };
+        let replay = if self.replayable() {
+            "replayable"
+        } else {
+            "starts mid-run: not replayable"
+        };
+        format!("{} ({window}, {replay})", self.path.display())
+    }
+}
+
+impl Dumper {
+    pub fn new(config: &Config, recorder: Arc<FlightRecorder>) -> Self {
+        Self {
+            recorder,
+            dir: PathBuf::from(&config.recorder.dump_dir),
+            instance: config.ipc.instance.clone(),
+            config_toml: config.to_toml_string(),
+            profile: config.robot.profile.name().to_string(),
+            n_joints: ndap_rt::profile::kinematics_for(&config.robot).n_joints() as u32,
+            rate_hz: config.servo_loop.rate_hz,
+        }
+    }
+
+    pub fn recorder(&self) -> &Arc<FlightRecorder> {
+        &self.recorder
+    }
+
+    /// Copies the ring (off the real-time path: this allocates) and writes
+    /// it to `<dump_dir>/ndap-<instance>-<unix ms>-<reason>.ndaprec`.
+    pub fn dump(&self, why: u32) -> Result<DumpSummary, DumpError> {
+        let window = self.recorder.snapshot();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        std::fs::create_dir_all(&self.dir).map_err(|source| DumpError::Io {
+            file: self.dir.display().to_string(),
+            source,
+        })?;
+        let path = self.dir.join(format!(
+            "ndap-{}-{}-{}.{EXTENSION}",
+            self.instance,
+            now.as_millis(),
+            reason::name(why)
+        ));
+        let header = DumpHeader {
+            reason: why,
+            capacity: self.recorder.capacity() as u64,
+            dropped: window.dropped,
+            written_unix_ns: now.as_nanos() as u64,
+            profile: self.profile.clone(),
+            n_joints: self.n_joints,
+            rate_hz: self.rate_hz,
+            config_toml: self.config_toml.clone(),
+        };
+        write_dump(&path, &header, &window.values)?;
+        Ok(DumpSummary {
+            path,
+            records: window.values.len() as u64,
+            first_cycle: window.values.first().map_or(0, |r| r.cycle),
+            dropped: window.dropped,
+        })
+    }
+}
+
+/// The header of a dump of `records` taken from a controller built from
+/// `config` (tests and tools that record without a daemon).
+pub fn header_for(config: &Config, capacity: usize, why: u32) -> DumpHeader {
+    DumpHeader {
+        reason: why,
+        capacity: capacity as u64,
+        dropped: 0,
+        written_unix_ns: 0,
+        profile: config.robot.profile.name().to_string(),
+        n_joints: ndap_rt::profile::kinematics_for(&config.robot).n_joints() as u32,
+        rate_hz: config.servo_loop.rate_hz,
+        config_toml: config.to_toml_string(),
+    }
+}
+
+/// The first field where a replayed cycle differs from its record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mismatch {
+    pub cycle: u64,
+    pub field: String,
+    pub recorded: String,
+    pub replayed: String,
+}
+
+impl std::fmt::Display for Mismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "cycle {}: {} recorded {} but replayed {}",
+            self.cycle, self.field, self.recorded, self.replayed
+        )
+    }
+}
+
+/// The outcome of a replay that ran.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayReport {
+    /// Cycles replayed (up to and including the first mismatch).
+    pub cycles: u64,
+    /// Cycles whose record holds a command (all compared).
+    pub commands: u64,
+    pub mismatch: Option<Mismatch>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("the dump holds no cycles")]
+    Empty,
+    #[error(
+        "the window starts at cycle {0}, mid-run: replay rebuilds the controller as it was at start-up and needs the window from cycle 0 on (raise recorder.seconds so the ring covers the run, or dump earlier)"
+    )]
+    NotFromStart(u64),
+    #[error("the embedded config does not load: {0}")]
+    Config(String),
+    #[error(
+        "the header says {what} {header}, but the embedded config gives {config}: the header is inconsistent"
+    )]
+    HeaderMismatch {
+        what: &'static str,
+        header: String,
+        config: String,
+    },
+    #[error(transparent)]
+    Refused(#[from] ReplayRefusal),
+}
+
+/// Rebuilds the controller from the dump's config and replays every cycle,
+/// stopping at the first mismatch.
+pub fn replay(dump: &Dump, origin: &str) -> Result<ReplayReport, ReplayError> {
+    let first = dump.first_cycle().ok_or(ReplayError::Empty)?;
+    if first != 0 {
+        return Err(ReplayError::NotFromStart(first));
+    }
+    let config = Config::from_toml_str(
+        &dump.header.config_toml,
+        &format!("{origin} (embedded config)"),
+    )
+    .map_err(|e| ReplayError::Config(e.to_string()))?;
+    let profile = config.robot.profile.name();
+    if dump.header.profile != profile {
+        return Err(ReplayError::HeaderMismatch {
+            what: "profile",
+            header: dump.header.profile.clone(),
+            config: profile.into(),
+        });
+    }
+    if dump.header.rate_hz != config.servo_loop.rate_hz {
+        return Err(ReplayError::HeaderMismatch {
+            what: "loop rate",
+            header: dump.header.rate_hz.to_string(),
+            config: config.servo_loop.rate_hz.to_string(),
+        });
+    }
+    let mut controller = Controller::new(&config);
+    let mut report = ReplayReport {
+        cycles: 0,
+        commands: 0,
+        mismatch: None,
+    };
+    for rec in &dump.records {
+        let replayed = controller.replay(rec)?;
+        report.cycles += 1;
+        if rec.has(flags::COMMAND) {
+            report.commands += 1;
+        }
+        if let Some(m) = compare(rec, replayed) {
+            report.mismatch = Some(m);
+            break;
+        }
+    }
+    Ok(report)
+}
+
+/// Compares a record's outputs (request and chunk outcomes, the command,
+/// the supervisor state) bit for bit.
+pub fn compare(recorded: &CycleRecord, replayed: &CycleRecord) -> Option<Mismatch> {
+    let cycle = recorded.cycle;
+    let mismatch = |field: String, a: String, b: String| {
+        Some(Mismatch {
+            cycle,
+            field,
+            recorded: a,
+            replayed: b,
+        })
+    };
+    let ints = |field: &str, a: u64, b: u64| {
+        (a != b).then(|| mismatch(field.to_string(), a.to_string(), b.to_string()))?
+    };
+    let float = |field: String, a: f64, b: f64| {
+        (a.to_bits() != b.to_bits()).then(|| {
+            mismatch(
+                field,
+                format!("{a:e} (bits {:016x})", a.to_bits()),
+                format!("{b:e} (bits {:016x})", b.to_bits()),
+            )
+        })?
+    };
+    let m = ints("cycle", recorded.cycle, replayed.cycle)
+        .or_else(|| {
+            (0..MAX_REQUESTS.min(recorded.n_requests as usize)).find_map(|i| {
+                ints(
+                    &format!("request[{i}].result"),
+                    recorded.requests[i].result.into(),
+                    replayed.requests[i].result.into(),
+                )
+            })
+        })
+        .or_else(|| {
+            ints(
+                "chunk_result",
+                recorded.chunk_result.into(),
+                replayed.chunk_result.into(),
+            )
+        })
+        .or_else(|| {
+            ints(
+                "supervisor_state",
+                recorded.supervisor_state.into(),
+                replayed.supervisor_state.into(),
+            )
+        })
+        .or_else(|| {
+            ints(
+                "command present",
+                recorded.has(flags::COMMAND).into(),
+                replayed.has(flags::COMMAND).into(),
+            )
+        });
+    if m.is_some() || !recorded.has(flags::COMMAND) {
+        return m;
+    }
+    let (a, b) = (&recorded.command, &replayed.command);
+    ints(
+        "command.abi_version",
+        a.abi_version.into(),
+        b.abi_version.into(),
+    )
+    .or_else(|| ints("command.n_joints", a.n_joints.into(), b.n_joints.into()))
+    .or_else(|| ints("command.seq", a.seq, b.seq))
+    .or_else(|| ints("command.stamp_ns", a.stamp_ns, b.stamp_ns))
+    .or_else(|| ints("command.state_seq", a.state_seq, b.state_seq))
+    .or_else(|| (0..a.q.len()).find_map(|i| float(format!("command.q[{i}]"), a.q[i], b.q[i])))
+    .or_else(|| (0..a.dq.len()).find_map(|i| float(format!("command.dq[{i}]"), a.dq[i], b.dq[i])))
+    .or_else(|| {
+        float(
+            "command.gripper_width".into(),
+            a.gripper_width,
+            b.gripper_width,
+        )
+    })
+    .or_else(|| {
+        float(
+            "command.gripper_speed".into(),
+            a.gripper_speed,
+            b.gripper_speed,
+        )
+    })
+    .or_else(|| {
+        ints(
+            "command.mode_flags",
+            a.mode_flags.into(),
+            b.mode_flags.into(),
+        )
+    })
+}
+
+/// Reads and replays a dump file: what `ndap replay PATH` does.
+pub fn replay_file(path: &Path) -> anyhow::Result<(Dump, ReplayReport)> {
+    let dump = ndap_rt::recorder::read_dump(path)?;
+    let origin = path.display().to_string();
+    let report = replay(&dump, &origin).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+    Ok((dump, report))
+}

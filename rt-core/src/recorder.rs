@@ -1,0 +1,876 @@
+//! Flight recorder: a preallocated ring of the last N servo cycles, and the
+//! dump file it is written to (format: docs/flight-recorder.md).
+//!
+//! - [`Ring`]: single writer (the servo thread), any number of readers (the
+//!   dumper, off the real-time path). Every slot carries its own sequence
+//!   word, so the writer never waits and a reader detects a slot that was
+//!   overwritten (or half-written) while it copied it, and drops it.
+//! - [`CycleRecord`]: everything one controller cycle depended on (the
+//!   received state, operator requests, the planner's chunk, source changes,
+//!   the exit request) and what it produced (command, supervisor state),
+//!   plus its timings.
+//! - [`write_dump`] / [`read_dump`]: a header (magic, version, profile,
+//!   rate, the config text and its hash) and fixed-size little-endian
+//!   records, encoded field by field (no in-memory layout, no padding).
+
+use crate::wire::{JointCommand, MAX_JOINTS, RobotState};
+use core::cell::UnsafeCell;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering, fence};
+
+/// Operator requests kept per cycle (between two cycles; more are counted
+/// in `requests_dropped`, and such a record cannot be replayed).
+pub const MAX_REQUESTS: usize = 4;
+/// Steps of a recorded action chunk (the planner's `MAX_CHUNK`).
+pub const MAX_CHUNK_STEPS: usize = 16;
+
+/// Bits of [`CycleRecord::flags`].
+pub mod flags {
+    /// `state` holds a state that arrived for this cycle (else none came).
+    pub const STATE_RECEIVED: u32 = 1 << 0;
+    /// A new publisher appeared on the state service before this cycle.
+    pub const SOURCE_CHANGED: u32 = 1 << 1;
+    /// The exit request (SIGTERM) was handed to the controller.
+    pub const EXIT_REQUESTED: u32 = 1 << 2;
+    /// A planner chunk was offered (`chunk_*`, result in `chunk_result`).
+    pub const CHUNK_OFFERED: u32 = 1 << 3;
+    /// The cycle produced a command (`command` is valid).
+    pub const COMMAND: u32 = 1 << 4;
+    /// The caller handed inputs over in another order than the canonical
+    /// one (requests, source change, exit, chunk): replay would apply them
+    /// in the canonical order, so it refuses such a record.
+    pub const ORDER_VIOLATED: u32 = 1 << 5;
+}
+
+/// Result codes of a recorded request or chunk.
+pub mod outcome {
+    pub const OK: u32 = 0;
+    /// Request refused by the supervisor.
+    pub const REFUSED: u32 = 1;
+    /// Chunk refused: not in RUN.
+    pub const CHUNK_NOT_RUNNING: u32 = 2;
+    /// Chunk refused: empty, too long, not finite or off the table.
+    pub const CHUNK_INVALID: u32 = 3;
+}
+
+/// One operator request, as `control_op` code (GOTO=3, HOLD=4, START=5,
+/// STOP=6, RESET=7) with its GOTO target, and its outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RecordedRequest {
+    pub op: u32,
+    pub result: u32,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// One servo cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleRecord {
+    /// The controller's cycle index (0 = the first cycle after start-up).
+    pub cycle: u64,
+    /// CLOCK_MONOTONIC at wake-up, the wake-up latency, and the compute time
+    /// of the previous cycle, ns (diagnostic: the controller reads no clock).
+    pub wake_ns: u64,
+    pub latency_ns: u64,
+    pub prev_compute_ns: u64,
+    /// See [`flags`].
+    pub flags: u32,
+    /// Supervisor state code after the cycle.
+    pub supervisor_state: u32,
+    pub n_requests: u32,
+    pub requests_dropped: u32,
+    /// See [`outcome`]; valid with [`flags::CHUNK_OFFERED`].
+    pub chunk_result: u32,
+    pub chunk_len: u32,
+    /// Requests applied since the previous cycle, oldest first.
+    pub requests: [RecordedRequest; MAX_REQUESTS],
+    pub chunk_targets_m: [[f64; 2]; MAX_CHUNK_STEPS],
+    pub state: RobotState,
+    pub command: JointCommand,
+}
+
+impl CycleRecord {
+    pub const fn zeroed() -> Self {
+        Self {
+            cycle: 0,
+            wake_ns: 0,
+            latency_ns: 0,
+            prev_compute_ns: 0,
+            flags: 0,
+            supervisor_state: 0,
+            n_requests: 0,
+            requests_dropped: 0,
+            chunk_result: 0,
+            chunk_len: 0,
+            requests: [RecordedRequest {
+                op: 0,
+                result: 0,
+                x: 0.0,
+                y: 0.0,
+            }; MAX_REQUESTS],
+            chunk_targets_m: [[0.0; 2]; MAX_CHUNK_STEPS],
+            state: RobotState::zeroed(),
+            command: JointCommand::zeroed(),
+        }
+    }
+
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag != 0
+    }
+}
+
+impl Default for CycleRecord {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The ring.
+
+struct Slot<T> {
+    /// `2·i + 1` while record `i` is being written, `2·i + 2` once it is.
+    seq: AtomicU64,
+    value: UnsafeCell<T>,
+}
+
+/// Single-writer ring of the last `capacity` values, all slots allocated
+/// and written (so touched) at construction.
+pub struct Ring<T: Copy> {
+    slots: Box<[Slot<T>]>,
+    /// Values written so far (the next value's index).
+    written: AtomicU64,
+}
+
+// SAFETY: one writer by contract ([`RecordWriter`] enforces it for the
+// flight recorder); readers copy a slot out and discard it unless its
+// sequence word was the expected, even one before and after the copy.
+unsafe impl<T: Copy + Send> Sync for Ring<T> {}
+
+/// What a reader got: the contiguous newest window it could copy intact.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Window<T> {
+    pub values: Vec<T>,
+    /// Index (in write order) of `values[0]`.
+    pub first_index: u64,
+    /// Values of the window the writer overwrote (or was writing) while
+    /// they were copied: dropped from the front.
+    pub dropped: u64,
+}
+
+impl<T: Copy> Ring<T> {
+    /// A ring of `capacity` (at least 1) slots, each initialised to `fill`.
+    pub fn new(capacity: usize, fill: T) -> Self {
+        let slots: Vec<Slot<T>> = (0..capacity.max(1))
+            .map(|_| Slot {
+                seq: AtomicU64::new(0),
+                value: UnsafeCell::new(fill),
+            })
+            .collect();
+        Self {
+            slots: slots.into_boxed_slice(),
+            written: AtomicU64::new(0),
+        }
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Values written so far.
+    pub fn written(&self) -> u64 {
+        self.written.load(Ordering::Acquire)
+    }
+
+    /// Writer side: no allocation, no lock, no wait. Only one thread may
+    /// ever call it.
+    pub fn push(&self, value: &T) {
+        let i = self.written.load(Ordering::Relaxed);
+        let slot = &self.slots[(i % self.slots.len() as u64) as usize];
+        slot.seq.store(2 * i + 1, Ordering::Relaxed);
+        fence(Ordering::Release);
+        // SAFETY: single writer; a reader that races this write sees the
+        // odd (or a later) sequence word and drops its copy.
+        unsafe { core::ptr::write_volatile(slot.value.get(), *value) };
+        slot.seq.store(2 * i + 2, Ordering::Release);
+        self.written.store(i + 1, Ordering::Release);
+    }
+
+    /// Reader side: copies the newest window (up to `capacity` values).
+    /// Slots the writer laps while they are copied fail their sequence
+    /// check; since the writer only overwrites the oldest, they are at the
+    /// front, and everything up to the last failed one is dropped so the
+    /// window stays contiguous.
+    pub fn snapshot(&self) -> Window<T> {
+        let end = self.written();
+        let start = end.saturating_sub(self.slots.len() as u64);
+        let mut values = Vec::with_capacity((end - start) as usize);
+        let mut first_index = start;
+        for i in start..end {
+            match self.read_slot(i) {
+                Some(v) => values.push(v),
+                None => {
+                    values.clear();
+                    first_index = i + 1;
+                }
+            }
+        }
+        Window {
+            values,
+            first_index,
+            dropped: first_index - start,
+        }
+    }
+
+    /// Value `i` if its slot still holds it, intact.
+    fn read_slot(&self, i: u64) -> Option<T> {
+        let slot = &self.slots[(i % self.slots.len() as u64) as usize];
+        let expected = 2 * i + 2;
+        if slot.seq.load(Ordering::Acquire) != expected {
+            return None;
+        }
+        // SAFETY: may race the writer; the copy is discarded if it did.
+        let v = unsafe { core::ptr::read_volatile(slot.value.get()) };
+        fence(Ordering::Acquire);
+        (slot.seq.load(Ordering::Relaxed) == expected).then_some(v)
+    }
+}
+
+/// The flight recorder of one controller: a [`Ring`] of [`CycleRecord`]s
+/// with at most one writer.
+pub struct FlightRecorder {
+    ring: Ring<CycleRecord>,
+    writer_taken: AtomicBool,
+}
+
+impl FlightRecorder {
+    /// Allocates and touches `capacity` records (call at start-up).
+    pub fn new(capacity: usize) -> Arc<Self> {
+        Arc::new(Self {
+            ring: Ring::new(capacity, CycleRecord::zeroed()),
+            writer_taken: AtomicBool::new(false),
+        })
+    }
+
+    /// The one writer; `None` if it was already taken.
+    pub fn writer(self: &Arc<Self>) -> Option<RecordWriter> {
+        (!self.writer_taken.swap(true, Ordering::AcqRel)).then(|| RecordWriter {
+            recorder: self.clone(),
+        })
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.ring.capacity()
+    }
+
+    pub fn written(&self) -> u64 {
+        self.ring.written()
+    }
+
+    /// The newest window (allocates: not for the real-time path).
+    pub fn snapshot(&self) -> Window<CycleRecord> {
+        self.ring.snapshot()
+    }
+}
+
+/// The unique write handle of a [`FlightRecorder`].
+pub struct RecordWriter {
+    recorder: Arc<FlightRecorder>,
+}
+
+impl RecordWriter {
+    /// Real-time safe: one slot copy and three atomic stores.
+    #[inline]
+    pub fn write(&self, record: &CycleRecord) {
+        self.recorder.ring.push(record);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The dump file.
+
+pub const MAGIC: [u8; 8] = *b"NDAPFREC";
+pub const FORMAT_VERSION: u32 = 1;
+/// Bytes of the fixed part of the header (the config text follows).
+pub const HEADER_FIXED_BYTES: usize = 104;
+/// Bytes of one encoded [`CycleRecord`].
+pub const RECORD_BYTES: usize = 880;
+
+/// Why a dump was written.
+pub mod reason {
+    pub const MANUAL: u32 = 0;
+    pub const FAULT: u32 = 1;
+    pub const TEST: u32 = 2;
+
+    pub fn name(code: u32) -> &'static str {
+        match code {
+            MANUAL => "manual",
+            FAULT => "fault",
+            TEST => "test",
+            _ => "unknown",
+        }
+    }
+}
+
+/// The header's fields (the record count and window come from the records).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DumpHeader {
+    pub reason: u32,
+    /// Ring capacity, records.
+    pub capacity: u64,
+    /// Records lost to the writer while the dump copied the ring.
+    pub dropped: u64,
+    /// CLOCK_REALTIME when the dump was taken, ns since the Unix epoch.
+    pub written_unix_ns: u64,
+    /// Robot profile name (`panda7`, `gantry2`).
+    pub profile: String,
+    pub n_joints: u32,
+    pub rate_hz: u32,
+    /// The daemon's config, as TOML (what replay rebuilds the controller from).
+    pub config_toml: String,
+}
+
+/// A dump read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dump {
+    pub header: DumpHeader,
+    pub records: Vec<CycleRecord>,
+}
+
+impl Dump {
+    /// The first record's cycle (`None` for an empty dump).
+    pub fn first_cycle(&self) -> Option<u64> {
+        self.records.first().map(|r| r.cycle)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DumpError {
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: {problem}")]
+    Format { file: String, problem: String },
+}
+
+/// 64-bit FNV-1a of the config text: identifies the config a dump was
+/// recorded with (not a cryptographic hash).
+pub fn config_hash(text: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// Writes `records` (contiguous cycles) under `header` to `path`, through a
+/// temporary file renamed into place, so a reader never sees half a dump.
+pub fn write_dump(
+    path: &Path,
+    header: &DumpHeader,
+    records: &[CycleRecord],
+) -> Result<(), DumpError> {
+    let io = |source| DumpError::Io {
+        file: path.display().to_string(),
+        source,
+    };
+    let mut bytes = Vec::with_capacity(
+        HEADER_FIXED_BYTES + header.config_toml.len() + records.len() * RECORD_BYTES,
+    );
+    encode_header(&mut bytes, header, records);
+    for r in records {
+        encode_record(&mut bytes, r);
+    }
+    let tmp = tmp_path(path);
+    let mut f = std::fs::File::create(&tmp).map_err(io)?;
+    f.write_all(&bytes).map_err(io)?;
+    f.sync_all().map_err(io)?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
+}
+
+/// Reads and checks a dump: magic, version, sizes, the config hash, and
+/// that the records are consecutive cycles.
+pub fn read_dump(path: &Path) -> Result<Dump, DumpError> {
+    let file = path.display().to_string();
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|source| DumpError::Io {
+            file: file.clone(),
+            source,
+        })?;
+    decode(&bytes).map_err(|problem| DumpError::Format { file, problem })
+}
+
+fn encode_header(out: &mut Vec<u8>, h: &DumpHeader, records: &[CycleRecord]) {
+    out.extend_from_slice(&MAGIC);
+    put_u32(out, FORMAT_VERSION);
+    put_u32(out, (HEADER_FIXED_BYTES + h.config_toml.len()) as u32);
+    put_u32(out, RECORD_BYTES as u32);
+    put_u32(out, h.reason);
+    put_u64(out, records.len() as u64);
+    put_u64(out, records.first().map_or(0, |r| r.cycle));
+    put_u64(out, h.capacity);
+    put_u64(out, h.dropped);
+    put_u64(out, h.written_unix_ns);
+    let mut profile = [0u8; 16];
+    let name = h.profile.as_bytes();
+    let n = name.len().min(15);
+    profile[..n].copy_from_slice(&name[..n]);
+    out.extend_from_slice(&profile);
+    put_u32(out, h.n_joints);
+    put_u32(out, h.rate_hz);
+    put_u64(out, config_hash(&h.config_toml));
+    put_u32(out, h.config_toml.len() as u32);
+    put_u32(out, 0);
+    debug_assert_eq!(out.len(), HEADER_FIXED_BYTES);
+    out.extend_from_slice(h.config_toml.as_bytes());
+}
+
+fn decode(bytes: &[u8]) -> Result<Dump, String> {
+    if bytes.len() < HEADER_FIXED_BYTES {
+        return Err(format!(
+            "truncated header: {} bytes, a flight-recorder dump starts with a {HEADER_FIXED_BYTES}-byte header",
+            bytes.len()
+        ));
+    }
+    if bytes[..8] != MAGIC {
+        return Err(format!(
+            "not a flight-recorder dump: magic {:?}, expected {:?}",
+            String::from_utf8_lossy(&bytes[..8]),
+            String::from_utf8_lossy(&MAGIC)
+        ));
+    }
+    let mut d = Decoder { bytes, at: 8 };
+    let version = d.u32();
+    if version != FORMAT_VERSION {
+        return Err(format!(
+            "format version {version}; this build reads version {FORMAT_VERSION}"
+        ));
+    }
+    let header_len = d.u32() as usize;
+    let record_size = d.u32() as usize;
+    if record_size != RECORD_BYTES {
+        return Err(format!(
+            "record size {record_size} bytes; version {FORMAT_VERSION} records are {RECORD_BYTES} bytes"
+        ));
+    }
+    let reason = d.u32();
+    let count = d.u64();
+    let first_cycle = d.u64();
+    let capacity = d.u64();
+    let dropped = d.u64();
+    let written_unix_ns = d.u64();
+    let profile_raw = d.take(16);
+    let profile_len = profile_raw.iter().position(|&b| b == 0).unwrap_or(16);
+    let profile = String::from_utf8_lossy(&profile_raw[..profile_len]).into_owned();
+    let n_joints = d.u32();
+    let rate_hz = d.u32();
+    let hash = d.u64();
+    let config_len = d.u32() as usize;
+    let _reserved = d.u32();
+    if header_len != HEADER_FIXED_BYTES + config_len {
+        return Err(format!(
+            "header length {header_len} does not match {HEADER_FIXED_BYTES} + config length {config_len}"
+        ));
+    }
+    let expected = (header_len as u64).saturating_add(count.saturating_mul(RECORD_BYTES as u64));
+    if bytes.len() as u64 != expected {
+        return Err(format!(
+            "{} bytes, but the header promises {count} records of {RECORD_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
+            bytes.len(),
+            if (bytes.len() as u64) < expected {
+                ": the file is truncated"
+            } else {
+                ": trailing bytes"
+            }
+        ));
+    }
+    let config_toml = std::str::from_utf8(d.take(config_len))
+        .map_err(|e| format!("the embedded config is not UTF-8: {e}"))?
+        .to_string();
+    if config_hash(&config_toml) != hash {
+        return Err(format!(
+            "config hash {hash:016x} does not match the embedded config ({:016x}): the header is corrupt",
+            config_hash(&config_toml)
+        ));
+    }
+    let mut records = Vec::with_capacity(count as usize);
+    for k in 0..count {
+        let r = decode_record(&mut d);
+        let want = first_cycle + k;
+        if r.cycle != want {
+            return Err(format!(
+                "record {k} is cycle {}, expected {want}: records must be consecutive cycles",
+                r.cycle
+            ));
+        }
+        records.push(r);
+    }
+    Ok(Dump {
+        header: DumpHeader {
+            reason,
+            capacity,
+            dropped,
+            written_unix_ns,
+            profile,
+            n_joints,
+            rate_hz,
+            config_toml,
+        },
+        records,
+    })
+}
+
+/// Encodes one record in the documented field order.
+pub fn encode_record(out: &mut Vec<u8>, r: &CycleRecord) {
+    let start = out.len();
+    put_u64(out, r.cycle);
+    put_u64(out, r.wake_ns);
+    put_u64(out, r.latency_ns);
+    put_u64(out, r.prev_compute_ns);
+    put_u32(out, r.flags);
+    put_u32(out, r.supervisor_state);
+    put_u32(out, r.n_requests);
+    put_u32(out, r.requests_dropped);
+    put_u32(out, r.chunk_result);
+    put_u32(out, r.chunk_len);
+    for q in &r.requests {
+        put_u32(out, q.op);
+        put_u32(out, q.result);
+        put_f64(out, q.x);
+        put_f64(out, q.y);
+    }
+    for t in &r.chunk_targets_m {
+        put_f64s(out, t);
+    }
+    let s = &r.state;
+    put_u32(out, s.abi_version);
+    put_u32(out, s.n_joints);
+    put_u64(out, s.seq);
+    put_u64(out, s.stamp_ns);
+    put_u64(out, s.sim_time_ns);
+    put_f64s(out, &s.q);
+    put_f64s(out, &s.dq);
+    put_f64s(out, &s.tau);
+    put_f64(out, s.gripper_width);
+    put_f64(out, s.gripper_force);
+    put_f64s(out, &s.ee_xy);
+    put_f64s(out, &s.object_pose);
+    put_f64(out, s.coverage);
+    put_u64(out, s.last_command_seq);
+    for v in [
+        s.rejected_commands,
+        s.missed_commands,
+        s.total_missed_commands,
+        s.object_valid,
+        s.status_flags,
+        s.fault_code,
+        s.episode,
+        s.reserved,
+    ] {
+        put_u32(out, v);
+    }
+    let c = &r.command;
+    put_u32(out, c.abi_version);
+    put_u32(out, c.n_joints);
+    put_u64(out, c.seq);
+    put_u64(out, c.stamp_ns);
+    put_u64(out, c.state_seq);
+    put_f64s(out, &c.q);
+    put_f64s(out, &c.dq);
+    put_f64(out, c.gripper_width);
+    put_f64(out, c.gripper_speed);
+    put_u32(out, c.mode_flags);
+    put_u32(out, c.reserved);
+    debug_assert_eq!(out.len() - start, RECORD_BYTES);
+}
+
+fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
+    let mut r = CycleRecord::zeroed();
+    r.cycle = d.u64();
+    r.wake_ns = d.u64();
+    r.latency_ns = d.u64();
+    r.prev_compute_ns = d.u64();
+    r.flags = d.u32();
+    r.supervisor_state = d.u32();
+    r.n_requests = d.u32();
+    r.requests_dropped = d.u32();
+    r.chunk_result = d.u32();
+    r.chunk_len = d.u32();
+    for q in &mut r.requests {
+        q.op = d.u32();
+        q.result = d.u32();
+        q.x = d.f64();
+        q.y = d.f64();
+    }
+    for t in &mut r.chunk_targets_m {
+        d.f64s(t);
+    }
+    let s = &mut r.state;
+    s.abi_version = d.u32();
+    s.n_joints = d.u32();
+    s.seq = d.u64();
+    s.stamp_ns = d.u64();
+    s.sim_time_ns = d.u64();
+    d.f64s(&mut s.q);
+    d.f64s(&mut s.dq);
+    d.f64s(&mut s.tau);
+    s.gripper_width = d.f64();
+    s.gripper_force = d.f64();
+    d.f64s(&mut s.ee_xy);
+    d.f64s(&mut s.object_pose);
+    s.coverage = d.f64();
+    s.last_command_seq = d.u64();
+    s.rejected_commands = d.u32();
+    s.missed_commands = d.u32();
+    s.total_missed_commands = d.u32();
+    s.object_valid = d.u32();
+    s.status_flags = d.u32();
+    s.fault_code = d.u32();
+    s.episode = d.u32();
+    s.reserved = d.u32();
+    let c = &mut r.command;
+    c.abi_version = d.u32();
+    c.n_joints = d.u32();
+    c.seq = d.u64();
+    c.stamp_ns = d.u64();
+    c.state_seq = d.u64();
+    d.f64s(&mut c.q);
+    d.f64s(&mut c.dq);
+    c.gripper_width = d.f64();
+    c.gripper_speed = d.f64();
+    c.mode_flags = d.u32();
+    c.reserved = d.u32();
+    r
+}
+
+const _: () = assert!(MAX_JOINTS == 7, "RECORD_BYTES assumes 7 joints");
+
+fn put_u32(out: &mut Vec<u8>, v: u32) {
+    out.extend_from_slice(&v.to_le_bytes());
+}
+fn put_u64(out: &mut Vec<u8>, v: u64) {
+    out.extend_from_slice(&v.to_le_bytes());
+}
+/// f64 as its IEEE-754 bits: NaN payloads and -0.0 survive, which
+/// bit-for-bit replay needs.
+fn put_f64(out: &mut Vec<u8>, v: f64) {
+    put_u64(out, v.to_bits());
+}
+fn put_f64s(out: &mut Vec<u8>, v: &[f64]) {
+    for &x in v {
+        put_f64(out, x);
+    }
+}
+
+/// Reads little-endian fields; the caller has checked the length.
+struct Decoder<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl Decoder<'_> {
+    fn take(&mut self, n: usize) -> &[u8] {
+        let s = &self.bytes[self.at..self.at + n];
+        self.at += n;
+        s
+    }
+    fn u32(&mut self) -> u32 {
+        u32::from_le_bytes(self.take(4).try_into().expect("4 bytes"))
+    }
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.take(8).try_into().expect("8 bytes"))
+    }
+    fn f64(&mut self) -> f64 {
+        f64::from_bits(self.u64())
+    }
+    fn f64s(&mut self, out: &mut [f64]) {
+        for x in out {
+            *x = self.f64();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(cycle: u64) -> CycleRecord {
+        let mut r = CycleRecord::zeroed();
+        r.cycle = cycle;
+        r.flags = flags::STATE_RECEIVED | flags::COMMAND;
+        r.state.seq = cycle + 10;
+        r.state.q = [cycle as f64 * 0.001; 7];
+        r.state.q[3] = -0.0;
+        r.state.dq[1] = f64::from_bits(0x7ff8_0000_dead_beef); // a NaN payload
+        r.command.seq = cycle;
+        r.command.q = [1.0 / (cycle as f64 + 3.0); 7];
+        r.requests[0] = RecordedRequest {
+            op: 3,
+            result: 1,
+            x: 0.25,
+            y: 0.125,
+        };
+        r.n_requests = 1;
+        r.chunk_targets_m[15] = [0.5, 0.1];
+        r
+    }
+
+    #[test]
+    fn the_ring_keeps_the_newest_window_across_wraparound() {
+        let ring = Ring::new(5, 0u64);
+        assert_eq!(ring.snapshot().values, Vec::<u64>::new());
+        for i in 0..3 {
+            ring.push(&i);
+        }
+        let w = ring.snapshot();
+        assert_eq!((w.values, w.first_index, w.dropped), (vec![0, 1, 2], 0, 0));
+        for i in 3..13 {
+            ring.push(&i);
+        }
+        let w = ring.snapshot();
+        assert_eq!(w.values, vec![8, 9, 10, 11, 12]);
+        assert_eq!(w.first_index, 8);
+        assert_eq!(ring.written(), 13);
+    }
+
+    #[test]
+    fn a_lapped_or_half_written_slot_is_detected_and_dropped() {
+        let ring = Ring::new(4, 0u64);
+        for i in 0..6 {
+            ring.push(&i);
+        }
+        // As if the writer were in the middle of writing value 6 into the
+        // slot of value 2 (the oldest): odd sequence word.
+        let slot = &ring.slots[2];
+        slot.seq.store(2 * 6 + 1, Ordering::Relaxed);
+        let w = ring.snapshot();
+        assert_eq!((w.values, w.first_index, w.dropped), (vec![3, 4, 5], 3, 1));
+        // A slot holding a later value than the window expects (lapped).
+        slot.seq.store(2 * 6 + 2, Ordering::Relaxed);
+        let w = ring.snapshot();
+        assert_eq!(w.values, vec![3, 4, 5]);
+    }
+
+    #[test]
+    fn concurrent_readers_never_see_a_torn_or_out_of_order_record() {
+        let ring = Arc::new(Ring::new(64, [0u64; 32]));
+        let writer = {
+            let ring = ring.clone();
+            std::thread::spawn(move || {
+                for i in 0..300_000u64 {
+                    ring.push(&[i; 32]);
+                }
+            })
+        };
+        let mut windows = 0;
+        let mut dropped = 0;
+        while ring.written() < 300_000 {
+            let w = ring.snapshot();
+            for (k, v) in w.values.iter().enumerate() {
+                assert!(v.iter().all(|&x| x == v[0]), "torn record {v:?}");
+                assert_eq!(v[0], w.first_index + k as u64, "window not contiguous");
+            }
+            windows += 1;
+            dropped += w.dropped;
+        }
+        writer.join().unwrap();
+        assert!(windows > 0);
+        println!("{windows} windows read while writing, {dropped} lapped records dropped");
+    }
+
+    #[test]
+    fn only_one_writer() {
+        let rec = FlightRecorder::new(8);
+        let w = rec.writer().expect("first writer");
+        assert!(rec.writer().is_none());
+        w.write(&record(0));
+        assert_eq!(rec.written(), 1);
+    }
+
+    fn header() -> DumpHeader {
+        DumpHeader {
+            reason: reason::TEST,
+            capacity: 10,
+            dropped: 0,
+            written_unix_ns: 1_700_000_000_000_000_000,
+            profile: "panda7".into(),
+            n_joints: 7,
+            rate_hz: 1000,
+            config_toml: "[loop]\nrate_hz = 1000\n".into(),
+        }
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        std::env::temp_dir().join(format!("ndap-rec-{}-{name}", std::process::id()))
+    }
+
+    #[test]
+    fn a_dump_reads_back_bit_for_bit() {
+        let records: Vec<_> = (5..12).map(record).collect();
+        let mut one = Vec::new();
+        encode_record(&mut one, &records[0]);
+        assert_eq!(one.len(), RECORD_BYTES);
+        let path = tmp("roundtrip");
+        write_dump(&path, &header(), &records).unwrap();
+        let back = read_dump(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back.header, header());
+        assert_eq!(back.first_cycle(), Some(5));
+        assert_eq!(back.records.len(), records.len());
+        for (a, b) in records.iter().zip(&back.records) {
+            let (mut ea, mut eb) = (Vec::new(), Vec::new());
+            encode_record(&mut ea, a);
+            encode_record(&mut eb, b);
+            assert_eq!(ea, eb, "cycle {}", a.cycle);
+        }
+        assert_eq!(back.records[0].state.dq[1].to_bits(), 0x7ff8_0000_dead_beef);
+        assert!(back.records[0].state.q[3].is_sign_negative());
+    }
+
+    #[test]
+    fn bad_files_get_errors_that_name_the_file_and_the_problem() {
+        let records: Vec<_> = (0..3).map(record).collect();
+        let path = tmp("bad");
+        write_dump(&path, &header(), &records).unwrap();
+        let good = std::fs::read(&path).unwrap();
+        let check = |bytes: &[u8], want: &str| {
+            std::fs::write(&path, bytes).unwrap();
+            let e = read_dump(&path).unwrap_err().to_string();
+            assert!(e.contains(&path.display().to_string()), "{e}");
+            assert!(e.contains(want), "{e:?} lacks {want:?}");
+        };
+        check(&good[..good.len() - 100], "truncated");
+        check(&good[..50], "truncated header");
+        let mut b = good.clone();
+        b[0] = b'X';
+        check(&b, "not a flight-recorder dump");
+        let mut b = good.clone();
+        b[8] = 9;
+        check(&b, "format version 9");
+        let mut b = good.clone();
+        b[HEADER_FIXED_BYTES + 3] ^= 1;
+        check(&b, "config hash");
+        let mut b = good.clone();
+        let second = HEADER_FIXED_BYTES + header().config_toml.len() + RECORD_BYTES;
+        b[second] = 7;
+        check(&b, "record 1 is cycle 7, expected 1");
+        std::fs::remove_file(&path).unwrap();
+        let missing = read_dump(Path::new("/nonexistent/x.ndaprec")).unwrap_err();
+        assert!(missing.to_string().contains("/nonexistent/x.ndaprec"));
+    }
+}

@@ -1,0 +1,181 @@
+//! The flight recorder end to end, with real processes: `ndap-sim
+//! --realtime` and `ndapd` on their own instance. `ndapctl dump` writes a
+//! dump; killing the simulator (stale state → FAULT) writes one by itself;
+//! `ndap replay` reproduces every command of both bit for bit, and reports a
+//! mismatch (nonzero exit) on a dump with one corrupted command.
+
+mod common;
+
+use common::{NDAP, NDAP_SIM, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
+use ndap_config::SHIPPED_NDAP_TOML;
+use ndap_rt::recorder::{self, flags};
+use ndap_rt::wire;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Runs `ndap replay PATH`; returns its exit code and stdout + stderr.
+fn replay(path: &Path) -> (i32, String) {
+    let p = path.display().to_string();
+    let mut proc = Proc::spawn(NDAP, &["replay", &p]);
+    let status = proc.expect_exit(Duration::from_secs(120));
+    let text = format!("{}{}", proc.stdout(), proc.stderr());
+    (status.code().unwrap_or(-1), text)
+}
+
+/// The dump files in `dir` whose name ends in `suffix`.
+fn dumps(dir: &Path, suffix: &str) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_string_lossy().ends_with(suffix))
+        .collect();
+    v.sort();
+    v
+}
+
+fn status(instance: &str) -> serde_json::Value {
+    common::ndapctl_status(instance).expect("ndapd answers `ndapctl status`")
+}
+
+#[test]
+fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
+    for bin in [NDAP_SIM, NDAPD, NDAPCTL, NDAP] {
+        common::bin_path(bin);
+    }
+    let instance = common::unique_instance();
+    let dir = TempDir::new();
+    let dump_dir = dir.path().join("dumps");
+    let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
+        c.ipc.instance = instance.clone();
+        // The ring covers the whole test run from the daemon's first cycle,
+        // which is what makes the dumps replayable.
+        c.recorder.seconds = 60.0;
+        c.recorder.dump_dir = dump_dir.display().to_string();
+        c.planner.method = ndap_config::PlannerMethod::Ndap;
+        // A scheduling hiccup on the loaded test machine must not fault the
+        // daemon before the test kills the simulator (1 s at 1 kHz).
+        c.safety.stale_cycles = 1000;
+    });
+    let config = config.display().to_string();
+    let mut sim = Proc::spawn(
+        NDAP_SIM,
+        &["--config", &config, "--instance", &instance, "--realtime"],
+    );
+    {
+        let bus = common::Bus::new(&instance);
+        let mut client = bus.sim();
+        if let Err(e) = client
+            .rpc
+            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
+        {
+            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
+        }
+    }
+    let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
+    common::wait_until(WAIT, "ndapd in IDLE", || {
+        assert!(daemon.is_running(), "ndapd exited:\n{}", daemon.stderr());
+        common::ndapctl_status(&instance).filter(|s| s["state"] == "IDLE")
+    });
+
+    // A move, so the dump holds a request and real motion.
+    let out = common::ndapctl(&instance, &["goto", "200", "230"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    common::wait_until(WAIT, "the goto to finish", || {
+        (status(&instance)["state"] == "HOLD").then_some(())
+    });
+
+    // RUN, so the dump holds the planner thread's chunks too.
+    let out = common::ndapctl(&instance, &["start", "push-t"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    common::wait_until(Duration::from_secs(60), "chunks planned in RUN", || {
+        let s = status(&instance);
+        assert_eq!(s["state"], "RUN", "{s}");
+        s["planner_latency"]["count"]
+            .as_u64()
+            .is_some_and(|n| n >= 10)
+            .then_some(())
+    });
+
+    // 1. `ndapctl dump`.
+    let out = common::ndapctl(&instance, &["dump"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    let line = out.stdout.trim();
+    let path = line
+        .strip_prefix("dumped: ")
+        .and_then(|l| l.split(" (").next())
+        .unwrap_or_else(|| panic!("no path in {line:?}"));
+    assert!(line.contains("replayable"), "{line}");
+    let manual = PathBuf::from(path);
+    let dump = recorder::read_dump(&manual).unwrap();
+    assert_eq!(dump.first_cycle(), Some(0));
+    assert!(
+        dump.records
+            .iter()
+            .any(|r| r.n_requests == 1 && r.requests[0].op == wire::control_op::GOTO),
+        "the goto request is in the dump"
+    );
+    let chunks = dump
+        .records
+        .iter()
+        .filter(|r| r.has(flags::CHUNK_OFFERED) && r.chunk_result == recorder::outcome::OK)
+        .count();
+    assert!(chunks >= 5, "{chunks} chunks taken in the dump");
+    let (code, text) = replay(&manual);
+    assert_eq!(code, 0, "ndap replay of the manual dump:\n{text}");
+    assert!(text.contains("identical bit for bit"), "{text}");
+    println!("manual dump: {text}");
+
+    // 2. A FAULT: the simulator dies, the state goes stale.
+    sim.signal(libc::SIGKILL);
+    sim.expect_exit(WAIT);
+    let fault = common::wait_until(WAIT, "a FAULT dump", || {
+        dumps(&dump_dir, "-fault.ndaprec").pop()
+    });
+    let s = status(&instance);
+    assert_eq!(s["state"], "FAULT", "{s}");
+    let dump = recorder::read_dump(&fault).unwrap();
+    let last = dump.records.last().unwrap();
+    assert_eq!(
+        last.supervisor_state,
+        ndap_rt::supervisor::SupervisorState::Fault.code(),
+        "the FAULT dump ends in FAULT"
+    );
+    let (code, text) = replay(&fault);
+    assert_eq!(code, 0, "ndap replay of the FAULT dump:\n{text}");
+    assert!(text.contains("identical bit for bit"), "{text}");
+    println!("fault dump: {text}");
+
+    // 3. One corrupted command bit: replay must fail and name the cycle.
+    let mut bytes = std::fs::read(&fault).unwrap();
+    let header = recorder::HEADER_FIXED_BYTES + dump.header.config_toml.len();
+    let k = dump
+        .records
+        .iter()
+        .rposition(|r| r.has(flags::COMMAND))
+        .unwrap();
+    // command.q[0] is at byte 744 of a record (docs/flight-recorder.md).
+    let at = header + k * recorder::RECORD_BYTES + 744;
+    bytes[at] ^= 1;
+    let bad = dir.path().join("corrupted.ndaprec");
+    std::fs::write(&bad, &bytes).unwrap();
+    let (code, text) = replay(&bad);
+    assert_ne!(code, 0, "a corrupted dump replayed clean:\n{text}");
+    assert!(
+        text.contains(&format!("MISMATCH at cycle {k}: command.q[0]")),
+        "{text}"
+    );
+
+    // 4. A truncated file: a clear error naming the file.
+    let cut = dir.path().join("truncated.ndaprec");
+    std::fs::write(&cut, &bytes[..bytes.len() - 10]).unwrap();
+    let (code, text) = replay(&cut);
+    assert_ne!(code, 0);
+    assert!(
+        text.contains("truncated.ndaprec") && text.contains("truncated"),
+        "{text}"
+    );
+
+    daemon.terminate(Proc::GRACE);
+}

@@ -194,13 +194,27 @@ impl Default for SimConfig {
 #[serde(rename_all = "kebab-case")]
 pub enum TaskName {
     PushT,
+    /// Push-T's table and block with a slot fixture at the goal: success
+    /// is the T seated in the slot (`ndap_rt::task::insertt`).
+    InsertT,
 }
 
 impl TaskName {
+    pub const ALL: [TaskName; 2] = [TaskName::PushT, TaskName::InsertT];
+
     pub fn name(self) -> &'static str {
         match self {
             TaskName::PushT => "push-t",
+            TaskName::InsertT => "insert-t",
         }
+    }
+
+    /// The task called `name`, or an error that lists the valid names.
+    pub fn parse(name: &str) -> Result<TaskName, String> {
+        Self::ALL
+            .into_iter()
+            .find(|t| t.name() == name)
+            .ok_or_else(|| format!("unknown task {name:?}; valid tasks: push-t, insert-t"))
     }
 }
 
@@ -251,6 +265,29 @@ pub struct TaskConfig {
     pub success_coverage: f64,
     pub reset: ResetDistribution,
     pub region: RegionConfig,
+}
+
+impl TaskConfig {
+    /// The shipped settings of `name`: Insert-T's few-shot region lies
+    /// below and right of the slot, the stem already pointing at it, so the
+    /// policy's job is the approach and the insertion.
+    pub fn defaults_for(name: TaskName) -> Self {
+        match name {
+            TaskName::PushT => Self::default(),
+            TaskName::InsertT => Self {
+                name,
+                region: RegionConfig {
+                    x_mm: 340.0,
+                    y_mm: 172.0,
+                    theta_deg: 45.0,
+                    half_width_x_mm: 20.0,
+                    half_width_y_mm: 20.0,
+                    half_width_theta_deg: 15.0,
+                },
+                ..Self::default()
+            },
+        }
+    }
 }
 
 impl Default for TaskConfig {

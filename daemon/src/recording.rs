@@ -93,9 +93,9 @@ impl Dumper {
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
-        std::fs::create_dir_all(&self.dir).map_err(|source| DumpError::Io {
+        std::fs::create_dir_all(&self.dir).map_err(|error| DumpError::Io {
             file: self.dir.display().to_string(),
-            source,
+            error,
         })?;
         let path = self.dir.join(format!(
             "ndap-{}-{}-{}.{EXTENSION}",

@@ -93,16 +93,16 @@ impl InferenceReport {
             self.iters
         );
         println!(
-            "{:<10} {:>10} {:>10} {:>10} {:>10} {:>9}",
-            "per chunk", "p50 µs", "p99 µs", "mean µs", "max µs", "GFLOP/s"
+            "{:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
+            "per chunk", "p50 µs", "p99 µs", "p99.9 µs", "mean µs", "max µs", "GFLOP/s"
         );
         for (name, l, g) in [
             ("runtime", &self.runtime, self.runtime_gflops),
             ("candle", &self.candle, self.candle_gflops),
         ] {
             println!(
-                "{:<10} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9.2}",
-                name, l.p50_us, l.p99_us, l.mean_us, l.max_us, g
+                "{:<10} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9.2}",
+                name, l.p50_us, l.p99_us, l.p999_us, l.mean_us, l.max_us, g
             );
         }
         println!(

@@ -348,12 +348,10 @@ impl Dump {
 
 #[derive(Debug, thiserror::Error)]
 pub enum DumpError {
-    #[error("{file}: {source}")]
-    Io {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    // The I/O error is part of the message (not a `source`), so a report
+    // that prints the error chain does not print it twice.
+    #[error("{file}: {error}")]
+    Io { file: String, error: std::io::Error },
     #[error("{file}: {problem}")]
     Format { file: String, problem: String },
 }
@@ -376,9 +374,9 @@ pub fn write_dump(
     header: &DumpHeader,
     records: &[CycleRecord],
 ) -> Result<(), DumpError> {
-    let io = |source| DumpError::Io {
+    let io = |error| DumpError::Io {
         file: path.display().to_string(),
-        source,
+        error,
     };
     let mut bytes = Vec::with_capacity(
         HEADER_FIXED_BYTES + header.config_toml.len() + records.len() * RECORD_BYTES,
@@ -408,9 +406,9 @@ pub fn read_dump(path: &Path) -> Result<Dump, DumpError> {
     let mut bytes = Vec::new();
     std::fs::File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|source| DumpError::Io {
+        .map_err(|error| DumpError::Io {
             file: file.clone(),
-            source,
+            error,
         })?;
     decode(&bytes).map_err(|problem| DumpError::Format { file, problem })
 }

@@ -1,6 +1,8 @@
-//! Episodes of the push-t task: seeded resets, coverage and success.
+//! Episodes of the push-t and insert-t tasks: seeded resets, coverage and
+//! success.
 
-use ndap_config::{RegionConfig, ResetDistribution, TaskConfig};
+use ndap_config::{RegionConfig, ResetDistribution, TaskConfig, TaskName};
+use ndap_rt::task::insertt;
 use ndap_rt::task::pusht::{self, PUSHER_RADIUS, RESET_BLOCK_RANGE, RESET_PUSHER_RANGE};
 use ndap_rt::task::{Pose2, wrap_angle};
 use rand::{Rng, SeedableRng};
@@ -27,20 +29,16 @@ const RESET_CLEARANCE: f64 = 0.005;
 /// object).
 pub fn sample_initial_state(task: &TaskConfig, seed: u64) -> InitialState {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let block = match task.reset {
-        ResetDistribution::Reference => {
-            let mm = |rng: &mut ChaCha8Rng, r: [f64; 2]| {
-                let lo = (r[0] * 1000.0).round() as i64;
-                let hi = (r[1] * 1000.0).round() as i64;
-                rng.random_range(lo..hi) as f64 * 1e-3
-            };
-            let x = mm(&mut rng, RESET_BLOCK_RANGE);
-            let y = mm(&mut rng, RESET_BLOCK_RANGE);
-            let theta = rng.random_range(-core::f64::consts::PI..core::f64::consts::PI);
-            Pose2::new(x, y, theta)
+    // Insert-T: a block or pusher inside the slot fixture is drawn again
+    // (bounded: the simulator refuses a region whose centre is blocked).
+    let fixture = task.name == TaskName::InsertT;
+    let mut block = draw_block(task, &mut rng);
+    for _ in 0..MAX_REDRAWS {
+        if !fixture || insertt::overlap_area(&block) == 0.0 {
+            break;
         }
-        ResetDistribution::Region => sample_region(&task.region, &mut rng),
-    };
+        block = draw_block(task, &mut rng);
+    }
     let pusher_xy = loop {
         let lo = (RESET_PUSHER_RANGE[0] * 1000.0) as i64;
         let hi = (RESET_PUSHER_RANGE[1] * 1000.0) as i64;
@@ -48,11 +46,33 @@ pub fn sample_initial_state(task: &TaskConfig, seed: u64) -> InitialState {
             rng.random_range(lo..hi) as f64 * 1e-3,
             rng.random_range(lo..hi) as f64 * 1e-3,
         ];
-        if pusht::distance_to_block(&block, p) > PUSHER_RADIUS + RESET_CLEARANCE {
+        if pusht::distance_to_block(&block, p) > PUSHER_RADIUS + RESET_CLEARANCE
+            && !(fixture && insertt::pusher_overlaps(p))
+        {
             break p;
         }
     };
     InitialState { block, pusher_xy }
+}
+
+/// Redraws of a block that lands in Insert-T's fixture before giving up.
+const MAX_REDRAWS: usize = 10_000;
+
+fn draw_block(task: &TaskConfig, rng: &mut ChaCha8Rng) -> Pose2 {
+    match task.reset {
+        ResetDistribution::Reference => {
+            let mm = |rng: &mut ChaCha8Rng, r: [f64; 2]| {
+                let lo = (r[0] * 1000.0).round() as i64;
+                let hi = (r[1] * 1000.0).round() as i64;
+                rng.random_range(lo..hi) as f64 * 1e-3
+            };
+            let x = mm(rng, RESET_BLOCK_RANGE);
+            let y = mm(rng, RESET_BLOCK_RANGE);
+            let theta = rng.random_range(-core::f64::consts::PI..core::f64::consts::PI);
+            Pose2::new(x, y, theta)
+        }
+        ResetDistribution::Region => sample_region(&task.region, rng),
+    }
 }
 
 fn sample_region(r: &RegionConfig, rng: &mut ChaCha8Rng) -> Pose2 {
@@ -80,6 +100,7 @@ pub struct Episode {
     pub max_coverage: f64,
     pub success: bool,
     success_coverage: f64,
+    task: TaskName,
 }
 
 impl Episode {
@@ -92,6 +113,7 @@ impl Episode {
             max_coverage: 0.0,
             success: false,
             success_coverage: task.success_coverage,
+            task: task.name,
         }
     }
 
@@ -99,7 +121,13 @@ impl Episode {
     pub fn observe(&mut self, block: &Pose2) {
         self.coverage = pusht::coverage(block);
         self.max_coverage = self.max_coverage.max(self.coverage);
-        if self.coverage > self.success_coverage {
+        // Push-T succeeds on coverage; Insert-T when the T is seated in the
+        // slot (coverage is still reported: it measures the approach).
+        let done = match self.task {
+            TaskName::PushT => self.coverage > self.success_coverage,
+            TaskName::InsertT => insertt::seated(block),
+        };
+        if done {
             self.success = true;
         }
     }

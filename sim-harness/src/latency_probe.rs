@@ -7,7 +7,8 @@
 //! the two processes share the clock):
 //! - `received`: the simulator's receive time − the state's `stamp_ns`. After
 //!   each publication the simulator polls its command port for the answer
-//!   for up to [`SPIN_FRACTION`] of a period (busy-waiting, so the receive
+//!   for up to a fraction of a period (`spin_fraction`, default
+//!   [`SPIN_FRACTION`]; busy-waiting, so the receive
 //!   time is exact to the poll's cost); an answer that comes later is seen at
 //!   the next tick, as a simulator that polls once per tick would see it.
 //! - `answered`: the command's own `stamp_ns` (set by the daemon right before
@@ -24,7 +25,7 @@ use std::path::PathBuf;
 
 /// Warm-up after the first answer before the window starts, ns.
 pub const WARMUP_NS: u64 = 1_000_000_000;
-/// Fraction of a period the simulator waits for each answer.
+/// Default fraction of a period the simulator waits for each answer.
 pub const SPIN_FRACTION: f64 = 0.9;
 const RING: usize = 256;
 
@@ -45,10 +46,16 @@ pub struct LatencyProbe {
     states_in_window: u64,
     answered_late: u64,
     written: bool,
+    spin_fraction: f64,
 }
 
 impl LatencyProbe {
     pub fn new(path: PathBuf, window_s: f64) -> Self {
+        Self::with_spin(path, window_s, SPIN_FRACTION)
+    }
+
+    /// `spin_fraction`: how much of a period to wait for each answer.
+    pub fn with_spin(path: PathBuf, window_s: f64, spin_fraction: f64) -> Self {
         Self {
             path,
             window_ns: (window_s.max(0.0) * 1e9) as u64,
@@ -59,7 +66,12 @@ impl LatencyProbe {
             states_in_window: 0,
             answered_late: 0,
             written: false,
+            spin_fraction: spin_fraction.clamp(0.0, 0.95),
         }
+    }
+
+    pub fn spin_fraction(&self) -> f64 {
+        self.spin_fraction
     }
 
     fn in_window(&self, t: u64) -> bool {
@@ -122,7 +134,7 @@ impl LatencyProbe {
             "states": self.states_in_window,
             "answered_states": self.received.count(),
             "answered_after_the_wait": self.answered_late,
-            "spin_fraction_of_period": SPIN_FRACTION,
+            "spin_fraction_of_period": self.spin_fraction,
             "received": histogram_json(&self.received),
             "answered": histogram_json(&self.answered),
         });

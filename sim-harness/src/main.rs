@@ -91,6 +91,10 @@ struct Args {
     /// first answered state).
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     latency_probe_seconds: f64,
+    /// Fraction of a period the --latency-probe waits (busy) for each
+    /// answer, 0..=0.95; later answers are seen at the next tick.
+    #[arg(long, value_name = "F", default_value_t = ndap_sim::latency_probe::SPIN_FRACTION)]
+    latency_probe_spin: f64,
 }
 
 fn load_config(args: &Args) -> Result<Config> {
@@ -111,10 +115,11 @@ fn load_config(args: &Args) -> Result<Config> {
         config.sim.seed = seed;
     }
     if let Some(task) = &args.task {
-        config.task.name = match task.as_str() {
-            "push-t" => TaskName::PushT,
-            other => bail!("--task {other:?}: unknown task; valid tasks: push-t"),
-        };
+        let name = TaskName::parse(task).map_err(|e| anyhow::anyhow!("--task: {e}"))?;
+        // Another task than the config's: that task's shipped settings.
+        if name != config.task.name {
+            config.task = ndap_config::TaskConfig::defaults_for(name);
+        }
     }
     // Overrides go through the same validation as the file.
     config
@@ -191,7 +196,17 @@ fn run(args: Args) -> Result<()> {
                     args.latency_probe_seconds
                 );
             }
-            Some(LatencyProbe::new(path.clone(), args.latency_probe_seconds))
+            if !(0.0..=0.95).contains(&args.latency_probe_spin) {
+                bail!(
+                    "--latency-probe-spin {}: must be in 0..=0.95 (a fraction of the period)",
+                    args.latency_probe_spin
+                );
+            }
+            Some(LatencyProbe::with_spin(
+                path.clone(),
+                args.latency_probe_seconds,
+                args.latency_probe_spin,
+            ))
         }
         None => None,
     };
@@ -284,7 +299,7 @@ fn wait_for_answer(
     state: &RobotState,
     period_ns: f64,
 ) -> Option<JointCommand> {
-    let deadline = state.stamp_ns + (period_ns * ndap_sim::latency_probe::SPIN_FRACTION) as u64;
+    let deadline = state.stamp_ns + (period_ns * probe.spin_fraction()) as u64;
     let mut newest = None;
     loop {
         let now = wire::monotonic_ns();

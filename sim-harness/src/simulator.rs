@@ -7,7 +7,7 @@ use crate::arm::{ArmEmulator, SetPoint, StopReason};
 use crate::episode::{Episode, InitialState, sample_initial_state};
 use crate::gripper::{GRIPPER_MAX_WIDTH, Gripper};
 use crate::physics::{PhysicsParams, PushTWorld};
-use ndap_config::{Config, TaskConfig};
+use ndap_config::{Config, TaskConfig, TaskName};
 use ndap_rt::kinematics::{Kinematics, MAX_DOF};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for, settle_ik};
 use ndap_rt::task::Pose2;
@@ -23,6 +23,14 @@ pub enum SimError {
         x: f64,
         y: f64,
         profile: &'static str,
+    },
+    #[error(
+        "task.region centred at ({x_mm}, {y_mm}) mm, {theta_deg}°: the T would be inside insert-t's slot fixture; move the region away from the goal (insert-t's shipped region is centred at 340, 172 mm, 45°)"
+    )]
+    RegionInFixture {
+        x_mm: f64,
+        y_mm: f64,
+        theta_deg: f64,
     },
     #[error("{field} = {value}: {rule}")]
     InvalidRequest {
@@ -53,11 +61,23 @@ pub struct Simulator {
 
 impl Simulator {
     pub fn new(config: &Config) -> Result<Self, SimError> {
+        let r = &config.task.region;
+        let centre = Pose2::new(r.x_mm * 1e-3, r.y_mm * 1e-3, r.theta_deg.to_radians());
+        if config.task.name == TaskName::InsertT
+            && ndap_rt::task::insertt::overlap_area(&centre) > 0.0
+        {
+            return Err(SimError::RegionInFixture {
+                x_mm: r.x_mm,
+                y_mm: r.y_mm,
+                theta_deg: r.theta_deg,
+            });
+        }
         let tick_dt = 1.0 / f64::from(config.sim.rate_hz);
         let limits = *hardware_limits(config.robot.profile);
         let physics = PhysicsParams {
             tick_dt,
             reference_quirks: config.sim.reference_quirks,
+            slot_fixture: config.task.name == TaskName::InsertT,
             ..PhysicsParams::default()
         };
         let mut sim = Self {

@@ -112,7 +112,7 @@ struct Rig {
     daemon: Option<Proc>,
     sim: Option<Proc>,
     bus: Bus,
-    _dir: TempDir,
+    dir: TempDir,
 }
 
 impl Rig {
@@ -126,6 +126,8 @@ impl Rig {
             c.robot.profile = profile;
             c.ipc.instance = instance.clone();
             c.safety.stale_cycles = STALE_CYCLES;
+            // Fault dumps go to the scratch directory, not /var/tmp/ndap.
+            c.recorder.dump_dir = dir.path().display().to_string();
             edit(c);
         });
         Rig {
@@ -135,7 +137,7 @@ impl Rig {
             config: config.display().to_string(),
             daemon: None,
             sim: None,
-            _dir: dir,
+            dir,
         }
     }
 
@@ -282,6 +284,17 @@ impl Rig {
     /// The hardware bounds the simulator's arm checks commands against.
     fn bounds(&self) -> JointBounds {
         joint_bounds(hardware_limits(self.profile), 1.0)
+    }
+
+    /// The flight-recorder dumps the daemon wrote.
+    fn dumps(&self) -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(self.dir.path())
+            .map(|d| {
+                d.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "ndaprec"))
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// Occurrences of `needle` in the daemon's log.
@@ -567,6 +580,11 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
         .find("-> FAULT (stale")
         .unwrap_or_else(|| panic!("no stale FAULT in the log:\n{log}"));
     assert!(run_at < fault_at, "{log}");
+    // The flight recorder kept the cycles up to the fault.
+    common::wait_until(WAIT, "the fault's flight-recorder dump", || {
+        (rig.daemon_log().contains("flight recorder dumped to") && !rig.dumps().is_empty())
+            .then_some(())
+    });
 
     // A new simulator: fresh state, still FAULT until a reset.
     drop(first_client);

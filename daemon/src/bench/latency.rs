@@ -84,6 +84,22 @@ pub fn trigger_name(t: Trigger) -> &'static str {
     }
 }
 
+/// How much of a period ndap-sim busy-waits for each answer. A
+/// state-triggered daemon answers within tens of µs, so the wait is short
+/// and exact. A clock-triggered one answers at its own next deadline, up to
+/// a period later: waiting that long would keep a real-time simulator
+/// spinning for most of every period and crowd the rest of the machine
+/// onto the servo's CPU (measured: ndapd's clock wake-up p99 +70 µs over
+/// cyclictest with a 0.9 wait, against +12 µs with the simulator not
+/// real-time). Answers after the wait are seen at the next tick, and
+/// `published_by_ndapd` stays exact either way.
+fn spin_fraction(trigger: Trigger) -> f64 {
+    match trigger {
+        Trigger::Clock => 0.25,
+        _ => 0.9,
+    }
+}
+
 /// The CPUs other than `cpu` (the load's CPUs).
 pub fn other_cpus(cpu: Option<u32>) -> Vec<u32> {
     let n = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
@@ -249,6 +265,8 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
             probe_path.display().to_string(),
             "--latency-probe-seconds".into(),
             o.seconds.to_string(),
+            "--latency-probe-spin".into(),
+            spin_fraction(trigger).to_string(),
         ],
         output_to(Some(&sim_log))?,
         Some(other_cpus(o.cpu)),
@@ -475,6 +493,7 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
         "trigger": name,
         "window_s": o.seconds,
         "sim_sched_fifo_priority": sim_priority,
+        "sim_wait_fraction_of_period": spin_fraction(trigger),
         "sim_cpus": other_cpus(o.cpu),
         "wakeup_latency": {
             "ndapd": summary_json(&st.wakeup_latency),

@@ -86,8 +86,8 @@ impl MppiBenchReport {
             self.samples, self.horizon, self.iterations, self.layer_sizes, self.isa
         );
         println!(
-            "{:<34} {:>6} {:>10} {:>10} {:>10}",
-            "", "n", "p50 ms", "p99 ms", "max ms"
+            "{:<34} {:>6} {:>10} {:>10} {:>10} {:>10}",
+            "", "n", "p50 ms", "p99 ms", "p99.9 ms", "max ms"
         );
         for (name, l) in [
             ("replan", &self.replan),
@@ -96,8 +96,8 @@ impl MppiBenchReport {
             ("rollout K×H, candle", &self.rollout_candle),
         ] {
             println!(
-                "{:<34} {:>6} {:>10.3} {:>10.3} {:>10.3}",
-                name, l.n, l.p50_ms, l.p99_ms, l.max_ms
+                "{:<34} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+                name, l.n, l.p50_ms, l.p99_ms, l.p999_ms, l.max_ms
             );
         }
         println!(

@@ -1,5 +1,5 @@
-//! Task geometry: planar poses and the Push-T task (T-block shape, goal,
-//! walls, keypoints, exact goal coverage).
+//! Task geometry: planar poses, the Push-T task (T-block shape, goal,
+//! walls, keypoints, exact goal coverage) and Insert-T's slot fixture.
 //!
 //! Everything here is plain `f64` arithmetic on fixed-size arrays, so the
 //! servo loop and the planner may call it without allocating.
@@ -9,6 +9,7 @@
 //! environments work in pixels; ndap maps 1 px = 1 mm = 0.001 m, so a
 //! reference pose `(x_px, y_px, θ)` is `Pose2::new(x_px * 1e-3, y_px * 1e-3, θ)`.
 
+pub mod insertt;
 pub mod polygon;
 pub mod pose;
 pub mod pusht;

@@ -86,9 +86,9 @@ const JERK_REL_TOL: f64 = 1e-6;
 /// Relative tolerance of the finite-difference check, per order (velocity,
 /// acceleration, jerk). ruckig's profile sections meet only up to its
 /// numerics, so sampled positions show a jerk a hair above the limit: up
-/// to 3.5e-7 relative measured on the raw shim with jerk limits near
-/// 5 /s³ at a 4 ms cycle. (`JointSmoother` plans [`PLANNING_HEADROOM`]
-/// below the limits, far above this.)
+/// to 3.5e-7 relative measured on the raw shim, with jerk limits of 5.5
+/// and 9.7 /s³. (`JointSmoother` plans [`PLANNING_HEADROOM`] below the
+/// limits, far above this.)
 const FD_REL_TOL: [f64; 3] = [REL_TOL, 1e-8, JERK_REL_TOL];
 
 /// The arm's check: finite differences of consecutive commanded positions.
@@ -201,6 +201,7 @@ fn target_motion<const N: usize>(
     u: &mut Units,
     input: &mut SmoothingInput<N>,
     l: &ShimLimits<N>,
+    dt: f64,
     unreachable: bool,
 ) {
     for d in 0..N {
@@ -219,10 +220,21 @@ fn target_motion<const N: usize>(
         } else {
             0.0
         };
-        // Reaching af and then letting the acceleration return to zero must
-        // not push the velocity out of bounds.
-        let v_end = vf - af * af.abs() / (2.0 * l.j[d]);
-        if v_end > l.v.1[d] || v_end < l.v.0[d] {
+        // ruckig's own rule: arriving with af, the velocity just before was
+        // beyond vf by af·|af|/2j, which must lie within the limits.
+        let v_before = vf - af * af.abs() / (2.0 * l.j[d]);
+        // And two of ours, since a target acceleration is a state to pass
+        // through, never to stop in (ndap's JointSmoother always targets
+        // rest). Going on from the target, the velocity moves a further
+        // af·|af|/2j before the acceleration can be back at zero; a
+        // retarget near the end starts from such a state. And on the cycle
+        // that finishes, ruckig outputs the target state extrapolated at
+        // constant af for the rest of the cycle (up to dt). Both showed up
+        // as velocity-limit "violations" before these checks were added.
+        let v_after_ramp = vf + af * af.abs() / (2.0 * l.j[d]);
+        let v_after_cycle = vf + af * dt;
+        let within = |v: f64| v <= l.v.1[d] && v >= l.v.0[d];
+        if !(within(v_before) && within(v_after_ramp) && within(v_after_cycle)) {
             af = 0.0;
         }
         input.target_velocity[d] = vf;
@@ -293,7 +305,7 @@ fn shim_case<const N: usize>(u: &mut Units) -> (f64, SmoothingInput<N>, ShimLimi
         input.min_acceleration = Some(l.a.0);
     }
     let unreachable = u.chance(0.05);
-    target_motion(u, &mut input, &l, unreachable);
+    target_motion(u, &mut input, &l, dt, unreachable);
     (dt, input, l)
 }
 
@@ -371,7 +383,7 @@ where
     };
     for cycle in 0..max_cycles {
         if Some(cycle) == retarget_at {
-            target_motion(u, &mut input, &l, false);
+            target_motion(u, &mut input, &l, dt, false);
         }
         let mut out = sentinel;
         match s.update(&input, &mut out) {

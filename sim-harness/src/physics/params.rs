@@ -73,6 +73,8 @@ pub struct PhysicsParams {
     pub wall_contact_natural_frequency: f64,
     /// Cap on the velocity rapier uses to push penetrating bodies apart, m/s.
     pub max_corrective_velocity: f64,
+    /// Insert-T: the static slot fixture at the goal (`ndap_rt::task::insertt`).
+    pub slot_fixture: bool,
 }
 
 impl Default for PhysicsParams {
@@ -112,6 +114,7 @@ impl Default for PhysicsParams {
             contact_damping_ratio: 10.0,
             wall_contact_natural_frequency: 1000.0,
             max_corrective_velocity: 1.0,
+            slot_fixture: false,
         }
     }
 }
@@ -274,6 +277,7 @@ impl PhysicsParams {
                 self.wall_contact_natural_frequency = num(name, value)?
             }
             "max_corrective_velocity" => self.max_corrective_velocity = num(name, value)?,
+            "slot_fixture" => self.slot_fixture = parse_bool(name, value)?,
             _ => return Err(format!("unknown physics parameter {name:?}")),
         }
         Ok(())

@@ -1,7 +1,9 @@
-//! [`PushTWorld`]: the T-block, the walls and the kinematic pusher in rapier2d.
+//! [`PushTWorld`]: the T-block, the walls (and Insert-T's slot fixture) and
+//! the kinematic pusher in rapier2d.
 
 use super::params::{InvalidPhysicsParam, PhysicsParams};
-use ndap_rt::task::pusht::{BAR, PUSHER_RADIUS, STEM, WALL_RADIUS, WALLS};
+use ndap_rt::task::insertt;
+use ndap_rt::task::pusht::{BAR, GOAL_POSE, PUSHER_RADIUS, STEM, WALL_RADIUS, WALLS};
 use ndap_rt::task::{Pose2, wrap_angle};
 use rapier2d::prelude::*;
 
@@ -141,6 +143,25 @@ impl PushTWorld {
                 ground,
                 &mut bodies,
             );
+        }
+
+        // Insert-T's slot fixture: solid cuboids on the ground body, with the
+        // walls' friction and stiffness (it is as rigid as they are).
+        if p.slot_fixture {
+            for part in insertt::FIXTURE {
+                colliders.insert_with_parent(
+                    ColliderBuilder::cuboid(0.5 * part.width() as f32, 0.5 * part.height() as f32)
+                        .position(Pose::new(
+                            v2(GOAL_POSE.transform_point(part.centroid())),
+                            GOAL_POSE.theta as f32,
+                        ))
+                        .friction(p.wall_friction as f32)
+                        .friction_combine_rule(CoefficientCombineRule::Multiply)
+                        .restitution(0.0),
+                    ground,
+                    &mut bodies,
+                );
+            }
         }
 
         // Block: mass properties set explicitly (the colliders carry no

@@ -79,12 +79,13 @@ pub fn initial_states(task: &TaskConfig, seed: u64, n: usize) -> Vec<(u64, Initi
         .collect()
 }
 
-pub fn check_task(task: &str, config: &Config) -> Result<()> {
-    if task != config.task.name.name() {
-        bail!(
-            "--task {task:?}: this config's task is {:?} (tasks: push-t)",
-            config.task.name.name()
-        );
+/// Points `config` at `task`: a task other than the config's gets that
+/// task's shipped settings (`TaskConfig::defaults_for`), so `--task insert-t`
+/// works with the default config; an unknown name lists the valid ones.
+pub fn select_task(task: &str, config: &mut Config) -> Result<()> {
+    let name = ndap_config::TaskName::parse(task).map_err(|e| anyhow::anyhow!("--task: {e}"))?;
+    if name != config.task.name {
+        config.task = ndap_config::TaskConfig::defaults_for(name);
     }
     Ok(())
 }

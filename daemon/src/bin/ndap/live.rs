@@ -317,6 +317,17 @@ impl LiveRig {
         start.text.set(task.name.name());
         let client = self.control.as_mut().context("ndapd is not connected")?;
         let r = client.call(&start, CALL_TIMEOUT)?;
+        if state_name(r.status.supervisor_state) == "FAULT" {
+            // It faulted between the reset and the start: a fault like any
+            // other (the next settle recovers from it), not a refusal.
+            let what = fault_text(&r.status);
+            self.record_fault(what.clone());
+            result.end = EpisodeEnd::Fault(what.clone());
+            self.progress.finish(&format!(
+                "{label}  seed {seed}  FAULT before the start: {what}"
+            ));
+            return Ok(result);
+        }
         if r.result != control_result::OK {
             bail!(
                 "`ndapctl start {}` refused: {}",
@@ -369,6 +380,9 @@ impl LiveRig {
                 break;
             }
             if state != "RUN" || s.robot_fault_code != 0 {
+                // Braking by itself ends in FAULT, which says why: wait for it.
+                let s = self.after_braking(s)?;
+                let state = state_name(s.supervisor_state);
                 let what = if state == "FAULT" {
                     fault_text(&s)
                 } else {
@@ -415,6 +429,17 @@ impl LiveRig {
             result.max_coverage, result.final_coverage, result.mode_switches
         ));
         Ok(result)
+    }
+
+    /// The first status after `s` that is not BRAKING (at most
+    /// [`SETTLE_TIMEOUT`] later).
+    fn after_braking(&mut self, mut s: StatusSnapshot) -> Result<StatusSnapshot> {
+        let deadline = Instant::now() + SETTLE_TIMEOUT;
+        while state_name(s.supervisor_state) == "BRAKING" && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+            s = self.status()?;
+        }
+        Ok(s)
     }
 
     /// Every fault seen so far (in an episode or between episodes).

@@ -383,7 +383,7 @@ fn main() {
             config,
         } => (|| {
             let mut config = load_config(config.as_deref())?;
-            collect::check_task(&task, &config)?;
+            collect::select_task(&task, &mut config)?;
             let methods = method
                 .iter()
                 .map(|m| parse_method(m))
@@ -443,7 +443,7 @@ fn main() {
             if let Some(d) = dynamics {
                 config.planner.dynamics_weights = d;
             }
-            collect::check_task(&task, &config)?;
+            collect::select_task(&task, &mut config)?;
             if episodes == 0 || steps == 0 {
                 bail!("--episodes and --steps must be ≥ 1");
             }
@@ -500,8 +500,8 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             threads,
             config,
         } => {
-            let config = load_config(config.as_deref())?;
-            collect::check_task(&task, &config)?;
+            let mut config = load_config(config.as_deref())?;
+            collect::select_task(&task, &mut config)?;
             if n == 0 {
                 bail!("--n 0: collect at least one demonstration");
             }
@@ -526,8 +526,8 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             threads,
             config,
         } => {
-            let config = load_config(config.as_deref())?;
-            collect::check_task(&task, &config)?;
+            let mut config = load_config(config.as_deref())?;
+            collect::select_task(&task, &mut config)?;
             if episodes == 0 || !(1.0..=600.0).contains(&seconds) {
                 bail!("--episodes must be ≥ 1 and --seconds in 1..=600");
             }

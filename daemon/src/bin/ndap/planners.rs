@@ -18,6 +18,8 @@ impl ExpertPlanner {
         let physics = PhysicsParams {
             tick_dt: 1.0 / f64::from(config.sim.rate_hz),
             reference_quirks: config.sim.reference_quirks,
+            // Insert-T: the expert's lookahead rolls out the fixture too.
+            slot_fixture: config.task.name == ndap_config::TaskName::InsertT,
             ..PhysicsParams::default()
         };
         Self {

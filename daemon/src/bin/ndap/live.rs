@@ -135,12 +135,21 @@ impl LiveRig {
             fault_counted: false,
         };
         let file = rig.config_file.display().to_string();
-        rig.sim = Some(Proc::spawn(
+        // The simulated arm below the servo loop, as `ndap bench latency` runs it.
+        let sim_priority = rig.config.servo_loop.priority.saturating_sub(10).max(1);
+        let sim = Proc::spawn_with_priority(
             "ndap-sim",
             &sim_bin,
             &["--config", &file, "--realtime"],
             &[],
-        )?);
+            Some(sim_priority),
+        )?;
+        if !sim.is_fifo() {
+            rig.progress.finish(&format!(
+                "note: ndap-sim runs without real-time priority (SCHED_FIFO {sim_priority} refused); on a loaded machine its late ticks can fault episodes"
+            ));
+        }
+        rig.sim = Some(sim);
         let deadline = Instant::now() + STARTUP_TIMEOUT;
         rig.sim_client = Some(rig.wait_for("ndap-sim to answer", deadline, |r| {
             let mut c = SimClient::connect(&r.instance).ok()?;

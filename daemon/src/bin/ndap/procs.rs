@@ -62,6 +62,20 @@ impl Proc {
         args: &[&str],
         env: &[(&str, String)],
     ) -> Result<Self> {
+        Self::spawn_with_priority(name, program, args, env, None)
+    }
+
+    /// [`Self::spawn`], under SCHED_FIFO at `fifo` where the machine allows
+    /// it (see [`Self::is_fifo`]): a simulated robot must keep its 1 kHz on
+    /// a loaded machine as a real arm would, or its late ticks jump the arm
+    /// and the daemon rightly rejects the states that follow.
+    pub fn spawn_with_priority(
+        name: &'static str,
+        program: &Path,
+        args: &[&str],
+        env: &[(&str, String)],
+        fifo: Option<u8>,
+    ) -> Result<Self> {
         let mut cmd = Command::new(program);
         cmd.args(args).stdin(Stdio::null()).process_group(0);
         for (k, v) in env {
@@ -70,9 +84,17 @@ impl Proc {
         // SAFETY: prctl is async-signal-safe; nothing else runs between
         // fork and exec.
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
                     return Err(std::io::Error::last_os_error());
+                }
+                if let Some(p) = fifo {
+                    let param = libc::sched_param {
+                        sched_priority: i32::from(p),
+                    };
+                    // Refused without CAP_SYS_NICE: the child then runs
+                    // normally, which `is_fifo` reports.
+                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
                 }
                 Ok(())
             });
@@ -85,6 +107,12 @@ impl Proc {
 
     pub fn pid(&self) -> u32 {
         self.child.id()
+    }
+
+    /// Whether the child runs under SCHED_FIFO.
+    pub fn is_fifo(&self) -> bool {
+        // SAFETY: plain syscall on our own child's pid.
+        unsafe { libc::sched_getscheduler(self.child.id() as i32) == libc::SCHED_FIFO }
     }
 
     /// Its exit status, if it has exited.

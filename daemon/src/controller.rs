@@ -568,6 +568,7 @@ impl Controller {
             state_fresh: fresh,
             state_rejected: rejected,
             robot_fault,
+            robot_stopped: fresh && self.state.has(status::COMMUNICATION_STOP),
             smoothing_error: core::mem::take(&mut self.smoothing_failed),
             goal_reached: core::mem::take(&mut self.goal_reached),
             stopped: core::mem::take(&mut self.stopped),

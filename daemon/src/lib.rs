@@ -9,8 +9,11 @@
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
 //! - [`recording`]: flight-recorder dumps and their bit-for-bit replay.
+//! - [`child_process`]: how the tools start the simulator, the daemon and
+//!   the benchmarks' helpers.
 
 pub mod bench;
+pub mod child_process;
 pub mod client;
 pub mod control;
 pub mod controller;

@@ -293,6 +293,8 @@ pub enum Refusal {
     StateStale,
     /// RESET while the latest robot state still reports a fault.
     RobotStillFaulted,
+    /// RESET while the arm reports a communication stop.
+    RobotStopped,
     /// Any request after SIGTERM.
     ShuttingDown,
     /// A GOTO target with NaN or Inf.
@@ -314,6 +316,7 @@ impl Refusal {
             Refusal::RobotStillFaulted => 9,
             Refusal::ShuttingDown => 10,
             Refusal::InvalidTarget => 11,
+            Refusal::RobotStopped => 12,
         }
     }
 
@@ -337,6 +340,9 @@ impl Refusal {
             }
             Refusal::ShuttingDown => "shutting down (SIGTERM): requests are refused",
             Refusal::InvalidTarget => "goto target is not finite",
+            Refusal::RobotStopped => {
+                "the arm reports a communication stop: run its error recovery (ndap-sim: recover), then reset"
+            }
         }
     }
 }
@@ -454,6 +460,13 @@ pub struct CycleFacts {
     pub state_rejected: bool,
     /// `RobotState::fault_code` of the fresh state (ignored unless fresh).
     pub robot_fault: u32,
+    /// The fresh state says the arm has stopped itself for lack of commands
+    /// (a communication stop): it ignores commands until its own error
+    /// recovery. Not a fault by itself (an arm shows it before any
+    /// controller has commanded it), but no reset or auto-recovery may
+    /// leave FAULT while it lasts, or GOTO/RUN would wait on an arm that
+    /// never moves.
+    pub robot_stopped: bool,
     /// The smoothing/limits stage rejected the target or failed this cycle.
     pub smoothing_error: bool,
     /// The GOTO target has been reached (commanded motion at rest on it).
@@ -544,6 +557,8 @@ pub struct Supervisor {
     stale: bool,
     /// `fault_code` of the last accepted state.
     robot_fault: u32,
+    /// The latest fresh state's `robot_stopped`.
+    robot_stopped: bool,
     exit_requested: bool,
     counters: SupervisorCounters,
 }
@@ -571,6 +586,7 @@ impl Supervisor {
             cycles_since_fresh: 0,
             stale: false,
             robot_fault: 0,
+            robot_stopped: false,
             exit_requested: false,
             counters: SupervisorCounters::default(),
         }
@@ -686,6 +702,7 @@ impl Supervisor {
             self.cycles_since_fresh = 0;
             self.stale = false;
             self.robot_fault = facts.robot_fault;
+            self.robot_stopped = facts.robot_stopped;
         } else {
             self.cycles_since_fresh = self.cycles_since_fresh.saturating_add(1);
         }
@@ -799,6 +816,7 @@ impl Supervisor {
                     && fresh
                     && self.fault == Some(FaultReason::StaleState)
                     && self.robot_fault == 0
+                    && !self.robot_stopped
                     && !self.exit_requested
                 {
                     self.state = S::Idle;
@@ -922,6 +940,9 @@ impl Supervisor {
                 if self.robot_fault != 0 {
                     return Err(Refusal::RobotStillFaulted);
                 }
+                if self.robot_stopped {
+                    return Err(Refusal::RobotStopped);
+                }
                 self.state = S::Idle;
                 self.fault = None;
                 Ok(accepted)
@@ -959,6 +980,33 @@ mod tests {
         CycleFacts {
             robot_fault: code,
             ..fresh()
+        }
+    }
+
+    #[test]
+    fn a_stopped_arm_keeps_a_stale_fault_until_it_is_recovered() {
+        for auto_recover in [false, true] {
+            let mut s = idle(auto_recover);
+            for _ in 0..STALE {
+                s.step(&quiet());
+            }
+            assert_eq!(s.state(), S::Fault);
+            // The arm stopped itself while nothing was commanded.
+            let arm_stopped = CycleFacts {
+                robot_stopped: true,
+                ..fresh()
+            };
+            for _ in 0..10 {
+                s.step(&arm_stopped);
+            }
+            assert_eq!(s.state(), S::Fault, "auto_recover {auto_recover}");
+            assert_eq!(s.handle_request(Request::Reset), Err(Refusal::RobotStopped));
+            // Its error recovery done, the fault can end.
+            s.step(&fresh());
+            if !auto_recover {
+                s.handle_request(Request::Reset).unwrap();
+            }
+            assert_eq!(s.state(), S::Idle, "auto_recover {auto_recover}");
         }
     }
 

@@ -963,7 +963,10 @@ fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
 }
 
 /// With `safety.auto_recover = true`, a stale FAULT (frozen stream) ends by
-/// itself once fresh state returns: FAULT → IDLE without a reset.
+/// itself once fresh state returns *and* the arm is ready again: the arm
+/// stopped itself while FAULT commanded nothing, so the fault stays (reset
+/// refused, naming the arm's recovery) until it is recovered; then
+/// FAULT → IDLE without a reset, and a GOTO moves the arm.
 #[test]
 fn auto_recover_leaves_a_stale_fault_by_itself() {
     let _serial = serial();
@@ -974,10 +977,28 @@ fn auto_recover_leaves_a_stale_fault_by_itself() {
     rig.wait_status_for(FAULT_BOUND, "FAULT on a frozen stream", |s| {
         s["state"] == "FAULT"
     });
+    // The stream is back (LONG has passed); give auto-recovery a second.
+    rig.wait_status("fresh state again", |s| {
+        s["state_age_ms"].as_f64().is_some_and(|a| a < 50.0)
+    });
+    wait_sim_ticks(&mut sim, 1000);
+    let s = rig.status();
+    assert_eq!(
+        s["state"], "FAULT",
+        "auto-recovered onto a stopped arm: {s}"
+    );
+    let out = rig.ctl(&["reset"]);
+    assert!(
+        out.code != 0 && out.text().contains("communication stop"),
+        "reset of a stopped arm: {}",
+        out.text()
+    );
+    sim.recover();
     let s = rig.wait_status("IDLE by auto-recovery", |s| s["state"] == "IDLE");
     assert_eq!(s["stale_events"], 1, "{s}");
     let log = rig.daemon_log();
     assert!(log.contains("FAULT -> IDLE (auto_recover)"), "{log}");
+    rig.goto_and_hold([300.0, 300.0]);
 }
 
 /// Late and bursty state streams. States each delayed by 2 ms (arriving

@@ -4,7 +4,6 @@
 //! leaves anything behind — not on an error, a Ctrl-C, or a panic.
 
 use anyhow::{Context, Result};
-use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -56,38 +55,14 @@ impl BenchChild {
         cmd.args(args)
             .stdin(Stdio::null())
             .stdout(output.0)
-            .stderr(output.1)
-            // Own group: a Ctrl-C reaches only the benchmark, which then
-            // stops its children in order.
-            .process_group(0);
-        // SAFETY: only async-signal-safe calls between fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if let Some(cpus) = &cpus {
-                    let mut set: libc::cpu_set_t = core::mem::zeroed();
-                    for &c in cpus {
-                        libc::CPU_SET(c as usize, &mut set);
-                    }
-                    if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
-                        != 0
-                    {
-                        return Err(std::io::Error::last_os_error());
-                    }
-                }
-                if let Some(p) = fifo {
-                    let param = libc::sched_param {
-                        sched_priority: i32::from(p),
-                    };
-                    if libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) != 0 {
-                        return Err(std::io::Error::last_os_error());
-                    }
-                }
-                Ok(())
-            });
+            .stderr(output.1);
+        crate::child_process::ChildSetup {
+            death_signal: libc::SIGKILL,
+            cpus,
+            fifo,
+            fifo_required: true,
         }
+        .apply(&mut cmd);
         let child = cmd
             .spawn()
             .with_context(|| format!("cannot start {name} ({})", program.display()))?;

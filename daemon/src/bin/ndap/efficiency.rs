@@ -8,7 +8,6 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::planning::SamplerChoice;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -16,22 +15,51 @@ use crate::eval::{EvalOptions, EvalSummary, MethodRun};
 use crate::plots::{EfficiencyCurve, data_efficiency};
 use crate::train;
 
-pub struct EfficiencyOptions {
-    pub config: Config,
-    pub demos_file: PathBuf,
-    pub counts: Vec<usize>,
+#[derive(clap::Args, Debug)]
+pub struct EfficiencyArgs {
+    /// Demonstrations from `ndap collect demos` (at least the largest count).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Numbers of demonstrations.
+    #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,30")]
+    pub demos: Vec<usize>,
+    #[arg(long, default_value = "push-t")]
+    pub task: String,
+    #[arg(long, default_value_t = 100)]
     pub episodes: usize,
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Initial states of the evaluation (as `ndap eval --region`).
+    #[arg(long, default_value = "reference")]
     pub region: String,
+    /// Training steps per policy (the same for every count).
+    #[arg(long, default_value_t = 1500)]
     pub steps: usize,
+    #[arg(long)]
     pub batch: Option<usize>,
+    #[arg(long)]
     pub lr: Option<f64>,
+    #[arg(long, value_delimiter = ',')]
     pub down_dims: Option<Vec<usize>>,
+    /// The CI-sized network and schedule.
+    #[arg(long)]
     pub tiny: bool,
-    pub sampler: Option<SamplerChoice>,
+    /// Sampler for the policies (default: the file's own, DDPM for a teacher).
+    #[arg(long)]
+    pub sampler: Option<ndap_daemon::planning::SamplerChoice>,
+    /// Episode length, s (default: task.max_seconds).
+    #[arg(long)]
     pub seconds: Option<f64>,
+    /// Dynamics weights for ndap (default: planner.dynamics_weights).
+    #[arg(long)]
+    pub dynamics: Option<String>,
+    #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    pub out_dir: PathBuf,
+    /// Policies, per-count eval JSON, efficiency.json and data_efficiency.svg.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Serialize)]
@@ -50,29 +78,37 @@ struct EfficiencyJson<'a> {
     rows: &'a [EfficiencyRow],
 }
 
-pub fn efficiency(o: EfficiencyOptions) -> Result<()> {
-    if o.counts.is_empty() || o.counts.contains(&0) {
+pub fn run(o: EfficiencyArgs) -> Result<()> {
+    let mut config = crate::load_config(o.config.as_deref())?;
+    if let Some(d) = &o.dynamics {
+        config.planner.dynamics_weights = d.clone();
+    }
+    crate::collect::select_task(&o.task, &mut config)?;
+    if o.episodes == 0 || o.steps == 0 {
+        bail!("--episodes and --steps must be ≥ 1");
+    }
+    if o.demos.is_empty() || o.demos.contains(&0) {
         bail!("--demos: give counts ≥ 1, e.g. 1,3,5,10,30");
     }
-    let available = train::load_set(&o.demos_file, "demos")?.episodes.len();
-    if let Some(&n) = o.counts.iter().find(|&&n| n > available) {
+    let available = train::load_set(&o.data, "demos")?.episodes.len();
+    if let Some(&n) = o.demos.iter().find(|&&n| n > available) {
         bail!(
             "--demos {n}: {} holds {available} demonstrations; collect more with \
              `ndap collect demos --n {n} --region config --out {}`",
-            o.demos_file.display(),
-            o.demos_file.display()
+            o.data.display(),
+            o.data.display()
         );
     }
-    crate::plots::ensure_dir(&o.out_dir)?;
+    crate::plots::ensure_dir(&o.out)?;
     let mut rows = Vec::new();
-    for &n in &o.counts {
-        let policy = policy_path(&o.out_dir, n);
+    for &n in &o.demos {
+        let policy = policy_path(&o.out, n);
         if policy.exists() {
             eprintln!("== {n} demonstrations: reusing {}", policy.display());
         } else {
             eprintln!("== {n} demonstrations: training {}", policy.display());
             train::dp(&train::DpArgs {
-                data: &o.demos_file,
+                data: &o.data,
                 out: &policy,
                 steps: Some(o.steps),
                 epochs: None,
@@ -86,16 +122,16 @@ pub fn efficiency(o: EfficiencyOptions) -> Result<()> {
             })
             .with_context(|| format!("training on {n} demonstrations"))?;
         }
-        let mut config = o.config.clone();
-        config.planner.policy_weights = policy.to_string_lossy().into_owned();
+        let mut with_policy = config.clone();
+        with_policy.planner.policy_weights = policy.to_string_lossy().into_owned();
         let runs = crate::eval::eval(EvalOptions {
-            config,
+            config: with_policy,
             methods: vec![PlannerMethod::Dp, PlannerMethod::Ndap],
             episodes: o.episodes,
             seed: o.seed + 1000,
             region: &o.region,
             threads: o.threads,
-            json: Some(&o.out_dir.join(format!("eval_{n}demos.json"))),
+            json: Some(&o.out.join(format!("eval_{n}demos.json"))),
             label: Some(format!("{n} demos")),
             sampler: o.sampler,
             watch_region: true,
@@ -112,17 +148,17 @@ pub fn efficiency(o: EfficiencyOptions) -> Result<()> {
             ndap: ndap.summary,
         });
         // Written after every count, so an interrupted run keeps its rows.
-        write_outputs(&o, &rows)?;
+        write_outputs(&o, &config, &rows)?;
     }
     print_table(&rows);
     Ok(())
 }
 
-fn write_outputs(o: &EfficiencyOptions, rows: &[EfficiencyRow]) -> Result<()> {
-    let json_path = o.out_dir.join("efficiency.json");
+fn write_outputs(o: &EfficiencyArgs, config: &Config, rows: &[EfficiencyRow]) -> Result<()> {
+    let json_path = o.out.join("efficiency.json");
     let json = EfficiencyJson {
         command: std::env::args().collect::<Vec<_>>().join(" "),
-        demos_file: o.demos_file.display().to_string(),
+        demos_file: o.data.display().to_string(),
         train_steps: o.steps,
         rows,
     };
@@ -135,12 +171,12 @@ fn write_outputs(o: &EfficiencyOptions, rows: &[EfficiencyRow]) -> Result<()> {
             .map(|r| (r.demos, pick(r).success_rate, pick(r).mean_max_coverage))
             .collect(),
     };
-    let plot = o.out_dir.join("data_efficiency.svg");
+    let plot = o.out.join("data_efficiency.svg");
     data_efficiency(
         &[curve("dp", |r| &r.dp), curve("ndap", |r| &r.ndap)],
         &format!(
             "{}: data efficiency ({} episodes each)",
-            o.config.task.name.name(),
+            config.task.name.name(),
             o.episodes
         ),
         &plot,

@@ -216,51 +216,7 @@ enum Cmd {
     },
     /// Data efficiency: train a policy on the first 1, 3, 5, 10, 30
     /// demonstrations, evaluate dp and ndap with each (the paper's Fig. 5).
-    Efficiency {
-        /// Demonstrations from `ndap collect demos` (at least the largest count).
-        #[arg(long)]
-        data: PathBuf,
-        /// Numbers of demonstrations.
-        #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,30")]
-        demos: Vec<usize>,
-        #[arg(long, default_value = "push-t")]
-        task: String,
-        #[arg(long, default_value_t = 100)]
-        episodes: usize,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Initial states of the evaluation (as `ndap eval --region`).
-        #[arg(long, default_value = "reference")]
-        region: String,
-        /// Training steps per policy (the same for every count).
-        #[arg(long, default_value_t = 1500)]
-        steps: usize,
-        #[arg(long)]
-        batch: Option<usize>,
-        #[arg(long)]
-        lr: Option<f64>,
-        #[arg(long, value_delimiter = ',')]
-        down_dims: Option<Vec<usize>>,
-        /// The CI-sized network and schedule.
-        #[arg(long)]
-        tiny: bool,
-        /// Sampler for the policies (default: the file's own, DDPM for a teacher).
-        #[arg(long)]
-        sampler: Option<ndap_daemon::planning::SamplerChoice>,
-        /// Episode length, s (default: task.max_seconds).
-        #[arg(long)]
-        seconds: Option<f64>,
-        /// Dynamics weights for ndap (default: planner.dynamics_weights).
-        #[arg(long)]
-        dynamics: Option<String>,
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// Policies, per-count eval JSON, efficiency.json and data_efficiency.svg.
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long)]
-        config: Option<PathBuf>,
-    },
+    Efficiency(efficiency::EfficiencyArgs),
     /// Figures from earlier `ndap eval --json` files (one or several methods
     /// each), drawn together as one comparison.
     Plot {
@@ -420,51 +376,7 @@ fn main() {
             })
             .map(|_| ())
         })(),
-        Cmd::Efficiency {
-            data,
-            demos,
-            task,
-            episodes,
-            seed,
-            region,
-            steps,
-            batch,
-            lr,
-            down_dims,
-            tiny,
-            sampler,
-            seconds,
-            dynamics,
-            threads,
-            out,
-            config,
-        } => (|| {
-            let mut config = load_config(config.as_deref())?;
-            if let Some(d) = dynamics {
-                config.planner.dynamics_weights = d;
-            }
-            collect::select_task(&task, &mut config)?;
-            if episodes == 0 || steps == 0 {
-                bail!("--episodes and --steps must be ≥ 1");
-            }
-            efficiency::efficiency(efficiency::EfficiencyOptions {
-                config,
-                demos_file: data,
-                counts: demos,
-                episodes,
-                seed,
-                region,
-                steps,
-                batch,
-                lr,
-                down_dims,
-                tiny,
-                sampler,
-                seconds,
-                threads,
-                out_dir: out,
-            })
-        })(),
+        Cmd::Efficiency(e) => efficiency::run(e),
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Replay(r) => replay::run(r),

@@ -10,7 +10,6 @@
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use ndap_rt::ipc::Ipc;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -77,28 +76,19 @@ impl Proc {
         fifo: Option<u8>,
     ) -> Result<Self> {
         let mut cmd = Command::new(program);
-        cmd.args(args).stdin(Stdio::null()).process_group(0);
+        cmd.args(args).stdin(Stdio::null());
         for (k, v) in env {
             cmd.env(k, v);
         }
-        // SAFETY: prctl is async-signal-safe; nothing else runs between
-        // fork and exec.
-        unsafe {
-            cmd.pre_exec(move || {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                if let Some(p) = fifo {
-                    let param = libc::sched_param {
-                        sched_priority: i32::from(p),
-                    };
-                    // Refused without CAP_SYS_NICE: the child then runs
-                    // normally, which `is_fifo` reports.
-                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
-                }
-                Ok(())
-            });
+        // SCHED_FIFO refused (no CAP_SYS_NICE): the child runs normally,
+        // which `is_fifo` reports.
+        ndap_daemon::child_process::ChildSetup {
+            death_signal: libc::SIGTERM,
+            cpus: None,
+            fifo,
+            fifo_required: false,
         }
+        .apply(&mut cmd);
         let child = cmd
             .spawn()
             .with_context(|| format!("cannot start {name} ({})", program.display()))?;
@@ -111,8 +101,7 @@ impl Proc {
 
     /// Whether the child runs under SCHED_FIFO.
     pub fn is_fifo(&self) -> bool {
-        // SAFETY: plain syscall on our own child's pid.
-        unsafe { libc::sched_getscheduler(self.child.id() as i32) == libc::SCHED_FIFO }
+        ndap_daemon::child_process::is_fifo(self.child.id())
     }
 
     /// Its exit status, if it has exited.

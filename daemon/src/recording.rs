@@ -24,6 +24,9 @@ pub const EXTENSION: &str = "ndaprec";
 /// Writes a daemon's recorder ring to files in `recorder.dump_dir`.
 pub struct Dumper {
     recorder: Arc<FlightRecorder>,
+    /// The window's copy, sized to the ring and touched at start-up, so
+    /// dumps never grow the daemon's memory (a soak measures RSS).
+    scratch: std::sync::Mutex<Vec<CycleRecord>>,
     dir: PathBuf,
     instance: String,
     config_toml: String,
@@ -71,8 +74,11 @@ impl DumpSummary {
 
 impl Dumper {
     pub fn new(config: &Config, recorder: Arc<FlightRecorder>) -> Self {
+        let mut scratch = vec![CycleRecord::zeroed(); recorder.capacity()];
+        scratch.clear();
         Self {
             recorder,
+            scratch: std::sync::Mutex::new(scratch),
             dir: PathBuf::from(&config.recorder.dump_dir),
             instance: config.ipc.instance.clone(),
             config_toml: config.to_toml_string(),
@@ -89,7 +95,12 @@ impl Dumper {
     /// Copies the ring (off the real-time path: this allocates) and writes
     /// it to `<dump_dir>/ndap-<instance>-<unix ms>-<reason>.ndaprec`.
     pub fn dump(&self, why: u32) -> Result<DumpSummary, DumpError> {
-        let window = self.recorder.snapshot();
+        // Dumps are rare and off the real-time path: a concurrent one waits.
+        let mut values = self
+            .scratch
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let (_, dropped) = self.recorder.snapshot_into(&mut values);
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
@@ -106,19 +117,19 @@ impl Dumper {
         let header = DumpHeader {
             reason: why,
             capacity: self.recorder.capacity() as u64,
-            dropped: window.dropped,
+            dropped,
             written_unix_ns: now.as_nanos() as u64,
             profile: self.profile.clone(),
             n_joints: self.n_joints,
             rate_hz: self.rate_hz,
             config_toml: self.config_toml.clone(),
         };
-        write_dump(&path, &header, &window.values)?;
+        write_dump(&path, &header, &values)?;
         Ok(DumpSummary {
             path,
-            records: window.values.len() as u64,
-            first_cycle: window.values.first().map_or(0, |r| r.cycle),
-            dropped: window.dropped,
+            records: values.len() as u64,
+            first_cycle: values.first().map_or(0, |r| r.cycle),
+            dropped,
         })
     }
 }

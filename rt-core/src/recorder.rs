@@ -204,9 +204,22 @@ impl<T: Copy> Ring<T> {
     /// front, and everything up to the last failed one is dropped so the
     /// window stays contiguous.
     pub fn snapshot(&self) -> Window<T> {
+        let mut values = Vec::with_capacity(self.slots.len());
+        let (first_index, dropped) = self.snapshot_into(&mut values);
+        Window {
+            values,
+            first_index,
+            dropped,
+        }
+    }
+
+    /// [`Self::snapshot`] into `values` (cleared first), returning
+    /// `(first_index, dropped)`. With `values` sized to the capacity once,
+    /// repeated dumps reuse its memory instead of growing the process's.
+    pub fn snapshot_into(&self, values: &mut Vec<T>) -> (u64, u64) {
+        values.clear();
         let end = self.written();
         let start = end.saturating_sub(self.slots.len() as u64);
-        let mut values = Vec::with_capacity((end - start) as usize);
         let mut first_index = start;
         for i in start..end {
             match self.read_slot(i) {
@@ -217,11 +230,7 @@ impl<T: Copy> Ring<T> {
                 }
             }
         }
-        Window {
-            values,
-            first_index,
-            dropped: first_index - start,
-        }
+        (first_index, first_index - start)
     }
 
     /// Value `i` if its slot still holds it, intact.
@@ -272,6 +281,11 @@ impl FlightRecorder {
     /// The newest window (allocates: not for the real-time path).
     pub fn snapshot(&self) -> Window<CycleRecord> {
         self.ring.snapshot()
+    }
+
+    /// The newest window into a reused buffer: see [`Ring::snapshot_into`].
+    pub fn snapshot_into(&self, values: &mut Vec<CycleRecord>) -> (u64, u64) {
+        self.ring.snapshot_into(values)
     }
 }
 
@@ -378,16 +392,21 @@ pub fn write_dump(
         file: path.display().to_string(),
         error,
     };
-    let mut bytes = Vec::with_capacity(
-        HEADER_FIXED_BYTES + header.config_toml.len() + records.len() * RECORD_BYTES,
-    );
-    encode_header(&mut bytes, header, records);
-    for r in records {
-        encode_record(&mut bytes, r);
-    }
+    // Streamed record by record through one small buffer: a dump of the
+    // whole ring must not need a second ring's worth of memory (a daemon's
+    // RSS would step up by it at the first FAULT and stay there).
     let tmp = tmp_path(path);
-    let mut f = std::fs::File::create(&tmp).map_err(io)?;
+    let mut f =
+        std::io::BufWriter::with_capacity(64 * 1024, std::fs::File::create(&tmp).map_err(io)?);
+    let mut bytes = Vec::with_capacity(HEADER_FIXED_BYTES + header.config_toml.len());
+    encode_header(&mut bytes, header, records);
     f.write_all(&bytes).map_err(io)?;
+    for r in records {
+        bytes.clear();
+        encode_record(&mut bytes, r);
+        f.write_all(&bytes).map_err(io)?;
+    }
+    let f = f.into_inner().map_err(|e| io(e.into_error()))?;
     f.sync_all().map_err(io)?;
     drop(f);
     std::fs::rename(&tmp, path).map_err(io)

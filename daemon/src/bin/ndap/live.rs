@@ -135,8 +135,11 @@ impl LiveRig {
             fault_counted: false,
         };
         let file = rig.config_file.display().to_string();
-        // The simulated arm below the servo loop, as `ndap bench latency` runs it.
-        let sim_priority = rig.config.servo_loop.priority.saturating_sub(10).max(1);
+        // The simulated arm below the servo loop but above ndapd's planner
+        // thread (servo − 10): at equal priority a 10–20 ms MPPI replan on
+        // the simulator's CPU held its ticks back past safety.stale_cycles
+        // (seen as stale FAULTs in a 30-minute soak).
+        let sim_priority = rig.config.servo_loop.priority.saturating_sub(5).max(1);
         let sim = Proc::spawn_with_priority(
             "ndap-sim",
             &sim_bin,

@@ -214,7 +214,7 @@ impl TaskName {
         Self::ALL
             .into_iter()
             .find(|t| t.name() == name)
-            .ok_or_else(|| format!("unknown task {name:?}; valid tasks: push-t, insert-t"))
+            .ok_or_else(|| "unknown task; valid tasks: push-t, insert-t".to_string())
     }
 }
 
@@ -265,6 +265,20 @@ pub struct TaskConfig {
     pub success_coverage: f64,
     pub reset: ResetDistribution,
     pub region: RegionConfig,
+}
+
+impl Config {
+    /// Points the config at the task called `name`: a task other than the
+    /// config's gets that task's shipped settings ([`TaskConfig::defaults_for`],
+    /// e.g. insert-t's region, which push-t's would overlap the fixture of);
+    /// the same task keeps the config's own `[task]`.
+    pub fn select_task(&mut self, name: &str) -> Result<(), String> {
+        let task = TaskName::parse(name)?;
+        if task != self.task.name {
+            self.task = TaskConfig::defaults_for(task);
+        }
+        Ok(())
+    }
 }
 
 impl TaskConfig {

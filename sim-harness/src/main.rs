@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ndap_config::{Config, SimMode, TaskName};
+use ndap_config::{Config, SimMode};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::stats::Histogram;
 use ndap_rt::task::Pose2;
@@ -115,11 +115,9 @@ fn load_config(args: &Args) -> Result<Config> {
         config.sim.seed = seed;
     }
     if let Some(task) = &args.task {
-        let name = TaskName::parse(task).map_err(|e| anyhow::anyhow!("--task: {e}"))?;
-        // Another task than the config's: that task's shipped settings.
-        if name != config.task.name {
-            config.task = ndap_config::TaskConfig::defaults_for(name);
-        }
+        config
+            .select_task(task)
+            .map_err(|e| anyhow::anyhow!("--task {task:?}: {e}"))?;
     }
     // Overrides go through the same validation as the file.
     config

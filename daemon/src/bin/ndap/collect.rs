@@ -79,15 +79,11 @@ pub fn initial_states(task: &TaskConfig, seed: u64, n: usize) -> Vec<(u64, Initi
         .collect()
 }
 
-/// Points `config` at `task`: a task other than the config's gets that
-/// task's shipped settings (`TaskConfig::defaults_for`), so `--task insert-t`
-/// works with the default config; an unknown name lists the valid ones.
+/// `--task`: see [`Config::select_task`]; an unknown name lists the valid ones.
 pub fn select_task(task: &str, config: &mut Config) -> Result<()> {
-    let name = ndap_config::TaskName::parse(task).map_err(|e| anyhow::anyhow!("--task: {e}"))?;
-    if name != config.task.name {
-        config.task = ndap_config::TaskConfig::defaults_for(name);
-    }
-    Ok(())
+    config
+        .select_task(task)
+        .map_err(|e| anyhow::anyhow!("--task {task:?}: {e}"))
 }
 
 pub struct DemoOptions<'a> {

@@ -652,15 +652,7 @@ impl serde::Serialize for LiveEpisode {
 /// `ndap train …` command that makes a good one) before any process starts.
 pub fn configure(config: &mut Config, choice: &PlannerChoice) -> Result<()> {
     config.planner.method = crate::parse_method(&choice.method)?;
-    let task: ndap_config::TaskName =
-        serde_json::from_value(serde_json::Value::String(choice.task.clone())).map_err(|e| {
-            anyhow::anyhow!(
-                "--task {:?}: unknown task ({})",
-                choice.task,
-                e.to_string().replace("variant", "task")
-            )
-        })?;
-    config.task.name = task;
+    crate::collect::select_task(&choice.task, config)?;
     if let Some(p) = &choice.policy {
         config.planner.policy_weights = p.clone();
     }

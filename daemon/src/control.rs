@@ -106,14 +106,14 @@ impl ControlThread {
         match d.dump(ndap_rt::recorder::reason::MANUAL) {
             Ok(s) => {
                 tracing::info!("flight recorder dumped to {}", s.describe());
-                // The reply's message holds 127 bytes: drop the window
-                // summary, then the directory, rather than cut the path.
+                // The reply's message holds 127 bytes: drop the directory,
+                // then the window summary, rather than cut the path.
                 let fits = |t: &String| t.len() < 128;
                 let path = s.path.display().to_string();
                 let name = s.path.file_name().map_or(String::new(), |n| {
                     format!("{} in recorder.dump_dir", n.to_string_lossy())
                 });
-                let message = [s.describe(), path, name]
+                let message = [s.describe(), s.describe_as(&name), path, name]
                     .into_iter()
                     .find(fits)
                     .unwrap_or_else(|| "written to recorder.dump_dir".into());

@@ -21,11 +21,13 @@
 use ndap_config::Config;
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, MAX_CHUNK};
+use ndap_rt::codec::{Decoder, FixedSink, RestoreError, Sink, restore_bool};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{JointSmoother, TrackError};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
 use ndap_rt::recorder::{
-    CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, flags as rec_flags, outcome,
+    Checkpoint, CycleRecord, MAX_CHUNK_STEPS, MAX_REQUESTS, RecordWriter, RecordedRequest,
+    decode_command, decode_state, encode_command, encode_state, flags as rec_flags, outcome,
 };
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
@@ -194,7 +196,17 @@ pub struct Controller {
     stage: InputStage,
     record: CycleRecord,
     recorder: Option<RecordWriter>,
+    /// The checkpoint being written (allocated with the recorder, reused).
+    checkpoint: Option<Box<Checkpoint>>,
 }
+
+/// Version of the controller checkpoint's encoding (its first u32).
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+const _: () = assert!(
+    MAX_CHUNK == MAX_CHUNK_STEPS,
+    "a chunk fills a record's chunk"
+);
 
 impl Controller {
     pub fn new(config: &Config) -> Self {
@@ -233,14 +245,177 @@ impl Controller {
             stage: InputStage::Requests,
             record: CycleRecord::zeroed(),
             recorder: None,
+            checkpoint: None,
             kin,
         }
     }
 
-    /// Every cycle from now on is written to `writer`'s ring. Attach before
-    /// the first cycle: replay starts from a controller just built.
+    /// Every cycle from now on is written to `writer`'s ring, and a
+    /// checkpoint of the whole controller every
+    /// `FlightRecorder::checkpoint_every` cycles. Attach at start-up (this
+    /// allocates the checkpoint buffer); a replay starts from the first
+    /// checkpoint in a dump's window, or from cycle 0.
     pub fn attach_recorder(&mut self, writer: RecordWriter) {
         self.recorder = Some(writer);
+        self.checkpoint = Some(Box::new(Checkpoint::zeroed()));
+    }
+
+    /// The controller as a checkpoint before cycle `counters.cycles` holds
+    /// it. Call between cycles, with no inputs handed over since the last
+    /// one. No allocation.
+    pub fn save_checkpoint(&self, into: &mut Checkpoint) -> Result<(), RestoreError> {
+        into.cycle = self.counters.cycles;
+        let mut sink = FixedSink::new(&mut into.bytes);
+        self.save_state(&mut sink);
+        let (len, overflowed) = (sink.len(), sink.overflowed());
+        into.len = if overflowed { 0 } else { len as u32 };
+        if overflowed {
+            return Err(RestoreError::new(
+                "controller",
+                "the state does not fit in a checkpoint",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A controller built from `config` and put into the state `checkpoint`
+    /// holds, ruckig's cache included, so that replaying the records from
+    /// `checkpoint.cycle` on reproduces the original run bit for bit.
+    pub fn from_checkpoint(config: &Config, checkpoint: &Checkpoint) -> Result<Self, RestoreError> {
+        let mut c = Self::new(config);
+        let mut d = Decoder::new(checkpoint.payload());
+        c.restore_state(&mut d)?;
+        if d.overran() {
+            return Err(RestoreError::new("controller", "the checkpoint ends early"));
+        }
+        if d.remaining() != 0 {
+            return Err(RestoreError::new(
+                "controller",
+                format!("{} bytes left over after the state", d.remaining()),
+            ));
+        }
+        if c.counters.cycles != checkpoint.cycle {
+            return Err(RestoreError::new(
+                "controller",
+                format!(
+                    "the state is of cycle {}, but the checkpoint says {}",
+                    c.counters.cycles, checkpoint.cycle
+                ),
+            ));
+        }
+        Ok(c)
+    }
+
+    /// Everything the next cycles depend on besides the config, in a fixed
+    /// order (docs/flight-recorder.md, "Checkpoints").
+    fn save_state(&self, out: &mut impl Sink) {
+        out.put_u32(CHECKPOINT_VERSION);
+        self.smoother.save_state(out);
+        self.supervisor.save_state(out);
+        out.put_bool(self.last_seq.is_some());
+        out.put_u64(self.last_seq.unwrap_or(0));
+        encode_state(out, &self.state);
+        out.put_bool(self.have_state);
+        out.put_u32(self.episode);
+        out.put_f64s(&self.ik_q);
+        encode_command(out, &self.command);
+        let c = &self.counters;
+        for v in [
+            c.cycles,
+            c.rejected_states,
+            c.commands_published,
+            c.ik_failures,
+            c.smoothing_errors,
+            c.source_changes,
+        ] {
+            out.put_u64(v);
+        }
+        for b in [
+            self.smoothing_failed,
+            self.stopped,
+            self.goal_reached,
+            self.exit_requested,
+        ] {
+            out.put_bool(b);
+        }
+        out.put_f64s(&self.last_target);
+        out.put_f64s(&self.ik_target);
+        out.put_bool(self.ik_converged);
+        out.put_bool(self.chunk.is_some());
+        let cursor = self.chunk.unwrap_or(ChunkCursor {
+            chunk: ActionChunk::default(),
+            started_cycle: 0,
+            exhausted_reported: false,
+        });
+        out.put_u32(cursor.chunk.len as u32);
+        for t in &cursor.chunk.targets_m {
+            out.put_f64s(t);
+        }
+        out.put_u64(cursor.started_cycle);
+        out.put_bool(cursor.exhausted_reported);
+        out.put_u64(self.run_id);
+    }
+
+    fn restore_state(&mut self, d: &mut Decoder<'_>) -> Result<(), RestoreError> {
+        const PART: &str = "controller";
+        let version = d.u32();
+        if version != CHECKPOINT_VERSION {
+            return Err(RestoreError::new(
+                PART,
+                format!("checkpoint version {version}; this build reads {CHECKPOINT_VERSION}"),
+            ));
+        }
+        self.smoother.restore_state(d)?;
+        self.supervisor.restore_state(d)?;
+        let has_seq = restore_bool(d, PART, "last_seq present")?;
+        let seq = d.u64();
+        self.last_seq = has_seq.then_some(seq);
+        self.state = decode_state(d);
+        self.have_state = restore_bool(d, PART, "have_state")?;
+        self.episode = d.u32();
+        d.f64s(&mut self.ik_q);
+        self.command = decode_command(d);
+        let c = &mut self.counters;
+        for v in [
+            &mut c.cycles,
+            &mut c.rejected_states,
+            &mut c.commands_published,
+            &mut c.ik_failures,
+            &mut c.smoothing_errors,
+            &mut c.source_changes,
+        ] {
+            *v = d.u64();
+        }
+        self.smoothing_failed = restore_bool(d, PART, "smoothing_failed")?;
+        self.stopped = restore_bool(d, PART, "stopped")?;
+        self.goal_reached = restore_bool(d, PART, "goal_reached")?;
+        self.exit_requested = restore_bool(d, PART, "exit_requested")?;
+        d.f64s(&mut self.last_target);
+        d.f64s(&mut self.ik_target);
+        self.ik_converged = restore_bool(d, PART, "ik_converged")?;
+        let has_chunk = restore_bool(d, PART, "chunk present")?;
+        let mut chunk = ActionChunk {
+            len: d.u32() as usize,
+            ..ActionChunk::default()
+        };
+        for t in &mut chunk.targets_m {
+            d.f64s(t);
+        }
+        let started_cycle = d.u64();
+        let exhausted_reported = restore_bool(d, PART, "chunk exhausted_reported")?;
+        if has_chunk && !(1..=MAX_CHUNK).contains(&chunk.len) {
+            return Err(RestoreError::new(
+                PART,
+                format!("chunk length {}; valid are 1 to {MAX_CHUNK}", chunk.len),
+            ));
+        }
+        self.chunk = has_chunk.then_some(ChunkCursor {
+            chunk,
+            started_cycle,
+            exhausted_reported,
+        });
+        self.run_id = d.u64();
+        Ok(())
     }
 
     /// The record of the last cycle (its inputs, command and mode).
@@ -528,6 +703,21 @@ impl Controller {
         self.record = *p;
         self.pending = CycleRecord::zeroed();
         self.stage = InputStage::Requests;
+        if self
+            .recorder
+            .as_ref()
+            .is_some_and(|w| w.checkpoint_due(self.counters.cycles))
+            && let Some(mut buf) = self.checkpoint.take()
+        {
+            // A state too big for a checkpoint is a build error that the
+            // unit tests catch (both profiles); the slot is left out then.
+            if self.save_checkpoint(&mut buf).is_ok()
+                && let Some(w) = &self.recorder
+            {
+                w.write_checkpoint(&buf);
+            }
+            self.checkpoint = Some(buf);
+        }
     }
 
     /// The cycle proper; true if it produced a command.
@@ -712,6 +902,7 @@ mod tests {
 
     /// A gantry2 controller and a perfect robot that follows every command.
     struct Rig {
+        config: Config,
         controller: Controller,
         state: RobotState,
         events: Vec<Event>,
@@ -728,6 +919,7 @@ mod tests {
             state.ee_xy = [state.q[0], state.q[1]];
             Self {
                 controller: Controller::new(&config),
+                config,
                 state,
                 events: Vec::new(),
             }
@@ -764,6 +956,134 @@ mod tests {
             let events = &mut self.events;
             self.controller.request(r, &mut |e| events.push(e))
         }
+    }
+
+    #[test]
+    fn a_checkpoint_taken_at_any_cycle_restores_a_controller_that_continues_bit_for_bit() {
+        let mut rig = Rig::new();
+        let rec = ndap_rt::recorder::FlightRecorder::new(4000);
+        rig.controller.attach_recorder(rec.writer().unwrap());
+        // Checkpoints every 13 cycles (a stride coprime with the script's
+        // events), taken between cycles as the recorder takes them.
+        let mut checkpoints = Vec::new();
+        for k in 0..3600u64 {
+            if k % 13 == 0 {
+                let mut c = Box::new(Checkpoint::zeroed());
+                rig.controller.save_checkpoint(&mut c).unwrap();
+                checkpoints.push(c);
+            }
+            scripted_run_step(&mut rig, k);
+        }
+        let records = rec.snapshot().values;
+        assert_eq!(records.len(), 3600);
+        let mut seen = [false; 7];
+        for r in &records {
+            seen[r.supervisor_state as usize] = true;
+        }
+        assert_eq!(
+            seen,
+            [false, true, true, true, true, true, true],
+            "every state but INIT"
+        );
+        assert!(rig.controller.smoother_counters().brakes > 0);
+        // The recorder's own checkpoints are the controller's bytes too.
+        let mut own = Vec::new();
+        rec.checkpoints_into(&mut own);
+        ndap_rt::recorder::checkpoints_in_window(&mut own, &records);
+        assert!(own.len() >= 8, "{}", own.len());
+
+        let mut again = Box::new(Checkpoint::zeroed());
+        for cp in &checkpoints {
+            let mut c = Controller::from_checkpoint(&rig.config, cp)
+                .unwrap_or_else(|e| panic!("cycle {}: {e}", cp.cycle));
+            c.save_checkpoint(&mut again).unwrap();
+            assert!(
+                again.payload() == cp.payload(),
+                "cycle {}: restore round trip",
+                cp.cycle
+            );
+            for r in &records[cp.cycle as usize..] {
+                let replayed = c.replay(r).unwrap();
+                if let Some(m) = crate::recording::compare(r, replayed) {
+                    panic!("restored at cycle {}: {m}", cp.cycle);
+                }
+            }
+        }
+        for cp in &own {
+            let mut c = Controller::from_checkpoint(&rig.config, cp).unwrap();
+            for r in &records[cp.cycle as usize..] {
+                assert_eq!(crate::recording::compare(r, c.replay(r).unwrap()), None);
+            }
+        }
+    }
+
+    /// Cycle `k` of a run through every supervisor state, every kind of
+    /// input and both kinds of ruckig call: GOTO, a HOLD mid-motion, RUN on
+    /// chunks, STOP, a stale stream into FAULT, RESET, a new episode, a
+    /// rejected state.
+    fn scripted_run_step(rig: &mut Rig, k: u64) {
+        let chunk = |k: u64| {
+            let mut c = ActionChunk {
+                len: 8,
+                ..ActionChunk::default()
+            };
+            for (i, t) in c.targets_m.iter_mut().enumerate().take(8) {
+                let a = (k + i as u64) as f64 * 0.01;
+                *t = [0.25 + 0.05 * a.cos(), 0.25 + 0.05 * a.sin()];
+            }
+            c
+        };
+        match k {
+            10 => rig.request(Request::Goto([0.35, 0.3])).unwrap(),
+            400 => rig.request(Request::Hold).unwrap(),
+            700 => rig.request(Request::Goto([0.15, 0.2])).unwrap(),
+            1500 => rig.request(Request::Start).unwrap(),
+            2300 => rig.request(Request::Stop).unwrap(),
+            2850 => rig.request(Request::Reset).unwrap(),
+            2900 => rig.request(Request::Goto([0.3, 0.35])).unwrap(),
+            3200 => rig.state.episode += 1,
+            _ => {}
+        }
+        if (1510..2300).contains(&k) && k % 100 == 10 {
+            rig.controller.set_chunk(&chunk(k)).unwrap();
+        }
+        if (2600..2800).contains(&k) {
+            rig.silent_cycle();
+        } else if k == 3300 {
+            rig.cycle(Some(|s| s.q[0] = f64::NAN));
+        } else {
+            rig.cycle(None);
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_fits_for_both_profiles_and_refuses_another_profile() {
+        let mut config = Config::shipped_default();
+        let mut sizes = Vec::new();
+        for profile in [RobotProfile::Panda7, RobotProfile::Gantry2] {
+            config.robot.profile = profile;
+            let c = Controller::new(&config);
+            let mut cp = Box::new(Checkpoint::zeroed());
+            c.save_checkpoint(&mut cp).unwrap();
+            sizes.push(cp.len);
+            assert!(Controller::from_checkpoint(&config, &cp).is_ok());
+        }
+        println!(
+            "checkpoint bytes: panda7 {}, gantry2 {}",
+            sizes[0], sizes[1]
+        );
+        // The panda7 state, restored on a gantry2 controller.
+        config.robot.profile = RobotProfile::Panda7;
+        let mut cp = Box::new(Checkpoint::zeroed());
+        Controller::new(&config).save_checkpoint(&mut cp).unwrap();
+        config.robot.profile = RobotProfile::Gantry2;
+        let e = Controller::from_checkpoint(&config, &cp).err().unwrap();
+        assert!(e.to_string().contains("saved for 7 joints"), "{e}");
+        // A truncated one says so.
+        cp.len -= 8;
+        config.robot.profile = RobotProfile::Panda7;
+        let e = Controller::from_checkpoint(&config, &cp).err().unwrap();
+        assert!(e.to_string().contains("ends early"), "{e}");
     }
 
     #[test]

@@ -2,18 +2,21 @@
 //! file (on FAULT, on `ndapctl dump`), and replaying a dump through a fresh
 //! [`Controller`] to check that it reproduces every command bit for bit.
 //!
-//! Replay starts from `Controller::new(config)`: the dump must hold the
-//! window from the controller's first cycle (cycle 0) on. A dump whose
-//! window starts mid-run (the daemon ran longer than `recorder.seconds`)
-//! is still a readable record of the last cycles, but replay refuses it
-//! rather than pretend: the controller's internal state at the window's
-//! start (ruckig's cached trajectory among it) is not in the file.
+//! Replay starts from `Controller::new(config)` when the window starts at
+//! the controller's first cycle (cycle 0), and otherwise from the first
+//! controller checkpoint inside the window (the daemon ran longer than
+//! `recorder.seconds`): the checkpoint holds the controller's whole state,
+//! ruckig's cached trajectory included, so the replay reproduces every
+//! cycle from there on. Cycles before that checkpoint are reported as not
+//! checked. A replay that passes a recorded checkpoint also compares its
+//! own state with it, byte for byte.
 
 use crate::controller::{Controller, ReplayRefusal};
 use ndap_config::Config;
+use ndap_rt::codec::RestoreError;
 use ndap_rt::recorder::{
-    CycleRecord, Dump, DumpError, DumpHeader, FlightRecorder, MAX_REQUESTS, flags, reason,
-    write_dump,
+    Checkpoint, CycleRecord, Dump, DumpError, DumpHeader, FlightRecorder, MAX_REQUESTS,
+    checkpoints_in_window, flags, reason, write_dump,
 };
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,9 +27,10 @@ pub const EXTENSION: &str = "ndaprec";
 /// Writes a daemon's recorder ring to files in `recorder.dump_dir`.
 pub struct Dumper {
     recorder: Arc<FlightRecorder>,
-    /// The window's copy, sized to the ring and touched at start-up, so
-    /// dumps never grow the daemon's memory (a soak measures RSS).
-    scratch: std::sync::Mutex<Vec<CycleRecord>>,
+    /// The window's copy (records and checkpoints), sized to the rings and
+    /// touched at start-up, so dumps never grow the daemon's memory (a soak
+    /// measures RSS).
+    scratch: std::sync::Mutex<(Vec<CycleRecord>, Vec<Checkpoint>)>,
     dir: PathBuf,
     instance: String,
     config_toml: String,
@@ -43,17 +47,26 @@ pub struct DumpSummary {
     pub first_cycle: u64,
     /// Records lost to the writer while the ring was copied.
     pub dropped: u64,
+    /// The cycle replay starts from: 0, or the first checkpoint's (None:
+    /// nothing to replay from).
+    pub replay_from: Option<u64>,
 }
 
 impl DumpSummary {
-    /// The window starts at the controller's first cycle, so `ndap replay`
-    /// can check it.
+    /// `ndap replay` can check it: the window starts at the controller's
+    /// first cycle, or holds a checkpoint.
     pub fn replayable(&self) -> bool {
-        self.records > 0 && self.first_cycle == 0
+        self.records > 0 && self.replay_from.is_some()
     }
 
     /// One line for ndapctl and the log.
     pub fn describe(&self) -> String {
+        self.describe_as(&self.path.display().to_string())
+    }
+
+    /// [`Self::describe`] with the file shown as `shown` (a shorter name
+    /// where the full path does not fit).
+    pub fn describe_as(&self, shown: &str) -> String {
         let window = if self.records == 0 {
             "no cycles recorded yet".to_string()
         } else {
@@ -63,19 +76,23 @@ impl DumpSummary {
                 self.first_cycle + self.records - 1
             )
         };
-        let replay = if self.replayable() {
-            "replayable"
-        } else {
-            "starts mid-run: not replayable"
+        let replay = match self.replay_from {
+            _ if self.records == 0 => "nothing to replay".to_string(),
+            Some(0) => "replayable".to_string(),
+            Some(c) => format!("replayable from cycle {c}"),
+            None => "mid-run, no checkpoint: not replayable".to_string(),
         };
-        format!("{} ({window}, {replay})", self.path.display())
+        format!("{shown} ({window}, {replay})")
     }
 }
 
 impl Dumper {
     pub fn new(config: &Config, recorder: Arc<FlightRecorder>) -> Self {
-        let mut scratch = vec![CycleRecord::zeroed(); recorder.capacity()];
-        scratch.clear();
+        let mut records = vec![CycleRecord::zeroed(); recorder.capacity()];
+        records.clear();
+        let mut checkpoints = vec![Checkpoint::zeroed(); recorder.checkpoint_capacity()];
+        checkpoints.clear();
+        let scratch = (records, checkpoints);
         Self {
             recorder,
             scratch: std::sync::Mutex::new(scratch),
@@ -96,11 +113,14 @@ impl Dumper {
     /// it to `<dump_dir>/ndap-<instance>-<unix ms>-<reason>.ndaprec`.
     pub fn dump(&self, why: u32) -> Result<DumpSummary, DumpError> {
         // Dumps are rare and off the real-time path: a concurrent one waits.
-        let mut values = self
+        let mut scratch = self
             .scratch
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let (_, dropped) = self.recorder.snapshot_into(&mut values);
+        let (values, checkpoints) = &mut *scratch;
+        let (_, dropped) = self.recorder.snapshot_into(values);
+        self.recorder.checkpoints_into(checkpoints);
+        checkpoints_in_window(checkpoints, values);
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
@@ -124,13 +144,24 @@ impl Dumper {
             rate_hz: self.rate_hz,
             config_toml: self.config_toml.clone(),
         };
-        write_dump(&path, &header, &values)?;
+        write_dump(&path, &header, values, checkpoints)?;
+        let first_cycle = values.first().map_or(0, |r| r.cycle);
         Ok(DumpSummary {
             path,
             records: values.len() as u64,
-            first_cycle: values.first().map_or(0, |r| r.cycle),
+            first_cycle,
             dropped,
+            replay_from: replay_start(first_cycle, checkpoints),
         })
+    }
+}
+
+/// Where a replay of a window starting at `first_cycle` starts.
+fn replay_start(first_cycle: u64, checkpoints: &[Checkpoint]) -> Option<u64> {
+    if first_cycle == 0 {
+        Some(0)
+    } else {
+        checkpoints.first().map(|c| c.cycle)
     }
 }
 
@@ -171,6 +202,14 @@ impl std::fmt::Display for Mismatch {
 /// The outcome of a replay that ran.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayReport {
+    /// The cycle the replay started at: 0 (a controller built from the
+    /// config) or a checkpoint's.
+    pub from_cycle: u64,
+    /// Records before `from_cycle`, not checked (the window started before
+    /// its first checkpoint).
+    pub skipped: u64,
+    /// Recorded checkpoints the replay passed and matched byte for byte.
+    pub checkpoints_matched: u64,
     /// Cycles replayed (up to and including the first mismatch).
     pub cycles: u64,
     /// Cycles whose record holds a command (all compared).
@@ -183,9 +222,11 @@ pub enum ReplayError {
     #[error("the dump holds no cycles")]
     Empty,
     #[error(
-        "the window starts at cycle {0}, mid-run: replay rebuilds the controller as it was at start-up and needs the window from cycle 0 on (raise recorder.seconds so the ring covers the run, or dump earlier)"
+        "the window starts at cycle {0}, mid-run, and holds no controller checkpoint to start from (one is written every FlightRecorder::checkpoint_every cycles; a window shorter than that, or a version-1 file, has none)"
     )]
-    NotFromStart(u64),
+    NoCheckpoint(u64),
+    #[error("the checkpoint at cycle {cycle} does not restore: {error}")]
+    Checkpoint { cycle: u64, error: RestoreError },
     #[error("the embedded config does not load: {0}")]
     Config(String),
     #[error(
@@ -204,9 +245,6 @@ pub enum ReplayError {
 /// stopping at the first mismatch.
 pub fn replay(dump: &Dump, origin: &str) -> Result<ReplayReport, ReplayError> {
     let first = dump.first_cycle().ok_or(ReplayError::Empty)?;
-    if first != 0 {
-        return Err(ReplayError::NotFromStart(first));
-    }
     let config = Config::from_toml_str(
         &dump.header.config_toml,
         &format!("{origin} (embedded config)"),
@@ -227,13 +265,44 @@ pub fn replay(dump: &Dump, origin: &str) -> Result<ReplayReport, ReplayError> {
             config: config.servo_loop.rate_hz.to_string(),
         });
     }
-    let mut controller = Controller::new(&config);
+    let from_cycle =
+        replay_start(first, &dump.checkpoints).ok_or(ReplayError::NoCheckpoint(first))?;
+    let mut controller = if from_cycle == 0 {
+        Controller::new(&config)
+    } else {
+        let checkpoint = &dump.checkpoints[0];
+        Controller::from_checkpoint(&config, checkpoint).map_err(|error| {
+            ReplayError::Checkpoint {
+                cycle: checkpoint.cycle,
+                error,
+            }
+        })?
+    };
+    let skipped = from_cycle - first;
     let mut report = ReplayReport {
+        from_cycle,
+        skipped,
+        checkpoints_matched: 0,
         cycles: 0,
         commands: 0,
         mismatch: None,
     };
-    for rec in &dump.records {
+    // Checkpoints after the one the replay started from: each must equal
+    // the replayed controller's own state at that cycle.
+    let mut ahead = dump
+        .checkpoints
+        .iter()
+        .filter(|c| c.cycle > from_cycle)
+        .peekable();
+    let mut mine = Box::new(Checkpoint::zeroed());
+    for rec in &dump.records[skipped as usize..] {
+        if let Some(c) = ahead.next_if(|c| c.cycle == rec.cycle) {
+            if let Some(m) = compare_checkpoint(&controller, c, &mut mine) {
+                report.mismatch = Some(m);
+                break;
+            }
+            report.checkpoints_matched += 1;
+        }
         let replayed = controller.replay(rec)?;
         report.cycles += 1;
         if rec.has(flags::COMMAND) {
@@ -245,6 +314,37 @@ pub fn replay(dump: &Dump, origin: &str) -> Result<ReplayReport, ReplayError> {
         }
     }
     Ok(report)
+}
+
+/// The replayed controller's state before `recorded.cycle`, against the
+/// recorded checkpoint of that cycle.
+fn compare_checkpoint(
+    controller: &Controller,
+    recorded: &Checkpoint,
+    mine: &mut Checkpoint,
+) -> Option<Mismatch> {
+    let mismatch = |replayed: String| Mismatch {
+        cycle: recorded.cycle,
+        field: "checkpoint".into(),
+        recorded: format!("{} bytes", recorded.len),
+        replayed,
+    };
+    if let Err(e) = controller.save_checkpoint(mine) {
+        return Some(mismatch(e.to_string()));
+    }
+    let (a, b) = (recorded.payload(), mine.payload());
+    if a == b {
+        return None;
+    }
+    let at = a
+        .iter()
+        .zip(b)
+        .position(|(x, y)| x != y)
+        .unwrap_or(a.len().min(b.len()));
+    Some(mismatch(format!(
+        "{} bytes, first different at byte {at}",
+        b.len()
+    )))
 }
 
 /// Compares a record's outputs (request and chunk outcomes, the command,

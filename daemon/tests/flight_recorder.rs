@@ -2,14 +2,17 @@
 //! the simulator core and the daemon's controller with the shipped NDAP
 //! planner; the recorder ring is dumped to a file, read back, and replayed
 //! through a fresh controller, which must reproduce every command bit for
-//! bit. A corrupted record must make the replay report a mismatch.
+//! bit. A corrupted record must make the replay report a mismatch. A
+//! window that starts mid-run replays from its first controller
+//! checkpoint, and so does every checkpoint of a recorded run.
 
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::lockstep::LockstepRig;
 use ndap_daemon::planning::load_planner;
 use ndap_daemon::recording::{self, ReplayError};
 use ndap_rt::recorder::{
-    self, CycleRecord, Dump, FlightRecorder, flags, outcome, read_dump, write_dump,
+    self, CycleRecord, Dump, FlightRecorder, checkpoints_in_window, flags, outcome, read_dump,
+    write_dump,
 };
 use ndap_sim::episode::sample_initial_state;
 use std::sync::Arc;
@@ -43,9 +46,16 @@ fn record_episodes(config: &Config, capacity: usize) -> Arc<FlightRecorder> {
 fn dump_of(config: &Config, rec: &FlightRecorder) -> Dump {
     let w = rec.snapshot();
     assert_eq!(w.dropped, 0);
-    let path = std::env::temp_dir().join(format!("ndap-fr-test-{}.ndaprec", std::process::id()));
+    let mut checkpoints = Vec::new();
+    rec.checkpoints_into(&mut checkpoints);
+    checkpoints_in_window(&mut checkpoints, &w.values);
+    let path = std::env::temp_dir().join(format!(
+        "ndap-fr-test-{}-{}.ndaprec",
+        std::process::id(),
+        rec.capacity()
+    ));
     let header = recording::header_for(config, rec.capacity(), recorder::reason::TEST);
-    write_dump(&path, &header, &w.values).unwrap();
+    write_dump(&path, &header, &w.values, &checkpoints).unwrap();
     let dump = read_dump(&path).unwrap();
     std::fs::remove_file(&path).unwrap();
     dump
@@ -83,6 +93,50 @@ fn a_recorded_ndap_episode_replays_bit_for_bit_and_a_corrupted_one_does_not() {
     assert_eq!(report.mismatch, None, "the replay diverged");
     assert_eq!(report.cycles as usize, records.len());
     assert_eq!(report.commands as usize, commands);
+    // Passing every recorded checkpoint, the replayed controller's own
+    // state equals it byte for byte.
+    assert_eq!(report.from_cycle, 0);
+    assert!(dump.checkpoints.len() >= 5, "{}", dump.checkpoints.len());
+    assert_eq!(report.checkpoints_matched as usize, dump.checkpoints.len());
+
+    // Any checkpoint is a starting point: cut the window a few cycles
+    // before each one, and the replay starts there and matches to the end.
+    for (i, cp) in dump.checkpoints.iter().enumerate() {
+        let mut cut = dump.clone();
+        let first = cp.cycle as usize - 7;
+        cut.records.drain(..first);
+        cut.checkpoints.drain(..i);
+        let r = recording::replay(&cut, "test").unwrap();
+        assert_eq!(
+            r.mismatch, None,
+            "from the checkpoint at cycle {}",
+            cp.cycle
+        );
+        assert_eq!((r.from_cycle, r.skipped), (cp.cycle, 7));
+        assert_eq!(r.cycles as usize, records.len() - cp.cycle as usize);
+        let states = count(&records[cp.cycle as usize..cp.cycle as usize + 1], |r| {
+            r.supervisor_state == 4
+        });
+        println!(
+            "from checkpoint {}: {} cycles identical (in RUN: {})",
+            cp.cycle,
+            r.cycles,
+            states == 1
+        );
+    }
+    // A checkpoint that does not match what the run had is a mismatch at
+    // that checkpoint (here: one byte of one changed).
+    let mut bad = dump.clone();
+    let k = bad.checkpoints.len() / 2;
+    bad.checkpoints[k].bytes[100] ^= 0x10;
+    let m = recording::replay(&bad, "test")
+        .unwrap()
+        .mismatch
+        .expect("a changed checkpoint is a mismatch");
+    assert_eq!(
+        (m.cycle, m.field.as_str()),
+        (bad.checkpoints[k].cycle, "checkpoint")
+    );
 
     // One bit of one command, halfway through: replay must name it.
     let k = records.len() / 2;
@@ -117,14 +171,36 @@ fn a_recorded_ndap_episode_replays_bit_for_bit_and_a_corrupted_one_does_not() {
 }
 
 #[test]
-fn a_window_that_starts_mid_run_is_refused_not_replayed_wrongly() {
+fn a_window_that_starts_mid_run_replays_from_its_first_checkpoint() {
     let mut config = ndap_config();
     config.task.max_seconds = 1.0;
     let rec = record_episodes(&config, 500);
     let dump = dump_of(&config, &rec);
     assert_eq!(dump.records.len(), 500);
-    match recording::replay(&dump, "test") {
-        Err(ReplayError::NotFromStart(first)) => assert!(first > 0),
-        other => panic!("expected NotFromStart, got {other:?}"),
+    let first = dump.first_cycle().unwrap();
+    assert!(first > 0, "the run outlasted the ring");
+    // One checkpoint every 50 cycles: the window holds 9 or 10.
+    assert!(dump.checkpoints.len() >= 9, "{}", dump.checkpoints.len());
+    let report = recording::replay(&dump, "test").unwrap();
+    assert_eq!(report.mismatch, None);
+    assert_eq!(report.from_cycle, dump.checkpoints[0].cycle);
+    assert_eq!(report.skipped, report.from_cycle - first);
+    assert!(report.skipped < 50);
+    assert_eq!(report.cycles + report.skipped, 500);
+    assert_eq!(
+        report.checkpoints_matched as usize,
+        dump.checkpoints.len() - 1
+    );
+
+    // Without a checkpoint (a window shorter than the spacing) it is
+    // refused, not replayed wrongly.
+    let mut short = dump.clone();
+    let from = report.from_cycle - first;
+    short.records.drain(..from as usize + 1);
+    short.records.truncate(40);
+    short.checkpoints.clear();
+    match recording::replay(&short, "test") {
+        Err(ReplayError::NoCheckpoint(c)) => assert_eq!(c, report.from_cycle + 1),
+        other => panic!("expected NoCheckpoint, got {other:?}"),
     }
 }

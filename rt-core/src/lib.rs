@@ -10,6 +10,7 @@
 
 pub mod alloc_count;
 pub mod clock;
+pub mod codec;
 pub mod ipc;
 pub mod kinematics;
 pub mod limits;

@@ -108,9 +108,11 @@
 //!
 //! Nothing here allocates after construction.
 
+use crate::codec::{Decoder, RestoreError, Sink, restore_bool};
 use crate::kinematics::{JointLimits, MAX_DOF};
 use crate::smoothing::{
-    Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput, SmoothingStatus, SupportedDofs,
+    CachedTrajectory, Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput,
+    SmoothingStatus, SupportedDofs,
 };
 
 /// Smallest accepted `robot.limit_scale`.
@@ -594,6 +596,9 @@ pub struct SmootherCounters {
 }
 
 /// One ruckig instance for either profile, held by value.
+// One per process: the few hundred bytes the 2-DoF variant wastes (its
+// cached input is smaller) are worth not chasing a Box on every cycle.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Engine {
     Seven(Smoother<7>),
@@ -907,6 +912,120 @@ impl JointSmoother {
         self.limiter.observe(&self.q, &self.dq, &self.ddq);
         clamp
     }
+}
+
+impl JointSmoother {
+    /// Its mutable state, for a controller checkpoint (no allocation):
+    /// `n_joints` u32; the commanded `q`, `dq`, `ddq` (7 each); `synced`;
+    /// `consecutive_failures` u32; the six counters; the limiter's
+    /// finite-difference anchor, allowed box and clamp counters; and
+    /// ruckig's cache (a bool, then [`CachedTrajectory::encode`]). The
+    /// limits themselves come from the config.
+    pub fn save_state(&self, out: &mut impl Sink) {
+        out.put_u32(self.n_joints() as u32);
+        out.put_f64s(&self.q);
+        out.put_f64s(&self.dq);
+        out.put_f64s(&self.ddq);
+        out.put_bool(self.synced);
+        out.put_u32(self.consecutive_failures);
+        let c = &self.counters;
+        for v in [
+            c.tracks,
+            c.brakes,
+            c.syncs,
+            c.rejected_targets,
+            c.smoothing_errors,
+            c.guard_brakes,
+        ] {
+            out.put_u64(v);
+        }
+        let l = &self.limiter;
+        out.put_f64s(&l.last_q);
+        out.put_bool(l.anchored);
+        out.put_f64s(&l.allow_lo);
+        out.put_f64s(&l.allow_hi);
+        out.put_u64(l.clamp_events);
+        out.put_u64(l.target_clamps);
+        match &self.engine {
+            Engine::Seven(s) => save_cache(out, s.cached()),
+            Engine::Two(s) => save_cache(out, s.cached()),
+        }
+    }
+
+    /// Puts back what [`Self::save_state`] wrote, on a smoother built from
+    /// the same config, and rebuilds ruckig's cache.
+    pub fn restore_state(&mut self, d: &mut Decoder<'_>) -> Result<(), RestoreError> {
+        const PART: &str = "smoother";
+        let n = d.u32() as usize;
+        if n != self.n_joints() {
+            return Err(RestoreError::new(
+                PART,
+                format!(
+                    "saved for {n} joints, but the config's profile has {}",
+                    self.n_joints()
+                ),
+            ));
+        }
+        d.f64s(&mut self.q);
+        d.f64s(&mut self.dq);
+        d.f64s(&mut self.ddq);
+        self.synced = restore_bool(d, PART, "synced")?;
+        self.consecutive_failures = d.u32();
+        let c = &mut self.counters;
+        for v in [
+            &mut c.tracks,
+            &mut c.brakes,
+            &mut c.syncs,
+            &mut c.rejected_targets,
+            &mut c.smoothing_errors,
+            &mut c.guard_brakes,
+        ] {
+            *v = d.u64();
+        }
+        let l = &mut self.limiter;
+        d.f64s(&mut l.last_q);
+        l.anchored = restore_bool(d, PART, "limiter.anchored")?;
+        d.f64s(&mut l.allow_lo);
+        d.f64s(&mut l.allow_hi);
+        l.clamp_events = d.u64();
+        l.target_clamps = d.u64();
+        let rebuilt = match &mut self.engine {
+            Engine::Seven(s) => restore_cache(d, s)?,
+            Engine::Two(s) => restore_cache(d, s)?,
+        };
+        rebuilt.map_err(|e| RestoreError::new(PART, e.to_string()))
+    }
+}
+
+fn save_cache<const N: usize>(out: &mut impl Sink, cached: Option<&CachedTrajectory<N>>) {
+    out.put_bool(cached.is_some());
+    if let Some(c) = cached {
+        c.encode(out);
+    }
+}
+
+/// Decodes a saved cache and rebuilds it on `s`: the outer error is a bad
+/// encoding, the inner one ruckig failing to rebuild it.
+fn restore_cache<const N: usize>(
+    d: &mut Decoder<'_>,
+    s: &mut Smoother<N>,
+) -> Result<Result<(), SmoothingError>, RestoreError>
+where
+    Dofs<N>: SupportedDofs,
+{
+    const PART: &str = "smoother";
+    let cached = if restore_bool(d, PART, "cache present")? {
+        Some(
+            CachedTrajectory::<N>::decode(d)
+                .ok_or_else(|| RestoreError::new(PART, "ruckig's cache is not a valid encoding"))?,
+        )
+    } else {
+        None
+    };
+    if d.overran() {
+        return Err(RestoreError::new(PART, "the checkpoint ends early"));
+    }
+    Ok(s.restore_cache(cached.as_ref()))
 }
 
 /// The highest position reached by the time-optimal stop (to zero velocity

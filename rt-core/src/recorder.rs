@@ -11,8 +11,15 @@
 //!   plus its timings.
 //! - [`write_dump`] / [`read_dump`]: a header (magic, version, profile,
 //!   rate, the config text and its hash) and fixed-size little-endian
-//!   records, encoded field by field (no in-memory layout, no padding).
+//!   records, encoded field by field (no in-memory layout, no padding),
+//!   then the controller [`Checkpoint`]s that fall inside the window.
+//! - [`Checkpoint`]: the controller's whole state before a cycle, as
+//!   opaque bytes (the controller defines their content), written into a
+//!   second, smaller ring every [`FlightRecorder::checkpoint_every`]
+//!   cycles, so that a window that starts mid-run can still be replayed
+//!   from its first checkpoint on.
 
+use crate::codec::{Decoder, Sink};
 use crate::wire::{JointCommand, MAX_JOINTS, RobotState};
 use core::cell::UnsafeCell;
 use std::io::{Read, Write};
@@ -247,18 +254,71 @@ impl<T: Copy> Ring<T> {
     }
 }
 
+/// Bytes a controller checkpoint may take. Its content is the
+/// controller's business (daemon/src/controller.rs, documented in
+/// docs/flight-recorder.md); the recorder only stores and files it.
+pub const CHECKPOINT_BYTES: usize = 4096;
+
+/// A checkpoint's window of the ring: one every `capacity / 10` cycles, so
+/// that any full window holds at least nine of them.
+pub const CHECKPOINTS_PER_RING: usize = 10;
+
+/// The controller's state just before cycle `cycle` (after cycle
+/// `cycle - 1` closed its record, before any input of `cycle`), encoded.
+#[derive(Clone, Copy, PartialEq)]
+pub struct Checkpoint {
+    pub cycle: u64,
+    /// Bytes of `bytes` in use.
+    pub len: u32,
+    pub bytes: [u8; CHECKPOINT_BYTES],
+}
+
+impl Checkpoint {
+    pub const fn zeroed() -> Self {
+        Self {
+            cycle: 0,
+            len: 0,
+            bytes: [0; CHECKPOINT_BYTES],
+        }
+    }
+
+    /// The encoded state.
+    pub fn payload(&self) -> &[u8] {
+        &self.bytes[..(self.len as usize).min(CHECKPOINT_BYTES)]
+    }
+}
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpoint")
+            .field("cycle", &self.cycle)
+            .field("len", &self.len)
+            .field("hash", &format_args!("{:016x}", bytes_hash(self.payload())))
+            .finish()
+    }
+}
+
 /// The flight recorder of one controller: a [`Ring`] of [`CycleRecord`]s
-/// with at most one writer.
+/// and a smaller one of [`Checkpoint`]s, with at most one writer.
 pub struct FlightRecorder {
     ring: Ring<CycleRecord>,
+    checkpoints: Ring<Checkpoint>,
+    checkpoint_every: u64,
     writer_taken: AtomicBool,
 }
 
 impl FlightRecorder {
-    /// Allocates and touches `capacity` records (call at start-up).
+    /// Allocates and touches `capacity` records and the checkpoints that
+    /// cover them (call at start-up).
     pub fn new(capacity: usize) -> Arc<Self> {
+        let capacity = capacity.max(1);
+        let every = (capacity / CHECKPOINTS_PER_RING).max(1);
         Arc::new(Self {
             ring: Ring::new(capacity, CycleRecord::zeroed()),
+            // The window's checkpoints, plus one the writer may be filling
+            // and one at the window's very end.
+            checkpoints: Ring::new(capacity.div_ceil(every) + 2, Checkpoint::zeroed()),
+            checkpoint_every: every as u64,
             writer_taken: AtomicBool::new(false),
         })
     }
@@ -274,6 +334,16 @@ impl FlightRecorder {
         self.ring.capacity()
     }
 
+    /// Checkpoint slots.
+    pub fn checkpoint_capacity(&self) -> usize {
+        self.checkpoints.capacity()
+    }
+
+    /// Cycles between two checkpoints.
+    pub fn checkpoint_every(&self) -> u64 {
+        self.checkpoint_every
+    }
+
     pub fn written(&self) -> u64 {
         self.ring.written()
     }
@@ -287,6 +357,23 @@ impl FlightRecorder {
     pub fn snapshot_into(&self, values: &mut Vec<CycleRecord>) -> (u64, u64) {
         self.ring.snapshot_into(values)
     }
+
+    /// The newest checkpoints into a reused buffer. Take them *after* the
+    /// records: a checkpoint the writer adds in between lies past the
+    /// records' window and is left out by [`checkpoints_in_window`].
+    pub fn checkpoints_into(&self, values: &mut Vec<Checkpoint>) {
+        self.checkpoints.snapshot_into(values);
+    }
+}
+
+/// Keeps the checkpoints a replay of `records` can start from: those of
+/// a cycle inside the window (a checkpoint of cycle `c` needs record `c`).
+pub fn checkpoints_in_window(checkpoints: &mut Vec<Checkpoint>, records: &[CycleRecord]) {
+    let (Some(first), Some(last)) = (records.first(), records.last()) else {
+        checkpoints.clear();
+        return;
+    };
+    checkpoints.retain(|c| (first.cycle..=last.cycle).contains(&c.cycle));
 }
 
 /// The unique write handle of a [`FlightRecorder`].
@@ -300,17 +387,36 @@ impl RecordWriter {
     pub fn write(&self, record: &CycleRecord) {
         self.recorder.ring.push(record);
     }
+
+    /// A checkpoint is due before cycle `next_cycle` (never before cycle 0:
+    /// replay builds that state from the config).
+    #[inline]
+    pub fn checkpoint_due(&self, next_cycle: u64) -> bool {
+        next_cycle > 0 && next_cycle.is_multiple_of(self.recorder.checkpoint_every)
+    }
+
+    /// Real-time safe, like [`Self::write`] (a 4 KiB slot copy).
+    #[inline]
+    pub fn write_checkpoint(&self, checkpoint: &Checkpoint) {
+        self.recorder.checkpoints.push(checkpoint);
+    }
 }
 
 // ---------------------------------------------------------------------------
 // The dump file.
 
 pub const MAGIC: [u8; 8] = *b"NDAPFREC";
-pub const FORMAT_VERSION: u32 = 1;
+/// Version 2 adds the checkpoint section (version 1 files, which have
+/// none, are still read).
+pub const FORMAT_VERSION: u32 = 2;
 /// Bytes of the fixed part of the header (the config text follows).
 pub const HEADER_FIXED_BYTES: usize = 104;
 /// Bytes of one encoded [`CycleRecord`].
 pub const RECORD_BYTES: usize = 880;
+/// Bytes of one checkpoint in a file: `cycle` u64, `len` u32, reserved
+/// u32, the payload's hash u64, then [`CHECKPOINT_BYTES`] of payload
+/// (zero past `len`).
+pub const CHECKPOINT_SLOT_BYTES: usize = 24 + CHECKPOINT_BYTES;
 
 /// Why a dump was written.
 pub mod reason {
@@ -351,6 +457,8 @@ pub struct DumpHeader {
 pub struct Dump {
     pub header: DumpHeader,
     pub records: Vec<CycleRecord>,
+    /// Checkpoints inside the records' window, oldest first.
+    pub checkpoints: Vec<Checkpoint>,
 }
 
 impl Dump {
@@ -373,20 +481,28 @@ pub enum DumpError {
 /// 64-bit FNV-1a of the config text: identifies the config a dump was
 /// recorded with (not a cryptographic hash).
 pub fn config_hash(text: &str) -> u64 {
+    bytes_hash(text.as_bytes())
+}
+
+/// 64-bit FNV-1a (not a cryptographic hash): catches a corrupted
+/// checkpoint before replay would start from it.
+pub fn bytes_hash(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in text.bytes() {
+    for &b in bytes {
         h ^= u64::from(b);
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     h
 }
 
-/// Writes `records` (contiguous cycles) under `header` to `path`, through a
-/// temporary file renamed into place, so a reader never sees half a dump.
+/// Writes `records` (contiguous cycles) and `checkpoints` (inside their
+/// window, oldest first) under `header` to `path`, through a temporary
+/// file renamed into place, so a reader never sees half a dump.
 pub fn write_dump(
     path: &Path,
     header: &DumpHeader,
     records: &[CycleRecord],
+    checkpoints: &[Checkpoint],
 ) -> Result<(), DumpError> {
     let io = |error| DumpError::Io {
         file: path.display().to_string(),
@@ -399,11 +515,16 @@ pub fn write_dump(
     let mut f =
         std::io::BufWriter::with_capacity(64 * 1024, std::fs::File::create(&tmp).map_err(io)?);
     let mut bytes = Vec::with_capacity(HEADER_FIXED_BYTES + header.config_toml.len());
-    encode_header(&mut bytes, header, records);
+    encode_header(&mut bytes, header, records, checkpoints.len());
     f.write_all(&bytes).map_err(io)?;
     for r in records {
         bytes.clear();
         encode_record(&mut bytes, r);
+        f.write_all(&bytes).map_err(io)?;
+    }
+    for c in checkpoints {
+        bytes.clear();
+        encode_checkpoint(&mut bytes, c);
         f.write_all(&bytes).map_err(io)?;
     }
     let f = f.into_inner().map_err(|e| io(e.into_error()))?;
@@ -418,8 +539,9 @@ fn tmp_path(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
-/// Reads and checks a dump: magic, version, sizes, the config hash, and
-/// that the records are consecutive cycles.
+/// Reads and checks a dump: magic, version, sizes, the config hash, that
+/// the records are consecutive cycles, and that every checkpoint is intact
+/// and inside the window.
 pub fn read_dump(path: &Path) -> Result<Dump, DumpError> {
     let file = path.display().to_string();
     let mut bytes = Vec::new();
@@ -432,27 +554,32 @@ pub fn read_dump(path: &Path) -> Result<Dump, DumpError> {
     decode(&bytes).map_err(|problem| DumpError::Format { file, problem })
 }
 
-fn encode_header(out: &mut Vec<u8>, h: &DumpHeader, records: &[CycleRecord]) {
+fn encode_header(
+    out: &mut Vec<u8>,
+    h: &DumpHeader,
+    records: &[CycleRecord],
+    checkpoint_count: usize,
+) {
     out.extend_from_slice(&MAGIC);
-    put_u32(out, FORMAT_VERSION);
-    put_u32(out, (HEADER_FIXED_BYTES + h.config_toml.len()) as u32);
-    put_u32(out, RECORD_BYTES as u32);
-    put_u32(out, h.reason);
-    put_u64(out, records.len() as u64);
-    put_u64(out, records.first().map_or(0, |r| r.cycle));
-    put_u64(out, h.capacity);
-    put_u64(out, h.dropped);
-    put_u64(out, h.written_unix_ns);
+    out.put_u32(FORMAT_VERSION);
+    out.put_u32((HEADER_FIXED_BYTES + h.config_toml.len()) as u32);
+    out.put_u32(RECORD_BYTES as u32);
+    out.put_u32(h.reason);
+    out.put_u64(records.len() as u64);
+    out.put_u64(records.first().map_or(0, |r| r.cycle));
+    out.put_u64(h.capacity);
+    out.put_u64(h.dropped);
+    out.put_u64(h.written_unix_ns);
     let mut profile = [0u8; 16];
     let name = h.profile.as_bytes();
     let n = name.len().min(15);
     profile[..n].copy_from_slice(&name[..n]);
     out.extend_from_slice(&profile);
-    put_u32(out, h.n_joints);
-    put_u32(out, h.rate_hz);
-    put_u64(out, config_hash(&h.config_toml));
-    put_u32(out, h.config_toml.len() as u32);
-    put_u32(out, 0);
+    out.put_u32(h.n_joints);
+    out.put_u32(h.rate_hz);
+    out.put_u64(config_hash(&h.config_toml));
+    out.put_u32(h.config_toml.len() as u32);
+    out.put_u32(checkpoint_count as u32);
     debug_assert_eq!(out.len(), HEADER_FIXED_BYTES);
     out.extend_from_slice(h.config_toml.as_bytes());
 }
@@ -471,18 +598,18 @@ fn decode(bytes: &[u8]) -> Result<Dump, String> {
             String::from_utf8_lossy(&MAGIC)
         ));
     }
-    let mut d = Decoder { bytes, at: 8 };
+    let mut d = Decoder::at(bytes, 8);
     let version = d.u32();
-    if version != FORMAT_VERSION {
+    if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(format!(
-            "format version {version}; this build reads version {FORMAT_VERSION}"
+            "format version {version}; this build reads versions 1 to {FORMAT_VERSION}"
         ));
     }
     let header_len = d.u32() as usize;
     let record_size = d.u32() as usize;
     if record_size != RECORD_BYTES {
         return Err(format!(
-            "record size {record_size} bytes; version {FORMAT_VERSION} records are {RECORD_BYTES} bytes"
+            "record size {record_size} bytes; version {version} records are {RECORD_BYTES} bytes"
         ));
     }
     let reason = d.u32();
@@ -498,16 +625,19 @@ fn decode(bytes: &[u8]) -> Result<Dump, String> {
     let rate_hz = d.u32();
     let hash = d.u64();
     let config_len = d.u32() as usize;
-    let _reserved = d.u32();
+    // Reserved (0) in version 1.
+    let checkpoint_count = u64::from(d.u32());
     if header_len != HEADER_FIXED_BYTES + config_len {
         return Err(format!(
             "header length {header_len} does not match {HEADER_FIXED_BYTES} + config length {config_len}"
         ));
     }
-    let expected = (header_len as u64).saturating_add(count.saturating_mul(RECORD_BYTES as u64));
+    let expected = (header_len as u64)
+        .saturating_add(count.saturating_mul(RECORD_BYTES as u64))
+        .saturating_add(checkpoint_count * CHECKPOINT_SLOT_BYTES as u64);
     if bytes.len() as u64 != expected {
         return Err(format!(
-            "{} bytes, but the header promises {count} records of {RECORD_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
+            "{} bytes, but the header promises {count} records of {RECORD_BYTES} bytes and {checkpoint_count} checkpoints of {CHECKPOINT_SLOT_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
             bytes.len(),
             if (bytes.len() as u64) < expected {
                 ": the file is truncated"
@@ -537,6 +667,27 @@ fn decode(bytes: &[u8]) -> Result<Dump, String> {
         }
         records.push(r);
     }
+    let last_cycle = (first_cycle + count).saturating_sub(1);
+    let mut checkpoints: Vec<Checkpoint> = Vec::with_capacity(checkpoint_count as usize);
+    for k in 0..checkpoint_count {
+        let c = decode_checkpoint(&mut d).map_err(|e| format!("checkpoint {k}: {e}"))?;
+        if count == 0 || !(first_cycle..=last_cycle).contains(&c.cycle) {
+            return Err(format!(
+                "checkpoint {k} is of cycle {}, outside the records' window {first_cycle}..={last_cycle}",
+                c.cycle
+            ));
+        }
+        if let Some(prev) = checkpoints.last()
+            && c.cycle <= prev.cycle
+        {
+            return Err(format!(
+                "checkpoint {k} is of cycle {} after one of cycle {}: checkpoints must be in cycle order",
+                c.cycle, prev.cycle
+            ));
+        }
+        checkpoints.push(c);
+    }
+    debug_assert!(!d.overran(), "the length check covers every field");
     Ok(Dump {
         header: DumpHeader {
             reason,
@@ -549,46 +700,87 @@ fn decode(bytes: &[u8]) -> Result<Dump, String> {
             config_toml,
         },
         records,
+        checkpoints,
     })
+}
+
+fn encode_checkpoint(out: &mut Vec<u8>, c: &Checkpoint) {
+    let start = out.len();
+    out.put_u64(c.cycle);
+    out.put_u32(c.len);
+    out.put_u32(0);
+    out.put_u64(bytes_hash(c.payload()));
+    out.put_bytes(&c.bytes);
+    debug_assert_eq!(out.len() - start, CHECKPOINT_SLOT_BYTES);
+}
+
+fn decode_checkpoint(d: &mut Decoder<'_>) -> Result<Checkpoint, String> {
+    let mut c = Checkpoint::zeroed();
+    c.cycle = d.u64();
+    c.len = d.u32();
+    let _reserved = d.u32();
+    let hash = d.u64();
+    c.bytes.copy_from_slice(d.take(CHECKPOINT_BYTES));
+    if c.len as usize > CHECKPOINT_BYTES {
+        return Err(format!(
+            "length {} is more than the {CHECKPOINT_BYTES} bytes a checkpoint holds",
+            c.len
+        ));
+    }
+    if bytes_hash(c.payload()) != hash {
+        return Err(format!(
+            "cycle {}: hash {hash:016x} does not match its {} bytes ({:016x}): the checkpoint is corrupt",
+            c.cycle,
+            c.len,
+            bytes_hash(c.payload())
+        ));
+    }
+    Ok(c)
 }
 
 /// Encodes one record in the documented field order.
 pub fn encode_record(out: &mut Vec<u8>, r: &CycleRecord) {
     let start = out.len();
-    put_u64(out, r.cycle);
-    put_u64(out, r.wake_ns);
-    put_u64(out, r.latency_ns);
-    put_u64(out, r.prev_compute_ns);
-    put_u32(out, r.flags);
-    put_u32(out, r.supervisor_state);
-    put_u32(out, r.n_requests);
-    put_u32(out, r.requests_dropped);
-    put_u32(out, r.chunk_result);
-    put_u32(out, r.chunk_len);
+    out.put_u64(r.cycle);
+    out.put_u64(r.wake_ns);
+    out.put_u64(r.latency_ns);
+    out.put_u64(r.prev_compute_ns);
+    out.put_u32(r.flags);
+    out.put_u32(r.supervisor_state);
+    out.put_u32(r.n_requests);
+    out.put_u32(r.requests_dropped);
+    out.put_u32(r.chunk_result);
+    out.put_u32(r.chunk_len);
     for q in &r.requests {
-        put_u32(out, q.op);
-        put_u32(out, q.result);
-        put_f64(out, q.x);
-        put_f64(out, q.y);
+        out.put_u32(q.op);
+        out.put_u32(q.result);
+        out.put_f64(q.x);
+        out.put_f64(q.y);
     }
     for t in &r.chunk_targets_m {
-        put_f64s(out, t);
+        out.put_f64s(t);
     }
-    let s = &r.state;
-    put_u32(out, s.abi_version);
-    put_u32(out, s.n_joints);
-    put_u64(out, s.seq);
-    put_u64(out, s.stamp_ns);
-    put_u64(out, s.sim_time_ns);
-    put_f64s(out, &s.q);
-    put_f64s(out, &s.dq);
-    put_f64s(out, &s.tau);
-    put_f64(out, s.gripper_width);
-    put_f64(out, s.gripper_force);
-    put_f64s(out, &s.ee_xy);
-    put_f64s(out, &s.object_pose);
-    put_f64(out, s.coverage);
-    put_u64(out, s.last_command_seq);
+    encode_state(out, &r.state);
+    encode_command(out, &r.command);
+    debug_assert_eq!(out.len() - start, RECORD_BYTES);
+}
+
+/// A [`RobotState`] in wire.md's field order (304 bytes).
+pub fn encode_state(out: &mut impl Sink, s: &RobotState) {
+    out.put_u32(s.abi_version);
+    out.put_u32(s.n_joints);
+    out.put_u64(s.seq);
+    out.put_u64(s.stamp_ns);
+    out.put_u64(s.sim_time_ns);
+    out.put_f64s(&s.q);
+    out.put_f64s(&s.dq);
+    out.put_f64s(&s.tau);
+    out.put_f64(s.gripper_width);
+    out.put_f64(s.gripper_force);
+    out.put_f64s(&s.ee_xy);
+    out.put_f64s(&s.object_pose);
+    out.put_f64(s.coverage);
+    out.put_u64(s.last_command_seq);
     for v in [
         s.rejected_commands,
         s.missed_commands,
@@ -599,21 +791,23 @@ pub fn encode_record(out: &mut Vec<u8>, r: &CycleRecord) {
         s.episode,
         s.reserved,
     ] {
-        put_u32(out, v);
+        out.put_u32(v);
     }
-    let c = &r.command;
-    put_u32(out, c.abi_version);
-    put_u32(out, c.n_joints);
-    put_u64(out, c.seq);
-    put_u64(out, c.stamp_ns);
-    put_u64(out, c.state_seq);
-    put_f64s(out, &c.q);
-    put_f64s(out, &c.dq);
-    put_f64(out, c.gripper_width);
-    put_f64(out, c.gripper_speed);
-    put_u32(out, c.mode_flags);
-    put_u32(out, c.reserved);
-    debug_assert_eq!(out.len() - start, RECORD_BYTES);
+}
+
+/// A [`JointCommand`] in wire.md's field order (168 bytes).
+pub fn encode_command(out: &mut impl Sink, c: &JointCommand) {
+    out.put_u32(c.abi_version);
+    out.put_u32(c.n_joints);
+    out.put_u64(c.seq);
+    out.put_u64(c.stamp_ns);
+    out.put_u64(c.state_seq);
+    out.put_f64s(&c.q);
+    out.put_f64s(&c.dq);
+    out.put_f64(c.gripper_width);
+    out.put_f64(c.gripper_speed);
+    out.put_u32(c.mode_flags);
+    out.put_u32(c.reserved);
 }
 
 fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
@@ -637,7 +831,14 @@ fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
     for t in &mut r.chunk_targets_m {
         d.f64s(t);
     }
-    let s = &mut r.state;
+    r.state = decode_state(d);
+    r.command = decode_command(d);
+    r
+}
+
+/// Reads what [`encode_state`] wrote.
+pub fn decode_state(d: &mut Decoder<'_>) -> RobotState {
+    let mut s = RobotState::zeroed();
     s.abi_version = d.u32();
     s.n_joints = d.u32();
     s.seq = d.u64();
@@ -660,7 +861,12 @@ fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
     s.fault_code = d.u32();
     s.episode = d.u32();
     s.reserved = d.u32();
-    let c = &mut r.command;
+    s
+}
+
+/// Reads what [`encode_command`] wrote.
+pub fn decode_command(d: &mut Decoder<'_>) -> JointCommand {
+    let mut c = JointCommand::zeroed();
     c.abi_version = d.u32();
     c.n_joints = d.u32();
     c.seq = d.u64();
@@ -672,55 +878,10 @@ fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
     c.gripper_speed = d.f64();
     c.mode_flags = d.u32();
     c.reserved = d.u32();
-    r
+    c
 }
 
 const _: () = assert!(MAX_JOINTS == 7, "RECORD_BYTES assumes 7 joints");
-
-fn put_u32(out: &mut Vec<u8>, v: u32) {
-    out.extend_from_slice(&v.to_le_bytes());
-}
-fn put_u64(out: &mut Vec<u8>, v: u64) {
-    out.extend_from_slice(&v.to_le_bytes());
-}
-/// f64 as its IEEE-754 bits: NaN payloads and -0.0 survive, which
-/// bit-for-bit replay needs.
-fn put_f64(out: &mut Vec<u8>, v: f64) {
-    put_u64(out, v.to_bits());
-}
-fn put_f64s(out: &mut Vec<u8>, v: &[f64]) {
-    for &x in v {
-        put_f64(out, x);
-    }
-}
-
-/// Reads little-endian fields; the caller has checked the length.
-struct Decoder<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl Decoder<'_> {
-    fn take(&mut self, n: usize) -> &[u8] {
-        let s = &self.bytes[self.at..self.at + n];
-        self.at += n;
-        s
-    }
-    fn u32(&mut self) -> u32 {
-        u32::from_le_bytes(self.take(4).try_into().expect("4 bytes"))
-    }
-    fn u64(&mut self) -> u64 {
-        u64::from_le_bytes(self.take(8).try_into().expect("8 bytes"))
-    }
-    fn f64(&mut self) -> f64 {
-        f64::from_bits(self.u64())
-    }
-    fn f64s(&mut self, out: &mut [f64]) {
-        for x in out {
-            *x = self.f64();
-        }
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -843,7 +1004,8 @@ mod tests {
         encode_record(&mut one, &records[0]);
         assert_eq!(one.len(), RECORD_BYTES);
         let path = tmp("roundtrip");
-        write_dump(&path, &header(), &records).unwrap();
+        let checkpoints = [checkpoint(6, 3), checkpoint(11, 4000)];
+        write_dump(&path, &header(), &records, &checkpoints).unwrap();
         let back = read_dump(&path).unwrap();
         std::fs::remove_file(&path).unwrap();
         assert_eq!(back.header, header());
@@ -857,13 +1019,94 @@ mod tests {
         }
         assert_eq!(back.records[0].state.dq[1].to_bits(), 0x7ff8_0000_dead_beef);
         assert!(back.records[0].state.q[3].is_sign_negative());
+        assert_eq!(back.checkpoints, checkpoints);
+    }
+
+    fn checkpoint(cycle: u64, len: u32) -> Checkpoint {
+        let mut c = Checkpoint::zeroed();
+        c.cycle = cycle;
+        c.len = len;
+        for (i, b) in c.bytes[..len as usize].iter_mut().enumerate() {
+            *b = (i as u64 * 31 + cycle) as u8;
+        }
+        c
+    }
+
+    #[test]
+    fn the_recorder_keeps_the_checkpoints_that_cover_its_window() {
+        let rec = FlightRecorder::new(100);
+        assert_eq!(rec.checkpoint_every(), 10);
+        let w = rec.writer().unwrap();
+        for cycle in 0..1000u64 {
+            w.write(&record(cycle));
+            if w.checkpoint_due(cycle + 1) {
+                w.write_checkpoint(&checkpoint(cycle + 1, 8));
+            }
+        }
+        let window = rec.snapshot();
+        let mut cps = Vec::new();
+        rec.checkpoints_into(&mut cps);
+        checkpoints_in_window(&mut cps, &window.values);
+        let cycles: Vec<u64> = cps.iter().map(|c| c.cycle).collect();
+        assert_eq!(window.values[0].cycle, 900);
+        assert_eq!(cycles, (90..=99).map(|k| k * 10).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_version_1_file_reads_as_one_without_checkpoints() {
+        let records: Vec<_> = (0..3).map(record).collect();
+        let path = tmp("v1");
+        write_dump(&path, &header(), &records, &[]).unwrap();
+        let mut b = std::fs::read(&path).unwrap();
+        b[8..12].copy_from_slice(&1u32.to_le_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let back = read_dump(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back.records.len(), 3);
+        assert!(back.checkpoints.is_empty());
+    }
+
+    #[test]
+    fn bad_checkpoints_are_named() {
+        let records: Vec<_> = (0..5).map(record).collect();
+        let path = tmp("badcp");
+        let check = |cps: &[Checkpoint], patch: &dyn Fn(&mut Vec<u8>), want: &str| {
+            write_dump(&path, &header(), &records, cps).unwrap();
+            let mut b = std::fs::read(&path).unwrap();
+            patch(&mut b);
+            std::fs::write(&path, &b).unwrap();
+            let e = read_dump(&path).unwrap_err().to_string();
+            assert!(e.contains(want), "{e:?} lacks {want:?}");
+        };
+        let at = HEADER_FIXED_BYTES + header().config_toml.len() + 5 * RECORD_BYTES;
+        check(
+            &[checkpoint(2, 50)],
+            &|b| b[at + 24 + 10] ^= 1,
+            "checkpoint 0: cycle 2: hash",
+        );
+        check(
+            &[checkpoint(9, 5)],
+            &|_| {},
+            "checkpoint 0 is of cycle 9, outside",
+        );
+        check(
+            &[checkpoint(3, 5), checkpoint(1, 5)],
+            &|_| {},
+            "checkpoint 1 is of cycle 1 after one of cycle 3",
+        );
+        check(
+            &[checkpoint(2, 5)],
+            &|b| b.truncate(b.len() - 1),
+            "truncated",
+        );
+        std::fs::remove_file(&path).unwrap();
     }
 
     #[test]
     fn bad_files_get_errors_that_name_the_file_and_the_problem() {
         let records: Vec<_> = (0..3).map(record).collect();
         let path = tmp("bad");
-        write_dump(&path, &header(), &records).unwrap();
+        write_dump(&path, &header(), &records, &[]).unwrap();
         let good = std::fs::read(&path).unwrap();
         let check = |bytes: &[u8], want: &str| {
             std::fs::write(&path, bytes).unwrap();

@@ -85,6 +85,7 @@
 
 use ndap_config::SafetyConfig;
 
+use crate::codec::{Decoder, RestoreError, Sink, restore_bool};
 use crate::wire::StatusSnapshot;
 
 /// The supervisor's states. [`Self::code`] is the wire code in
@@ -948,6 +949,90 @@ impl Supervisor {
                 Ok(accepted)
             }
         }
+    }
+}
+
+fn save_fault(out: &mut impl Sink, f: Option<FaultReason>) {
+    out.put_u32(f.map_or(0, FaultReason::code));
+    out.put_u32(f.map_or(0, FaultReason::robot_fault_code));
+}
+
+fn restore_fault(d: &mut Decoder<'_>, field: &str) -> Result<Option<FaultReason>, RestoreError> {
+    let (code, robot) = (d.u32(), d.u32());
+    Ok(match code {
+        0 => None,
+        1 => Some(FaultReason::StaleState),
+        2 => Some(FaultReason::RobotFault(robot)),
+        3 => Some(FaultReason::SmoothingError),
+        other => {
+            return Err(RestoreError::new(
+                "supervisor",
+                format!("{field} has fault code {other}; valid are 0 (none) to 3"),
+            ));
+        }
+    })
+}
+
+impl Supervisor {
+    /// Its mutable state, for a controller checkpoint (no allocation), in
+    /// declaration order: state code, the three fault reasons (code u32 and
+    /// robot fault code u32 each), the GOTO target, the stale tracking,
+    /// the robot's fault and stop, the exit request, the six counters. The
+    /// configuration comes from the config.
+    pub fn save_state(&self, out: &mut impl Sink) {
+        out.put_u32(self.state.code());
+        save_fault(out, self.brake_then);
+        save_fault(out, self.fault);
+        save_fault(out, self.last_fault);
+        out.put_f64s(&self.goto_target);
+        out.put_bool(self.seen_state);
+        out.put_u32(self.cycles_since_fresh);
+        out.put_bool(self.stale);
+        out.put_u32(self.robot_fault);
+        out.put_bool(self.robot_stopped);
+        out.put_bool(self.exit_requested);
+        let c = &self.counters;
+        for v in [
+            c.cycles,
+            c.transitions,
+            c.faults,
+            c.stale_events,
+            c.rejected_states,
+            c.refusals,
+        ] {
+            out.put_u64(v);
+        }
+    }
+
+    /// Puts back what [`Self::save_state`] wrote.
+    pub fn restore_state(&mut self, d: &mut Decoder<'_>) -> Result<(), RestoreError> {
+        const PART: &str = "supervisor";
+        let code = d.u32();
+        self.state = SupervisorState::from_code(code).ok_or_else(|| {
+            RestoreError::new(PART, format!("state code {code}; valid are 0 to 6"))
+        })?;
+        self.brake_then = restore_fault(d, "brake_then")?;
+        self.fault = restore_fault(d, "fault")?;
+        self.last_fault = restore_fault(d, "last_fault")?;
+        d.f64s(&mut self.goto_target);
+        self.seen_state = restore_bool(d, PART, "seen_state")?;
+        self.cycles_since_fresh = d.u32();
+        self.stale = restore_bool(d, PART, "stale")?;
+        self.robot_fault = d.u32();
+        self.robot_stopped = restore_bool(d, PART, "robot_stopped")?;
+        self.exit_requested = restore_bool(d, PART, "exit_requested")?;
+        let c = &mut self.counters;
+        for v in [
+            &mut c.cycles,
+            &mut c.transitions,
+            &mut c.faults,
+            &mut c.stale_events,
+            &mut c.rejected_states,
+            &mut c.refusals,
+        ] {
+            *v = d.u64();
+        }
+        Ok(())
     }
 }
 

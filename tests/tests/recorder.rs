@@ -2,7 +2,9 @@
 //! --realtime` and `ndapd` on their own instance. `ndapctl dump` writes a
 //! dump; killing the simulator (stale state → FAULT) writes one by itself;
 //! `ndap replay` reproduces every command of both bit for bit, and reports a
-//! mismatch (nonzero exit) on a dump with one corrupted command.
+//! mismatch (nonzero exit) on a dump with one corrupted command. With a
+//! ring shorter than the run, the dumps start mid-run and replay from
+//! their first controller checkpoint.
 
 mod common;
 
@@ -39,75 +41,160 @@ fn status(instance: &str) -> serde_json::Value {
     common::ndapctl_status(instance).expect("ndapd answers `ndapctl status`")
 }
 
-#[test]
-fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
-    for bin in [NDAP_SIM, NDAPD, NDAPCTL, NDAP] {
-        common::bin_path(bin);
-    }
-    let instance = common::unique_instance();
-    let dir = TempDir::new();
-    let dump_dir = dir.path().join("dumps");
-    let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
-        c.ipc.instance = instance.clone();
-        // The ring covers the whole test run from the daemon's first cycle,
-        // which is what makes the dumps replayable.
-        c.recorder.seconds = 60.0;
-        c.recorder.dump_dir = dump_dir.display().to_string();
-        c.planner.method = ndap_config::PlannerMethod::Ndap;
-        // A scheduling hiccup on the loaded test machine must not fault the
-        // daemon before the test kills the simulator (1 s at 1 kHz).
-        c.safety.stale_cycles = 1000;
-    });
-    let config = config.display().to_string();
-    let mut sim = Proc::spawn(
-        NDAP_SIM,
-        &["--config", &config, "--instance", &instance, "--realtime"],
-    );
-    {
-        let bus = common::Bus::new(&instance);
-        let mut client = bus.sim();
-        if let Err(e) = client
-            .rpc
-            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
+/// ndap-sim and ndapd on their own instance, the daemon recording
+/// `seconds` of cycles into `dumps/` and running NDAP.
+struct Rig {
+    instance: String,
+    dir: TempDir,
+    dump_dir: PathBuf,
+    sim: Proc,
+    daemon: Proc,
+}
+
+impl Rig {
+    fn start(seconds: f64) -> Self {
+        for bin in [NDAP_SIM, NDAPD, NDAPCTL, NDAP] {
+            common::bin_path(bin);
+        }
+        let instance = common::unique_instance();
+        let dir = TempDir::new();
+        let dump_dir = dir.path().join("dumps");
+        let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
+            c.ipc.instance = instance.clone();
+            c.recorder.seconds = seconds;
+            c.recorder.dump_dir = dump_dir.display().to_string();
+            c.planner.method = ndap_config::PlannerMethod::Ndap;
+            // A scheduling hiccup on the loaded test machine must not fault
+            // the daemon before the test kills the simulator (1 s at 1 kHz).
+            c.safety.stale_cycles = 1000;
+        });
+        let config = config.display().to_string();
+        let sim = Proc::spawn(
+            NDAP_SIM,
+            &["--config", &config, "--instance", &instance, "--realtime"],
+        );
         {
-            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
+            let bus = common::Bus::new(&instance);
+            let mut client = bus.sim();
+            if let Err(e) = client
+                .rpc
+                .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
+            {
+                panic!("the simulator does not answer: {e}\n{}", sim.stderr());
+            }
+        }
+        let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
+        common::wait_until(WAIT, "ndapd in IDLE", || {
+            assert!(daemon.is_running(), "ndapd exited:\n{}", daemon.stderr());
+            common::ndapctl_status(&instance).filter(|s| s["state"] == "IDLE")
+        });
+        Self {
+            instance,
+            dir,
+            dump_dir,
+            sim,
+            daemon,
         }
     }
-    let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
-    common::wait_until(WAIT, "ndapd in IDLE", || {
-        assert!(daemon.is_running(), "ndapd exited:\n{}", daemon.stderr());
-        common::ndapctl_status(&instance).filter(|s| s["state"] == "IDLE")
-    });
 
-    // A move, so the dump holds a request and real motion.
-    let out = common::ndapctl(&instance, &["goto", "200", "230"]);
-    assert_eq!(out.code, 0, "{}", out.text());
-    common::wait_until(WAIT, "the goto to finish", || {
-        (status(&instance)["state"] == "HOLD").then_some(())
-    });
+    /// A GOTO to its end, then RUN until the planner has planned `chunks`.
+    fn goto_then_run(&self, chunks: u64) {
+        let instance = &self.instance;
+        let out = common::ndapctl(instance, &["goto", "200", "230"]);
+        assert_eq!(out.code, 0, "{}", out.text());
+        common::wait_until(WAIT, "the goto to finish", || {
+            (status(instance)["state"] == "HOLD").then_some(())
+        });
+        let out = common::ndapctl(instance, &["start", "push-t"]);
+        assert_eq!(out.code, 0, "{}", out.text());
+        common::wait_until(Duration::from_secs(60), "chunks planned in RUN", || {
+            let s = status(instance);
+            assert_eq!(s["state"], "RUN", "{s}");
+            s["planner_latency"]["count"]
+                .as_u64()
+                .is_some_and(|n| n >= chunks)
+                .then_some(())
+        });
+    }
 
-    // RUN, so the dump holds the planner thread's chunks too.
-    let out = common::ndapctl(&instance, &["start", "push-t"]);
-    assert_eq!(out.code, 0, "{}", out.text());
-    common::wait_until(Duration::from_secs(60), "chunks planned in RUN", || {
-        let s = status(&instance);
-        assert_eq!(s["state"], "RUN", "{s}");
-        s["planner_latency"]["count"]
-            .as_u64()
-            .is_some_and(|n| n >= 10)
-            .then_some(())
-    });
+    /// `ndapctl dump`: the path, and the line it printed.
+    fn dump(&self) -> (PathBuf, String) {
+        let out = common::ndapctl(&self.instance, &["dump"]);
+        assert_eq!(out.code, 0, "{}", out.text());
+        let line = out.stdout.trim().to_string();
+        let shown = line
+            .strip_prefix("dumped: ")
+            .and_then(|l| l.split(" (").next())
+            .unwrap_or_else(|| panic!("no path in {line:?}"));
+        // A long path is shown as its name in the dump directory.
+        let path = match shown.strip_suffix(" in recorder.dump_dir") {
+            Some(name) => self.dump_dir.join(name),
+            None => PathBuf::from(shown),
+        };
+        (path, line)
+    }
+
+    /// Kills the simulator and waits for the daemon's FAULT dump.
+    fn fault_dump(&mut self) -> PathBuf {
+        self.sim.signal(libc::SIGKILL);
+        self.sim.expect_exit(WAIT);
+        let fault = common::wait_until(WAIT, "a FAULT dump", || {
+            dumps(&self.dump_dir, "-fault.ndaprec").pop()
+        });
+        let s = status(&self.instance);
+        assert_eq!(s["state"], "FAULT", "{s}");
+        fault
+    }
+}
+
+#[test]
+fn a_ring_shorter_than_the_run_gives_dumps_that_replay_from_a_checkpoint() {
+    // One second of cycles; the daemon runs for several.
+    let mut rig = Rig::start(1.0);
+    rig.goto_then_run(15);
+    let (manual, line) = rig.dump();
+    assert!(line.contains("replayable from cycle"), "{line}");
+    let fault = rig.fault_dump();
+    for (name, path) in [("manual", &manual), ("fault", &fault)] {
+        let dump = recorder::read_dump(path).unwrap();
+        let first = dump.first_cycle().unwrap();
+        assert!(first > 0, "{name}: the run outlasted the 1 s ring");
+        assert!(!dump.checkpoints.is_empty(), "{name}: no checkpoint");
+        let (code, text) = replay(path);
+        assert_eq!(code, 0, "ndap replay of the {name} dump:\n{text}");
+        assert!(
+            text.contains(&format!(
+                "starting from the checkpoint at cycle {}",
+                dump.checkpoints[0].cycle
+            )) && text.contains("identical bit for bit"),
+            "{text}"
+        );
+        println!("{name} dump (1 s ring): {text}");
+    }
+    // The FAULT dump holds the RUN that was interrupted: chunks, then the
+    // braking and the FAULT, all replayed from a checkpoint taken in RUN
+    // or after it.
+    let dump = recorder::read_dump(&fault).unwrap();
+    assert_eq!(
+        dump.records.last().unwrap().supervisor_state,
+        ndap_rt::supervisor::SupervisorState::Fault.code()
+    );
+    rig.daemon.terminate(Proc::GRACE);
+}
+
+#[test]
+fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
+    // The ring covers the whole test run from the daemon's first cycle:
+    // the dumps replay from a controller built from the config.
+    let mut rig = Rig::start(60.0);
+
+    // A move, so the dump holds a request and real motion; then RUN, so
+    // it holds the planner thread's chunks too.
+    rig.goto_then_run(10);
 
     // 1. `ndapctl dump`.
-    let out = common::ndapctl(&instance, &["dump"]);
-    assert_eq!(out.code, 0, "{}", out.text());
-    let line = out.stdout.trim();
-    let path = line
-        .strip_prefix("dumped: ")
-        .and_then(|l| l.split(" (").next())
-        .unwrap_or_else(|| panic!("no path in {line:?}"));
-    assert!(line.contains("replayable"), "{line}");
-    let manual = PathBuf::from(path);
+    let (manual, line) = rig.dump();
+    assert!(line.contains("replayable)"), "{line}");
     let dump = recorder::read_dump(&manual).unwrap();
     assert_eq!(dump.first_cycle(), Some(0));
     assert!(
@@ -128,13 +215,7 @@ fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
     println!("manual dump: {text}");
 
     // 2. A FAULT: the simulator dies, the state goes stale.
-    sim.signal(libc::SIGKILL);
-    sim.expect_exit(WAIT);
-    let fault = common::wait_until(WAIT, "a FAULT dump", || {
-        dumps(&dump_dir, "-fault.ndaprec").pop()
-    });
-    let s = status(&instance);
-    assert_eq!(s["state"], "FAULT", "{s}");
+    let fault = rig.fault_dump();
     let dump = recorder::read_dump(&fault).unwrap();
     let last = dump.records.last().unwrap();
     assert_eq!(
@@ -158,7 +239,7 @@ fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
     // command.q[0] is at byte 744 of a record (docs/flight-recorder.md).
     let at = header + k * recorder::RECORD_BYTES + 744;
     bytes[at] ^= 1;
-    let bad = dir.path().join("corrupted.ndaprec");
+    let bad = rig.dir.path().join("corrupted.ndaprec");
     std::fs::write(&bad, &bytes).unwrap();
     let (code, text) = replay(&bad);
     assert_ne!(code, 0, "a corrupted dump replayed clean:\n{text}");
@@ -168,7 +249,7 @@ fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
     );
 
     // 4. A truncated file: a clear error naming the file.
-    let cut = dir.path().join("truncated.ndaprec");
+    let cut = rig.dir.path().join("truncated.ndaprec");
     std::fs::write(&cut, &bytes[..bytes.len() - 10]).unwrap();
     let (code, text) = replay(&cut);
     assert_ne!(code, 0);
@@ -177,5 +258,5 @@ fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
         "{text}"
     );
 
-    daemon.terminate(Proc::GRACE);
+    rig.daemon.terminate(Proc::GRACE);
 }

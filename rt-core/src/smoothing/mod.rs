@@ -36,10 +36,17 @@
 //! cycle without a separate "set state" call, and a recorded episode replays
 //! from exactly these inputs. It costs nothing: ruckig caches the last input
 //! and its trajectory, and only recalculates when the input changed, so
-//! feeding back the previous output just samples the cached trajectory. For a
-//! bit-exact replay, start from the first cycle of the episode (or call
-//! [`Smoother::reset`] at the same cycles), because a cache hit and a fresh
-//! calculation from the same state can differ in the last bits.
+//! feeding back the previous output just samples the cached trajectory.
+//!
+//! # The cache, and bit-exact replay
+//! A cache hit and a fresh calculation from the same state can differ in the
+//! last bits, so a command depends on the input *and* on what ruckig has
+//! cached. The smoother therefore keeps, on the Rust side, what the cache
+//! holds: the input of the call that last computed a trajectory and how many
+//! calls have sampled it since ([`CachedTrajectory`]). That is enough to
+//! rebuild the C++ state exactly ([`Smoother::restore_cache`]: recompute from
+//! that input, then sample it as often again), which is how the flight
+//! recorder's checkpoints resume a replay in the middle of a run.
 //!
 //! # Braking
 //! [`Smoother::brake`] stops within the acceleration and jerk limits using
@@ -55,6 +62,7 @@
 
 mod ffi;
 
+use crate::codec::{Decoder, Sink};
 use std::ptr::NonNull;
 
 /// Marker type that carries a DoF count; see [`SupportedDofs`].
@@ -297,6 +305,10 @@ pub enum SmoothingError {
     Exception,
     #[error("ruckig shim returned unknown code {0}")]
     UnknownCode(i32),
+    #[error(
+        "rebuilding ruckig's cached trajectory: call {call} of {calls} did not behave as when it was cached (a checkpoint that does not match this build of ruckig)"
+    )]
+    CacheRebuild { call: u64, calls: u64 },
 }
 
 impl SmoothingError {
@@ -333,6 +345,101 @@ fn status_from_code(code: i32) -> Result<SmoothingStatus, SmoothingError> {
     }
 }
 
+/// Which call computed a trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SmoothingCall {
+    /// [`Smoother::update`]: position control toward the target.
+    Update,
+    /// [`Smoother::brake`]: velocity control to rest.
+    Brake,
+}
+
+/// What ruckig has cached: the trajectory computed by `call` on `input`,
+/// sampled by `calls` calls so far (the computing one included). ruckig
+/// then holds `input` with its current state advanced to the last output,
+/// and its trajectory time at `calls` control cycles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CachedTrajectory<const N: usize> {
+    pub call: SmoothingCall,
+    pub input: SmoothingInput<N>,
+    pub calls: u64,
+}
+
+impl<const N: usize> CachedTrajectory<N> {
+    /// Field by field: `call` u32 (0 update, 1 brake), `calls` u64, then
+    /// the input (see [`SmoothingInput::encode`]).
+    pub fn encode(&self, out: &mut impl Sink) {
+        out.put_u32(match self.call {
+            SmoothingCall::Update => 0,
+            SmoothingCall::Brake => 1,
+        });
+        out.put_u64(self.calls);
+        self.input.encode(out);
+    }
+
+    /// Reads what [`Self::encode`] wrote; `None` for an unknown call code or
+    /// a bad option flag.
+    pub fn decode(d: &mut Decoder<'_>) -> Option<Self> {
+        let call = match d.u32() {
+            0 => SmoothingCall::Update,
+            1 => SmoothingCall::Brake,
+            _ => return None,
+        };
+        let calls = d.u64();
+        let input = SmoothingInput::decode(d)?;
+        Some(Self { call, input, calls })
+    }
+}
+
+impl<const N: usize> SmoothingInput<N> {
+    /// The nine arrays in declaration order, then `min_velocity` and
+    /// `min_acceleration` each as a bool and N values (zero when `None`).
+    pub fn encode(&self, out: &mut impl Sink) {
+        for a in [
+            &self.current_position,
+            &self.current_velocity,
+            &self.current_acceleration,
+            &self.target_position,
+            &self.target_velocity,
+            &self.target_acceleration,
+            &self.max_velocity,
+            &self.max_acceleration,
+            &self.max_jerk,
+        ] {
+            out.put_f64s(a);
+        }
+        for o in [&self.min_velocity, &self.min_acceleration] {
+            out.put_bool(o.is_some());
+            out.put_f64s(o.as_ref().unwrap_or(&[0.0; N]));
+        }
+    }
+
+    /// Reads what [`Self::encode`] wrote; `None` for a bad option flag.
+    pub fn decode(d: &mut Decoder<'_>) -> Option<Self> {
+        let mut i = Self::at_rest([0.0; N], [0.0; N], [0.0; N], [0.0; N]);
+        for a in [
+            &mut i.current_position,
+            &mut i.current_velocity,
+            &mut i.current_acceleration,
+            &mut i.target_position,
+            &mut i.target_velocity,
+            &mut i.target_acceleration,
+            &mut i.max_velocity,
+            &mut i.max_acceleration,
+            &mut i.max_jerk,
+        ] {
+            d.f64s(a);
+        }
+        for o in [&mut i.min_velocity, &mut i.min_acceleration] {
+            let some = d.bool()?;
+            let mut v = [0.0; N];
+            d.f64s(&mut v);
+            *o = some.then_some(v);
+        }
+        Some(i)
+    }
+}
+
 /// A ruckig instance for N DoFs with a fixed control cycle.
 ///
 /// Construction allocates the C++ object once; [`Self::update`],
@@ -343,6 +450,8 @@ where
 {
     handle: NonNull<ffi::Handle>,
     delta_time: f64,
+    /// What the C++ object has cached (None: nothing, or forgotten).
+    cache: Option<CachedTrajectory<N>>,
 }
 
 /// The `panda7` arm.
@@ -371,7 +480,11 @@ where
         // SAFETY: plain call; the shim returns NULL on failure.
         let raw = unsafe { (Self::OPS.create)(delta_time) };
         let handle = NonNull::new(raw).ok_or(SmoothingError::CreateFailed)?;
-        Ok(Self { handle, delta_time })
+        Ok(Self {
+            handle,
+            delta_time,
+            cache: None,
+        })
     }
 
     /// The control cycle [s] this instance was created with.
@@ -382,8 +495,80 @@ where
     /// Forgets the cached trajectory: the next update recalculates from its
     /// input even if the input did not change.
     pub fn reset(&mut self) {
+        self.cache = None;
         // SAFETY: the handle is live and exclusively borrowed.
         unsafe { (Self::OPS.reset)(self.handle.as_ptr()) }
+    }
+
+    /// What ruckig has cached, as a checkpoint stores it.
+    pub fn cached(&self) -> Option<&CachedTrajectory<N>> {
+        self.cache.as_ref()
+    }
+
+    /// Rebuilds ruckig's cache as `cached` describes it: recomputes the
+    /// trajectory from its input, then samples it `calls - 1` more times
+    /// feeding each output back, exactly as the calls that built it did.
+    /// Afterwards every call gives the same bits as it would have on the
+    /// original instance. Costs one sample (~0.1 µs) per cached call; off
+    /// the real-time path only.
+    pub fn restore_cache(
+        &mut self,
+        cached: Option<&CachedTrajectory<N>>,
+    ) -> Result<(), SmoothingError> {
+        self.reset();
+        let Some(c) = cached else {
+            return Ok(());
+        };
+        let mut input = c.input;
+        let mut output = SmoothingOutput::default();
+        for k in 0..c.calls {
+            match c.call {
+                SmoothingCall::Update => self.update(&input, &mut output)?,
+                SmoothingCall::Brake => self.brake(&input, &mut output)?,
+            };
+            if output.new_calculation != (k == 0) {
+                self.reset();
+                return Err(SmoothingError::CacheRebuild {
+                    call: k + 1,
+                    calls: c.calls,
+                });
+            }
+            output.pass_to_input(&mut input);
+        }
+        Ok(())
+    }
+
+    /// Keeps [`Self::cached`] in step with the C++ object after a call.
+    fn note_call(
+        &mut self,
+        call: SmoothingCall,
+        input: &SmoothingInput<N>,
+        code: i32,
+        output: &mut SmoothingOutput<N>,
+        info: &ffi::Info,
+    ) -> Result<SmoothingStatus, SmoothingError> {
+        match status_from_code(code) {
+            Ok(status) => {
+                output.apply_info(info);
+                if output.new_calculation {
+                    self.cache = Some(CachedTrajectory {
+                        call,
+                        input: *input,
+                        calls: 1,
+                    });
+                } else if let Some(c) = &mut self.cache {
+                    c.calls += 1;
+                }
+                Ok(status)
+            }
+            Err(e) => {
+                // A failed calculation may have overwritten part of ruckig's
+                // cached trajectory while keeping its old input: never
+                // sample that; the next call recalculates.
+                self.reset();
+                Err(e)
+            }
+        }
     }
 
     /// One control cycle towards `input`'s target state.
@@ -420,9 +605,7 @@ where
                 &mut info,
             )
         };
-        let status = status_from_code(code)?;
-        output.apply_info(&info);
-        Ok(status)
+        self.note_call(SmoothingCall::Update, input, code, output, &info)
     }
 
     /// One control cycle of a stop within limits, from `input`'s current
@@ -454,9 +637,7 @@ where
                 &mut info,
             )
         };
-        let status = status_from_code(code)?;
-        output.apply_info(&info);
-        Ok(status)
+        self.note_call(SmoothingCall::Brake, input, code, output, &info)
     }
 }
 
@@ -601,6 +782,107 @@ mod tests {
             assert!(out.new_velocity[d].abs() < 1e-9);
             assert!(out.new_acceleration[d].abs() < 1e-9);
         }
+    }
+
+    /// The input of cycle `k` of a run that re-targets and brakes now and
+    /// then, continuing from `prev` (the previous output, fed back).
+    fn scripted_call(k: u64, input: &mut SmoothingInput<7>) -> SmoothingCall {
+        let targets = [0.4, -0.3, 0.1];
+        input.target_position = [targets[(k / 700) as usize % 3]; 7];
+        input.target_position[2] = -0.2;
+        if (k / 350) % 4 == 3 {
+            SmoothingCall::Brake
+        } else {
+            SmoothingCall::Update
+        }
+    }
+
+    fn call(
+        s: &mut Smoother7,
+        c: SmoothingCall,
+        i: &SmoothingInput<7>,
+        o: &mut SmoothingOutput<7>,
+    ) {
+        match c {
+            SmoothingCall::Update => s.update(i, o).unwrap(),
+            SmoothingCall::Brake => s.brake(i, o).unwrap(),
+        };
+    }
+
+    #[test]
+    fn a_restored_cache_continues_bit_for_bit() {
+        let limits = |i: &mut SmoothingInput<7>| {
+            i.max_velocity = [1.0; 7];
+            i.max_acceleration = [3.0; 7];
+            i.max_jerk = [30.0; 7];
+        };
+        let mut original = Smoother7::new(0.001).unwrap();
+        let mut input = SmoothingInput::at_rest([0.0; 7], [1.0; 7], [3.0; 7], [30.0; 7]);
+        limits(&mut input);
+        let mut out = SmoothingOutput::default();
+        let mut recalculations = 0;
+        // Resume from a checkpoint at several points: mid-trajectory, just
+        // after a re-target, mid-brake, after the trajectory finished.
+        for resume_at in [1u64, 333, 700, 701, 1100, 2000, 2799] {
+            let mut s = Smoother7::new(0.001).unwrap();
+            let mut i = SmoothingInput::at_rest([0.0; 7], [1.0; 7], [3.0; 7], [30.0; 7]);
+            let mut o = SmoothingOutput::default();
+            for k in 0..resume_at {
+                let c = scripted_call(k, &mut i);
+                call(&mut s, c, &i, &mut o);
+                o.pass_to_input(&mut i);
+            }
+            let cached = *s.cached().unwrap();
+            let mut resumed = Smoother7::new(0.001).unwrap();
+            resumed.restore_cache(Some(&cached)).unwrap();
+            assert_eq!(resumed.cached(), Some(&cached));
+            let mut i2 = i;
+            let mut o2 = o;
+            for k in resume_at..2800 {
+                let c = scripted_call(k, &mut i);
+                scripted_call(k, &mut i2);
+                call(&mut s, c, &i, &mut o);
+                call(&mut resumed, c, &i2, &mut o2);
+                for d in 0..7 {
+                    assert_eq!(
+                        (o.new_position[d].to_bits(), o.new_velocity[d].to_bits()),
+                        (o2.new_position[d].to_bits(), o2.new_velocity[d].to_bits()),
+                        "resumed at {resume_at}: cycle {k}, dof {d}"
+                    );
+                }
+                assert_eq!(o.time.to_bits(), o2.time.to_bits());
+                o.pass_to_input(&mut i);
+                o2.pass_to_input(&mut i2);
+            }
+        }
+        // The scripted run does exercise the cache: most calls are hits.
+        for k in 0..2800 {
+            let c = scripted_call(k, &mut input);
+            call(&mut original, c, &input, &mut out);
+            recalculations += u32::from(out.new_calculation);
+            out.pass_to_input(&mut input);
+        }
+        assert!((4..100).contains(&recalculations), "{recalculations}");
+    }
+
+    #[test]
+    fn a_cache_survives_its_encoding() {
+        let mut s = Smoother2::new(0.001).unwrap();
+        let mut input = input2();
+        input.min_acceleration = Some([-1.5, -0.75]);
+        let mut out = SmoothingOutput::default();
+        for _ in 0..10 {
+            s.update(&input, &mut out).unwrap();
+            out.pass_to_input(&mut input);
+        }
+        let cached = *s.cached().unwrap();
+        assert_eq!(cached.calls, 10);
+        let mut bytes = Vec::new();
+        cached.encode(&mut bytes);
+        let back = CachedTrajectory::<2>::decode(&mut Decoder::new(&bytes)).unwrap();
+        assert_eq!(back, cached);
+        s.reset();
+        assert_eq!(s.cached(), None, "a reset forgets the cache");
     }
 
     #[test]

@@ -1,9 +1,14 @@
 //! `ndap replay PATH`: re-run the controller on a flight-recorder dump and
 //! check that it reproduces every command bit for bit.
 //!
+//! A window that starts at the controller's first cycle is replayed from a
+//! controller built from the embedded config; one that starts mid-run from
+//! its first controller checkpoint (the cycles before it are reported as
+//! not checked).
+//!
 //! Exit status: 0 when every cycle matched; 1 on a mismatch (the first one
 //! is printed) or when the file cannot be replayed (bad, truncated, or a
-//! window that does not start at the controller's first cycle).
+//! mid-run window without a checkpoint).
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -45,6 +50,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         let value = serde_json::json!({
             "file": args.path.display().to_string(),
             "cycles_in_file": dump.records.len(),
+            "checkpoints_in_file": dump.checkpoints.len(),
+            "replayed_from_cycle": report.from_cycle,
+            "cycles_not_checked": report.skipped,
+            "checkpoints_matched": report.checkpoints_matched,
             "cycles_replayed": report.cycles,
             "commands_compared": report.commands,
             "identical": m.is_none(),
@@ -58,10 +67,22 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         std::fs::write(path, serde_json::to_string_pretty(&value)? + "\n")
             .map_err(|e| anyhow::anyhow!("cannot write --json {}: {e}", path.display()))?;
     }
+    if report.from_cycle > 0 {
+        println!(
+            "starting from the checkpoint at cycle {} (the first of {} in the file); the {} cycles before it are not checked",
+            report.from_cycle,
+            dump.checkpoints.len(),
+            report.skipped
+        );
+    }
     match &report.mismatch {
         None => {
+            let checkpoints = match report.checkpoints_matched {
+                0 => String::new(),
+                n => format!(", and the controller's state at {n} later checkpoints"),
+            };
             println!(
-                "replayed {} cycles: all {} commands identical bit for bit",
+                "replayed {} cycles: all {} commands identical bit for bit{checkpoints}",
                 report.cycles, report.commands
             );
             Ok(())

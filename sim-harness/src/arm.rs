@@ -274,24 +274,45 @@ impl ArmEmulator {
                 if self.missed >= self.miss_limit {
                     self.stopped = Some(StopReason::Communication);
                 } else {
-                    // Extrapolate the servo target at constant velocity. The
-                    // next command is still checked against the last real
-                    // one, over their seq spacing: a late command (the next
-                    // seq, one tick later) is then the smooth continuation
-                    // it is, and a skipped seq widens the span.
-                    for i in 0..self.n_joints() {
-                        self.target_q[i] = (self.target_q[i] + self.cmd_v[i] * self.dt)
-                            .clamp(self.limits.q_min[i], self.limits.q_max[i]);
-                    }
+                    self.extrapolate_target();
                 }
             }
         }
+        self.move_joints();
+        applied
+    }
+
+    /// Advances one tick that the emulator itself could not run on time
+    /// (its process was held off the CPU): the servo target is
+    /// extrapolated as for a missing command, but the tick is not counted
+    /// as a missed command, because the command stream was not at fault. A
+    /// real arm keeps its own 1 kHz clock; skipping these ticks instead
+    /// would squeeze the motion of several commands into one tick, and the
+    /// measured velocity would spike past the limits.
+    pub fn step_late(&mut self) {
+        if self.stopped.is_none() && self.session {
+            self.extrapolate_target();
+        }
+        self.move_joints();
+    }
+
+    /// Extrapolates the servo target at constant velocity. The next command
+    /// is still checked against the last real one, over their seq spacing:
+    /// a late command (the next seq, one tick later) is then the smooth
+    /// continuation it is, and a skipped seq widens the span.
+    fn extrapolate_target(&mut self) {
+        for i in 0..self.n_joints() {
+            self.target_q[i] = (self.target_q[i] + self.cmd_v[i] * self.dt)
+                .clamp(self.limits.q_min[i], self.limits.q_max[i]);
+        }
+    }
+
+    fn move_joints(&mut self) {
         if self.stopped.is_some() {
             self.brake();
         } else {
             self.servo();
         }
-        applied
     }
 
     /// Joint servo: critically damped tracking of the set-point
@@ -456,6 +477,60 @@ mod tests {
             }
         }
         assert_eq!(a.stopped(), None);
+    }
+
+    /// The peak measured speed while following a 0.3 m/s ramp whose
+    /// emulator stalls for 8 ticks every 100, either ticking the stall late
+    /// (`catch_up`) or skipping it (one tick then carries 8 ticks of motion).
+    fn peak_speed_through_stalls(catch_up: bool) -> (f64, u32) {
+        let mut a = arm();
+        let v = 0.3;
+        // Up to speed along a cosine in 0.2 s (2.4 m/s², 37 m/s³).
+        let ramp = 0.2;
+        let x = |t: f64| {
+            let pi = core::f64::consts::PI;
+            if t < ramp {
+                0.2 + 0.5 * v * (t - ramp / pi * (pi * t / ramp).sin())
+            } else {
+                0.2 + 0.5 * v * ramp + v * (t - ramp)
+            }
+        };
+        let mut peak: f64 = 0.0;
+        let mut k = 0u64;
+        while k < 600 {
+            let x = x(k as f64 * 1e-3);
+            assert!(a.step(Some(&sp(k, x, 0.2))), "seq {k}: {:?}", a.stopped());
+            peak = peak.max(a.dq()[0].abs());
+            if k % 100 == 50 && k > 200 {
+                // Stalled: the daemon published 7 commands nobody read.
+                if catch_up {
+                    for _ in 0..7 {
+                        a.step_late();
+                        peak = peak.max(a.dq()[0].abs());
+                    }
+                }
+                k += 8;
+            } else {
+                k += 1;
+            }
+        }
+        (peak, a.total_missed())
+    }
+
+    #[test]
+    fn late_ticks_keep_the_measured_velocity_smooth_and_count_no_missed_command() {
+        let (smooth, missed) = peak_speed_through_stalls(true);
+        let (jumpy, _) = peak_speed_through_stalls(false);
+        // Skipping the stall's ticks puts 8 ticks of motion into one: even
+        // through the servo's 60 Hz filter the measured speed doubles (the
+        // daemon rejects a state above 1.5× the hardware limit, which a
+        // fast motion and a longer stall reach).
+        assert!(smooth < 0.3 * 1.05, "{smooth}");
+        assert!(jumpy > 0.3 * 1.8, "{jumpy}");
+        assert_eq!(
+            missed, 0,
+            "the emulator's own lateness is no missed command"
+        );
     }
 
     #[test]

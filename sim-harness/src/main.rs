@@ -266,7 +266,20 @@ fn run_realtime(
     let mut held: Option<JointCommand> = None;
     publish(ports, faults, sim.tick_count(), sim.state());
     while !signals::terminate_requested() && sim.tick_count() < max_ticks {
-        clock.wait();
+        // Deadlines missed while the process was off the CPU are ticked
+        // now (up to the arm's missed-command limit: a longer stall is an
+        // outage, not a hiccup, and simulated time falls behind), so that
+        // the arm moves as one with its own 1 kHz clock would.
+        let missed = clock
+            .wait()
+            .missed
+            .min(u64::from(config.sim.missed_command_limit));
+        for _ in 0..missed {
+            if sim.tick_count() + 1 >= max_ticks {
+                break;
+            }
+            sim.tick_late();
+        }
         let mut command = take_command(ports, sim);
         if let (Some(p), Some(c)) = (probe.as_deref_mut(), &command) {
             p.received(c, wire::monotonic_ns(), true, u64::MAX);

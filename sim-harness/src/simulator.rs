@@ -198,6 +198,20 @@ impl Simulator {
             }
         }
         let applied = self.arm.step(setpoint.as_ref());
+        self.advance(applied)
+    }
+
+    /// A tick the realtime loop missed (the process was held off the CPU
+    /// past its deadline), run late so that simulated time keeps up with
+    /// the wall clock: no command is read, and the arm continues as for a
+    /// missing command without counting one ([`ArmEmulator::step_late`]).
+    pub fn tick_late(&mut self) -> &RobotState {
+        self.arm.step_late();
+        self.advance(false)
+    }
+
+    /// Everything of a tick after the arm's step.
+    fn advance(&mut self, applied: bool) -> &RobotState {
         if let Some(g) = self.gripper.as_mut() {
             g.step(self.tick_dt);
         }

@@ -593,6 +593,10 @@ pub struct SmootherCounters {
     /// Cycles in which ruckig's plan would have left the position box and
     /// a brake cycle was commanded instead.
     pub guard_brakes: u64,
+    /// ruckig calls that computed a new trajectory (the others sampled the
+    /// cached one, ~40× cheaper): a new target, a re-sync, a switch between
+    /// tracking and braking, or a state that was not fed back unchanged.
+    pub recalculations: u64,
 }
 
 /// One ruckig instance for either profile, held by value.
@@ -786,6 +790,7 @@ impl JointSmoother {
         };
         match result {
             Ok(status) => {
+                self.count_recalculation();
                 self.consecutive_failures = 0;
                 let guarded = self
                     .limiter
@@ -889,9 +894,22 @@ impl JointSmoother {
             self.counters.smoothing_errors += 1;
             self.dq = [0.0; MAX_DOF];
             self.ddq = [0.0; MAX_DOF];
+        } else {
+            self.count_recalculation();
         }
         let clamp = self.publish(out_q, out_dq);
         (result, clamp)
+    }
+
+    /// After a successful ruckig call: it computed a new trajectory.
+    fn count_recalculation(&mut self) {
+        let calls = match &self.engine {
+            Engine::Seven(s) => s.cached().map(|c| c.calls),
+            Engine::Two(s) => s.cached().map(|c| c.calls),
+        };
+        if calls == Some(1) {
+            self.counters.recalculations += 1;
+        }
     }
 
     /// The final clamp; a clamped command becomes the commanded state.
@@ -917,7 +935,7 @@ impl JointSmoother {
 impl JointSmoother {
     /// Its mutable state, for a controller checkpoint (no allocation):
     /// `n_joints` u32; the commanded `q`, `dq`, `ddq` (7 each); `synced`;
-    /// `consecutive_failures` u32; the six counters; the limiter's
+    /// `consecutive_failures` u32; the seven counters; the limiter's
     /// finite-difference anchor, allowed box and clamp counters; and
     /// ruckig's cache (a bool, then [`CachedTrajectory::encode`]). The
     /// limits themselves come from the config.
@@ -936,6 +954,7 @@ impl JointSmoother {
             c.rejected_targets,
             c.smoothing_errors,
             c.guard_brakes,
+            c.recalculations,
         ] {
             out.put_u64(v);
         }
@@ -979,6 +998,7 @@ impl JointSmoother {
             &mut c.rejected_targets,
             &mut c.smoothing_errors,
             &mut c.guard_brakes,
+            &mut c.recalculations,
         ] {
             *v = d.u64();
         }

@@ -124,8 +124,14 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         smoothing,
     } = servo_result;
     println!(
-        "servo loop: {published} commands published in total, final state {final_state}; smoothing: {} tracking, {} braking/holding cycles, {} guard brakes, {} ruckig errors",
-        smoothing.tracks, smoothing.brakes, smoothing.guard_brakes, smoothing.smoothing_errors
+        "servo loop: {published} commands published in total, final state {final_state}; smoothing: {} tracking, {} braking/holding cycles, {} guard brakes, {} ruckig errors, {} ruckig recalculations ({:.1} % of its calls)",
+        smoothing.tracks,
+        smoothing.brakes,
+        smoothing.guard_brakes,
+        smoothing.smoothing_errors,
+        smoothing.recalculations,
+        100.0 * smoothing.recalculations as f64
+            / (smoothing.tracks + smoothing.brakes).max(1) as f64
     );
     let ours = wakeup.summary();
     let cyc = cycle.summary();

@@ -29,9 +29,9 @@ pub struct ControlThread {
     /// The task this daemon's planner runs (`ndapctl start TASK` must name it).
     task: String,
     /// The flight recorder's dumper (None: `recorder.seconds = 0`), and
-    /// whether a FAULT dumps it.
+    /// the thread that dumps it on FAULT (None: `dump_on_fault = false`).
     dumper: Option<Arc<Dumper>>,
-    dump_on_fault: bool,
+    fault_dumps: Option<FaultDumpThread>,
     /// The supervisor state seen last, to catch the entry into FAULT.
     last_state: u32,
 }
@@ -57,7 +57,7 @@ impl ControlThread {
             next_id: 1,
             task: task.to_string(),
             dumper: None,
-            dump_on_fault: false,
+            fault_dumps: None,
             last_state: 0,
         })
     }
@@ -65,34 +65,35 @@ impl ControlThread {
     /// Serves `ndapctl dump` from `dumper`, and dumps on every entry into
     /// FAULT if `dump_on_fault`.
     pub fn with_recorder(mut self, dumper: Dumper, dump_on_fault: bool) -> Self {
-        self.dumper = Some(Arc::new(dumper));
-        self.dump_on_fault = dump_on_fault;
+        let dumper = Arc::new(dumper);
+        self.fault_dumps = if dump_on_fault {
+            match FaultDumpThread::start(dumper.clone()) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    tracing::error!(
+                        "cannot start the FAULT-dump thread ({e}): FAULTs will not be dumped; `ndapctl dump` still works"
+                    );
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        self.dumper = Some(dumper);
         self
     }
 
     /// Dumps the flight recorder once per entry into FAULT, within a
     /// millisecond or so of it (so the window ends just after the fault),
-    /// on a thread of its own: writing and syncing megabytes must not hold
-    /// up ndapctl's requests or the watchdog.
+    /// on the FAULT-dump thread: writing and syncing megabytes must not
+    /// hold up ndapctl's requests or the watchdog.
     fn watch_for_fault(&mut self, shared: &Shared) {
         let state = shared.status.read().supervisor_state;
         let fault = SupervisorState::Fault.code();
         let entered = state == fault && self.last_state != fault;
         self.last_state = state;
-        if !(entered && self.dump_on_fault) {
-            return;
-        }
-        if let Some(d) = &self.dumper {
-            let d = d.clone();
-            let spawned = std::thread::Builder::new()
-                .name("ndapd-dump".into())
-                .spawn(move || match d.dump(ndap_rt::recorder::reason::FAULT) {
-                    Ok(s) => tracing::warn!("FAULT: flight recorder dumped to {}", s.describe()),
-                    Err(e) => tracing::error!("FAULT: the flight-recorder dump failed: {e}"),
-                });
-            if let Err(e) = spawned {
-                tracing::error!("FAULT: cannot start the flight-recorder dump: {e}");
-            }
+        if entered && let Some(t) = &self.fault_dumps {
+            t.request();
         }
     }
 
@@ -328,4 +329,57 @@ pub fn current_status(shared: &Shared) -> StatusSnapshot {
 /// Name of a supervisor state code (for ndapctl).
 pub fn state_name(code: u32) -> &'static str {
     SupervisorState::from_code(code).map_or("UNKNOWN", |s| s.name())
+}
+
+/// The thread that writes FAULT dumps, started with the daemon and woken
+/// by a flag. Not a thread per dump: under `mlockall(MCL_FUTURE)` a new
+/// thread's whole 2 MiB stack is faulted in and locked, and glibc keeps an
+/// exited thread's stack for reuse, so each daemon's first FAULT stepped
+/// its RSS up by 2048 KiB for good (measured: a 30-minute soak and
+/// /proc/PID/status around a frozen simulator). Started at start-up, that
+/// stack is part of the start-up memory.
+struct FaultDumpThread {
+    wake: Arc<(std::sync::Mutex<u32>, std::sync::Condvar)>,
+}
+
+impl FaultDumpThread {
+    fn start(dumper: Arc<Dumper>) -> std::io::Result<Self> {
+        let wake = Arc::new((std::sync::Mutex::new(0u32), std::sync::Condvar::new()));
+        let flag = wake.clone();
+        std::thread::Builder::new()
+            .name("ndapd-dump".into())
+            .spawn(move || {
+                let (pending, cv) = &*flag;
+                loop {
+                    let mut n = pending
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
+                    while *n == 0 {
+                        n = cv
+                            .wait(n)
+                            .unwrap_or_else(std::sync::PoisonError::into_inner);
+                    }
+                    // Faults that came while a dump was written are in it
+                    // or in the next one: one dump per wake-up.
+                    *n = 0;
+                    drop(n);
+                    match dumper.dump(ndap_rt::recorder::reason::FAULT) {
+                        Ok(s) => {
+                            tracing::warn!("FAULT: flight recorder dumped to {}", s.describe())
+                        }
+                        Err(e) => tracing::error!("FAULT: the flight-recorder dump failed: {e}"),
+                    }
+                }
+            })?;
+        Ok(Self { wake })
+    }
+
+    /// Asks for a dump (never blocks on the dump itself).
+    fn request(&self) {
+        let (pending, cv) = &*self.wake;
+        *pending
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner) += 1;
+        cv.notify_one();
+    }
 }

@@ -284,7 +284,7 @@ impl Controller {
     pub fn from_checkpoint(config: &Config, checkpoint: &Checkpoint) -> Result<Self, RestoreError> {
         let mut c = Self::new(config);
         let mut d = Decoder::new(checkpoint.payload());
-        c.restore_state(&mut d)?;
+        c.restore_state(&mut d, checkpoint.cycle)?;
         if d.overran() {
             return Err(RestoreError::new("controller", "the checkpoint ends early"));
         }
@@ -356,7 +356,8 @@ impl Controller {
         out.put_u64(self.run_id);
     }
 
-    fn restore_state(&mut self, d: &mut Decoder<'_>) -> Result<(), RestoreError> {
+    /// `cycle`: the checkpoint's cycle, which bounds ruckig's cache.
+    fn restore_state(&mut self, d: &mut Decoder<'_>, cycle: u64) -> Result<(), RestoreError> {
         const PART: &str = "controller";
         let version = d.u32();
         if version != CHECKPOINT_VERSION {
@@ -365,7 +366,7 @@ impl Controller {
                 format!("checkpoint version {version}; this build reads {CHECKPOINT_VERSION}"),
             ));
         }
-        self.smoother.restore_state(d)?;
+        self.smoother.restore_state(d, cycle)?;
         self.supervisor.restore_state(d)?;
         let has_seq = restore_bool(d, PART, "last_seq present")?;
         let seq = d.u64();

@@ -972,8 +972,15 @@ impl JointSmoother {
     }
 
     /// Puts back what [`Self::save_state`] wrote, on a smoother built from
-    /// the same config, and rebuilds ruckig's cache.
-    pub fn restore_state(&mut self, d: &mut Decoder<'_>) -> Result<(), RestoreError> {
+    /// the same config, and rebuilds ruckig's cache. `max_calls` bounds the
+    /// cache's call count (the cycles run so far: ruckig is called once
+    /// per cycle on one trajectory), so a corrupt count is refused rather
+    /// than replayed for ages.
+    pub fn restore_state(
+        &mut self,
+        d: &mut Decoder<'_>,
+        max_calls: u64,
+    ) -> Result<(), RestoreError> {
         const PART: &str = "smoother";
         let n = d.u32() as usize;
         if n != self.n_joints() {
@@ -1010,8 +1017,8 @@ impl JointSmoother {
         l.clamp_events = d.u64();
         l.target_clamps = d.u64();
         let rebuilt = match &mut self.engine {
-            Engine::Seven(s) => restore_cache(d, s)?,
-            Engine::Two(s) => restore_cache(d, s)?,
+            Engine::Seven(s) => restore_cache(d, s, max_calls)?,
+            Engine::Two(s) => restore_cache(d, s, max_calls)?,
         };
         rebuilt.map_err(|e| RestoreError::new(PART, e.to_string()))
     }
@@ -1029,6 +1036,7 @@ fn save_cache<const N: usize>(out: &mut impl Sink, cached: Option<&CachedTraject
 fn restore_cache<const N: usize>(
     d: &mut Decoder<'_>,
     s: &mut Smoother<N>,
+    max_calls: u64,
 ) -> Result<Result<(), SmoothingError>, RestoreError>
 where
     Dofs<N>: SupportedDofs,
@@ -1044,6 +1052,17 @@ where
     };
     if d.overran() {
         return Err(RestoreError::new(PART, "the checkpoint ends early"));
+    }
+    if let Some(c) = &cached
+        && !(1..=max_calls).contains(&c.calls)
+    {
+        return Err(RestoreError::new(
+            PART,
+            format!(
+                "ruckig's cache was sampled {} times, but only 1 to {max_calls} (the cycles run) are possible",
+                c.calls
+            ),
+        ));
     }
     Ok(s.restore_cache(cached.as_ref()))
 }

@@ -514,23 +514,34 @@ pub fn write_dump(
     let tmp = tmp_path(path);
     let mut f =
         std::io::BufWriter::with_capacity(64 * 1024, std::fs::File::create(&tmp).map_err(io)?);
-    let mut bytes = Vec::with_capacity(HEADER_FIXED_BYTES + header.config_toml.len());
-    encode_header(&mut bytes, header, records, checkpoints.len());
-    f.write_all(&bytes).map_err(io)?;
-    for r in records {
-        bytes.clear();
-        encode_record(&mut bytes, r);
-        f.write_all(&bytes).map_err(io)?;
-    }
-    for c in checkpoints {
-        bytes.clear();
-        encode_checkpoint(&mut bytes, c);
-        f.write_all(&bytes).map_err(io)?;
-    }
+    encode_dump(&mut f, header, records, checkpoints).map_err(io)?;
     let f = f.into_inner().map_err(|e| io(e.into_error()))?;
     f.sync_all().map_err(io)?;
     drop(f);
     std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// The dump's bytes, streamed into `out` (what [`write_dump`] writes).
+pub fn encode_dump(
+    out: &mut impl Write,
+    header: &DumpHeader,
+    records: &[CycleRecord],
+    checkpoints: &[Checkpoint],
+) -> std::io::Result<()> {
+    let mut bytes = Vec::with_capacity(HEADER_FIXED_BYTES + header.config_toml.len());
+    encode_header(&mut bytes, header, records, checkpoints.len());
+    out.write_all(&bytes)?;
+    for r in records {
+        bytes.clear();
+        encode_record(&mut bytes, r);
+        out.write_all(&bytes)?;
+    }
+    for c in checkpoints {
+        bytes.clear();
+        encode_checkpoint(&mut bytes, c);
+        out.write_all(&bytes)?;
+    }
+    Ok(())
 }
 
 fn tmp_path(path: &Path) -> PathBuf {
@@ -551,7 +562,7 @@ pub fn read_dump(path: &Path) -> Result<Dump, DumpError> {
             file: file.clone(),
             error,
         })?;
-    decode(&bytes).map_err(|problem| DumpError::Format { file, problem })
+    parse_dump(&bytes).map_err(|problem| DumpError::Format { file, problem })
 }
 
 fn encode_header(
@@ -584,7 +595,9 @@ fn encode_header(
     out.extend_from_slice(h.config_toml.as_bytes());
 }
 
-fn decode(bytes: &[u8]) -> Result<Dump, String> {
+/// [`read_dump`] on bytes already in memory; the error is the problem
+/// (without a file name).
+pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     if bytes.len() < HEADER_FIXED_BYTES {
         return Err(format!(
             "truncated header: {} bytes, a flight-recorder dump starts with a {HEADER_FIXED_BYTES}-byte header",

@@ -37,6 +37,15 @@ fn dumps(dir: &Path, suffix: &str) -> Vec<PathBuf> {
     v
 }
 
+/// `VmRSS` of a process, KiB.
+fn rss_kib(pid: u32) -> u64 {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc/PID/status");
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("a VmRSS line")
+}
+
 fn status(instance: &str) -> serde_json::Value {
     common::ndapctl_status(instance).expect("ndapd answers `ndapctl status`")
 }
@@ -134,8 +143,12 @@ impl Rig {
         (path, line)
     }
 
-    /// Kills the simulator and waits for the daemon's FAULT dump.
+    /// Kills the simulator and waits for the daemon's FAULT dump. The
+    /// daemon's memory does not grow by it: its first FAULT once stepped
+    /// ndapd's RSS up by 2048 KiB for good (a dump thread spawned per
+    /// FAULT, whose stack `mlockall` faulted in), which a soak measures.
     fn fault_dump(&mut self) -> PathBuf {
+        let before = rss_kib(self.daemon.pid());
         self.sim.signal(libc::SIGKILL);
         self.sim.expect_exit(WAIT);
         let fault = common::wait_until(WAIT, "a FAULT dump", || {
@@ -143,6 +156,14 @@ impl Rig {
         });
         let s = status(&self.instance);
         assert_eq!(s["state"], "FAULT", "{s}");
+        // The dump's log line follows the file's rename.
+        std::thread::sleep(Duration::from_millis(200));
+        let after = rss_kib(self.daemon.pid());
+        println!("ndapd RSS around its first FAULT dump: {before} -> {after} KiB");
+        assert!(
+            after <= before + 512,
+            "ndapd's RSS grew from {before} to {after} KiB with its first FAULT dump"
+        );
         fault
     }
 }

@@ -519,6 +519,9 @@ where
         let Some(c) = cached else {
             return Ok(());
         };
+        if c.calls == 0 {
+            return Err(SmoothingError::CacheRebuild { call: 0, calls: 0 });
+        }
         let mut input = c.input;
         let mut output = SmoothingOutput::default();
         for k in 0..c.calls {

@@ -460,7 +460,8 @@ pub struct RecorderConfig {
     pub seconds: f64,
     /// Directory the dumps are written to (created if missing).
     pub dump_dir: String,
-    /// Dump automatically when the supervisor enters FAULT.
+    /// Dump automatically when the supervisor enters FAULT, and when the
+    /// arm stops by itself without a FAULT (a communication stop in RUN).
     pub dump_on_fault: bool,
 }
 

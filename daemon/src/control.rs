@@ -32,8 +32,10 @@ pub struct ControlThread {
     /// the thread that dumps it on FAULT (None: `dump_on_fault = false`).
     dumper: Option<Arc<Dumper>>,
     fault_dumps: Option<FaultDumpThread>,
-    /// The supervisor state seen last, to catch the entry into FAULT.
+    /// The supervisor state and the arm's fault code seen last, to catch
+    /// the entry into FAULT and the arm stopping by itself.
     last_state: u32,
+    last_robot_fault: u32,
 }
 
 impl ControlThread {
@@ -59,6 +61,7 @@ impl ControlThread {
             dumper: None,
             fault_dumps: None,
             last_state: 0,
+            last_robot_fault: 0,
         })
     }
 
@@ -87,13 +90,26 @@ impl ControlThread {
     /// millisecond or so of it (so the window ends just after the fault),
     /// on the FAULT-dump thread: writing and syncing megabytes must not
     /// hold up ndapctl's requests or the watchdog.
+    ///
+    /// The same when the arm stops by itself (a reflex, or a communication
+    /// stop after missed commands) and the daemon does not fault for it: a
+    /// communication stop in RUN leaves the supervisor in RUN, and the
+    /// cycles before it (wake-up latencies, commands published) are what
+    /// says whether the daemon or the link fell behind.
     fn watch_for_fault(&mut self, shared: &Shared) {
-        let state = shared.status.read().supervisor_state;
+        let status = shared.status.read();
+        let (state, robot_fault) = (status.supervisor_state, status.robot_fault_code);
         let fault = SupervisorState::Fault.code();
         let entered = state == fault && self.last_state != fault;
+        let arm_stopped = robot_fault != 0 && self.last_robot_fault == 0;
         self.last_state = state;
-        if entered && let Some(t) = &self.fault_dumps {
-            t.request();
+        self.last_robot_fault = robot_fault;
+        if let Some(t) = &self.fault_dumps {
+            if entered {
+                t.request(ndap_rt::recorder::reason::FAULT);
+            } else if arm_stopped {
+                t.request(ndap_rt::recorder::reason::ROBOT_STOP);
+            }
         }
     }
 
@@ -339,47 +355,57 @@ pub fn state_name(code: u32) -> &'static str {
 /// /proc/PID/status around a frozen simulator). Started at start-up, that
 /// stack is part of the start-up memory.
 struct FaultDumpThread {
-    wake: Arc<(std::sync::Mutex<u32>, std::sync::Condvar)>,
+    /// The reason of the dump asked for (None: none pending).
+    wake: Arc<(std::sync::Mutex<Option<u32>>, std::sync::Condvar)>,
 }
 
 impl FaultDumpThread {
     fn start(dumper: Arc<Dumper>) -> std::io::Result<Self> {
-        let wake = Arc::new((std::sync::Mutex::new(0u32), std::sync::Condvar::new()));
+        let wake = Arc::new((std::sync::Mutex::new(None), std::sync::Condvar::new()));
         let flag = wake.clone();
         std::thread::Builder::new()
             .name("ndapd-dump".into())
             .spawn(move || {
                 let (pending, cv) = &*flag;
                 loop {
-                    let mut n = pending
+                    let mut p = pending
                         .lock()
                         .unwrap_or_else(std::sync::PoisonError::into_inner);
-                    while *n == 0 {
-                        n = cv
-                            .wait(n)
+                    while p.is_none() {
+                        p = cv
+                            .wait(p)
                             .unwrap_or_else(std::sync::PoisonError::into_inner);
                     }
-                    // Faults that came while a dump was written are in it
-                    // or in the next one: one dump per wake-up.
-                    *n = 0;
-                    drop(n);
-                    match dumper.dump(ndap_rt::recorder::reason::FAULT) {
+                    // Events that came while a dump was written are in it or
+                    // in the next one: one dump per wake-up.
+                    let why = p.take().unwrap_or(ndap_rt::recorder::reason::FAULT);
+                    drop(p);
+                    let what = match why {
+                        ndap_rt::recorder::reason::ROBOT_STOP => "the arm stopped by itself",
+                        _ => "FAULT",
+                    };
+                    match dumper.dump(why) {
                         Ok(s) => {
-                            tracing::warn!("FAULT: flight recorder dumped to {}", s.describe())
+                            tracing::warn!("{what}: flight recorder dumped to {}", s.describe())
                         }
-                        Err(e) => tracing::error!("FAULT: the flight-recorder dump failed: {e}"),
+                        Err(e) => tracing::error!("{what}: the flight-recorder dump failed: {e}"),
                     }
                 }
             })?;
         Ok(Self { wake })
     }
 
-    /// Asks for a dump (never blocks on the dump itself).
-    fn request(&self) {
+    /// Asks for a dump (never blocks on the dump itself). A FAULT's reason
+    /// wins over a pending robot stop's.
+    fn request(&self, why: u32) {
         let (pending, cv) = &*self.wake;
-        *pending
+        let mut p = pending
             .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner) += 1;
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if *p != Some(ndap_rt::recorder::reason::FAULT) {
+            *p = Some(why);
+        }
+        drop(p);
         cv.notify_one();
     }
 }

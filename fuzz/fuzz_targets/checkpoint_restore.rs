@@ -4,8 +4,10 @@
 //! Properties: `Controller::from_checkpoint` never panics, on either
 //! profile; what it accepts saves again without error, and restoring that
 //! save and saving once more gives the same bytes (save ∘ restore is a
-//! projection onto the canonical encoding). The cycle is kept small so
-//! that ruckig's cache, bounded by it, is rebuilt quickly.
+//! projection onto the canonical encoding). Input: the checkpoint's cycle
+//! (4 bytes, kept below 2^20 so that ruckig's cache, whose call count it
+//! bounds, rebuilds in well under a second), the profile (1 byte), then
+//! the payload. Seed with real checkpoints (docs/fuzzing.md).
 
 #![no_main]
 
@@ -26,12 +28,14 @@ fn configs() -> &'static [Config; 2] {
 }
 
 fuzz_target!(|data: &[u8]| {
-    let Some((&head, rest)) = data.split_first() else {
+    if data.len() < 5 {
         return;
-    };
-    let config = &configs()[usize::from(head & 1)];
+    }
+    let cycle = u32::from_le_bytes([data[0], data[1], data[2], data[3]]) & 0xF_FFFF;
+    let config = &configs()[usize::from(data[4] & 1)];
+    let rest = &data[5..];
     let mut cp = Box::new(Checkpoint::zeroed());
-    cp.cycle = u64::from(head >> 1) * 64;
+    cp.cycle = u64::from(cycle);
     let n = rest.len().min(CHECKPOINT_BYTES);
     cp.bytes[..n].copy_from_slice(&rest[..n]);
     cp.len = n as u32;

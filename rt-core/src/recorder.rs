@@ -423,12 +423,16 @@ pub mod reason {
     pub const MANUAL: u32 = 0;
     pub const FAULT: u32 = 1;
     pub const TEST: u32 = 2;
+    /// The arm stopped by itself (a reflex or a communication stop) while
+    /// the daemon was not in FAULT.
+    pub const ROBOT_STOP: u32 = 3;
 
     pub fn name(code: u32) -> &'static str {
         match code {
             MANUAL => "manual",
             FAULT => "fault",
             TEST => "test",
+            ROBOT_STOP => "robot-stop",
             _ => "unknown",
         }
     }

@@ -204,6 +204,42 @@ fn a_ring_shorter_than_the_run_gives_dumps_that_replay_from_a_checkpoint() {
 }
 
 #[test]
+fn an_arm_that_stops_by_itself_gets_a_dump_without_a_fault() {
+    let mut rig = Rig::start(10.0);
+    let instance = rig.instance.clone();
+    let out = common::ndapctl(&instance, &["goto", "200", "230"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    common::wait_until(WAIT, "the goto to finish", || {
+        (status(&instance)["state"] == "HOLD").then_some(())
+    });
+    // ndapd held off the CPU for 60 ms: the arm misses more than its 20
+    // commands and stops; the daemon, back, sees fresh states (fewer than
+    // safety.stale_cycles missed) and stays in HOLD.
+    let pid = rig.daemon.pid() as libc::pid_t;
+    // SAFETY: plain signals to our own child.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(60));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let dump = common::wait_until(WAIT, "a robot-stop dump", || {
+        dumps(&rig.dump_dir, "-robot-stop.ndaprec").pop()
+    });
+    let s = status(&instance);
+    assert_eq!(
+        s["state"], "HOLD",
+        "no FAULT for a communication stop in HOLD: {s}"
+    );
+    assert_ne!(s["robot_fault"], "none", "{s}");
+    assert!(dumps(&rig.dump_dir, "-fault.ndaprec").is_empty());
+    let d = recorder::read_dump(&dump).unwrap();
+    assert_eq!(d.header.reason, recorder::reason::ROBOT_STOP);
+    let (code, text) = replay(&dump);
+    assert_eq!(code, 0, "ndap replay of the robot-stop dump:\n{text}");
+    assert!(text.contains("robot-stop dump"), "{text}");
+    println!("robot-stop dump: {text}");
+    rig.daemon.terminate(Proc::GRACE);
+}
+
+#[test]
 fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
     // The ring covers the whole test run from the daemon's first cycle:
     // the dumps replay from a controller built from the config.

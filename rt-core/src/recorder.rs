@@ -636,8 +636,20 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     let dropped = d.u64();
     let written_unix_ns = d.u64();
     let profile_raw = d.take(16);
-    let profile_len = profile_raw.iter().position(|&b| b == 0).unwrap_or(16);
-    let profile = String::from_utf8_lossy(&profile_raw[..profile_len]).into_owned();
+    // NUL-padded text of at most 15 bytes, as the writer puts it: anything
+    // else is not a name this build wrote (and a lossy conversion would
+    // turn it into a different name on the next write).
+    let profile = profile_raw
+        .iter()
+        .position(|&b| b == 0)
+        .and_then(|n| std::str::from_utf8(&profile_raw[..n]).ok())
+        .ok_or_else(|| {
+            format!(
+                "the profile field {:02x?} is not NUL-terminated UTF-8 text of at most 15 bytes",
+                profile_raw
+            )
+        })?
+        .to_string();
     let n_joints = d.u32();
     let rate_hz = d.u32();
     let hash = d.u64();
@@ -1142,6 +1154,11 @@ mod tests {
         let mut b = good.clone();
         b[HEADER_FIXED_BYTES + 3] ^= 1;
         check(&b, "config hash");
+        // Found by the flight_dump fuzz target: a profile name that is not
+        // UTF-8 (or fills all 16 bytes) was converted lossily.
+        let mut b = good.clone();
+        b[64 + 6..80].fill(0xff);
+        check(&b, "the profile field");
         let mut b = good.clone();
         let second = HEADER_FIXED_BYTES + header().config_toml.len() + RECORD_BYTES;
         b[second] = 7;

@@ -101,7 +101,10 @@ impl ControlThread {
         let (state, robot_fault) = (status.supervisor_state, status.robot_fault_code);
         let fault = SupervisorState::Fault.code();
         let entered = state == fault && self.last_state != fault;
-        let arm_stopped = robot_fault != 0 && self.last_robot_fault == 0;
+        // Not in FAULT: a faulted daemon publishes nothing, so the arm's
+        // communication stop that follows is expected (and the FAULT's
+        // own dump already holds those cycles).
+        let arm_stopped = robot_fault != 0 && self.last_robot_fault == 0 && state != fault;
         self.last_state = state;
         self.last_robot_fault = robot_fault;
         if let Some(t) = &self.fault_dumps {

@@ -264,18 +264,25 @@ impl Controller {
     /// it. Call between cycles, with no inputs handed over since the last
     /// one. No allocation.
     pub fn save_checkpoint(&self, into: &mut Checkpoint) -> Result<(), RestoreError> {
+        if self.encode_checkpoint(into) {
+            Ok(())
+        } else {
+            Err(RestoreError::new(
+                "controller",
+                "the state does not fit in a checkpoint",
+            ))
+        }
+    }
+
+    /// [`Self::save_checkpoint`] without building an error (which
+    /// allocates): the servo thread's form. False if the state did not fit.
+    fn encode_checkpoint(&self, into: &mut Checkpoint) -> bool {
         into.cycle = self.counters.cycles;
         let mut sink = FixedSink::new(&mut into.bytes);
         self.save_state(&mut sink);
-        let (len, overflowed) = (sink.len(), sink.overflowed());
-        into.len = if overflowed { 0 } else { len as u32 };
-        if overflowed {
-            return Err(RestoreError::new(
-                "controller",
-                "the state does not fit in a checkpoint",
-            ));
-        }
-        Ok(())
+        let fits = !sink.overflowed();
+        into.len = if fits { sink.len() as u32 } else { 0 };
+        fits
     }
 
     /// A controller built from `config` and put into the state `checkpoint`
@@ -712,7 +719,7 @@ impl Controller {
         {
             // A state too big for a checkpoint is a build error that the
             // unit tests catch (both profiles); the slot is left out then.
-            if self.save_checkpoint(&mut buf).is_ok()
+            if self.encode_checkpoint(&mut buf)
                 && let Some(w) = &self.recorder
             {
                 w.write_checkpoint(&buf);

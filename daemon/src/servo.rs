@@ -452,9 +452,15 @@ pub fn run(
             }
         }
         // Requests, after the supervisor's step (they take effect next cycle).
-        while let Some(r) = channels.requests.dequeue() {
+        // Their replies wait until this cycle's status snapshot is written:
+        // the control thread answers with that snapshot, and a reply that
+        // overtook it would report the state from before the request.
+        let mut replies: heapless::Vec<Tagged<Reply>, QUEUE> = heapless::Vec::new();
+        while !replies.is_full()
+            && let Some(r) = channels.requests.dequeue()
+        {
             let reply = controller.request(r.value, &mut event);
-            let _ = channels.replies.enqueue(Tagged {
+            let _ = replies.push(Tagged {
                 id: r.id,
                 value: reply,
             });
@@ -472,6 +478,9 @@ pub fn run(
         shared.planner_input.write(&planner_input(controller));
         let last = shared.last_state_ns.load(Ordering::Relaxed);
         write_status(shared, controller, stats, f64::from(rate), last, done_ns);
+        for reply in replies {
+            let _ = channels.replies.enqueue(reply);
+        }
         // After braking to rest for an exit, keep publishing the rest
         // position for a few more cycles, so the robot (and any logger) has
         // surely received an at-rest command before the publisher goes away.

@@ -276,7 +276,14 @@ impl Rig {
     }
 
     /// `ndapctl reset`, which must succeed and leave the daemon IDLE.
+    /// `ndapctl reset`, which must succeed. RESET needs fresh state (by
+    /// design), so it is sent once the daemon has seen a state within the
+    /// last 20 ms: on a loaded machine the simulator may just have been off
+    /// its CPU, and a refusal then would test the machine, not the daemon.
     fn reset(&mut self) {
+        self.wait_status("fresh state before RESET", |s| {
+            s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
+        });
         let out = self.ctl_ok(&["reset"]);
         assert!(out.stdout.contains("IDLE"), "{}", out.text());
     }

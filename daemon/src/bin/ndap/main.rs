@@ -13,8 +13,10 @@ mod planners;
 mod plots;
 mod procs;
 mod replay;
+mod sched_trace;
 mod sim_client;
 mod soak;
+mod trace_gaps;
 mod train;
 
 use anyhow::{Result, bail};
@@ -237,6 +239,9 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
+    /// The longest gaps between a thread's runs in a scheduler trace saved
+    /// by `ndap soak --sched-trace`, and what its CPU did instead.
+    TraceGaps(trace_gaps::TraceGapsArgs),
     /// Start ndap-sim (realtime) and ndapd with the shipped config and
     /// weights, run NDAP episodes from seeded resets with live progress,
     /// print a summary with the daemon's loop timing, stop both.
@@ -381,6 +386,7 @@ fn main() {
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Replay(r) => replay::run(r),
         Cmd::Soak(s) => soak::run(s),
+        Cmd::TraceGaps(t) => trace_gaps::run(t),
     };
     if let Err(e) = result {
         eprintln!("ndap: error: {e:#}");

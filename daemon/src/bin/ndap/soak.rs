@@ -20,6 +20,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use crate::live::{self, EpisodeEnd, EpisodeStats, LiveRig, PlannerChoice};
+use crate::sched_trace::SchedTrace;
 
 /// The resolution of RSS: one page.
 const PAGE_KIB: f64 = 4.0;
@@ -44,6 +45,14 @@ pub struct SoakArgs {
     /// Also write the report (and every sample and episode) as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Keep the kernel's scheduler trace (ftrace, root only) in a ring and
+    /// save it into DIR at every unexpected fault, as `fault-K.trace`: it
+    /// shows what held a late thread off its CPU. See docs/reliability.md.
+    #[arg(long, value_name = "DIR")]
+    pub sched_trace: Option<PathBuf>,
+    /// The trace's ring per CPU, KiB (32 MiB holds about a minute here).
+    #[arg(long, default_value_t = 32768)]
+    pub sched_trace_kib: u32,
 }
 
 /// One RSS sample, KiB, at `t_min` minutes into the soak.
@@ -65,6 +74,26 @@ struct Growth {
     /// slope × the post-warm-up window.
     fitted_growth_kib: f64,
     pass: bool,
+}
+
+/// Saves the scheduler trace when faults `before..after` happened (one
+/// file per fault event; the ring already holds the time around it). A
+/// failed save is reported and the soak goes on: the trace is evidence,
+/// not the thing under test.
+fn save_sched_trace(trace: &mut Option<SchedTrace>, before: usize, after: usize) {
+    let Some(t) = trace else { return };
+    if after > before {
+        match t.save(&format!("fault-{after}")) {
+            Ok(path) => {
+                println!("  scheduler trace of fault {after}: {}", path.display());
+                match crate::trace_gaps::summary(&path, &["ndapd-servo", "ndap-sim"], 5.0) {
+                    Ok(lines) => lines.iter().for_each(|l| println!("    {l}")),
+                    Err(e) => eprintln!("    (not analysed: {e:#})"),
+                }
+            }
+            Err(e) => eprintln!("  scheduler trace of fault {after} not saved: {e:#}"),
+        }
+    }
 }
 
 /// Least-squares slope of `y` over `x`.
@@ -145,6 +174,11 @@ pub fn run(args: SoakArgs) -> Result<()> {
         config.task.max_seconds,
         args.sample_seconds
     );
+    // Armed before the processes start, so a refusal starts nothing.
+    let mut sched_trace = match &args.sched_trace {
+        Some(dir) => Some(SchedTrace::arm(dir, args.sched_trace_kib)?),
+        None => None,
+    };
     let mut rig = LiveRig::start(config)?;
     let first_status = rig.status()?;
     let started = Instant::now();
@@ -176,7 +210,10 @@ pub fn run(args: SoakArgs) -> Result<()> {
             args.minutes,
             k + 1
         );
-        match rig.run_episode(&label, seed + k, &mut sample) {
+        let faults_before = rig.faults().len();
+        let outcome = rig.run_episode(&label, seed + k, &mut sample);
+        save_sched_trace(&mut sched_trace, faults_before, rig.faults().len());
+        match outcome {
             Ok(e) => episodes.push(e),
             Err(e) => {
                 failure = Some(e);
@@ -186,11 +223,13 @@ pub fn run(args: SoakArgs) -> Result<()> {
         k += 1;
     }
     // Recover from a fault that ended the last episode, so it is counted.
+    let faults_before = rig.faults().len();
     if failure.is_none()
         && let Err(e) = rig.settle_to_idle()
     {
         failure = Some(e);
     }
+    save_sched_trace(&mut sched_trace, faults_before, rig.faults().len());
     let last_status = rig.status().ok();
     let faults = rig.faults().to_vec();
     let instance = rig.instance.clone();
@@ -254,6 +293,13 @@ pub fn run(args: SoakArgs) -> Result<()> {
         println!(
             "loop timing (ndapctl stats at the end):\n{}",
             status_text::stats_text(&instance, s)
+        );
+    }
+    if let (Some(t), Some(dir)) = (&sched_trace, &args.sched_trace) {
+        println!(
+            "scheduler traces: {} saved in {}",
+            t.saved_count(),
+            dir.display()
         );
     }
     println!(

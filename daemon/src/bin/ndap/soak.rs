@@ -46,8 +46,9 @@ pub struct SoakArgs {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// Keep the kernel's scheduler trace (ftrace, root only) in a ring and
-    /// save it into DIR at every unexpected fault, as `fault-K.trace`: it
-    /// shows what held a late thread off its CPU. See docs/reliability.md.
+    /// save it into DIR at every unexpected fault, as `fault-K.trace`, and
+    /// at the end, as `end.trace`: it shows what held a late thread off
+    /// its CPU (`ndap trace-gaps`). See docs/reliability.md.
     #[arg(long, value_name = "DIR")]
     pub sched_trace: Option<PathBuf>,
     /// The trace's ring per CPU, KiB (32 MiB holds about a minute here).
@@ -230,6 +231,14 @@ pub fn run(args: SoakArgs) -> Result<()> {
         failure = Some(e);
     }
     save_sched_trace(&mut sched_trace, faults_before, rig.faults().len());
+    // The last minute or so of the run, faults or not: what the overruns
+    // were (`ndap trace-gaps DIR/end.trace --min-ms 2`).
+    if let Some(t) = &mut sched_trace {
+        match t.save("end") {
+            Ok(path) => println!("scheduler trace of the run's end: {}", path.display()),
+            Err(e) => eprintln!("scheduler trace of the run's end not saved: {e:#}"),
+        }
+    }
     let last_status = rig.status().ok();
     let faults = rig.faults().to_vec();
     let instance = rig.instance.clone();

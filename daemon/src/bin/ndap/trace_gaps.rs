@@ -47,12 +47,34 @@ pub fn run(args: TraceGapsArgs) -> Result<()> {
         args.thread,
         report.runs
     );
-    if report.gaps.is_empty() {
+    if report.all == 0 {
         println!(
-            "no gap of {} ms or more between its runs (longest {:.3} ms)",
+            "no gap of {} ms or more off the CPU (longest {:.3} ms)",
             args.min_ms,
             report.longest_ns as f64 / 1e6
         );
+    }
+    if report.all > 0 {
+        let [silent, held, idle_runnable, late, stopped] = report.by_cause;
+        let by: Vec<String> = report
+            .held_by
+            .iter()
+            .take(4)
+            .map(|(comm, n)| format!("{comm} {n}"))
+            .collect();
+        println!(
+            "{} gaps of {} ms or more: {silent} with the CPU idle and silent (nothing ran in the guest), {held} held off by another task{}, {idle_runnable} runnable on an idle CPU, {late} with a late wake-up, {stopped} stopped",
+            report.all,
+            args.min_ms,
+            if by.is_empty() {
+                String::new()
+            } else {
+                format!(" (longest holder: {})", by.join(", "))
+            }
+        );
+        if !report.gaps.is_empty() {
+            println!("the {} longest:", report.gaps.len());
+        }
     }
     for g in &report.gaps {
         println!("{}", g.describe(&args.thread));
@@ -88,8 +110,15 @@ struct Event {
 
 #[derive(Debug, Clone, PartialEq)]
 enum Kind {
-    /// `sched_switch`: `next` starts running on the event's CPU.
-    Switch { next_comm: String, next_pid: u32 },
+    /// `sched_switch`: `prev` stops running on the event's CPU (still
+    /// runnable if it was preempted) and `next` starts.
+    Switch {
+        prev_pid: u32,
+        /// `prev_state`'s first letter: R preempted, S/D asleep, T stopped.
+        prev_state: char,
+        next_comm: String,
+        next_pid: u32,
+    },
     /// `sched_wakeup` of `pid`.
     Wakeup { pid: u32 },
     /// Any other event (a timer, an interrupt): the CPU was alive.
@@ -103,6 +132,8 @@ struct Trace {
 /// One gap between consecutive runs of the followed thread.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gap {
+    /// It left the CPU stopped (SIGSTOP, a debugger), not asleep.
+    stopped: bool,
     cpu: u32,
     from_ns: u64,
     to_ns: u64,
@@ -110,14 +141,39 @@ pub struct Gap {
     runnable_ns: Option<u64>,
     /// Time on the gap's CPU by task name, longest first.
     occupancy: Vec<(String, u64)>,
-    /// The longest stretch in the gap with no event on its CPU.
+    /// The longest stretch in the gap with its CPU idle and no event on
+    /// it. (A busy CPU without events is a task running, as far as the
+    /// guest can tell.)
     silent_ns: u64,
 }
 
 pub struct GapReport {
     runs: usize,
     longest_ns: u64,
+    /// Every gap of at least the threshold, and how many of each cause.
+    all: usize,
+    by_cause: [usize; 5],
+    /// For the held-off gaps: the task (other than idle) that held the CPU
+    /// longest, and in how many gaps.
+    held_by: Vec<(String, usize)>,
+    /// The longest gaps, longest first.
     gaps: Vec<Gap>,
+}
+
+/// Why a thread did not run, as far as the trace can tell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cause {
+    /// Most of the gap has no event at all on the CPU.
+    Silent = 0,
+    /// Runnable for most of the gap while something else ran.
+    HeldOff = 1,
+    /// Runnable for most of the gap while its CPU idled: the CPU was not
+    /// told, or not let run (a wake-up interrupt delivered late).
+    IdleWhileRunnable = 2,
+    /// Not runnable for most of the gap: the wake-up itself came late.
+    LateWake = 3,
+    /// Stopped by a signal or a debugger.
+    Stopped = 4,
 }
 
 impl Trace {
@@ -157,70 +213,126 @@ impl Trace {
     }
 
     fn gaps(&self, thread: &str, min_ns: u64, top: usize) -> Result<GapReport> {
-        let runs: Vec<(usize, &Event)> = self
-            .events
-            .iter()
-            .enumerate()
-            .filter(
-                |(_, e)| matches!(&e.kind, Kind::Switch { next_comm, .. } if next_comm == thread),
-            )
-            .collect();
-        if runs.is_empty() {
+        // Each time a thread of that name starts running, the gap since it
+        // last stopped (per pid: a restarted daemon is a new thread).
+        let mut last_out: HashMap<u32, usize> = HashMap::new();
+        // The pids of that name (from the switches that started them).
+        let mut ours: std::collections::HashSet<u32> = std::collections::HashSet::new();
+        let mut runs = 0;
+        let mut longest_ns = 0;
+        let mut candidates: Vec<(usize, usize)> = Vec::new();
+        for (i, e) in self.events.iter().enumerate() {
+            let Kind::Switch {
+                prev_pid,
+                next_comm,
+                next_pid,
+                ..
+            } = &e.kind
+            else {
+                continue;
+            };
+            if ours.contains(prev_pid) {
+                last_out.insert(*prev_pid, i);
+            }
+            if next_comm == thread {
+                runs += 1;
+                ours.insert(*next_pid);
+                if let Some(out) = last_out.remove(next_pid) {
+                    let gap = e.t_ns - self.events[out].t_ns;
+                    longest_ns = longest_ns.max(gap);
+                    if gap >= min_ns {
+                        candidates.push((out, i));
+                    }
+                }
+            }
+        }
+        if runs == 0 {
             bail!("thread {thread:?} never ran in this trace (is it the right name? see --thread)");
         }
-        let mut candidates: Vec<(usize, usize)> = runs
-            .windows(2)
-            .map(|w| (w[0].0, w[1].0))
-            .filter(|&(a, b)| self.events[b].t_ns - self.events[a].t_ns >= min_ns)
-            .collect();
-        let longest_ns = runs
-            .windows(2)
-            .map(|w| w[1].1.t_ns - w[0].1.t_ns)
-            .max()
-            .unwrap_or(0);
         candidates
             .sort_by_key(|&(a, b)| std::cmp::Reverse(self.events[b].t_ns - self.events[a].t_ns));
-        candidates.truncate(top);
-        let gaps = candidates
+        let mut gaps: Vec<Gap> = candidates
             .into_iter()
             .map(|(a, b)| self.describe_gap(a, b))
             .collect();
+        let mut by_cause = [0; 5];
+        let mut held_by: HashMap<String, usize> = HashMap::new();
+        for g in &gaps {
+            let cause = g.cause();
+            by_cause[cause as usize] += 1;
+            if cause == Cause::HeldOff
+                && let Some((comm, _)) = g
+                    .occupancy
+                    .iter()
+                    .find(|(c, _)| c != thread && !c.starts_with("swapper"))
+            {
+                *held_by.entry(comm.clone()).or_default() += 1;
+            }
+        }
+        let mut held_by: Vec<(String, usize)> = held_by.into_iter().collect();
+        held_by.sort_by(|x, y| y.1.cmp(&x.1).then_with(|| x.0.cmp(&y.0)));
+        let all = gaps.len();
+        gaps.truncate(top);
         Ok(GapReport {
-            runs: runs.len(),
+            runs,
             longest_ns,
+            all,
+            by_cause,
+            held_by,
             gaps,
         })
     }
 
-    /// The gap from the run at event `a` to the run at event `b`.
+    /// The gap from the thread's switch-out at event `a` to its next
+    /// switch-in at event `b`, on the CPU it came back on.
     fn describe_gap(&self, a: usize, b: usize) -> Gap {
-        let end = &self.events[b];
-        let (cpu, from_ns, to_ns) = (end.cpu, self.events[a].t_ns, end.t_ns);
-        let pid = match &end.kind {
-            Kind::Switch { next_pid, .. } => *next_pid,
-            _ => unreachable!("a run is a switch event"),
+        let (out, end) = (&self.events[a], &self.events[b]);
+        let (cpu, from_ns, to_ns) = (end.cpu, out.t_ns, end.t_ns);
+        let Kind::Switch {
+            prev_state,
+            next_comm: ran_after,
+            ..
+        } = &out.kind
+        else {
+            unreachable!("a gap starts at a switch event")
         };
-        let runnable_ns = self.events[a + 1..b]
-            .iter()
-            .rev()
-            .find(|e| e.kind == Kind::Wakeup { pid })
-            .map(|e| to_ns - e.t_ns);
-        // What the CPU ran: the task switched in last before the gap, then
-        // each switch within it.
-        let mut current = self.events[..=a]
-            .iter()
-            .rev()
-            .find_map(|e| match &e.kind {
+        let Kind::Switch { next_pid: pid, .. } = end.kind else {
+            unreachable!("a gap ends at a switch event")
+        };
+        // Preempted: runnable all along. Asleep: from its last wake-up.
+        // ("R" or "R+": preempted, not asleep.)
+        let runnable_ns = if *prev_state == 'R' {
+            Some(to_ns - from_ns)
+        } else {
+            self.events[a + 1..b]
+                .iter()
+                .rev()
+                .find(|e| e.kind == Kind::Wakeup { pid })
+                .map(|e| to_ns - e.t_ns)
+        };
+        // What the CPU ran: from the switch-out on (or, if the thread came
+        // back on another CPU, whatever that CPU ran last), then each
+        // switch within the gap.
+        let mut current = if out.cpu == cpu {
+            Some(ran_after.clone())
+        } else {
+            None
+        }
+        .or_else(|| {
+            self.events[..a].iter().rev().find_map(|e| match &e.kind {
                 Kind::Switch { next_comm, .. } if e.cpu == cpu => Some(next_comm.clone()),
                 _ => None,
             })
-            .unwrap_or_else(|| "(unknown)".into());
+        })
+        .unwrap_or_else(|| "(unknown)".into());
         let mut since = from_ns;
         let mut busy: HashMap<String, u64> = HashMap::new();
         let mut last_event = from_ns;
         let mut silent_ns = 0;
         for e in self.events[a + 1..=b].iter().filter(|e| e.cpu == cpu) {
-            silent_ns = silent_ns.max(e.t_ns - last_event);
+            if current.starts_with("swapper") {
+                silent_ns = silent_ns.max(e.t_ns - last_event);
+            }
             last_event = e.t_ns;
             if let Kind::Switch { next_comm, .. } = &e.kind {
                 *busy.entry(std::mem::take(&mut current)).or_default() += e.t_ns - since;
@@ -231,6 +343,7 @@ impl Trace {
         let mut occupancy: Vec<(String, u64)> = busy.into_iter().filter(|(_, t)| *t > 0).collect();
         occupancy.sort_by(|x, y| y.1.cmp(&x.1).then_with(|| x.0.cmp(&y.0)));
         Gap {
+            stopped: matches!(prev_state, 'T' | 't'),
             cpu,
             from_ns,
             to_ns,
@@ -242,6 +355,32 @@ impl Trace {
 }
 
 impl Gap {
+    /// Time the gap's CPU spent in its idle task.
+    fn idle_ns(&self) -> u64 {
+        self.occupancy
+            .iter()
+            .filter(|(comm, _)| comm.starts_with("swapper"))
+            .map(|(_, t)| t)
+            .sum()
+    }
+
+    fn cause(&self) -> Cause {
+        let gap = self.to_ns - self.from_ns;
+        if self.stopped {
+            Cause::Stopped
+        } else if self.silent_ns * 2 > gap {
+            Cause::Silent
+        } else if self.runnable_ns.is_some_and(|r| r * 2 > gap) {
+            if self.idle_ns() * 2 > gap {
+                Cause::IdleWhileRunnable
+            } else {
+                Cause::HeldOff
+            }
+        } else {
+            Cause::LateWake
+        }
+    }
+
     pub fn describe(&self, thread: &str) -> String {
         let ms = |ns: u64| ns as f64 / 1e6;
         let gap = self.to_ns - self.from_ns;
@@ -255,15 +394,22 @@ impl Gap {
             || "not woken in the gap (it ran again without a wake-up)".to_string(),
             |r| format!("runnable for {:.3} ms before it ran", ms(r)),
         );
-        let verdict = if self.silent_ns * 2 > gap {
-            "most of the gap has no event at all on the CPU: nothing ran in the guest (the vCPU was taken away, or interrupts were off)"
-        } else if self.runnable_ns.is_some_and(|r| r * 2 > gap) {
-            "it was runnable for most of the gap: held off by what ran instead"
-        } else {
-            "it was not runnable for most of the gap: its wake-up came late"
+        let verdict = match self.cause() {
+            Cause::Silent => {
+                "for most of the gap its CPU sat idle with no event at all, not even its timer: nothing ran in the guest (the vCPU was taken away, or interrupts were off)"
+            }
+            Cause::HeldOff => "it was runnable for most of the gap: held off by what ran instead",
+            Cause::IdleWhileRunnable => {
+                "it was runnable for most of the gap while its CPU idled: the CPU was not let run it (in a VM: a wake-up interrupt the hypervisor delivered late)"
+            }
+            Cause::LateWake if self.idle_ns() * 2 > gap => {
+                "it was not runnable for most of the gap, while its CPU idled: its timer interrupt came late (in a VM: the hypervisor)"
+            }
+            Cause::LateWake => "it was not runnable for most of the gap: its wake-up came late",
+            Cause::Stopped => "it was stopped (SIGSTOP or a debugger)",
         };
         format!(
-            "{thread} did not run for {:.3} ms (mono {:.6}..{:.6} s), CPU {}: {woken}; CPU {} ran {}; longest stretch without any event {:.3} ms. {verdict}",
+            "{thread} did not run for {:.3} ms (mono {:.6}..{:.6} s), CPU {}: {woken}; CPU {} ran {}; longest idle stretch without any event {:.3} ms. {verdict}",
             ms(gap),
             self.from_ns as f64 / 1e9,
             self.to_ns as f64 / 1e9,
@@ -304,6 +450,8 @@ fn parse_line(line: &str) -> Option<Event> {
     let body = &line[body_start..];
     let kind = match name {
         "sched_switch" => Kind::Switch {
+            prev_pid: between(body, "prev_pid=", " ")?.parse().ok()?,
+            prev_state: between(body, "prev_state=", " ")?.chars().next()?,
             next_comm: between(body, "next_comm=", " next_pid=")?.to_string(),
             next_pid: between(body, "next_pid=", " ")?.parse().ok()?,
         },
@@ -337,11 +485,19 @@ fn between<'a>(s: &'a str, start: &str, end: &str) -> Option<&'a str> {
 mod tests {
     use super::*;
 
-    fn switch(cpu: u32, t_us: u64, comm: &str, pid: u32) -> String {
+    const SERVO: u32 = 10;
+    const PLANNER: u32 = 11;
+
+    /// `prev` (pid, 'S' asleep or 'R' preempted) → `next` on `cpu` at `t_us`.
+    fn switch(cpu: u32, t_us: u64, prev: (u32, char), next: (&str, u32)) -> String {
         format!(
-            "  prev-1 [{cpu:03}] d..2.  {}.{:06}: sched_switch: prev_comm=prev prev_pid=1 prev_prio=120 prev_state=S ==> next_comm={comm} next_pid={pid} next_prio=19",
+            "  prev-{pid} [{cpu:03}] d..2.  {}.{:06}: sched_switch: prev_comm=p{pid} prev_pid={pid} prev_prio=19 prev_state={state} ==> next_comm={comm} next_pid={next_pid} next_prio=19",
             t_us / 1_000_000,
-            t_us % 1_000_000
+            t_us % 1_000_000,
+            pid = prev.0,
+            state = prev.1,
+            comm = next.0,
+            next_pid = next.1,
         )
     }
 
@@ -371,12 +527,15 @@ mod tests {
 
     #[test]
     fn parses_the_tracefs_text_format() {
-        let e = parse_line(&switch(1, 4_711_000_123, "ndapd-servo", 1234)).unwrap();
+        let line = switch(1, 4_711_000_123, (0, 'R'), ("ndapd-servo", 1234));
+        let e = parse_line(&line).unwrap();
         assert_eq!(e.cpu, 1);
         assert_eq!(e.t_ns, 4_711_000_123_000);
         assert_eq!(
             e.kind,
             Kind::Switch {
+                prev_pid: 0,
+                prev_state: 'R',
                 next_comm: "ndapd-servo".into(),
                 next_pid: 1234
             }
@@ -396,37 +555,40 @@ mod tests {
 
     #[test]
     fn a_gap_held_by_another_task_is_attributed_to_it() {
-        // The servo runs every ms on CPU 1, then is woken at 3.0 ms but the
-        // planner keeps the CPU until 20 ms.
+        // The servo runs every ms on CPU 1, sleeps at 2.01 ms, is woken at
+        // 3.0 ms, but the planner keeps the CPU until 20 ms.
         let mut lines = vec![
-            switch(1, 1_000, "ndapd-servo", 10),
-            switch(1, 1_010, "swapper/1", 0),
-            switch(1, 2_000, "ndapd-servo", 10),
-            switch(1, 2_010, "ndapd-planner", 11),
-            wakeup(1, 3_000, "ndapd-servo", 10),
+            switch(1, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(1, 1_010, (SERVO, 'S'), ("swapper/1", 0)),
+            switch(1, 2_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(1, 2_010, (SERVO, 'S'), ("ndapd-planner", PLANNER)),
+            wakeup(1, 3_000, "ndapd-servo", SERVO),
         ];
         for t in (4_000..20_000).step_by(1_000) {
             lines.push(timer(1, t));
         }
-        lines.push(switch(1, 20_000, "ndapd-servo", 10));
+        lines.push(switch(1, 20_000, (PLANNER, 'R'), ("ndapd-servo", SERVO)));
         // CPU 0 is busy meanwhile, which must not count.
-        lines.push(switch(0, 5_000, "ndap-sim", 12));
+        lines.push(switch(0, 5_000, (0, 'R'), ("ndap-sim", 12)));
         let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
         assert_eq!(report.runs, 3);
-        assert_eq!(report.longest_ns, 18_000_000);
+        assert_eq!(report.longest_ns, 17_990_000);
         let [gap] = report.gaps.as_slice() else {
             panic!("one gap: {:?}", report.gaps)
         };
-        assert_eq!(gap.cpu, 1);
+        assert_eq!(
+            (gap.cpu, gap.from_ns, gap.to_ns),
+            (1, 2_010_000, 20_000_000)
+        );
         assert_eq!(gap.runnable_ns, Some(17_000_000));
         assert_eq!(
             gap.occupancy,
-            vec![
-                ("ndapd-planner".to_string(), 17_990_000),
-                ("ndapd-servo".to_string(), 10_000)
-            ]
+            vec![("ndapd-planner".to_string(), 17_990_000)]
         );
-        assert_eq!(gap.silent_ns, 1_000_000);
+        // The planner ran without events, which is not silence.
+        assert_eq!(gap.silent_ns, 0);
+        assert_eq!((report.all, report.by_cause), (1, [0, 1, 0, 0, 0]));
+        assert_eq!(report.held_by, vec![("ndapd-planner".to_string(), 1)]);
         assert!(
             gap.describe("ndapd-servo")
                 .contains("held off by what ran instead")
@@ -434,32 +596,101 @@ mod tests {
     }
 
     #[test]
+    fn a_preempted_thread_is_runnable_for_the_whole_gap() {
+        let lines = vec![
+            switch(0, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            // Preempted (no wake-up follows) and back 8 ms later.
+            switch(0, 1_500, (SERVO, 'R'), ("ksoftirqd/0", 15)),
+            switch(0, 9_500, (15, 'S'), ("ndapd-servo", SERVO)),
+        ];
+        let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
+        let gap = &report.gaps[0];
+        assert_eq!(gap.runnable_ns, Some(8_000_000));
+        assert_eq!(report.held_by, vec![("ksoftirqd/0".to_string(), 1)]);
+    }
+
+    #[test]
+    fn runnable_on_an_idle_cpu_is_its_own_cause() {
+        // Woken at 2 ms, with the CPU's timer ticking, yet idle until 30 ms.
+        let mut lines = vec![
+            switch(1, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(1, 1_010, (SERVO, 'S'), ("swapper/1", 0)),
+            wakeup(1, 2_000, "ndapd-servo", SERVO),
+        ];
+        for t in (3_000..30_000).step_by(1_000) {
+            lines.push(timer(1, t));
+        }
+        lines.push(switch(1, 30_000, (0, 'R'), ("ndapd-servo", SERVO)));
+        let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
+        assert_eq!((report.all, report.by_cause), (1, [0, 0, 1, 0, 0]));
+        assert!(report.held_by.is_empty());
+        assert!(
+            report.gaps[0]
+                .describe("ndapd-servo")
+                .contains("while its CPU idled")
+        );
+    }
+
+    #[test]
+    fn a_stopped_thread_is_not_blamed_on_the_machine() {
+        let lines = vec![
+            switch(0, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(0, 1_010, (SERVO, 'T'), ("swapper/0", 0)),
+            wakeup(0, 81_000, "ndapd-servo", SERVO),
+            switch(0, 81_001, (0, 'R'), ("ndapd-servo", SERVO)),
+        ];
+        let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
+        assert_eq!((report.all, report.by_cause), (1, [0, 0, 0, 0, 1]));
+        assert!(report.gaps[0].describe("ndapd-servo").contains("stopped"));
+    }
+
+    #[test]
     fn a_silent_cpu_is_reported_as_such() {
         let lines = vec![
-            switch(1, 1_000, "ndapd-servo", 10),
-            switch(1, 1_010, "swapper/1", 0),
+            switch(1, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(1, 1_010, (SERVO, 'S'), ("swapper/1", 0)),
             // No event at all for 45 ms, then the late timer and the wake-up.
             timer(1, 46_000),
-            wakeup(1, 46_001, "ndapd-servo", 10),
-            switch(1, 46_002, "ndapd-servo", 10),
+            wakeup(1, 46_001, "ndapd-servo", SERVO),
+            switch(1, 46_002, (0, 'R'), ("ndapd-servo", SERVO)),
         ];
         let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
         let gap = &report.gaps[0];
         assert_eq!(gap.silent_ns, 44_990_000);
         assert_eq!(gap.runnable_ns, Some(1_000));
+        assert_eq!((report.all, report.by_cause), (1, [1, 0, 0, 0, 0]));
         assert!(
             gap.describe("ndapd-servo")
                 .contains("nothing ran in the guest")
         );
         // Below the threshold: no gap reported, but the longest is given.
         let report = trace(&lines).gaps("ndapd-servo", 50_000_000, 5).unwrap();
-        assert!(report.gaps.is_empty());
-        assert_eq!(report.longest_ns, 45_002_000);
+        assert_eq!(report.all, 0);
+        assert_eq!(report.longest_ns, 44_992_000);
+    }
+
+    #[test]
+    fn a_gap_ending_on_another_cpu_counts_what_that_cpu_ran() {
+        let lines = vec![
+            switch(0, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            switch(0, 1_010, (SERVO, 'S'), ("swapper/0", 0)),
+            switch(1, 500, (0, 'R'), ("ndapd-planner", PLANNER)),
+            wakeup(1, 2_000, "ndapd-servo", SERVO),
+            switch(1, 9_010, (PLANNER, 'R'), ("ndapd-servo", SERVO)),
+        ];
+        let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
+        let gap = &report.gaps[0];
+        assert_eq!(gap.cpu, 1);
+        assert_eq!(
+            gap.occupancy,
+            vec![("ndapd-planner".to_string(), 8_000_000)]
+        );
+        assert_eq!(gap.runnable_ns, Some(7_010_000));
     }
 
     #[test]
     fn an_unknown_thread_is_a_clear_error() {
-        let t = trace(&[switch(0, 1, "ndap-sim", 3)]);
+        let t = trace(&[switch(0, 1, (0, 'R'), ("ndap-sim", 3))]);
         let err = t.gaps("ndapd-servo", 1, 5).err().unwrap().to_string();
         assert!(err.contains("\"ndapd-servo\" never ran"), "{err}");
     }

@@ -70,6 +70,18 @@ impl SchedTrace {
             saved.push((f, read(f)?));
         }
         let saved_events = read("set_event")?;
+        // Another tracer (a second soak, trace-cmd, perf) owns the events:
+        // taking them over would spoil its trace, and ours would not be
+        // what it seems.
+        if !saved_events.trim().is_empty() {
+            bail!(
+                "--sched-trace: tracefs is in use ({TRACEFS}/set_event lists {}); stop the other tracer, or run without --sched-trace",
+                saved_events
+                    .split_whitespace()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         let trace = SchedTrace {
             root,
             out_dir: out_dir.to_path_buf(),
@@ -167,7 +179,70 @@ fn current_clock(listing: &str) -> Option<&str> {
 
 #[cfg(test)]
 mod tests {
-    use super::{buffer_kib, current_clock};
+    use super::{SchedTrace, TRACEFS, buffer_kib, current_clock};
+    use std::path::Path;
+
+    /// What [`SchedTrace`] changes, normalised as it restores it.
+    fn tracefs_settings() -> Vec<String> {
+        let read = |f: &str| std::fs::read_to_string(Path::new(TRACEFS).join(f)).unwrap();
+        vec![
+            read("tracing_on"),
+            current_clock(&read("trace_clock")).unwrap().to_string(),
+            buffer_kib(&read("buffer_size_kb")).to_string(),
+            read("set_event"),
+        ]
+    }
+
+    /// Arms the trace, sees this process's own switches in a saved file,
+    /// and leaves tracefs as it found it. Needs root (tracefs); anywhere
+    /// else it says so and checks nothing.
+    #[test]
+    fn arms_saves_and_puts_tracefs_back() {
+        if unsafe { libc::geteuid() } != 0 {
+            eprintln!("skipped: tracefs needs root");
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("ndap-sched-trace-{}", std::process::id()));
+        let trace = SchedTrace::arm(&dir, 1024);
+        let mut trace = trace.expect("root on a kernel with ftrace can arm the trace");
+        // What arming found (it may have mounted tracefs first).
+        let saved = |name: &str| {
+            let (_, value) = trace.saved.iter().find(|(f, _)| *f == name).unwrap();
+            value.clone()
+        };
+        let before = [
+            saved("tracing_on"),
+            saved("trace_clock"),
+            saved("buffer_size_kb"),
+            trace.saved_events.clone(),
+        ];
+        let armed = tracefs_settings();
+        assert_eq!(armed[0].trim(), "1", "tracing on");
+        assert_eq!(armed[1], "mono");
+        assert!(armed[3].contains("sched:sched_switch"), "{:?}", armed[3]);
+        // Switches of our own: a thread that sleeps a few times.
+        std::thread::Builder::new()
+            .name("trace-probe".into())
+            .spawn(|| (0..20).for_each(|_| std::thread::sleep(std::time::Duration::from_millis(1))))
+            .unwrap()
+            .join()
+            .unwrap();
+        let path = trace.save("probe").unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains("next_comm=trace-probe"),
+            "{} has no switch to the probe",
+            path.display()
+        );
+        assert_eq!(trace.saved_count(), 1);
+        drop(trace);
+        let after = tracefs_settings();
+        assert_eq!(after[0], before[0]);
+        assert_eq!(after[1], current_clock(&before[1]).unwrap());
+        assert_eq!(after[2], buffer_kib(&before[2]));
+        assert_eq!(after[3], before[3]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn an_unexpanded_buffer_is_restored_at_its_expanded_size() {

@@ -16,7 +16,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 
@@ -79,6 +79,20 @@ pub fn run(args: TraceGapsArgs) -> Result<()> {
     for g in &report.gaps {
         println!("{}", g.describe(&args.thread));
     }
+    println!(
+        "{} stretches of {} ms or more with {} on its CPU and nothing recorded there{}",
+        report.running_all,
+        args.min_ms,
+        args.thread,
+        if report.running_all > 0 {
+            "; the longest:"
+        } else {
+            ""
+        }
+    );
+    for s in report.running.iter().take(args.top) {
+        println!("{}", s.describe(&args.thread));
+    }
     Ok(())
 }
 
@@ -89,6 +103,9 @@ pub fn summary(path: &Path, threads: &[&str], min_ms: f64) -> Result<Vec<String>
     let mut lines = Vec::new();
     for thread in threads {
         let report = trace.gaps(thread, (min_ms * 1e6) as u64, 1)?;
+        if let Some(s) = report.running.first() {
+            lines.push(s.describe(thread));
+        }
         lines.push(match report.gaps.first() {
             Some(g) => g.describe(thread),
             None => format!(
@@ -105,7 +122,20 @@ pub fn summary(path: &Path, threads: &[&str], min_ms: f64) -> Result<Vec<String>
 struct Event {
     cpu: u32,
     t_ns: u64,
+    /// The task current on `cpu` when the event happened (the line's
+    /// `comm-pid` prefix).
+    task_pid: u32,
     kind: Kind,
+}
+
+impl Event {
+    /// The task current on the event's CPU right after it.
+    fn current_after(&self) -> u32 {
+        match &self.kind {
+            Kind::Switch { next_pid, .. } => *next_pid,
+            _ => self.task_pid,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -158,6 +188,30 @@ pub struct GapReport {
     held_by: Vec<(String, usize)>,
     /// The longest gaps, longest first.
     gaps: Vec<Gap>,
+    /// Stretches while the thread was *on* its CPU with no event at all
+    /// there: how many, and the longest.
+    running_all: usize,
+    running: Vec<Silence>,
+}
+
+/// A stretch with no event on `cpu` while the followed thread was current.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Silence {
+    cpu: u32,
+    from_ns: u64,
+    to_ns: u64,
+}
+
+impl Silence {
+    fn describe(&self, thread: &str) -> String {
+        format!(
+            "{thread} was on CPU {} with no event at all there for {:.3} ms (mono {:.6}..{:.6} s), not even the scheduler's tick: the CPU did not run (in a VM: the hypervisor had the vCPU)",
+            self.cpu,
+            (self.to_ns - self.from_ns) as f64 / 1e6,
+            self.from_ns as f64 / 1e9,
+            self.to_ns as f64 / 1e9
+        )
+    }
 }
 
 /// Why a thread did not run, as far as the trace can tell.
@@ -212,12 +266,36 @@ impl Trace {
         }
     }
 
+    /// Stretches of at least `min_ns` with no event at all on a CPU while
+    /// one of `pids` was current there, longest first. A running thread
+    /// still gets the scheduler's tick (every few ms), so on a CPU without
+    /// nohz_full such a stretch means the CPU itself did not run: in a VM,
+    /// the hypervisor had taken the vCPU away.
+    fn running_silences(&self, pids: &HashSet<u32>, min_ns: u64) -> Vec<Silence> {
+        let mut last: HashMap<u32, &Event> = HashMap::new();
+        let mut out = Vec::new();
+        for e in &self.events {
+            if let Some(prev) = last.insert(e.cpu, e) {
+                let quiet = e.t_ns - prev.t_ns;
+                if quiet >= min_ns && pids.contains(&prev.current_after()) {
+                    out.push(Silence {
+                        cpu: e.cpu,
+                        from_ns: prev.t_ns,
+                        to_ns: e.t_ns,
+                    });
+                }
+            }
+        }
+        out.sort_by_key(|s| std::cmp::Reverse(s.to_ns - s.from_ns));
+        out
+    }
+
     fn gaps(&self, thread: &str, min_ns: u64, top: usize) -> Result<GapReport> {
         // Each time a thread of that name starts running, the gap since it
         // last stopped (per pid: a restarted daemon is a new thread).
         let mut last_out: HashMap<u32, usize> = HashMap::new();
         // The pids of that name (from the switches that started them).
-        let mut ours: std::collections::HashSet<u32> = std::collections::HashSet::new();
+        let mut ours: HashSet<u32> = HashSet::new();
         let mut runs = 0;
         let mut longest_ns = 0;
         let mut candidates: Vec<(usize, usize)> = Vec::new();
@@ -273,6 +351,9 @@ impl Trace {
         held_by.sort_by(|x, y| y.1.cmp(&x.1).then_with(|| x.0.cmp(&y.0)));
         let all = gaps.len();
         gaps.truncate(top);
+        let mut running = self.running_silences(&ours, min_ns);
+        let running_all = running.len();
+        running.truncate(top.max(1));
         Ok(GapReport {
             runs,
             longest_ns,
@@ -280,6 +361,8 @@ impl Trace {
             by_cause,
             held_by,
             gaps,
+            running_all,
+            running,
         })
     }
 
@@ -434,13 +517,14 @@ fn parse_line(line: &str) -> Option<Event> {
     }
     // The CPU field is the first "[ddd]"; the task name before it may hold
     // anything, including brackets and spaces.
-    let (cpu, after) = line.match_indices(" [").find_map(|(at, _)| {
+    let (task, cpu, after) = line.match_indices(" [").find_map(|(at, _)| {
         let rest = &line[at + 2..];
         let close = rest.find(']')?;
         let digits = &rest[..close];
         (!digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit()))
-            .then(|| Some((digits.parse::<u32>().ok()?, &rest[close + 1..])))?
+            .then(|| Some((&line[..at], digits.parse::<u32>().ok()?, &rest[close + 1..])))?
     })?;
+    let task_pid: u32 = task.trim().rsplit_once('-')?.1.parse().ok()?;
     let mut fields = after.split_whitespace();
     let _flags = fields.next()?;
     let stamp = fields.next()?.strip_suffix(':')?;
@@ -460,7 +544,12 @@ fn parse_line(line: &str) -> Option<Event> {
         },
         _ => Kind::Other,
     };
-    Some(Event { cpu, t_ns, kind })
+    Some(Event {
+        cpu,
+        t_ns,
+        task_pid,
+        kind,
+    })
 }
 
 /// Seconds with a fraction (`4711.000123`) to nanoseconds.
@@ -645,6 +734,39 @@ mod tests {
     }
 
     #[test]
+    fn a_silence_while_the_thread_runs_is_the_vcpu_gone() {
+        let on_servo = |t_us: u64| {
+            format!(
+                "  ndapd-servo-{SERVO} [001] d.h1.  0.{t_us:06}: hrtimer_expire_entry: hrtimer=00000000a1b2c3d4 function=tick_nohz_handler now={}",
+                t_us * 1000
+            )
+        };
+        let lines = vec![
+            switch(1, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
+            on_servo(1_500),
+            // 68 ms with the servo current and no tick: the vCPU was gone.
+            on_servo(69_500),
+            switch(1, 69_600, (SERVO, 'S'), ("swapper/1", 0)),
+        ];
+        let report = trace(&lines).gaps("ndapd-servo", 5_000_000, 5).unwrap();
+        assert_eq!(report.all, 0, "it never left the CPU for long");
+        assert_eq!(report.running_all, 1);
+        assert_eq!(
+            report.running[0],
+            Silence {
+                cpu: 1,
+                from_ns: 1_500_000,
+                to_ns: 69_500_000
+            }
+        );
+        assert!(
+            report.running[0]
+                .describe("ndapd-servo")
+                .contains("not even the scheduler's tick")
+        );
+    }
+
+    #[test]
     fn a_silent_cpu_is_reported_as_such() {
         let lines = vec![
             switch(1, 1_000, (0, 'R'), ("ndapd-servo", SERVO)),
@@ -659,6 +781,8 @@ mod tests {
         assert_eq!(gap.silent_ns, 44_990_000);
         assert_eq!(gap.runnable_ns, Some(1_000));
         assert_eq!((report.all, report.by_cause), (1, [1, 0, 0, 0, 0]));
+        // Silent while idle, not while running.
+        assert_eq!(report.running_all, 0);
         assert!(
             gap.describe("ndapd-servo")
                 .contains("nothing ran in the guest")

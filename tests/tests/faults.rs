@@ -275,8 +275,7 @@ impl Rig {
         })
     }
 
-    /// `ndapctl reset`, which must succeed and leave the daemon IDLE.
-    /// `ndapctl reset`, which must succeed. RESET needs fresh state (by
+    /// `ndapctl reset`, which must succeed and leave the daemon IDLE. RESET needs fresh state (by
     /// design), so it is sent once the daemon has seen a state within the
     /// last 20 ms: on a loaded machine the simulator may just have been off
     /// its CPU, and a refusal then would test the machine, not the daemon.

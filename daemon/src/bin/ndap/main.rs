@@ -239,8 +239,8 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
-    /// The longest gaps between a thread's runs in a scheduler trace saved
-    /// by `ndap soak --sched-trace`, and what its CPU did instead.
+    /// The longest stretches a thread spent off its CPU in a scheduler trace
+    /// saved by `ndap soak --sched-trace`, what its CPU did instead, and why.
     TraceGaps(trace_gaps::TraceGapsArgs),
     /// Start ndap-sim (realtime) and ndapd with the shipped config and
     /// weights, run NDAP episodes from seeded resets with live progress,

@@ -30,14 +30,15 @@ const EVENTS: &[&str] = &[
     "irq:softirq_entry",
 ];
 
-/// The tracefs files this module changes, with what they held before.
+/// The tracefs files this module changes besides `set_event` (which it
+/// only takes when empty, and empties again).
 const SAVED: &[&str] = &["buffer_size_kb", "trace_clock", "tracing_on"];
 
 pub struct SchedTrace {
     root: PathBuf,
     out_dir: PathBuf,
+    /// Each of [`SAVED`] with the value to write back, as tracefs takes it.
     saved: Vec<(&'static str, String)>,
-    saved_events: String,
     saved_count: usize,
 }
 
@@ -67,7 +68,14 @@ impl SchedTrace {
         };
         let mut saved = Vec::new();
         for &f in SAVED {
-            saved.push((f, read(f)?));
+            let value = read(f)?;
+            let restore = match f {
+                // Reads as "[local] global …": the bracketed one is current.
+                "trace_clock" => current_clock(&value).unwrap_or("local"),
+                "buffer_size_kb" => self::buffer_kib(&value),
+                _ => value.trim(),
+            };
+            saved.push((f, restore.to_string()));
         }
         let saved_events = read("set_event")?;
         // Another tracer (a second soak, trace-cmd, perf) owns the events:
@@ -86,7 +94,6 @@ impl SchedTrace {
             root,
             out_dir: out_dir.to_path_buf(),
             saved,
-            saved_events,
             saved_count: 0,
         };
         trace.write("tracing_on", "0")?;
@@ -141,19 +148,10 @@ impl Drop for SchedTrace {
     fn drop(&mut self) {
         let _ = self.write("tracing_on", "0");
         let _ = self.write("set_event", "");
-        for e in self.saved_events.lines().filter(|l| !l.trim().is_empty()) {
-            let _ = self.append("set_event", e);
-        }
         let _ = self.write("trace", "");
         for (file, value) in &self.saved {
-            let value = match *file {
-                // Reads as "[local] global …": the bracketed one is current.
-                "trace_clock" => current_clock(value).unwrap_or("local").to_string(),
-                "buffer_size_kb" => buffer_kib(value).to_string(),
-                _ => value.trim().to_string(),
-            };
             if !value.is_empty() {
-                let _ = self.write(file, &value);
+                let _ = self.write(file, value);
             }
         }
     }
@@ -214,7 +212,6 @@ mod tests {
             saved("tracing_on"),
             saved("trace_clock"),
             saved("buffer_size_kb"),
-            trace.saved_events.clone(),
         ];
         let armed = tracefs_settings();
         assert_eq!(armed[0].trim(), "1", "tracing on");
@@ -237,10 +234,11 @@ mod tests {
         assert_eq!(trace.saved_count(), 1);
         drop(trace);
         let after = tracefs_settings();
-        assert_eq!(after[0], before[0]);
-        assert_eq!(after[1], current_clock(&before[1]).unwrap());
-        assert_eq!(after[2], buffer_kib(&before[2]));
-        assert_eq!(after[3], before[3]);
+        assert_eq!(after[0].trim(), before[0]);
+        assert_eq!(after[1], before[1]);
+        assert_eq!(after[2], before[2]);
+        // Arming takes only an empty event list, and empties it again.
+        assert_eq!(after[3].trim(), "");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -51,7 +51,7 @@ pub struct SoakArgs {
     /// its CPU (`ndap trace-gaps`). See docs/reliability.md.
     #[arg(long, value_name = "DIR")]
     pub sched_trace: Option<PathBuf>,
-    /// The trace's ring per CPU, KiB (32 MiB holds about a minute here).
+    /// The trace's ring per CPU, KiB (32 MiB held about 100 s here).
     #[arg(long, default_value_t = 32768)]
     pub sched_trace_kib: u32,
 }
@@ -176,10 +176,11 @@ pub fn run(args: SoakArgs) -> Result<()> {
         args.sample_seconds
     );
     // Armed before the processes start, so a refusal starts nothing.
-    let mut sched_trace = match &args.sched_trace {
-        Some(dir) => Some(SchedTrace::arm(dir, args.sched_trace_kib)?),
-        None => None,
-    };
+    let mut sched_trace = args
+        .sched_trace
+        .as_deref()
+        .map(|dir| SchedTrace::arm(dir, args.sched_trace_kib))
+        .transpose()?;
     let mut rig = LiveRig::start(config)?;
     let first_status = rig.status()?;
     let started = Instant::now();

@@ -1,15 +1,20 @@
 //! `ndap trace-gaps TRACE`: the longest stretches during which a thread
 //! (ndapd's servo thread by default) did not run, read from a scheduler
-//! trace saved by `ndap soak --sched-trace`, and what its CPU did instead.
+//! trace saved by `ndap soak --sched-trace`, what its CPU did instead, and
+//! why, as far as the trace can tell.
 //!
-//! For each gap between two consecutive runs of the thread it reports:
+//! For each gap from the thread leaving its CPU to its next run it reports:
 //! - when the thread was last woken before it ran again (the scheduling
 //!   delay: runnable but held off its CPU);
 //! - what ran on that CPU during the gap, by task, from the switch events;
-//! - the longest stretch in the gap with no event at all on that CPU. A
-//!   periodic thread's timer interrupt is itself an event, so a stretch
-//!   much longer than the thread's period means nothing ran in the guest:
-//!   the hypervisor had the vCPU, or interrupts were off.
+//! - the longest stretch in the gap with the CPU idle and no event at all
+//!   on it. A periodic thread's timer interrupt is itself an event, so a
+//!   stretch much longer than the thread's period means nothing ran in the
+//!   guest: the hypervisor had the vCPU, or interrupts were off;
+//! - a [`Cause`] drawn from those.
+//!
+//! Separately, it lists the stretches in which the thread was *on* its CPU
+//! and the CPU recorded no event at all, not even the scheduler's tick.
 //!
 //! It reads the text format of tracefs's `trace` file (the events that
 //! [`crate::sched_trace`] enables); other events are counted as activity.
@@ -53,8 +58,7 @@ pub fn run(args: TraceGapsArgs) -> Result<()> {
             args.min_ms,
             report.longest_ns as f64 / 1e6
         );
-    }
-    if report.all > 0 {
+    } else {
         let [silent, held, idle_runnable, late, stopped] = report.by_cause;
         let by: Vec<String> = report
             .held_by
@@ -84,13 +88,13 @@ pub fn run(args: TraceGapsArgs) -> Result<()> {
         report.running_all,
         args.min_ms,
         args.thread,
-        if report.running_all > 0 {
-            "; the longest:"
-        } else {
+        if report.running.is_empty() {
             ""
+        } else {
+            "; the longest:"
         }
     );
-    for s in report.running.iter().take(args.top) {
+    for s in &report.running {
         println!("{}", s.describe(&args.thread));
     }
     Ok(())
@@ -159,7 +163,7 @@ struct Trace {
     events: Vec<Event>,
 }
 
-/// One gap between consecutive runs of the followed thread.
+/// One stretch from the followed thread leaving its CPU to its next run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gap {
     /// It left the CPU stopped (SIGSTOP, a debugger), not asleep.
@@ -339,10 +343,8 @@ impl Trace {
             let cause = g.cause();
             by_cause[cause as usize] += 1;
             if cause == Cause::HeldOff
-                && let Some((comm, _)) = g
-                    .occupancy
-                    .iter()
-                    .find(|(c, _)| c != thread && !c.starts_with("swapper"))
+                && let Some((comm, _)) =
+                    g.occupancy.iter().find(|(c, _)| c != thread && !is_idle(c))
             {
                 *held_by.entry(comm.clone()).or_default() += 1;
             }
@@ -353,7 +355,7 @@ impl Trace {
         gaps.truncate(top);
         let mut running = self.running_silences(&ours, min_ns);
         let running_all = running.len();
-        running.truncate(top.max(1));
+        running.truncate(top);
         Ok(GapReport {
             runs,
             longest_ns,
@@ -396,24 +398,21 @@ impl Trace {
         // What the CPU ran: from the switch-out on (or, if the thread came
         // back on another CPU, whatever that CPU ran last), then each
         // switch within the gap.
-        let mut current = if out.cpu == cpu {
-            Some(ran_after.clone())
-        } else {
-            None
-        }
-        .or_else(|| {
-            self.events[..a].iter().rev().find_map(|e| match &e.kind {
-                Kind::Switch { next_comm, .. } if e.cpu == cpu => Some(next_comm.clone()),
-                _ => None,
+        let mut current = (out.cpu == cpu)
+            .then(|| ran_after.clone())
+            .or_else(|| {
+                self.events[..a].iter().rev().find_map(|e| match &e.kind {
+                    Kind::Switch { next_comm, .. } if e.cpu == cpu => Some(next_comm.clone()),
+                    _ => None,
+                })
             })
-        })
-        .unwrap_or_else(|| "(unknown)".into());
+            .unwrap_or_else(|| "(unknown)".into());
         let mut since = from_ns;
         let mut busy: HashMap<String, u64> = HashMap::new();
         let mut last_event = from_ns;
         let mut silent_ns = 0;
         for e in self.events[a + 1..=b].iter().filter(|e| e.cpu == cpu) {
-            if current.starts_with("swapper") {
+            if is_idle(&current) {
                 silent_ns = silent_ns.max(e.t_ns - last_event);
             }
             last_event = e.t_ns;
@@ -442,7 +441,7 @@ impl Gap {
     fn idle_ns(&self) -> u64 {
         self.occupancy
             .iter()
-            .filter(|(comm, _)| comm.starts_with("swapper"))
+            .filter(|(comm, _)| is_idle(comm))
             .map(|(_, t)| t)
             .sum()
     }
@@ -506,6 +505,11 @@ impl Gap {
             ms(self.silent_ns)
         )
     }
+}
+
+/// A CPU's idle task (`swapper/N`; tracefs shows its events as `<idle>-0`).
+fn is_idle(comm: &str) -> bool {
+    comm.starts_with("swapper")
 }
 
 /// One line of tracefs's text output, e.g.

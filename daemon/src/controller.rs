@@ -23,7 +23,7 @@ use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, MAX_CHUNK};
 use ndap_rt::codec::{Decoder, FixedSink, RestoreError, Sink, restore_bool};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
-use ndap_rt::limits::{JointSmoother, TrackError};
+use ndap_rt::limits::{CommandReport, JointSmoother, TrackError};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
 use ndap_rt::recorder::{
     Checkpoint, CycleRecord, MAX_CHUNK_STEPS, MAX_REQUESTS, RecordWriter, RecordedRequest,
@@ -155,9 +155,24 @@ pub enum ChunkRefused {
 #[derive(Debug, Clone, Copy)]
 struct ChunkCursor {
     chunk: ActionChunk,
-    started_cycle: u64,
+    /// The controller period of the cycle that took the chunk (its step 0).
+    started_period: u64,
     exhausted_reported: bool,
 }
+
+/// What the smoother does in a cycle that commands motion.
+#[derive(Debug, Clone, Copy)]
+enum Motion {
+    Track,
+    Brake,
+}
+
+/// Most periods one cycle catches up on after the loop was held up (100 ms
+/// at 1 kHz). Catching up samples ruckig once per period (~0.2 µs each, one
+/// recalculation at most), so this bounds the cycle's extra work. An arm
+/// stops itself long before (the emulated one after 20 missed commands), so
+/// a longer stall loses no motion worth keeping.
+pub const MAX_CATCH_UP_PERIODS: u64 = 100;
 
 pub struct Controller {
     kin: Kinematics,
@@ -187,7 +202,15 @@ pub struct Controller {
     ik_converged: bool,
     /// Servo cycles per planner period (one chunk step).
     cycles_per_step: u64,
+    /// The controller's clock: control periods since start-up, the cycles
+    /// plus the periods the loop slept through between them. Trajectory
+    /// time, the chunk schedule and command numbers follow it, so that a
+    /// stall does not leave the commanded motion behind real time (which
+    /// the arm, extrapolating on its own clock, would feel as a jump back).
+    period: u64,
     chunk: Option<ChunkCursor>,
+    /// A chunk was taken since the last cycle: that cycle is its step 0.
+    chunk_taken: bool,
     /// Entries into RUN so far: tags the planner's chunks with their RUN.
     run_id: u64,
     /// Flight recorder: the inputs collected since the last cycle (becomes
@@ -201,7 +224,8 @@ pub struct Controller {
 }
 
 /// Version of the controller checkpoint's encoding (its first u32).
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// Version 2 adds the period clock; version 1 (period = cycle) is read.
+pub const CHECKPOINT_VERSION: u32 = 2;
 
 const _: () = assert!(
     MAX_CHUNK == MAX_CHUNK_STEPS,
@@ -239,7 +263,9 @@ impl Controller {
             ik_converged: false,
             cycles_per_step: u64::from(config.servo_loop.rate_hz / config.planner.rate_hz.max(1))
                 .max(1),
+            period: 0,
             chunk: None,
+            chunk_taken: false,
             run_id: 0,
             pending: CycleRecord::zeroed(),
             stage: InputStage::Requests,
@@ -317,6 +343,7 @@ impl Controller {
     /// order (docs/flight-recorder.md, "Checkpoints").
     fn save_state(&self, out: &mut impl Sink) {
         out.put_u32(CHECKPOINT_VERSION);
+        out.put_u64(self.period);
         self.smoother.save_state(out);
         self.supervisor.save_state(out);
         out.put_bool(self.last_seq.is_some());
@@ -351,29 +378,48 @@ impl Controller {
         out.put_bool(self.chunk.is_some());
         let cursor = self.chunk.unwrap_or(ChunkCursor {
             chunk: ActionChunk::default(),
-            started_cycle: 0,
+            started_period: 0,
             exhausted_reported: false,
         });
         out.put_u32(cursor.chunk.len as u32);
         for t in &cursor.chunk.targets_m {
             out.put_f64s(t);
         }
-        out.put_u64(cursor.started_cycle);
+        out.put_u64(cursor.started_period);
         out.put_bool(cursor.exhausted_reported);
         out.put_u64(self.run_id);
     }
 
-    /// `cycle`: the checkpoint's cycle, which bounds ruckig's cache.
+    /// `cycle`: the checkpoint's cycle, which bounds the period clock and
+    /// with it ruckig's cache (one smoother call per period).
     fn restore_state(&mut self, d: &mut Decoder<'_>, cycle: u64) -> Result<(), RestoreError> {
         const PART: &str = "controller";
         let version = d.u32();
-        if version != CHECKPOINT_VERSION {
+        self.period = match version {
+            // Version-1 controllers advanced one period per cycle.
+            1 => cycle,
+            CHECKPOINT_VERSION => d.u64(),
+            _ => {
+                return Err(RestoreError::new(
+                    PART,
+                    format!(
+                        "checkpoint version {version}; this build reads 1 to {CHECKPOINT_VERSION}"
+                    ),
+                ));
+            }
+        };
+        let most = cycle.saturating_mul(MAX_CATCH_UP_PERIODS + 1);
+        if self.period < cycle || self.period > most {
             return Err(RestoreError::new(
                 PART,
-                format!("checkpoint version {version}; this build reads {CHECKPOINT_VERSION}"),
+                format!(
+                    "period {} at cycle {cycle}; valid are {cycle} to {most} (1 to {} periods a cycle)",
+                    self.period,
+                    MAX_CATCH_UP_PERIODS + 1
+                ),
             ));
         }
-        self.smoother.restore_state(d, cycle)?;
+        self.smoother.restore_state(d, self.period)?;
         self.supervisor.restore_state(d)?;
         let has_seq = restore_bool(d, PART, "last_seq present")?;
         let seq = d.u64();
@@ -409,7 +455,7 @@ impl Controller {
         for t in &mut chunk.targets_m {
             d.f64s(t);
         }
-        let started_cycle = d.u64();
+        let started_period = d.u64();
         let exhausted_reported = restore_bool(d, PART, "chunk exhausted_reported")?;
         if has_chunk && !(1..=MAX_CHUNK).contains(&chunk.len) {
             return Err(RestoreError::new(
@@ -419,7 +465,7 @@ impl Controller {
         }
         self.chunk = has_chunk.then_some(ChunkCursor {
             chunk,
-            started_cycle,
+            started_period,
             exhausted_reported,
         });
         self.run_id = d.u64();
@@ -429,6 +475,15 @@ impl Controller {
     /// The record of the last cycle (its inputs, command and mode).
     pub fn last_record(&self) -> &CycleRecord {
         &self.record
+    }
+
+    /// The control periods since the previous cycle (1 on time; see
+    /// `Wakeup::periods`): the next cycle advances the trajectory, the chunk
+    /// schedule, the stale window and the command number by that much (by
+    /// at most 1 + [`MAX_CATCH_UP_PERIODS`] for the trajectory). Without a
+    /// call a cycle is one period, as in lockstep and state-triggered loops.
+    pub fn note_periods(&mut self, periods: u64) {
+        self.pending.periods = u32::try_from(periods.max(1)).unwrap_or(u32::MAX);
     }
 
     /// The next cycle's timings, for its record (the controller itself
@@ -486,6 +541,7 @@ impl Controller {
             let _ = self.set_chunk(&chunk);
         }
         self.note_timing(rec.wake_ns, rec.latency_ns, rec.prev_compute_ns);
+        self.note_periods(u64::from(rec.periods));
         let received = rec.has(rec_flags::STATE_RECEIVED).then_some(&rec.state);
         self.cycle(received, &mut ignore);
         Ok(&self.record)
@@ -518,9 +574,10 @@ impl Controller {
         }
         self.chunk = Some(ChunkCursor {
             chunk: *chunk,
-            started_cycle: self.counters.cycles,
+            started_period: self.period,
             exhausted_reported: false,
         });
+        self.chunk_taken = true;
         Ok(())
     }
 
@@ -556,7 +613,8 @@ impl Controller {
     fn run_target(&mut self, events: &mut impl FnMut(Event)) -> Option<[f64; 2]> {
         let cycle = self.counters.cycles;
         let cursor = self.chunk.as_mut()?;
-        let step = (cycle.saturating_sub(cursor.started_cycle + 1) / self.cycles_per_step) as usize;
+        let step =
+            (self.period.saturating_sub(cursor.started_period) / self.cycles_per_step) as usize;
         if step >= cursor.chunk.len && !cursor.exhausted_reported {
             cursor.exhausted_reported = true;
             events(Event::ChunkExhausted { cycle });
@@ -732,6 +790,15 @@ impl Controller {
     fn step(&mut self, received: Option<&RobotState>, events: &mut impl FnMut(Event)) -> bool {
         let cycle = self.counters.cycles;
         self.counters.cycles += 1;
+        let periods = u64::from(self.pending.periods.max(1));
+        self.period += periods;
+        if core::mem::take(&mut self.chunk_taken)
+            && let Some(cursor) = &mut self.chunk
+        {
+            cursor.started_period = self.period;
+        }
+        // Periods the loop slept through, which the trajectory catches up on.
+        let catch_up = (periods - 1).min(MAX_CATCH_UP_PERIODS);
 
         // 1. Validate. Only an accepted state replaces `self.state`.
         let mut fresh = false;
@@ -771,6 +838,7 @@ impl Controller {
             goal_reached: core::mem::take(&mut self.goal_reached),
             stopped: core::mem::take(&mut self.stopped),
             terminate: self.exit_requested,
+            missed_periods: u32::try_from(periods - 1).unwrap_or(u32::MAX),
         };
         let transition = self.supervisor.step(&facts);
         if transition.is_event() {
@@ -799,7 +867,7 @@ impl Controller {
             CommandMode::Brake if self.supervisor.state() == SupervisorState::Fault => {
                 return false;
             }
-            CommandMode::Brake => self.smoother.brake(&mut q, &mut dq),
+            CommandMode::Brake => self.smooth_over(Motion::Brake, catch_up, &mut q, &mut dq),
             CommandMode::Track => match self.track_target(events) {
                 Some(target) => {
                     self.last_target = target;
@@ -821,7 +889,7 @@ impl Controller {
                             events(Event::IkFailed { report, cycle });
                         }
                     }
-                    let r = self.smoother.track(&self.ik_q, &mut q, &mut dq);
+                    let r = self.smooth_over(Motion::Track, catch_up, &mut q, &mut dq);
                     if let Ok(rep) = &r {
                         let [x, y] = self.state.ee_xy;
                         let d = ((x - target[0]).powi(2) + (y - target[1]).powi(2)).sqrt();
@@ -831,7 +899,7 @@ impl Controller {
                     r
                 }
                 // RUN before the planner's first chunk: hold still.
-                None => self.smoother.brake(&mut q, &mut dq),
+                None => self.smooth_over(Motion::Brake, catch_up, &mut q, &mut dq),
             },
         };
         let mut flags = mode::POSITION;
@@ -857,8 +925,10 @@ impl Controller {
         }
 
         // 4. The command.
+        // Numbered by period: the arm differences a command against the last
+        // one over their seq spacing, which then spans the periods between.
         let c = &mut self.command;
-        c.seq += 1;
+        c.seq += periods;
         c.state_seq = self.state.seq;
         c.n_joints = self.n_joints as u32;
         c.q = q;
@@ -866,6 +936,30 @@ impl Controller {
         c.mode_flags = flags;
         self.counters.commands_published += 1;
         true
+    }
+
+    /// Runs the smoother for `motion` over `catch_up` periods the loop
+    /// missed (their commands are not published), then over this cycle's,
+    /// whose command `q`/`dq` get. The first error stops it, with the
+    /// braking command it leaves in `q`/`dq`.
+    fn smooth_over(
+        &mut self,
+        motion: Motion,
+        catch_up: u64,
+        q: &mut [f64; MAX_DOF],
+        dq: &mut [f64; MAX_DOF],
+    ) -> Result<CommandReport, TrackError> {
+        let mut remaining = catch_up;
+        loop {
+            let report = match motion {
+                Motion::Track => self.smoother.track(&self.ik_q, q, dq),
+                Motion::Brake => self.smoother.brake(q, dq),
+            };
+            if remaining == 0 || report.is_err() {
+                return report;
+            }
+            remaining -= 1;
+        }
     }
 
     fn after_transition(&mut self, t: &Transition) {
@@ -1054,6 +1148,11 @@ mod tests {
         }
         if (1510..2300).contains(&k) && k % 100 == 10 {
             rig.controller.set_chunk(&chunk(k)).unwrap();
+        }
+        // Now and then the loop was held up: 2 to 7 periods in one cycle
+        // (in GOTO, HOLD, RUN, braking and FAULT alike).
+        if k % 97 == 5 {
+            rig.controller.note_periods(2 + k % 6);
         }
         if (2600..2800).contains(&k) {
             rig.silent_cycle();
@@ -1270,6 +1369,49 @@ mod tests {
             Controller::new(&config).replay(&r).unwrap_err(),
             ReplayRefusal::OrderViolated { cycle: r.cycle }
         );
+    }
+
+    #[test]
+    fn missed_periods_advance_the_chunk_schedule_and_the_command_numbers() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        rig.request(Request::Start).unwrap();
+        rig.cycle(None);
+        let per_step = rig.controller.cycles_per_step;
+        // A chunk whose steps are far apart, so the target names its step.
+        let mut chunk = ActionChunk {
+            len: 4,
+            ..ActionChunk::default()
+        };
+        for (i, t) in chunk.targets_m.iter_mut().enumerate().take(4) {
+            *t = [0.1 + 0.05 * i as f64, 0.2];
+        }
+        rig.controller.set_chunk(&chunk).unwrap();
+        let seq0 = rig.cycle(None).unwrap().seq;
+        assert_eq!(
+            rig.controller.run_target(&mut |_| {}),
+            Some(chunk.targets_m[0])
+        );
+        // Held up for one and a half planner steps: the next cycle is step 1
+        // (not still step 0), and its command is numbered for its period.
+        let periods = per_step * 3 / 2;
+        rig.controller.note_periods(periods);
+        let c = rig.cycle(None).unwrap();
+        assert_eq!(c.seq, seq0 + periods);
+        assert_eq!(rig.controller.last_record().periods, periods as u32);
+        assert_eq!(
+            rig.controller.run_target(&mut |_| {}),
+            Some(chunk.targets_m[1])
+        );
+        // Back on time: one period a cycle.
+        for _ in 0..per_step {
+            rig.cycle(None);
+        }
+        assert_eq!(
+            rig.controller.run_target(&mut |_| {}),
+            Some(chunk.targets_m[2])
+        );
+        assert_eq!(rig.controller.last_record().periods, 1);
     }
 
     #[test]

@@ -362,27 +362,30 @@ pub fn run(
     let mut prev_compute = 0u64;
     loop {
         // Wake up.
-        let (wake_ns, latency_ns) = match config.servo_loop.trigger {
+        // Periods since the last cycle: more than 1 only on the clock, when
+        // the loop was held up (a state or lockstep trigger runs one cycle
+        // per state, whenever it comes).
+        let (wake_ns, latency_ns, periods) = match config.servo_loop.trigger {
             Trigger::Clock => {
                 let w = clock.wait();
                 if w.missed > 0 {
                     stats.overruns += 1;
                     stats.missed_cycles += w.missed;
                 }
-                (w.now_ns, w.latency_ns)
+                (w.now_ns, w.latency_ns, w.periods)
             }
             Trigger::State => {
                 // ros2_control's blocking read: wake on the state event, or
                 // after one period without one (so staleness is still seen).
                 ports.wait_for_state(period);
-                (monotonic_ns(), 0)
+                (monotonic_ns(), 0, 1)
             }
             Trigger::Lockstep => {
                 // One cycle per simulator tick. Cycles without a state only
                 // happen when the simulator has gone quiet for 100 ms, so a
                 // dead simulator still goes stale, but a slow one does not.
                 ports.wait_for_state(Duration::from_millis(100));
-                (monotonic_ns(), 0)
+                (monotonic_ns(), 0, 1)
             }
         };
         // Read.
@@ -435,6 +438,7 @@ pub fn run(
         }
         // Update and write.
         controller.note_timing(wake_ns, latency, prev_compute);
+        controller.note_periods(periods);
         let before_rejected = controller.counters().rejected_states;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)

@@ -5,7 +5,10 @@
 //! cycle overruns past one or more deadlines, the clock skips ahead to the
 //! next deadline in the future and reports how many were missed, as
 //! ros2_control does: late cycles are never run back to back to "catch up",
-//! because a burst of stale cycles is worse for a robot than a gap.
+//! because a burst of stale cycles is worse for a robot than a gap. Each
+//! wake-up also says how many periods passed since the previous one
+//! ([`Wakeup::periods`]), so the controller can advance its trajectory by
+//! the time that really passed, within the one cycle it runs.
 
 use crate::wire::monotonic_ns;
 
@@ -20,6 +23,13 @@ pub struct Wakeup {
     pub latency_ns: u64,
     /// Deadlines skipped because the previous cycle overran them.
     pub missed: u64,
+    /// Control periods since the previous wake-up (1 on time; 1 for the
+    /// first). Each wake-up counts as the last deadline at or before the
+    /// time it woke, so a wake-up 30 ms late counts those periods at once,
+    /// not only in the next cycle's `missed`. The controller advances its
+    /// trajectory and command numbering by this much, so that a stall of
+    /// the loop does not slow the commanded motion down behind the arm.
+    pub periods: u64,
 }
 
 /// A fixed-rate absolute-deadline clock.
@@ -27,6 +37,8 @@ pub struct Wakeup {
 pub struct PeriodicClock {
     period_ns: u64,
     next_ns: u64,
+    /// The deadline the previous wake-up counted as (see [`Wakeup::periods`]).
+    last_slot_ns: Option<u64>,
 }
 
 impl PeriodicClock {
@@ -36,6 +48,7 @@ impl PeriodicClock {
         Self {
             period_ns,
             next_ns: monotonic_ns() + period_ns,
+            last_slot_ns: None,
         }
     }
 
@@ -55,6 +68,7 @@ impl PeriodicClock {
     /// Re-anchors the schedule one period from now (after a pause).
     pub fn restart(&mut self) {
         self.next_ns = monotonic_ns() + self.period_ns;
+        self.last_slot_ns = None;
     }
 
     /// Skip-ahead bookkeeping, separated from the sleep so it can be tested
@@ -85,7 +99,21 @@ impl PeriodicClock {
             now_ns: now,
             latency_ns: now.saturating_sub(deadline),
             missed,
+            periods: self.count_periods(deadline, now),
         }
+    }
+
+    /// [`Wakeup::periods`] of a wake-up for `deadline_ns` at `now_ns`
+    /// (separated from the sleep so it can be tested deterministically).
+    pub fn count_periods(&mut self, deadline_ns: u64, now_ns: u64) -> u64 {
+        let late = now_ns.saturating_sub(deadline_ns);
+        let slot = deadline_ns + late / self.period_ns * self.period_ns;
+        let periods = match self.last_slot_ns {
+            Some(last) if slot > last => (slot - last) / self.period_ns,
+            _ => 1,
+        };
+        self.last_slot_ns = Some(slot);
+        periods
     }
 }
 
@@ -121,6 +149,7 @@ mod tests {
         let mut c = PeriodicClock {
             period_ns: 1000,
             next_ns: 10_000,
+            last_slot_ns: None,
         };
         assert_eq!(c.skip_ahead(9_999), 0);
         assert_eq!(c.next_ns, 10_000);
@@ -133,10 +162,34 @@ mod tests {
     }
 
     #[test]
+    fn a_late_wake_up_counts_the_periods_it_slept_through_once() {
+        let mut c = PeriodicClock {
+            period_ns: 1000,
+            next_ns: 10_000,
+            last_slot_ns: None,
+        };
+        assert_eq!(c.count_periods(10_000, 10_050), 1);
+        assert_eq!(c.count_periods(11_000, 11_020), 1);
+        // Woken 3.4 periods late: it counts as the deadline at 15 000.
+        assert_eq!(c.count_periods(12_000, 15_400), 4);
+        // `wait` moved the schedule to 13 000; the next wait skips ahead
+        // to 16 000, and that wake-up is one period after 15 000.
+        c.next_ns = 13_000;
+        assert_eq!(c.skip_ahead(15_450), 3);
+        assert_eq!(c.next_ns, 16_000);
+        assert_eq!(c.count_periods(16_000, 16_010), 1);
+        // An overrun seen before the sleep: the skipped deadlines count.
+        c.next_ns = 17_000;
+        assert_eq!(c.skip_ahead(18_500), 2);
+        assert_eq!(c.count_periods(c.next_ns, 19_001), 3);
+    }
+
+    #[test]
     fn wait_returns_after_the_deadline() {
         let mut c = PeriodicClock::new(200_000);
         for _ in 0..5 {
             let w = c.wait();
+            assert!(w.periods >= 1);
             assert!(w.now_ns >= w.deadline_ns);
             assert_eq!(w.latency_ns, w.now_ns - w.deadline_ns);
         }

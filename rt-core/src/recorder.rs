@@ -96,6 +96,11 @@ pub struct CycleRecord {
     pub chunk_targets_m: [[f64; 2]; MAX_CHUNK_STEPS],
     pub state: RobotState,
     pub command: JointCommand,
+    /// Control periods since the previous cycle (1 on time; more when the
+    /// loop woke late or overran): the controller advanced its trajectory,
+    /// chunk schedule and command numbering by this much. Version 1 and 2
+    /// files, whose controllers always advanced by one, read as 1.
+    pub periods: u32,
 }
 
 impl CycleRecord {
@@ -120,6 +125,7 @@ impl CycleRecord {
             chunk_targets_m: [[0.0; 2]; MAX_CHUNK_STEPS],
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
+            periods: 1,
         }
     }
 
@@ -407,12 +413,24 @@ impl RecordWriter {
 
 pub const MAGIC: [u8; 8] = *b"NDAPFREC";
 /// Version 2 adds the checkpoint section (version 1 files, which have
-/// none, are still read).
-pub const FORMAT_VERSION: u32 = 2;
+/// none, are still read); version 3 adds `periods` to each record
+/// (versions 1 and 2 are read with `periods` = 1).
+pub const FORMAT_VERSION: u32 = 3;
 /// Bytes of the fixed part of the header (the config text follows).
 pub const HEADER_FIXED_BYTES: usize = 104;
 /// Bytes of one encoded [`CycleRecord`].
-pub const RECORD_BYTES: usize = 880;
+pub const RECORD_BYTES: usize = 888;
+/// Bytes of a record in version 1 and 2 files (no `periods`).
+const RECORD_BYTES_V2: usize = 880;
+
+/// Bytes of one record in a file of `version`.
+fn record_bytes(version: u32) -> usize {
+    if version >= 3 {
+        RECORD_BYTES
+    } else {
+        RECORD_BYTES_V2
+    }
+}
 /// Bytes of one checkpoint in a file: `cycle` u64, `len` u32, reserved
 /// u32, the payload's hash u64, then [`CHECKPOINT_BYTES`] of payload
 /// (zero past `len`).
@@ -624,9 +642,10 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     }
     let header_len = d.u32() as usize;
     let record_size = d.u32() as usize;
-    if record_size != RECORD_BYTES {
+    if record_size != record_bytes(version) {
         return Err(format!(
-            "record size {record_size} bytes; version {version} records are {RECORD_BYTES} bytes"
+            "record size {record_size} bytes; version {version} records are {} bytes",
+            record_bytes(version)
         ));
     }
     let reason = d.u32();
@@ -662,11 +681,11 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
         ));
     }
     let expected = (header_len as u64)
-        .saturating_add(count.saturating_mul(RECORD_BYTES as u64))
+        .saturating_add(count.saturating_mul(record_size as u64))
         .saturating_add(checkpoint_count * CHECKPOINT_SLOT_BYTES as u64);
     if bytes.len() as u64 != expected {
         return Err(format!(
-            "{} bytes, but the header promises {count} records of {RECORD_BYTES} bytes and {checkpoint_count} checkpoints of {CHECKPOINT_SLOT_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
+            "{} bytes, but the header promises {count} records of {record_size} bytes and {checkpoint_count} checkpoints of {CHECKPOINT_SLOT_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
             bytes.len(),
             if (bytes.len() as u64) < expected {
                 ": the file is truncated"
@@ -686,7 +705,7 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     }
     let mut records = Vec::with_capacity(count as usize);
     for k in 0..count {
-        let r = decode_record(&mut d);
+        let r = decode_record(&mut d, version);
         let want = first_cycle + k;
         if r.cycle != want {
             return Err(format!(
@@ -791,6 +810,8 @@ pub fn encode_record(out: &mut Vec<u8>, r: &CycleRecord) {
     }
     encode_state(out, &r.state);
     encode_command(out, &r.command);
+    out.put_u32(r.periods);
+    out.put_u32(0);
     debug_assert_eq!(out.len() - start, RECORD_BYTES);
 }
 
@@ -839,7 +860,7 @@ pub fn encode_command(out: &mut impl Sink, c: &JointCommand) {
     out.put_u32(c.reserved);
 }
 
-fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
+fn decode_record(d: &mut Decoder<'_>, version: u32) -> CycleRecord {
     let mut r = CycleRecord::zeroed();
     r.cycle = d.u64();
     r.wake_ns = d.u64();
@@ -862,6 +883,10 @@ fn decode_record(d: &mut Decoder<'_>) -> CycleRecord {
     }
     r.state = decode_state(d);
     r.command = decode_command(d);
+    if version >= 3 {
+        r.periods = d.u32();
+        let _reserved = d.u32();
+    }
     r
 }
 
@@ -934,6 +959,7 @@ mod tests {
         };
         r.n_requests = 1;
         r.chunk_targets_m[15] = [0.5, 0.1];
+        r.periods = 1 + (cycle % 3) as u32;
         r
     }
 
@@ -1081,18 +1107,53 @@ mod tests {
         assert_eq!(cycles, (90..=99).map(|k| k * 10).collect::<Vec<_>>());
     }
 
+    /// A version-3 file of `records` rewritten as an older `version`: each
+    /// record without its trailing `periods` and reserved word.
+    fn as_older_version(b: &[u8], version: u32, n_records: usize, header_len: usize) -> Vec<u8> {
+        let mut out = b[..header_len].to_vec();
+        out[8..12].copy_from_slice(&version.to_le_bytes());
+        out[16..20].copy_from_slice(&(RECORD_BYTES_V2 as u32).to_le_bytes());
+        for k in 0..n_records {
+            let at = header_len + k * RECORD_BYTES;
+            out.extend_from_slice(&b[at..at + RECORD_BYTES_V2]);
+        }
+        out.extend_from_slice(&b[header_len + n_records * RECORD_BYTES..]);
+        out
+    }
+
     #[test]
-    fn a_version_1_file_reads_as_one_without_checkpoints() {
+    fn version_1_and_2_files_read_with_one_period_per_cycle() {
         let records: Vec<_> = (0..3).map(record).collect();
+        let header_len = HEADER_FIXED_BYTES + header().config_toml.len();
         let path = tmp("v1");
-        write_dump(&path, &header(), &records, &[]).unwrap();
-        let mut b = std::fs::read(&path).unwrap();
-        b[8..12].copy_from_slice(&1u32.to_le_bytes());
-        std::fs::write(&path, &b).unwrap();
-        let back = read_dump(&path).unwrap();
+        write_dump(&path, &header(), &records, &[checkpoint(1, 9)]).unwrap();
+        let v3 = std::fs::read(&path).unwrap();
+        for version in [1u32, 2] {
+            let mut b = as_older_version(&v3, version, records.len(), header_len);
+            if version == 1 {
+                // Version 1 had no checkpoints (the count was reserved, 0).
+                b.truncate(header_len + records.len() * RECORD_BYTES_V2);
+                b[100..104].copy_from_slice(&0u32.to_le_bytes());
+            }
+            std::fs::write(&path, &b).unwrap();
+            let back = read_dump(&path).unwrap();
+            assert_eq!(back.records.len(), 3);
+            assert_eq!(back.checkpoints.len(), usize::from(version == 2));
+            for (a, r) in records.iter().zip(&back.records) {
+                assert_eq!(r.periods, 1);
+                assert_eq!(r.command.q[0].to_bits(), a.command.q[0].to_bits());
+            }
+            // An old file with new-size records is refused by name.
+            let mut wrong = b.clone();
+            wrong[16..20].copy_from_slice(&(RECORD_BYTES as u32).to_le_bytes());
+            std::fs::write(&path, &wrong).unwrap();
+            let e = read_dump(&path).unwrap_err().to_string();
+            assert!(
+                e.contains(&format!("version {version} records are 880 bytes")),
+                "{e}"
+            );
+        }
         std::fs::remove_file(&path).unwrap();
-        assert_eq!(back.records.len(), 3);
-        assert!(back.checkpoints.is_empty());
     }
 
     #[test]

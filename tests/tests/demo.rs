@@ -23,9 +23,14 @@ use std::time::Duration;
 const DEMO_BOUND: Duration = Duration::from_secs(120);
 const SOAK_BOUND: Duration = Duration::from_secs(180);
 
+/// The shipped config with the two stall limits at their widest: these
+/// tests check what the tools do and report, not this machine's timing (a
+/// fresh-clone CI run saw a one-minute soak fail on one 20 ms stall of
+/// ndapd, which the arm's default missed-command limit turns into a stop).
 fn tolerant_config(dir: &TempDir) -> PathBuf {
     common::write_config(dir, "ndap.toml", SHIPPED_NDAP_TOML, |c| {
         c.safety.stale_cycles = 1000;
+        c.sim.missed_command_limit = 1000;
     })
 }
 

@@ -182,8 +182,15 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     };
 
     // The servo thread inherited the process's policy and set its own; this
-    // thread is not real-time.
+    // thread is not real-time, and with `loop.cpu` it leaves that CPU to the
+    // servo (with the dump thread and whatever else it starts).
     rt_setup::set_normal_scheduling();
+    if let Some(cpu) = config.servo_loop.cpu {
+        match rt_setup::keep_off_cpu(cpu) {
+            Ok(cpus) => tracing::info!("non-real-time threads: CPUs {cpus:?}"),
+            Err(why) => tracing::warn!("non-real-time threads: {why}"),
+        }
+    }
     let mut control = match ControlThread::open(
         &instance,
         config.task.name.name(),

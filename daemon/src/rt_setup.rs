@@ -78,6 +78,56 @@ pub fn set_affinity(cpu: u32, report: &mut RtReport) {
     }
 }
 
+/// Keeps the calling thread, and the threads it starts afterwards, off
+/// `cpu` (the servo's): it may run on every other CPU it is allowed now.
+/// On a kernel without full preemption (this VM's is `Dynamic Preempt:
+/// none`), a non-real-time thread inside a long system call holds a
+/// real-time thread on the same CPU off until it returns; a soak measured
+/// 13.7 ms for ndapd's own control thread. Returns the CPUs now allowed, or
+/// why nothing changed (no other CPU is allowed, or the kernel refused).
+pub fn keep_off_cpu(cpu: u32) -> Result<Vec<usize>, String> {
+    // SAFETY: cpu_set_t is plain data; the CPU_* helpers stay inside it
+    // for indices below CPU_SETSIZE, which `allowed` checks.
+    unsafe {
+        let size = core::mem::size_of::<libc::cpu_set_t>();
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, size, &mut set) != 0 {
+            return Err(format!("cannot read the CPU mask ({})", errno_text()));
+        }
+        let cpu = cpu as usize;
+        let setsize = libc::CPU_SETSIZE as usize;
+        let allowed: Vec<usize> = (0..setsize)
+            .filter(|&c| c != cpu && libc::CPU_ISSET(c, &set))
+            .collect();
+        if allowed.is_empty() {
+            return Err(format!(
+                "no CPU but the servo's ({cpu}) is allowed; the non-real-time threads share it"
+            ));
+        }
+        if cpu < setsize {
+            libc::CPU_CLR(cpu, &mut set);
+        }
+        if libc::sched_setaffinity(0, size, &set) != 0 {
+            return Err(format!("cannot keep off CPU {cpu} ({})", errno_text()));
+        }
+        Ok(allowed)
+    }
+}
+
+/// The CPUs the calling thread may run on.
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: as in `keep_off_cpu`.
+    unsafe {
+        let mut set: libc::cpu_set_t = core::mem::zeroed();
+        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
 /// Minor and major page faults of the calling thread so far.
 pub fn thread_page_faults() -> (u64, u64) {
     // SAFETY: getrusage writes into the zeroed struct.
@@ -96,4 +146,36 @@ pub fn set_normal_scheduling() {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: plain syscall on the calling thread.
     unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thread_kept_off_a_cpu_and_its_children_run_elsewhere() {
+        std::thread::spawn(|| {
+            let before = allowed_cpus();
+            let servo = *before.last().expect("some CPU");
+            match keep_off_cpu(servo as u32) {
+                Ok(now) => {
+                    assert!(before.len() >= 2);
+                    assert_eq!(allowed_cpus(), now);
+                    assert!(!now.contains(&servo));
+                    assert_eq!(now.len(), before.len() - 1);
+                    // Threads started afterwards inherit the mask.
+                    let child = std::thread::spawn(allowed_cpus).join().unwrap();
+                    assert_eq!(child, now);
+                }
+                Err(why) => {
+                    // A one-CPU mask: nothing to move to, and nothing moved.
+                    assert_eq!(before.len(), 1, "{why}");
+                    assert!(why.contains("no CPU but the servo's"), "{why}");
+                    assert_eq!(allowed_cpus(), before);
+                }
+            }
+        })
+        .join()
+        .unwrap();
+    }
 }

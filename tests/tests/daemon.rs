@@ -1015,6 +1015,64 @@ fn lockstep_trigger_runs_one_cycle_per_simulator_tick() {
     assert_eq!(u64_field(&rig.status(), "stale_events"), 0);
 }
 
+/// Each thread of `pid`: its name and the CPUs it may run on.
+fn thread_cpus(pid: u32) -> Vec<(String, Vec<usize>)> {
+    let mut out = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let dir = task.unwrap().path();
+        let name = std::fs::read_to_string(dir.join("comm")).unwrap();
+        let status = std::fs::read_to_string(dir.join("status")).unwrap();
+        let list = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .unwrap()
+            .trim();
+        let mut cpus = Vec::new();
+        for part in list.split(',') {
+            let (a, b) = part.split_once('-').unwrap_or((part, part));
+            cpus.extend(a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap());
+        }
+        out.push((name.trim().to_string(), cpus));
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn with_loop_cpu_the_servo_runs_there_and_the_non_real_time_threads_keep_off_it() {
+    let mut rig = Rig::new(RobotProfile::Gantry2, |c| c.servo_loop.cpu = Some(0));
+    rig.start_sim();
+    rig.start_daemon();
+    let pid = rig.daemon().pid();
+    let threads = thread_cpus(pid);
+    let cpus_of = |name: &str| {
+        threads
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, c)| c.clone())
+            .unwrap_or_else(|| panic!("no thread {name}: {threads:?}"))
+    };
+    assert_eq!(cpus_of("ndapd-servo"), [0], "{threads:?}");
+    let machine = cpus_of("ndapd-planner");
+    if machine.len() < 2 {
+        println!("skipped: one CPU only ({machine:?}), nothing to keep off");
+        return;
+    }
+    // The control thread (the main thread, "ndapd") and every thread it
+    // started; the planner stays where `planner.cpu` (unset) leaves it.
+    for (name, cpus) in &threads {
+        if name != "ndapd-servo" && name != "ndapd-planner" {
+            assert!(
+                !cpus.contains(&0),
+                "{name} may run on the servo's CPU: {threads:?}"
+            );
+            assert_eq!(cpus.len(), machine.len() - 1, "{name}: {threads:?}");
+        }
+    }
+    assert!(threads.iter().any(|(n, _)| n == "ndapd"), "{threads:?}");
+    println!("{threads:?}");
+}
+
 #[test]
 fn require_rt_refuses_to_start_when_real_time_cannot_be_had() {
     // CPU 1000 does not exist, so pinning the servo thread fails; with

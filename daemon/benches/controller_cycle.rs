@@ -4,7 +4,9 @@
 //! towards a target that moves every 100 cycles (IK and a ruckig
 //! recalculation then), each without and with the recorder attached (a
 //! record per cycle and a checkpoint every 1000 cycles, amortised in the
-//! numbers). Also the checkpoint's encoding on its own.
+//! numbers). Also the checkpoint's encoding on its own, and a GOTO cycle
+//! that catches up on 19 or 100 missed periods every time (what the cycle
+//! after a stall costs: ruckig sampled once per missed period).
 //!
 //! `cargo bench -p ndap-daemon --bench controller_cycle`
 
@@ -23,10 +25,12 @@ struct Rig {
     state: RobotState,
     cycles: u64,
     goto: bool,
+    /// Periods each cycle stands for (1 on time).
+    periods: u64,
 }
 
 impl Rig {
-    fn new(recorder: bool, goto: bool) -> Self {
+    fn new(recorder: bool, goto: bool, periods: u64) -> Self {
         let config = Config::shipped_default();
         let mut kin = kinematics_for(&config.robot);
         let mut state = RobotState::zeroed();
@@ -48,10 +52,12 @@ impl Rig {
             state,
             cycles: 0,
             goto,
+            periods: 1,
         };
         for _ in 0..100 {
             rig.cycle();
         }
+        rig.periods = periods;
         assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
         rig
     }
@@ -64,6 +70,7 @@ impl Rig {
         }
         self.cycles += 1;
         self.state.seq += 1;
+        self.controller.note_periods(self.periods);
         if let Some(c) = self.controller.cycle(Some(&self.state), &mut |_| {}) {
             self.state.q = c.q;
             self.state.dq = c.dq;
@@ -74,13 +81,20 @@ impl Rig {
 fn controller(c: &mut Criterion) {
     for (name, goto) in [("hold", false), ("goto_every_100_cycles", true)] {
         for (rec_name, recorder) in [("no_recorder", false), ("recorder", true)] {
-            let mut rig = Rig::new(recorder, goto);
+            let mut rig = Rig::new(recorder, goto, 1);
             c.bench_function(&format!("controller/cycle/{name}/{rec_name}"), |b| {
                 b.iter(|| rig.cycle())
             });
         }
     }
-    let rig = Rig::new(false, true);
+    for missed in [19u64, 100] {
+        let mut rig = Rig::new(false, true, missed + 1);
+        c.bench_function(
+            &format!("controller/cycle/goto_every_100_cycles/catching_up_{missed}_periods"),
+            |b| b.iter(|| rig.cycle()),
+        );
+    }
+    let rig = Rig::new(false, true, 1);
     let mut checkpoint = Box::new(Checkpoint::zeroed());
     c.bench_function("controller/checkpoint_encode", |b| {
         b.iter(|| {

@@ -168,8 +168,9 @@ enum Motion {
 }
 
 /// Most periods one cycle catches up on after the loop was held up (100 ms
-/// at 1 kHz). Catching up samples ruckig once per period (~0.2 µs each, one
-/// recalculation at most), so this bounds the cycle's extra work. An arm
+/// at 1 kHz). Catching up runs the smoother once per period (~0.4 µs each
+/// in `benches/controller_cycle.rs`: 40.7 µs for 100), so this bounds the
+/// cycle's extra work. An arm
 /// stops itself long before (the emulated one after 20 missed commands), so
 /// a longer stall loses no motion worth keeping.
 pub const MAX_CATCH_UP_PERIODS: u64 = 100;

@@ -167,13 +167,11 @@ enum Motion {
     Brake,
 }
 
-/// Most periods one cycle catches up on after the loop was held up (100 ms
-/// at 1 kHz). Catching up runs the smoother once per period (~0.4 µs each
-/// in `benches/controller_cycle.rs`: 40.7 µs for 100), so this bounds the
-/// cycle's extra work. An arm
-/// stops itself long before (the emulated one after 20 missed commands), so
-/// a longer stall loses no motion worth keeping.
-pub const MAX_CATCH_UP_PERIODS: u64 = 100;
+/// Most periods one cycle catches up on (see [`MAX_CATCH_UP_PERIODS`]).
+/// Catching up runs the smoother once per period (~0.4 µs each in
+/// `benches/controller_cycle.rs`: 40.7 µs for 100), so this also bounds
+/// the cycle's extra work.
+pub use ndap_rt::clock::MAX_CATCH_UP_PERIODS;
 
 pub struct Controller {
     kin: Kinematics,
@@ -480,8 +478,10 @@ impl Controller {
 
     /// The control periods since the previous cycle (1 on time; see
     /// `Wakeup::periods`): the next cycle advances the trajectory, the chunk
-    /// schedule, the stale window and the command number by that much (by
-    /// at most 1 + [`MAX_CATCH_UP_PERIODS`] for the trajectory). Without a
+    /// schedule and the command number by that much (by at most 1 +
+    /// [`MAX_CATCH_UP_PERIODS`] for the trajectory). The stale window still
+    /// counts cycles: on waking, the newest state decides, and the arm's own
+    /// missed-command limit guards against a stalled loop. Without a
     /// call a cycle is one period, as in lockstep and state-triggered loops.
     pub fn note_periods(&mut self, periods: u64) {
         self.pending.periods = u32::try_from(periods.max(1)).unwrap_or(u32::MAX);
@@ -839,7 +839,6 @@ impl Controller {
             goal_reached: core::mem::take(&mut self.goal_reached),
             stopped: core::mem::take(&mut self.stopped),
             terminate: self.exit_requested,
-            missed_periods: u32::try_from(periods - 1).unwrap_or(u32::MAX),
         };
         let transition = self.supervisor.step(&facts);
         if transition.is_event() {

@@ -12,6 +12,14 @@
 
 use crate::wire::monotonic_ns;
 
+/// Most periods a late process catches up on in one go (100 ms at 1 kHz):
+/// the controller's trajectory, and the simulator's ticks. Both use the
+/// same bound, so that when the whole machine stalls (both are held up
+/// together) the arm and the controller still agree on the time. A longer
+/// stall falls behind on both sides; an arm has stopped itself long before
+/// (the emulated one after 20 missed commands of a live controller).
+pub const MAX_CATCH_UP_PERIODS: u64 = 100;
+
 /// What one wait observed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Wakeup {

@@ -476,11 +476,6 @@ pub struct CycleFacts {
     pub stopped: bool,
     /// SIGTERM was received (latched by the supervisor).
     pub terminate: bool,
-    /// Control periods the loop slept through before this cycle (its clock
-    /// woke late or it overran). They saw no state either, so without a
-    /// fresh state they count toward `stale_cycles` like cycles do: the
-    /// stream goes stale after the same time, however the loop was held up.
-    pub missed_periods: u32,
 }
 
 /// The supervisor's configuration: the `[safety]` fields it uses.
@@ -710,10 +705,7 @@ impl Supervisor {
             self.robot_fault = facts.robot_fault;
             self.robot_stopped = facts.robot_stopped;
         } else {
-            self.cycles_since_fresh = self
-                .cycles_since_fresh
-                .saturating_add(1)
-                .saturating_add(facts.missed_periods);
+            self.cycles_since_fresh = self.cycles_since_fresh.saturating_add(1);
         }
         let stale = self.seen_state && self.cycles_since_fresh >= self.config.stale_cycles;
         if stale && !self.stale && self.state != SupervisorState::Init {
@@ -1412,29 +1404,6 @@ mod tests {
         assert_eq!(s.state(), S::Run);
         assert_eq!(s.step(&rejected).to, S::Braking);
         assert_eq!(s.counters().rejected_states, STALE as u64);
-    }
-
-    #[test]
-    fn periods_the_loop_slept_through_count_toward_stale_but_not_after_a_fresh_state() {
-        // Woken late with nothing new: the missed periods saw no state.
-        let mut s = in_state(S::Run);
-        s.step(&CycleFacts {
-            missed_periods: STALE - 2,
-            ..quiet()
-        });
-        assert_eq!(s.state(), S::Run);
-        let t = s.step(&quiet());
-        assert_eq!(t.cause, Cause::Fault(FaultReason::StaleState));
-        // Woken late to a fresh state: the stream is alive.
-        let mut s = in_state(S::Run);
-        s.step(&CycleFacts {
-            missed_periods: 10 * STALE,
-            ..fresh()
-        });
-        for _ in 1..STALE {
-            assert_eq!(s.step(&quiet()).cause, Cause::None);
-        }
-        assert_eq!(s.state(), S::Run);
     }
 
     #[test]

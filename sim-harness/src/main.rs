@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use ndap_config::{Config, SimMode};
-use ndap_rt::clock::PeriodicClock;
+use ndap_rt::clock::{MAX_CATCH_UP_PERIODS, PeriodicClock};
 use ndap_rt::stats::Histogram;
 use ndap_rt::task::Pose2;
 use ndap_rt::wire::{
@@ -267,13 +267,20 @@ fn run_realtime(
     publish(ports, faults, sim.tick_count(), sim.state());
     while !signals::terminate_requested() && sim.tick_count() < max_ticks {
         // Deadlines missed while the process was off the CPU are ticked
-        // now (up to the arm's missed-command limit: a longer stall is an
-        // outage, not a hiccup, and simulated time falls behind), so that
-        // the arm moves as one with its own 1 kHz clock would.
+        // now, before the newest command is applied, so that the arm moves
+        // as one with its own 1 kHz clock would. They are counted from the
+        // periods since the last wake-up, which include a late wake-up's
+        // own (`missed` alone counted them one tick too late, after the
+        // command). The bound is the controller's catch-up bound: when the
+        // whole VM stalls, ndapd catches its trajectory up by the same
+        // periods, and a lower one (it was the arm's missed-command limit,
+        // 20) left the arm behind a command 36–49 ms ahead in a soak, and
+        // its joints surged to 9 rad/s.
         let missed = clock
             .wait()
-            .missed
-            .min(u64::from(config.sim.missed_command_limit));
+            .periods
+            .saturating_sub(1)
+            .min(MAX_CATCH_UP_PERIODS);
         for _ in 0..missed {
             if sim.tick_count() + 1 >= max_ticks {
                 break;

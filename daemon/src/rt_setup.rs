@@ -86,46 +86,50 @@ pub fn set_affinity(cpu: u32, report: &mut RtReport) {
 /// 13.7 ms for ndapd's own control thread. Returns the CPUs now allowed, or
 /// why nothing changed (no other CPU is allowed, or the kernel refused).
 pub fn keep_off_cpu(cpu: u32) -> Result<Vec<usize>, String> {
-    // SAFETY: cpu_set_t is plain data; the CPU_* helpers stay inside it
-    // for indices below CPU_SETSIZE, which `allowed` checks.
+    let mut set = current_mask().map_err(|e| format!("cannot read the CPU mask ({e})"))?;
+    let cpu = cpu as usize;
+    let allowed: Vec<usize> = cpus_in(&set).into_iter().filter(|&c| c != cpu).collect();
+    if allowed.is_empty() {
+        return Err(format!(
+            "no CPU but the servo's ({cpu}) is allowed; the non-real-time threads share it"
+        ));
+    }
+    // SAFETY: cpu_set_t is plain data; CPU_CLR stays inside it for an index
+    // below CPU_SETSIZE, and `cpus_in` found `cpu` there or not at all.
     unsafe {
-        let size = core::mem::size_of::<libc::cpu_set_t>();
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, size, &mut set) != 0 {
-            return Err(format!("cannot read the CPU mask ({})", errno_text()));
-        }
-        let cpu = cpu as usize;
-        let setsize = libc::CPU_SETSIZE as usize;
-        let allowed: Vec<usize> = (0..setsize)
-            .filter(|&c| c != cpu && libc::CPU_ISSET(c, &set))
-            .collect();
-        if allowed.is_empty() {
-            return Err(format!(
-                "no CPU but the servo's ({cpu}) is allowed; the non-real-time threads share it"
-            ));
-        }
-        if cpu < setsize {
+        if cpu < libc::CPU_SETSIZE as usize {
             libc::CPU_CLR(cpu, &mut set);
         }
-        if libc::sched_setaffinity(0, size, &set) != 0 {
+        if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
             return Err(format!("cannot keep off CPU {cpu} ({})", errno_text()));
         }
-        Ok(allowed)
     }
+    Ok(allowed)
 }
 
-/// The CPUs the calling thread may run on.
+/// The CPUs the calling thread may run on (none if the mask cannot be read).
 pub fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: as in `keep_off_cpu`.
+    current_mask().map(|set| cpus_in(&set)).unwrap_or_default()
+}
+
+/// The calling thread's CPU mask, or the OS error text.
+fn current_mask() -> Result<libc::cpu_set_t, String> {
+    // SAFETY: cpu_set_t is plain data, written by the kernel.
     unsafe {
         let mut set: libc::cpu_set_t = core::mem::zeroed();
         if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
+            return Err(errno_text());
         }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
+        Ok(set)
     }
+}
+
+/// The CPUs set in `set`, ascending.
+fn cpus_in(set: &libc::cpu_set_t) -> Vec<usize> {
+    (0..libc::CPU_SETSIZE as usize)
+        // SAFETY: every index is below CPU_SETSIZE.
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
+        .collect()
 }
 
 /// Minor and major page faults of the calling thread so far.

@@ -413,7 +413,9 @@ pub struct MppiConfig {
     pub horizon_steps: u32,
     /// Update iterations per replan, 1..=32 (each warm-starts the next).
     pub iterations: u32,
-    /// Temperature λ of the exponential weights, > 0 (in cost units).
+    /// Temperature λ of the exponential weights, as a fraction of each
+    /// iteration's cost spread (max − min): weights exp(−(c − min)/(λ·spread)).
+    /// 1e-3..=10.
     pub temperature: f64,
     /// Standard deviation of the action noise per step, 0.1..=200 mm.
     pub noise_sigma_mm: f64,
@@ -426,7 +428,16 @@ pub struct MppiConfig {
     pub weight_pose: f64,
     pub weight_approach: f64,
     pub weight_smooth: f64,
-    /// Seed of the sampling noise.
+    /// Planning into R: the keypoint distance to s_R, relative to the
+    /// distance to R (a tie-breaker toward R's centre), 0..=10.
+    pub weight_center: f64,
+    /// Planning into R: the terminal cost of a pusher not lined up behind
+    /// the block on the way to R, 0..=1000.
+    pub weight_behind: f64,
+    /// Shift the previous plan into the next replan (off: every replan
+    /// starts from the pusher at rest; for measuring the warm start).
+    pub warm_start: bool,
+    /// Seed of the sampling noise (each episode mixes in its own seed).
     pub seed: u64,
 }
 
@@ -436,13 +447,16 @@ impl Default for MppiConfig {
             samples: 256,
             horizon_steps: 12,
             iterations: 2,
-            temperature: 0.05,
+            temperature: 0.1,
             noise_sigma_mm: 12.0,
             noise_correlation: 0.5,
             max_step_mm: 25.0,
             weight_pose: 1.0,
             weight_approach: 3.0,
             weight_smooth: 0.05,
+            weight_center: 0.1,
+            weight_behind: 1.0,
+            warm_start: true,
             seed: 0,
         }
     }

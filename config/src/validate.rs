@@ -142,13 +142,15 @@ impl Config {
         c.range("mppi.samples", m.samples, 8..=8192);
         c.range("mppi.horizon_steps", m.horizon_steps, 1..=64);
         c.range("mppi.iterations", m.iterations, 1..=32);
-        c.range("mppi.temperature", m.temperature, 1e-6..=1e6);
+        c.range("mppi.temperature", m.temperature, 1e-3..=10.0);
         c.range("mppi.noise_sigma_mm", m.noise_sigma_mm, 0.1..=200.0);
         c.range("mppi.noise_correlation", m.noise_correlation, 0.0..=0.99);
         c.range("mppi.max_step_mm", m.max_step_mm, 1.0..=100.0);
         c.range("mppi.weight_pose", m.weight_pose, 0.0..=1000.0);
         c.range("mppi.weight_approach", m.weight_approach, 0.0..=1000.0);
         c.range("mppi.weight_smooth", m.weight_smooth, 0.0..=1000.0);
+        c.range("mppi.weight_center", m.weight_center, 0.0..=10.0);
+        c.range("mppi.weight_behind", m.weight_behind, 0.0..=1000.0);
 
         let r = &self.recorder;
         c.range("recorder.seconds", r.seconds, 0.0..=60.0);

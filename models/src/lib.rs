@@ -5,6 +5,8 @@
 //! - [`planner`]: the interface the planner task (in ndapd, or in lockstep
 //!   evaluation) drives at 10 Hz, and the action chunk it hands the servo loop.
 //! - [`runtime`]: allocation-free inference kernels on preallocated buffers.
+//! - [`region`] and [`tube`]: where the few-shot policy can be trusted (the
+//!   hull of the demos' starts, and every state the demos visited).
 //! - `nn`, `policy`, `dynamics`, `mppi`: the diffusion policy, the neural
 //!   dynamics model and the MPPI planner (candle for training, [`runtime`]
 //!   for inference).
@@ -23,3 +25,4 @@ pub mod planner;
 pub mod policy;
 pub mod region;
 pub mod runtime;
+pub mod tube;

@@ -101,11 +101,50 @@ pub enum PlanError {
     NonFinite,
 }
 
+/// NDAP's hand-off counters, counted over the planner's life (resets do not
+/// clear them, so `ndapctl status` shows them since start-up).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HandoffCounts {
+    /// MPPI handed the block, inside R, to the policy.
+    pub handoffs: u64,
+    /// The policy gave the block back to MPPI: it had left the
+    /// demonstrations' state tube for longer than the allowed time.
+    pub fallbacks: u64,
+}
+
+/// The planner seed of an episode: SplitMix64 of the planner's base seed
+/// and the episode's seed, so every episode draws its own noise stream
+/// (and the same episode always draws the same one).
+pub fn episode_seed(base: u64, episode: u64) -> u64 {
+    splitmix(base ^ splitmix(episode.wrapping_add(0x9e37_79b9_7f4a_7c15)))
+}
+
+/// SplitMix64's finaliser.
+pub fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
 pub trait Planner: Send {
     /// Short name for logs and results (`dp`, `mppi`, `ndap`, `expert`, ...).
     fn name(&self) -> &'static str;
-    /// Forget the history: a new episode starts.
+    /// Forget the history: a new episode starts, with the noise stream the
+    /// planner was built with.
     fn reset(&mut self);
+    /// Forget the history and restart every random stream from `seed`
+    /// (derive it from the episode's seed with [`episode_seed`]), so
+    /// episodes do not share one noise stream. A planner without
+    /// randomness has nothing to re-seed and just resets.
+    fn reset_seeded(&mut self, seed: u64) {
+        let _ = seed;
+        self.reset();
+    }
+    /// NDAP's hand-off counters; `None` for a planner that never hands off.
+    fn handoff_counts(&self) -> Option<HandoffCounts> {
+        None
+    }
     /// The method behind the newest chunk.
     fn mode(&self) -> PlanMode;
     /// One 10 Hz tick.

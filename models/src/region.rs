@@ -39,7 +39,14 @@ pub enum RegionError {
     NotFinite(usize),
     #[error("margin_mm = {0}: must be in 0..=200")]
     Margin(f64),
+    #[error(
+        "{0} configuration(s): planning into R needs at least {DIM} (its dimension: x, y, θ), so R has an inside to plan into; collect more demonstrations"
+    )]
+    TooFew(usize),
 }
+
+/// R's dimension: (x, y, θ).
+pub const DIM: usize = 3;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SupportRegion {
@@ -78,6 +85,37 @@ impl SupportRegion {
         })
     }
 
+    /// Parses and checks a region stored as JSON (what a policy file holds).
+    pub fn from_json(json: &str) -> Result<Self, String> {
+        let r: Self = serde_json::from_str(json).map_err(|e| e.to_string())?;
+        if r.points.is_empty() {
+            return Err(RegionError::Empty.to_string());
+        }
+        if r.points.len() > MAX_POINTS {
+            return Err(RegionError::TooMany(r.points.len()).to_string());
+        }
+        if let Some(i) = r
+            .points
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(RegionError::NotFinite(i).to_string());
+        }
+        if !(0.0..=200.0).contains(&r.margin_mm) || !r.theta_ref.is_finite() {
+            return Err(RegionError::Margin(r.margin_mm).to_string());
+        }
+        Ok(r)
+    }
+
+    /// Refuses a region MPPI cannot plan into: fewer configurations than
+    /// [`DIM`].
+    pub fn check_plannable(&self) -> Result<(), RegionError> {
+        if self.points.len() < DIM {
+            return Err(RegionError::TooFew(self.points.len()));
+        }
+        Ok(())
+    }
+
     pub fn len(&self) -> usize {
         self.points.len()
     }
@@ -109,6 +147,15 @@ impl SupportRegion {
     /// Distance (scaled mm) from `pose` to the hull; 0 inside. Does not
     /// allocate: the planner calls it every tick.
     pub fn distance_mm(&self, pose: &Pose2) -> f64 {
+        self.nearest(pose, FW_ITERATIONS).1
+    }
+
+    /// The hull point nearest `pose` by `iterations` of Frank–Wolfe (as
+    /// scaled coordinates relative to `pose`: the step to take, x mm, y mm
+    /// and θ in scaled mm), and its length, an upper bound on the distance
+    /// that tightens as 1/`iterations`. MPPI calls it for every sample step
+    /// with a few iterations; it never allocates.
+    pub fn nearest(&self, pose: &Pose2, iterations: usize) -> ([f64; 3], f64) {
         let q = scaled(pose, self.theta_ref);
         let pts = &self.points;
         // Start at the nearest hull point, then Frank–Wolfe on the
@@ -118,7 +165,7 @@ impl SupportRegion {
             .iter()
             .min_by(|a, b| d2(a).total_cmp(&d2(b)))
             .expect("a region is never empty");
-        for _ in 0..FW_ITERATIONS {
+        for _ in 0..iterations {
             let g = [x[0] - q[0], x[1] - q[1], x[2] - q[2]];
             let dot = |a: &[f64; 3]| g[0] * a[0] + g[1] * a[1] + g[2] * a[2];
             let s = pts
@@ -139,7 +186,8 @@ impl SupportRegion {
                 x[k] += t * d[k];
             }
         }
-        d2(&x).sqrt()
+        let step = [x[0] - q[0], x[1] - q[1], x[2] - q[2]];
+        (step, d2(&x).sqrt())
     }
 
     /// Inside R: within `margin_mm` (plus `extra_mm`, for hysteresis) of the hull.

@@ -349,3 +349,38 @@ fn a_plan_the_pusher_has_left_behind_is_dropped() {
     let step = (a[0] - 300.0).hypot(a[1] - 400.0);
     assert!(step <= 25.0 + 1e-3, "first step {step} mm from the pusher");
 }
+
+#[test]
+fn mppi_pushes_a_point_block_into_the_support_region() {
+    use ndap_models::mppi::RegionGoal;
+    use ndap_models::region::SupportRegion;
+    // R: a ±10 mm, ±10° box around (300 mm, 300 mm, 45°), 5 mm margin. The
+    // point push cannot turn the block, so the start has R's angle; what
+    // is tested is that the distance to R (not to s_R) drives the block in.
+    let mut corners = Vec::new();
+    for x in [290.0, 310.0] {
+        for y in [290.0, 310.0] {
+            for t in [35.0f64, 55.0] {
+                corners.push(Pose2::new(x * 1e-3, y * 1e-3, t.to_radians()));
+            }
+        }
+    }
+    let goal = RegionGoal::new(SupportRegion::from_poses(&corners, 5.0).unwrap()).unwrap();
+    let mut m = mppi(&cfg());
+    let mut s = [200.0, 210.0, std::f32::consts::FRAC_PI_4, 80.0, 140.0];
+    let inside = |s: &[f32; 5]| {
+        let b = TaskState::from_row(s).block;
+        goal.region().contains(&b, 0.0)
+    };
+    let entered = (0..100).find(|_| {
+        let a = m.replan_into(&s, &goal).unwrap()[0];
+        s = point_push(&s, &a);
+        inside(&s)
+    });
+    let d = goal.region().distance_mm(&TaskState::from_row(&s).block);
+    assert!(
+        entered.is_some(),
+        "never entered R in 100 ticks: {d:.1} scaled mm from the hull at {s:?}"
+    );
+    assert_eq!(m.stats().non_finite, 0);
+}

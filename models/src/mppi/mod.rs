@@ -3,19 +3,23 @@
 //! task goal) from wherever it is.
 //!
 //! - [`noise`]: seeded Gaussian draws and AR(1) time-correlated noise.
-//! - [`cost`]: keypoint pose, approach and smoothness costs.
+//! - [`cost`]: keypoint pose or distance to R, approach, smoothness and
+//!   pusher-placement costs.
 //! - [`planner`]: [`Mppi`] (warm start, temperature-weighted update, bounds,
 //!   NaN handling) and [`MppiPlanner`], its [`crate::planner::Planner`].
+//! - [`budget`]: the start-up check that a replan fits the planner period.
 //! - [`bench`]: replan latency, rollout throughput against the measured
 //!   single-core roof, and the same rollout in candle.
 
 pub mod bench;
+pub mod budget;
 pub mod cost;
 pub mod noise;
 pub mod planner;
 
 pub use bench::{MppiBenchReport, bench_mppi};
-pub use planner::{Mppi, MppiPlanner, MppiStats};
+pub use cost::RegionGoal;
+pub use planner::{Mppi, MppiPlanner, MppiStats, PlannerTarget};
 
 /// Pusher targets stay in `[ACTION_MIN_MM, ACTION_MAX_MM]` on both axes
 /// (the random pusher uses the same box): the pusher's centre 20 mm inside

@@ -11,8 +11,12 @@
 //!    plan, **clamp** each sequence to the action bounds (each step at most
 //!    `max_step_mm` from the previous target, every target on the table),
 //!    roll all K out through the model (one batched step per horizon step),
-//!    and replace the plan by the exp(−(c − min)/λ)-weighted average of the
-//!    clamped sequences. Averaging the clamped sequences (rather than
+//!    and replace the plan by the exp(−(c − min)/(λ·(max − min)))-weighted
+//!    average of the clamped sequences. The temperature is relative to the
+//!    iteration's cost spread, so the update stays equally selective far
+//!    from the target (costs differ by metres) and close to it (they differ
+//!    by fractions of a millimetre); a fixed λ in cost units averaged
+//!    nearly all samples in one case and a single one in the other. Averaging the clamped sequences (rather than
 //!    adding weighted raw noise) is pytorch_mppi's "noise recomputed after
 //!    clamping"; the bounds are convex, so the average satisfies them too.
 //! 3. A NaN or Inf anywhere in the costs (the model blew up) discards the
@@ -25,7 +29,7 @@ use ndap_config::MppiConfig;
 use ndap_rt::task::Pose2;
 use ndap_rt::task::pusht::GOAL_POSE;
 
-use super::cost::CostModel;
+use super::cost::{CostModel, CostTarget, CostWeights, RegionGoal};
 use super::noise::{Gaussian, fill_ar1};
 use super::{ACTION_MAX_MM, ACTION_MIN_MM, MppiError};
 use crate::dynamics::{BatchDynamics, DynamicsRuntime};
@@ -51,6 +55,9 @@ pub struct MppiStats {
     /// Effective sample size 1/Σw² of the last iteration (1..=K): how many
     /// samples the update really averaged.
     pub last_ess: f32,
+    /// Replans that started cold (no plan to shift, a stale one, or warm
+    /// start off).
+    pub cold_starts: u64,
 }
 
 pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
@@ -58,11 +65,13 @@ pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
     k: usize,
     h: usize,
     iterations: usize,
+    /// Temperature as a fraction of each iteration's cost spread.
     lambda: f32,
     sigma: f32,
     rho: f32,
     max_step: f32,
-    weights: [f32; 3],
+    weights: CostWeights,
+    warm_start: bool,
     /// The plan: H pusher targets, mm.
     u: Vec<[f32; ACTION_DIM]>,
     u_saved: Vec<[f32; ACTION_DIM]>,
@@ -113,6 +122,8 @@ fn check_cfg(cfg: &MppiConfig, capacity: usize) -> Result<(), MppiError> {
         ("mppi.weight_pose", cfg.weight_pose),
         ("mppi.weight_approach", cfg.weight_approach),
         ("mppi.weight_smooth", cfg.weight_smooth),
+        ("mppi.weight_center", cfg.weight_center),
+        ("mppi.weight_behind", cfg.weight_behind),
     ];
     for (field, v) in non_negative {
         if !(v.is_finite() && v >= 0.0) {
@@ -159,11 +170,14 @@ impl<D: BatchDynamics> Mppi<D> {
             sigma: cfg.noise_sigma_mm as f32,
             rho: cfg.noise_correlation as f32,
             max_step: cfg.max_step_mm as f32,
-            weights: [
-                cfg.weight_pose as f32,
-                cfg.weight_approach as f32,
-                cfg.weight_smooth as f32,
-            ],
+            weights: CostWeights {
+                pose: cfg.weight_pose as f32,
+                approach: cfg.weight_approach as f32,
+                smooth: cfg.weight_smooth as f32,
+                center: cfg.weight_center as f32,
+                behind: cfg.weight_behind as f32,
+            },
+            warm_start: cfg.warm_start,
             u: vec![[0.0; ACTION_DIM]; h],
             u_saved: vec![[0.0; ACTION_DIM]; h],
             prev_action: None,
@@ -227,8 +241,14 @@ impl<D: BatchDynamics> Mppi<D> {
     /// Forgets the plan and restarts the noise stream: a new episode
     /// replans exactly as a fresh planner would.
     pub fn reset(&mut self) {
+        self.reset_seeded(self.seed);
+    }
+
+    /// As [`Self::reset`], with the noise stream restarted from `seed`
+    /// (an episode's own, [`crate::planner::episode_seed`]).
+    pub fn reset_seeded(&mut self, seed: u64) {
         self.prev_action = None;
-        self.gauss = Gaussian::new(self.seed);
+        self.gauss = Gaussian::new(seed);
     }
 
     /// Step 1 of a replan: the plan one step later. Public so the warm
@@ -251,7 +271,27 @@ impl<D: BatchDynamics> Mppi<D> {
         state: &[f32; STATE_DIM],
         target: &[f32; 3],
     ) -> Result<&[[f32; ACTION_DIM]], MppiError> {
-        if !state.iter().chain(target).all(|v| v.is_finite()) {
+        if !target.iter().all(|v| v.is_finite()) {
+            return Err(MppiError::BadState);
+        }
+        self.replan_to(state, CostTarget::Pose(*target))
+    }
+
+    /// As [`Self::replan`], into the support region R ([`RegionGoal`]).
+    pub fn replan_into(
+        &mut self,
+        state: &[f32; STATE_DIM],
+        goal: &RegionGoal,
+    ) -> Result<&[[f32; ACTION_DIM]], MppiError> {
+        self.replan_to(state, CostTarget::Region(goal))
+    }
+
+    fn replan_to(
+        &mut self,
+        state: &[f32; STATE_DIM],
+        target: CostTarget<'_>,
+    ) -> Result<&[[f32; ACTION_DIM]], MppiError> {
+        if !state.iter().all(|v| v.is_finite()) {
             return Err(MppiError::BadState);
         }
         self.u_saved.copy_from_slice(&self.u);
@@ -263,11 +303,12 @@ impl<D: BatchDynamics> Mppi<D> {
         let stale = self.prev_action.is_some_and(|p| {
             (p[0] - pusher[0]).hypot(p[1] - pusher[1]) > STALE_STEPS * self.max_step
         });
-        if self.prev_action.is_some() && !stale {
+        if self.warm_start && self.prev_action.is_some() && !stale {
             self.shift_plan();
         } else {
             self.u.fill(pusher);
             self.prev_action = Some(pusher);
+            self.stats.cold_starts += 1;
         }
         let anchor = self.prev_action.expect("set above");
         // The shifted plan was bounded relative to the old first action;
@@ -277,7 +318,7 @@ impl<D: BatchDynamics> Mppi<D> {
             *a = bound(*a, prev, self.max_step);
             prev = *a;
         }
-        let cost = CostModel::new(target, self.weights[0], self.weights[1], self.weights[2]);
+        let cost = CostModel::new(target, self.weights);
         for _ in 0..self.iterations {
             if let Err(e) = self.iterate(state, anchor, &cost) {
                 self.u.copy_from_slice(&self.u_saved);
@@ -332,18 +373,22 @@ impl<D: BatchDynamics> Mppi<D> {
         }
         // Terminal: where the block ends up counts as much again as the
         // whole running average, so plans that finish at the target win
-        // over plans that pass by it.
-        let mut min = f32::INFINITY;
+        // over plans that pass by it; with R as the target, also where the
+        // pusher ends up (lined up for the next push).
+        let (mut min, mut max) = (f32::INFINITY, f32::NEG_INFINITY);
         for j in 0..k {
-            self.cost[j] += cost.w_pose * cost.pose(&self.cur[j]);
+            self.cost[j] += cost.terminal(&self.cur[j]);
             if !self.cost[j].is_finite() {
                 return Err(MppiError::NonFinite);
             }
             min = min.min(self.cost[j]);
+            max = max.max(self.cost[j]);
         }
+        // All costs equal (spread 0): every sample weighs the same.
+        let inv_temp = 1.0 / (self.lambda * (max - min)).max(f32::MIN_POSITIVE);
         let mut sum = 0.0;
         for j in 0..k {
-            let w = (-(self.cost[j] - min) / self.lambda).exp();
+            let w = (-(self.cost[j] - min) * inv_temp).exp();
             self.weight[j] = w;
             sum += w;
         }
@@ -376,9 +421,17 @@ impl<D: BatchDynamics> Mppi<D> {
 /// is late).
 pub struct MppiPlanner<D: BatchDynamics = DynamicsRuntime> {
     mppi: Mppi<D>,
-    /// Block pose target `[x mm, y mm, θ rad]`.
-    target: [f32; 3],
+    target: PlannerTarget,
     chunk_steps: usize,
+}
+
+/// What [`MppiPlanner`] plans toward.
+#[derive(Debug, Clone)]
+pub enum PlannerTarget {
+    /// A block pose `[x mm, y mm, θ rad]` (the task goal).
+    Pose([f32; 3]),
+    /// Into the support region R (NDAP's MPPI mode).
+    Region(RegionGoal),
 }
 
 /// A block pose in metres to the planner's `[mm, mm, rad]`.
@@ -387,9 +440,32 @@ fn target_row(p: &Pose2) -> [f32; 3] {
 }
 
 impl<D: BatchDynamics> MppiPlanner<D> {
-    /// Plans toward `target` (e.g. the support region's centre s_R), emitting
-    /// `chunk_steps` (1..=min(H, 16)) actions per tick.
+    /// Plans toward the block pose `target`, emitting `chunk_steps`
+    /// (1..=min(H, 16)) actions per tick.
     pub fn new(mppi: Mppi<D>, target: Pose2, chunk_steps: usize) -> Result<Self, MppiError> {
+        if !target.is_finite() {
+            return Err(MppiError::Config {
+                field: "target",
+                why: "the target pose is not finite".into(),
+            });
+        }
+        Self::with_target(mppi, PlannerTarget::Pose(target_row(&target)), chunk_steps)
+    }
+
+    /// Plans into the support region R.
+    pub fn into_region(
+        mppi: Mppi<D>,
+        goal: RegionGoal,
+        chunk_steps: usize,
+    ) -> Result<Self, MppiError> {
+        Self::with_target(mppi, PlannerTarget::Region(goal), chunk_steps)
+    }
+
+    fn with_target(
+        mppi: Mppi<D>,
+        target: PlannerTarget,
+        chunk_steps: usize,
+    ) -> Result<Self, MppiError> {
         let most = mppi.horizon().min(MAX_CHUNK);
         if chunk_steps == 0 || chunk_steps > most {
             return Err(MppiError::Config {
@@ -397,15 +473,9 @@ impl<D: BatchDynamics> MppiPlanner<D> {
                 why: format!("{chunk_steps} must be in 1..={most} (horizon and chunk limit)"),
             });
         }
-        if !target.is_finite() {
-            return Err(MppiError::Config {
-                field: "target",
-                why: "the target pose is not finite".into(),
-            });
-        }
         Ok(Self {
             mppi,
-            target: target_row(&target),
+            target,
             chunk_steps,
         })
     }
@@ -415,8 +485,13 @@ impl<D: BatchDynamics> MppiPlanner<D> {
         Self::new(mppi, GOAL_POSE, chunk_steps)
     }
 
+    /// Plans toward the block pose `target` from now on.
     pub fn set_target(&mut self, target: Pose2) {
-        self.target = target_row(&target);
+        self.target = PlannerTarget::Pose(target_row(&target));
+    }
+
+    pub fn target(&self) -> &PlannerTarget {
+        &self.target
     }
 
     pub fn mppi(&self) -> &Mppi<D> {
@@ -437,6 +512,10 @@ impl<D: BatchDynamics> Planner for MppiPlanner<D> {
         self.mppi.reset();
     }
 
+    fn reset_seeded(&mut self, seed: u64) {
+        self.mppi.reset_seeded(seed);
+    }
+
     fn mode(&self) -> PlanMode {
         PlanMode::Mppi
     }
@@ -451,7 +530,11 @@ impl<D: BatchDynamics> Planner for MppiPlanner<D> {
         }
         let row = TaskState::to_row(&input.state);
         let n = self.chunk_steps;
-        match self.mppi.replan(&row, &self.target) {
+        let planned = match &self.target {
+            PlannerTarget::Pose(p) => self.mppi.replan(&row, p),
+            PlannerTarget::Region(r) => self.mppi.replan_into(&row, r),
+        };
+        match planned {
             Ok(plan) => {
                 for (dst, a) in chunk.targets_m.iter_mut().zip(&plan[..n]) {
                     *dst = action_to_m(*a);

@@ -57,6 +57,11 @@ pub struct PolicyMeta {
     /// The support region R of the demonstrations (opaque JSON, set by the
     /// tool that computes it).
     pub support_region: Option<String>,
+    /// The demonstrations' state tube (`crate::tube::StateTube` as JSON,
+    /// set by the tool): NDAP's fallback test. Files written before it
+    /// existed have none.
+    #[serde(default)]
+    pub state_tube: Option<String>,
 }
 
 impl PolicyMeta {

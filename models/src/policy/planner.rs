@@ -91,9 +91,13 @@ impl Planner for DiffusionPlanner {
     }
 
     fn reset(&mut self) {
+        self.reset_seeded(self.seed);
+    }
+
+    fn reset_seeded(&mut self, seed: u64) {
         self.has_history = false;
         self.planned_at = None;
-        self.rng.reseed(self.seed);
+        self.rng.reseed(seed);
     }
 
     fn mode(&self) -> PlanMode {

@@ -415,6 +415,7 @@ pub fn train_dp(
         data_hash: data.content_hash(),
         n_demos: data.episodes.len(),
         support_region: None,
+        state_tube: None,
     };
     Ok(TrainedPolicy {
         meta,

@@ -126,7 +126,7 @@ impl LockstepRig {
             self.cycle_until_idle(STOP_CYCLES, &mut on_event);
         }
         self.sim.reset(init, self.sim.episode().index + 1)?;
-        planner.reset();
+        planner.begin_episode(seed);
         let started = self.cycle_until_idle(START_CYCLES, &mut on_event)
             && self
                 .controller
@@ -194,8 +194,12 @@ impl LockstepRig {
                 last_mode = Some(mode);
                 if let (Some(t), Some(c)) = (traj.as_mut(), current.as_ref()) {
                     t.states.push(state.to_row());
-                    t.actions
-                        .push(action_from_m(c.targets_m[chunk_step.min(c.len - 1)]));
+                    // A DART demonstrator executes a perturbed target and
+                    // labels the step with the one it intended.
+                    let executed = c.targets_m[chunk_step.min(c.len - 1)];
+                    t.actions.push(action_from_m(
+                        planner.recorded_target_m().unwrap_or(executed),
+                    ));
                 }
                 tick += 1;
             }

@@ -51,6 +51,11 @@ pub struct SetMeta {
     pub attempted_episodes: u32,
     /// The command line that made it.
     pub command: String,
+    /// DART noise (per-axis standard deviation, mm) on the collector's
+    /// executed actions; the recorded actions are the intended ones
+    /// ([`crate::dart`]). 0 for sets without noise and for older files.
+    #[serde(default)]
+    pub dart_noise_mm: f64,
 }
 
 /// One episode: `states.len() == actions.len() + 1`.
@@ -201,6 +206,9 @@ impl TrajectorySet {
             .and_then(|m| m.get(META_KEY))
             .ok_or_else(|| bad(format!("missing metadata key `{META_KEY}`")))
             .and_then(|s| serde_json::from_str(s).map_err(|e| bad(format!("metadata: {e}"))))?;
+        if let Err(e) = crate::dart::validate_noise_mm(meta.dart_noise_mm) {
+            return Err(bad(format!("metadata field `dart_noise_mm`: {e}")));
+        }
         let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
         let get = |name: &str, dtype: Dtype, cols: Option<usize>| -> Result<Vec<u8>, DataError> {
             let t = st
@@ -241,6 +249,22 @@ impl TrajectorySet {
         if success.len() != e || cover.len() != e || seeds.len() != e {
             return Err(bad("per-episode arrays differ in length".into()));
         }
+        if let Some(k) = states.iter().position(|v| !v.is_finite()) {
+            return Err(bad(format!(
+                "tensor `states` row {} column {} is {}: every value must be finite",
+                k / STATE_DIM,
+                k % STATE_DIM,
+                states[k]
+            )));
+        }
+        if let Some(k) = actions.iter().position(|v| !v.is_finite()) {
+            return Err(bad(format!(
+                "tensor `actions` row {} column {} is {}: every value must be finite",
+                k / ACTION_DIM,
+                k % ACTION_DIM,
+                actions[k]
+            )));
+        }
         let n_actions = actions.len() / ACTION_DIM;
         let n_states = states.len() / STATE_DIM;
         if ends.last().copied().unwrap_or(0) as usize != n_actions || n_states != n_actions + e {
@@ -254,6 +278,11 @@ impl TrajectorySet {
             let end = end as usize;
             if end < start {
                 return Err(bad(format!("episode_ends[{i}] decreases")));
+            }
+            if end == start {
+                return Err(bad(format!(
+                    "episode {i} (episode_ends[{i}] = {end}) has no actions: every episode needs at least one"
+                )));
             }
             let s0 = start + i;
             let row =
@@ -300,6 +329,7 @@ mod tests {
                 collector_success_rate: 1.0,
                 attempted_episodes: 2,
                 command: "test".into(),
+                dart_noise_mm: 0.0,
             },
             episodes: vec![ep(4, 0), ep(2, 1), ep(5, 2)],
         }
@@ -317,6 +347,40 @@ mod tests {
         std::fs::write(&path, b"garbage").unwrap();
         let err = TrajectorySet::load(&path).unwrap_err().to_string();
         assert!(err.contains("set.safetensors"), "{err}");
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn nan_empty_episodes_and_bad_noise_are_refused_naming_file_and_field() {
+        let dir = std::env::temp_dir().join(format!("ndap-data-bad-{}", std::process::id()));
+        let path = dir.join("bad.safetensors");
+        let load_err = |s: &TrajectorySet| {
+            s.save(&path).unwrap();
+            TrajectorySet::load(&path).unwrap_err().to_string()
+        };
+        let mut nan = set();
+        nan.episodes[1].states[1][2] = f32::NAN;
+        let e = load_err(&nan);
+        assert!(
+            e.contains("bad.safetensors") && e.contains("`states` row 6 column 2"),
+            "{e}"
+        );
+        let mut inf = set();
+        inf.episodes[0].actions[3][0] = f32::INFINITY;
+        let e = load_err(&inf);
+        assert!(e.contains("`actions` row 3 column 0"), "{e}");
+        let mut empty = set();
+        empty.episodes[1].actions.clear();
+        empty.episodes[1].states.truncate(1);
+        let e = load_err(&empty);
+        assert!(e.contains("episode 1") && e.contains("no actions"), "{e}");
+        let mut noisy = set();
+        noisy.meta.dart_noise_mm = 99.0;
+        let e = load_err(&noisy);
+        assert!(e.contains("dart_noise_mm") && e.contains("0..=30"), "{e}");
+        noisy.meta.dart_noise_mm = 6.0;
+        noisy.save(&path).unwrap();
+        assert_eq!(TrajectorySet::load(&path).unwrap().meta.dart_noise_mm, 6.0);
         std::fs::remove_dir_all(dir).ok();
     }
 }

@@ -1,6 +1,8 @@
 //! ndap-models: the learned parts of ndap.
 //!
 //! - [`data`]: trajectory sets (demonstrations and random interactions) on disk.
+//! - [`dart`]: noise injected into the expert's executed actions (DART), so
+//!   few demonstrations still hold recovery states.
 //! - [`obs`]: the observation and action layout the models share.
 //! - [`planner`]: the interface the planner task (in ndapd, or in lockstep
 //!   evaluation) drives at 10 Hz, and the action chunk it hands the servo loop.
@@ -12,6 +14,7 @@
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
 pub mod bench_inference;
+pub mod dart;
 pub mod data;
 pub mod dynamics;
 pub mod interaction;

@@ -106,6 +106,15 @@ pub trait Planner: Send {
     fn name(&self) -> &'static str;
     /// Forget the history: a new episode starts.
     fn reset(&mut self);
+    /// A new episode with its own seed: a planner that draws noise (DART
+    /// perturbations, sampling noise) derives its stream from
+    /// `episode_seed`, so episodes do not share one noise sequence and a
+    /// result does not depend on which rig ran which episode. The default
+    /// is a plain [`Planner::reset`].
+    fn begin_episode(&mut self, episode_seed: u64) {
+        let _ = episode_seed;
+        self.reset();
+    }
     /// The method behind the newest chunk.
     fn mode(&self) -> PlanMode;
     /// One 10 Hz tick.
@@ -114,4 +123,11 @@ pub trait Planner: Send {
         input: &PlanInput,
         chunk: &mut ActionChunk,
     ) -> Result<PlanOutcome, PlanError>;
+    /// The action a recording should keep for the last step, when it is not
+    /// the one executed: a demonstrator under DART noise ([`crate::dart`])
+    /// executes a perturbed target but labels the step with its intended one.
+    /// `None` (every planner but such a demonstrator): record what runs.
+    fn recorded_target_m(&self) -> Option<[f64; 2]> {
+        None
+    }
 }

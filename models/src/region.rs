@@ -146,6 +146,49 @@ impl SupportRegion {
     pub fn contains(&self, pose: &Pose2, extra_mm: f64) -> bool {
         self.distance_mm(pose) <= self.margin_mm + extra_mm
     }
+
+    /// [`Self::sample_uniform`] on a ChaCha8 stream of its own for `seed`.
+    pub fn sample_seeded(&self, seed: u64, max_draws: usize) -> Option<(Pose2, usize)> {
+        use rand::SeedableRng;
+        self.sample_uniform(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed), max_draws)
+    }
+
+    /// A configuration drawn uniformly from R (hull plus margin) by
+    /// rejection from R's bounding box in scaled coordinates, and how many
+    /// draws were rejected before it. `None` after `max_draws` rejections.
+    pub fn sample_uniform(
+        &self,
+        rng: &mut impl rand::Rng,
+        max_draws: usize,
+    ) -> Option<(Pose2, usize)> {
+        let m = self.margin_mm;
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &self.points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k] - m);
+                hi[k] = hi[k].max(p[k] + m);
+            }
+        }
+        for rejected in 0..max_draws {
+            let q: [f64; 3] = core::array::from_fn(|k| {
+                if hi[k] > lo[k] {
+                    rng.random_range(lo[k]..hi[k])
+                } else {
+                    lo[k]
+                }
+            });
+            let pose = Pose2::new(
+                q[0] * 1e-3,
+                q[1] * 1e-3,
+                wrap_angle(self.theta_ref + q[2] / MM_PER_RAD),
+            );
+            if self.contains(&pose, 0.0) {
+                return Some((pose, rejected));
+            }
+        }
+        None
+    }
 }
 
 fn scaled(p: &Pose2, theta_ref: f64) -> [f64; 3] {
@@ -183,6 +226,38 @@ mod tests {
         assert!((r.distance_mm(&pose(230.0, 300.0, 0.0)) - 10.0).abs() < 0.5);
         let c = r.center();
         assert!((c.x - 0.2).abs() < 1e-9 && (c.y - 0.3).abs() < 1e-9 && c.theta.abs() < 1e-9);
+    }
+
+    #[test]
+    fn uniform_draws_lie_in_r_and_cover_it() {
+        use rand::SeedableRng;
+        // A thin triangle (in x, y) at one angle: most of its box is outside.
+        let tri = [
+            pose(100.0, 100.0, 0.0),
+            pose(160.0, 100.0, 0.0),
+            pose(100.0, 160.0, 0.0),
+        ];
+        let r = SupportRegion::from_poses(&tri, 2.0).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let (mut rejected, mut near_hypotenuse, n) = (0usize, 0usize, 2000);
+        for _ in 0..n {
+            let (p, rej) = r.sample_uniform(&mut rng, 10_000).unwrap();
+            rejected += rej;
+            assert!(r.contains(&p, 1e-9), "{p:?}");
+            if p.x * 1e3 + p.y * 1e3 > 250.0 {
+                near_hypotenuse += 1;
+            }
+        }
+        // The box (64 × 64 × 4 scaled mm) is a bit over twice the region's
+        // volume, so about half the draws are rejected; the far corner of
+        // the triangle (x + y > 250 mm, ~15 % of its area with the margin)
+        // is reached too.
+        let rate = rejected as f64 / (rejected + n) as f64;
+        assert!((0.3..0.8).contains(&rate), "rejection rate {rate}");
+        assert!(near_hypotenuse > n / 20, "{near_hypotenuse}");
+        // A region from one pose cannot be missed forever.
+        let ball = SupportRegion::from_poses(&[pose(200.0, 300.0, 10.0)], 5.0).unwrap();
+        assert!(ball.sample_uniform(&mut rng, 1000).is_some());
     }
 
     #[test]

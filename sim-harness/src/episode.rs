@@ -39,20 +39,36 @@ pub fn sample_initial_state(task: &TaskConfig, seed: u64) -> InitialState {
         }
         block = draw_block(task, &mut rng);
     }
-    let pusher_xy = loop {
+    let pusher_xy = draw_pusher(&block, fixture, &mut rng);
+    InitialState { block, pusher_xy }
+}
+
+/// An initial state with the block given (for example drawn from a
+/// policy's support region) and the pusher drawn from the task's reset
+/// distribution for `seed`, clear of the block (and of Insert-T's fixture).
+pub fn initial_state_with_block(task: &TaskConfig, block: Pose2, seed: u64) -> InitialState {
+    // Its own stream: the block's draw used the seed's main one.
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ PUSHER_STREAM_SALT);
+    let pusher_xy = draw_pusher(&block, task.name == TaskName::InsertT, &mut rng);
+    InitialState { block, pusher_xy }
+}
+
+const PUSHER_STREAM_SALT: u64 = 0x9E37_79B9_7F4A_7C15;
+
+fn draw_pusher(block: &Pose2, fixture: bool, rng: &mut ChaCha8Rng) -> [f64; 2] {
+    loop {
         let lo = (RESET_PUSHER_RANGE[0] * 1000.0) as i64;
         let hi = (RESET_PUSHER_RANGE[1] * 1000.0) as i64;
         let p = [
             rng.random_range(lo..hi) as f64 * 1e-3,
             rng.random_range(lo..hi) as f64 * 1e-3,
         ];
-        if pusht::distance_to_block(&block, p) > PUSHER_RADIUS + RESET_CLEARANCE
+        if pusht::distance_to_block(block, p) > PUSHER_RADIUS + RESET_CLEARANCE
             && !(fixture && insertt::pusher_overlaps(p))
         {
             break p;
         }
-    };
-    InitialState { block, pusher_xy }
+    }
 }
 
 /// Redraws of a block that lands in Insert-T's fixture before giving up.

@@ -202,6 +202,7 @@ mod tests {
                 collector_success_rate: 1.0,
                 attempted_episodes: lens.len() as u32,
                 command: "test".into(),
+                dart_noise_mm: 0.0,
             },
             episodes: lens.iter().enumerate().map(|(e, &n)| ep(n, e)).collect(),
         }

@@ -12,6 +12,8 @@
 //! - [`init`]: seeded, order-independent weight initialisation.
 //! - [`train`]: DDPM training ([`train_dp`]).
 //! - [`distill`]: progressive distillation ([`distill()`]).
+//! - [`fit`]: the open-loop fit report (does the policy reproduce its own
+//!   training windows?).
 //! - [`reference`]: the candle (batched) sampler, the numerical reference.
 //! - [`file`]: the policy file (weights plus metadata).
 //! - [`synthetic`]: a demonstration set with a known answer, for tests and CI.
@@ -22,6 +24,7 @@ pub mod dataset;
 pub mod distill;
 pub mod ema;
 pub mod file;
+pub mod fit;
 pub mod init;
 pub mod lr;
 pub mod noise;

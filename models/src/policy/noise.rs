@@ -9,6 +9,16 @@ use rand::RngCore;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+/// A seed for one episode's noise stream from a planner's base seed and the
+/// episode's seed (splitmix64 of their mix): nearby episode seeds give
+/// unrelated streams, and the same pair always gives the same one.
+pub fn episode_seed(base: u64, episode: u64) -> u64 {
+    let mut z = base ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 #[derive(Debug, Clone)]
 pub struct GaussianRng {
     rng: ChaCha8Rng,

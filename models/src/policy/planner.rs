@@ -96,6 +96,12 @@ impl Planner for DiffusionPlanner {
         self.rng.reseed(self.seed);
     }
 
+    fn begin_episode(&mut self, episode_seed: u64) {
+        self.reset();
+        self.rng
+            .reseed(super::noise::episode_seed(self.seed, episode_seed));
+    }
+
     fn mode(&self) -> PlanMode {
         PlanMode::Policy
     }

@@ -75,6 +75,7 @@ pub fn synthetic_demos(episodes: usize, steps: usize, seed: u64) -> TrajectorySe
             collector_success_rate: 1.0,
             attempted_episodes: episodes as u32,
             command: "policy::synthetic::synthetic_demos".into(),
+            dart_noise_mm: 0.0,
         },
         episodes: eps,
     }

@@ -155,6 +155,7 @@ pub fn collect(seed: u64, episodes: usize, steps: usize) -> TrajectorySet {
             collector_success_rate: 0.0,
             attempted_episodes: episodes as u32,
             command: "models/tests/dynamics_common".into(),
+            dart_noise_mm: 0.0,
         },
         episodes: eps,
     }

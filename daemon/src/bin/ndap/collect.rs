@@ -92,6 +92,8 @@ pub struct DemoOptions<'a> {
     pub region: &'a str,
     pub seed: u64,
     pub max_attempts: usize,
+    /// DART noise on the expert's executed targets, mm (0: none).
+    pub dart_noise_mm: f64,
     pub threads: usize,
     pub out: &'a Path,
     pub command: String,
@@ -121,7 +123,12 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
                 record: true,
                 region: None,
             },
-            || Box::new(ExpertPlanner::new(&config, 0)),
+            || {
+                Box::new(
+                    ExpertPlanner::with_dart(&config, o.dart_noise_mm)
+                        .expect("noise level validated by the caller"),
+                )
+            },
             &|i, r: &EpisodeResult| {
                 eprintln!(
                     "  demo seed {:>5}: {} max coverage {:.3}{}",
@@ -159,6 +166,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
             collector_success_rate: successes as f64 / attempted.max(1) as f64,
             attempted_episodes: attempted as u32,
             command: o.command.clone(),
+            dart_noise_mm: o.dart_noise_mm,
         },
         episodes: kept.into_iter().filter_map(|r| r.trajectory).collect(),
     };
@@ -240,6 +248,7 @@ pub fn interactions(
             collector_success_rate: 0.0,
             attempted_episodes: episodes as u32,
             command,
+            dart_noise_mm: 0.0,
         },
         episodes: kept,
     };

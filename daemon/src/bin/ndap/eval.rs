@@ -12,6 +12,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::collect::{describe_reset, initial_states, parse_region};
+use ndap_sim::episode::{InitialState, initial_state_with_block};
 
 pub struct EvalOptions<'a> {
     pub config: Config,
@@ -53,6 +54,41 @@ pub struct EvalSummary {
     pub mean_time_to_region_s: Option<f64>,
     pub seconds_per_episode: f64,
     pub interrupted: bool,
+    /// With `--region support`: the rejection sampler's counts.
+    #[serde(default)]
+    pub support_draws: Option<SupportDraws>,
+}
+
+/// Starts drawn from the policy's support region by rejection from its
+/// bounding box: how many were kept and how many rejected on the way.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct SupportDraws {
+    pub accepted: usize,
+    pub rejected: usize,
+}
+
+/// Rejections allowed per start before R is called unsampleable.
+const MAX_SUPPORT_DRAWS: usize = 100_000;
+
+/// Initial states for seeds `seed..seed+n` with the block uniform in `r`
+/// (the policy's R, hull + margin) and the pusher from the task's reset
+/// distribution; also the total number of rejected block draws.
+pub fn support_initial_states(
+    task: &ndap_config::TaskConfig,
+    r: &ndap_models::region::SupportRegion,
+    seed: u64,
+    n: usize,
+) -> Result<(Vec<(u64, InitialState)>, usize)> {
+    let mut rejected = 0;
+    let mut out = Vec::with_capacity(n);
+    for s in seed..seed + n as u64 {
+        let (block, rej) = r.sample_seeded(s, MAX_SUPPORT_DRAWS).with_context(|| {
+            format!("seed {s}: no draw of {MAX_SUPPORT_DRAWS} landed in the support region")
+        })?;
+        rejected += rej;
+        out.push((s, initial_state_with_block(task, block, s)));
+    }
+    Ok((out, rejected))
 }
 
 /// One method's results: the JSON of `ndap eval --json` for one method, and
@@ -163,7 +199,10 @@ pub fn write_figures(
 fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     let mut config = o.config.clone();
     config.planner.method = method;
-    config.task = parse_region(o.region, &config)?;
+    let support = o.region == "support";
+    if !support {
+        config.task = parse_region(o.region, &config)?;
+    }
     if let Some(t) = o.seconds {
         if !(1.0..=600.0).contains(&t) {
             bail!("--seconds {t}: must be in 1..=600");
@@ -180,7 +219,27 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     // Load once up front: a bad file fails before any episode runs.
     let sampler = o.sampler.as_ref();
     load_planner_with(&config, sampler).context("cannot load the planner")?;
-    let episodes = initial_states(&config.task, o.seed, o.episodes);
+    let (episodes, support_draws) = if support {
+        let r = ndap_daemon::planning::load_region(&config.planner.policy_weights)
+            .context("--region support draws from the policy's support region")?;
+        let (e, rejected) = support_initial_states(&config.task, &r, o.seed, o.episodes)?;
+        eprintln!(
+            "  --region support: {} starts drawn uniformly from R (hull of {} demo starts + {} mm), \
+             {rejected} draws rejected",
+            e.len(),
+            r.len(),
+            r.margin_mm
+        );
+        (
+            e,
+            Some(SupportDraws {
+                accepted: o.episodes,
+                rejected,
+            }),
+        )
+    } else {
+        (initial_states(&config.task, o.seed, o.episodes), None)
+    };
     // SAFETY: the handler only stores to an atomic.
     unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
     let results = run_parallel(
@@ -233,7 +292,12 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         method: method.name().into(),
         task: config.task.name.name().into(),
         weights,
-        reset: describe_reset(&config.task),
+        reset: if support {
+            "support".into()
+        } else {
+            describe_reset(&config.task)
+        },
+        support_draws,
         episodes: done.len(),
         success_rate: done.iter().filter(|r| r.success).count() as f64 / n,
         mean_max_coverage: done.iter().map(|r| r.max_coverage).sum::<f64>() / n,

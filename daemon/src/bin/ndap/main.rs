@@ -8,6 +8,7 @@ mod collect;
 mod demo;
 mod efficiency;
 mod eval;
+mod fit;
 mod live;
 mod planners;
 mod plots;
@@ -59,6 +60,11 @@ enum CollectCmd {
         /// Give up after this many attempts (default 3 × n).
         #[arg(long)]
         max_attempts: Option<usize>,
+        /// DART noise: per-axis standard deviation (mm, 0..=30) added to the
+        /// expert's executed targets; the set records the intended ones, so
+        /// the demonstrations hold recovery states. 0 = the plain expert.
+        #[arg(long, default_value_t = 0.0)]
+        dart_noise_mm: f64,
         #[arg(long, default_value_t = 2)]
         threads: usize,
         #[arg(long)]
@@ -182,7 +188,9 @@ enum Cmd {
         #[arg(long, default_value_t = 1000)]
         seed: u64,
         /// Initial states: `reference` (full distribution), `config`
-        /// ([task.region]) or X,Y,THETA,HX,HY,HTHETA.
+        /// ([task.region]), `support` (uniform in the policy's actual R:
+        /// the hull of its demos' starts plus its margin) or
+        /// X,Y,THETA,HX,HY,HTHETA.
         #[arg(long, default_value = "reference")]
         region: String,
         /// Diffusion-policy weights (default: planner.policy_weights).
@@ -219,6 +227,27 @@ enum Cmd {
     /// Data efficiency: train a policy on the first 1, 3, 5, 10, 30
     /// demonstrations, evaluate dp and ndap with each (the paper's Fig. 5).
     Efficiency(efficiency::EfficiencyArgs),
+    /// Does a policy fit its training data? Open-loop error of the executed
+    /// targets on every training window, and closed-loop replay from every
+    /// demonstration's start.
+    EvalFit {
+        #[arg(long)]
+        policy: PathBuf,
+        /// The demonstrations it was trained on.
+        #[arg(long)]
+        data: PathBuf,
+        /// `ddpm` or `ddimN` (default: the policy file's own sampler).
+        #[arg(long)]
+        sampler: Option<ndap_daemon::planning::SamplerChoice>,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Figures from earlier `ndap eval --json` files (one or several methods
     /// each), drawn together as one comparison.
     Plot {
@@ -382,6 +411,27 @@ fn main() {
             .map(|_| ())
         })(),
         Cmd::Efficiency(e) => efficiency::run(e),
+        Cmd::EvalFit {
+            policy,
+            data,
+            sampler,
+            threads,
+            seed,
+            json,
+            config,
+        } => (|| {
+            let config = load_config(config.as_deref())?;
+            fit::run(&fit::FitOptions {
+                config: &config,
+                policy: &policy,
+                data: &data,
+                sampler,
+                threads,
+                seed,
+                json: json.as_deref(),
+            })
+            .map(|_| ())
+        })(),
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Replay(r) => replay::run(r),
@@ -415,6 +465,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             seed,
             out,
             max_attempts,
+            dart_noise_mm,
             threads,
             config,
         } => {
@@ -423,12 +474,15 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             if n == 0 {
                 bail!("--n 0: collect at least one demonstration");
             }
+            ndap_models::dart::validate_noise_mm(dart_noise_mm)
+                .map_err(|e| anyhow::anyhow!("--dart-noise-mm: {e}"))?;
             collect::demos(&collect::DemoOptions {
                 config: &config,
                 n,
                 region: &region,
                 seed,
                 max_attempts: max_attempts.unwrap_or(3 * n),
+                dart_noise_mm,
                 threads,
                 out: &out,
                 command: command_line(),

@@ -3,14 +3,19 @@
 //! the lockstep rig drives.
 
 use ndap_config::Config;
+use ndap_models::dart::{DartError, DartNoise};
 use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
-use ndap_rt::task::pusht::GOAL_POSE;
+use ndap_rt::task::pusht::{GOAL_POSE, TABLE_SIZE};
 use ndap_sim::expert::{Expert, ExpertParams};
 use ndap_sim::physics::PhysicsParams;
 
-/// The sim-harness expert, one target per 10 Hz tick.
+/// The sim-harness expert, one target per 10 Hz tick; with DART noise it
+/// executes its target plus a perturbation and records the target itself
+/// ([`ndap_models::dart`]).
 pub struct ExpertPlanner {
     expert: Expert,
+    dart: Option<DartNoise>,
+    intended_m: Option<[f64; 2]>,
 }
 
 impl ExpertPlanner {
@@ -24,7 +29,20 @@ impl ExpertPlanner {
         };
         Self {
             expert: Expert::new(ExpertParams::default(), &physics, seed),
+            dart: None,
+            intended_m: None,
         }
+    }
+
+    /// The same expert under DART noise of `noise_mm` per axis (0: none).
+    pub fn with_dart(config: &Config, noise_mm: f64) -> Result<Self, DartError> {
+        let mut p = Self::new(config, 0);
+        if noise_mm > 0.0 {
+            p.dart = Some(DartNoise::new(noise_mm, DART_RHO, 0)?);
+        } else {
+            ndap_models::dart::validate_noise_mm(noise_mm)?;
+        }
+        Ok(p)
     }
 }
 
@@ -34,6 +52,18 @@ impl Planner for ExpertPlanner {
     }
     fn reset(&mut self) {
         self.expert.reset();
+        self.intended_m = None;
+        if let Some(d) = &mut self.dart {
+            d.reset();
+        }
+    }
+    fn begin_episode(&mut self, episode_seed: u64) {
+        self.reset();
+        if let Some(d) = &mut self.dart {
+            // Each demonstration its own perturbation sequence.
+            *d = DartNoise::new(d.noise_mm(), DART_RHO, episode_seed ^ DART_SEED_SALT)
+                .expect("validated at construction");
+        }
     }
     fn mode(&self) -> PlanMode {
         PlanMode::Scripted
@@ -46,13 +76,34 @@ impl Planner for ExpertPlanner {
         if !input.state.is_finite() {
             return Err(PlanError::BadInput);
         }
-        chunk.targets_m[0] = self
+        let intended = self
             .expert
             .act(input.state.block, input.state.pusher_xy, GOAL_POSE);
+        let executed = match &mut self.dart {
+            Some(d) => {
+                let e = d.next();
+                [
+                    (intended[0] + e[0]).clamp(0.0, TABLE_SIZE),
+                    (intended[1] + e[1]).clamp(0.0, TABLE_SIZE),
+                ]
+            }
+            None => intended,
+        };
+        self.intended_m = self.dart.is_some().then_some(intended);
+        chunk.targets_m[0] = executed;
         chunk.len = 1;
         Ok(PlanOutcome::NewChunk)
     }
+    fn recorded_target_m(&self) -> Option<[f64; 2]> {
+        self.intended_m
+    }
 }
+
+/// Tick-to-tick correlation of the demonstrations' DART noise.
+const DART_RHO: f64 = ndap_models::dart::DEFAULT_RHO;
+/// Keeps the noise stream apart from other users of the episode seed (the
+/// initial state is drawn from the same seed).
+const DART_SEED_SALT: u64 = 0xDA27_0000_0000_0001;
 
 /// The task-agnostic random pusher of the dynamics data.
 pub fn random_pusher(seed: u64) -> Box<dyn Planner> {

@@ -128,7 +128,7 @@ pub const NDAPCTL: Bin = Bin {
     name: "ndapctl",
 };
 pub const NDAP: Bin = Bin {
-    package: "ndap-daemon",
+    package: "ndap-tools",
     name: "ndap",
 };
 

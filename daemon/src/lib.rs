@@ -1,4 +1,5 @@
-//! ndap-daemon: the ndapd daemon, the ndapctl control CLI and the ndap tool.
+//! ndap-daemon: the ndapd daemon and the ndapctl control CLI (the offline
+//! tools, the lockstep rig and the benchmarks are crate `ndap-tools`).
 //!
 //! - [`controller`]: the servo cycle's logic, free of I/O.
 //! - [`servo`]: the real-time thread around it (ports, clock, statistics).
@@ -9,17 +10,12 @@
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
 //! - [`recording`]: flight-recorder dumps and their bit-for-bit replay.
-//! - [`child_process`]: how the tools start the simulator, the daemon and
-//!   the benchmarks' helpers.
 
-pub mod bench;
-pub mod child_process;
 pub mod client;
 pub mod control;
 pub mod controller;
 pub mod daemon;
 pub mod handoff;
-pub mod lockstep;
 pub mod notify;
 pub mod planner_task;
 pub mod planning;

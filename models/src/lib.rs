@@ -21,5 +21,6 @@ pub mod nn;
 pub mod obs;
 pub mod planner;
 pub mod policy;
+mod progress;
 pub mod region;
 pub mod runtime;

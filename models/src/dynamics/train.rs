@@ -26,7 +26,6 @@ use std::time::Instant;
 
 use candle_core::{D, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -37,6 +36,7 @@ use super::file::{DynamicsWeights, TrainingMeta};
 use super::model::DynamicsModel;
 use super::norm::Normaliser;
 use crate::data::TrajectorySet;
+use crate::progress::Progress;
 use ndap_rt::task::pusht::KEYPOINTS9_LOCAL_MM;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -264,7 +264,8 @@ fn check_options(o: &TrainOptions) -> Result<(), DynamicsError> {
 }
 
 /// Trains a dynamics model on `data` (a trajectory set of random
-/// interactions). With `progress`, an indicatif bar shows the loss.
+/// interactions). With `progress`, a progress display shows the loss
+/// (`crate::progress`).
 pub fn train_dynamics(
     opts: &TrainOptions,
     data: &TrajectorySet,
@@ -307,18 +308,12 @@ pub fn train_dynamics(
     };
     let mut opt = AdamW::new(model.vars(), params)?;
 
-    let bar = if progress {
-        let b = ProgressBar::new(opts.steps as u64);
-        b.set_style(
-            ProgressStyle::with_template(
-                "dynamics {bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
-            )
-            .expect("valid template"),
-        );
-        b
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = Progress::new(
+        opts.steps,
+        progress,
+        "{prefix} {bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
+        "dynamics",
+    );
     let mut ema = f64::NAN;
     let mut picks: Vec<Window> = Vec::with_capacity(opts.batch);
     for step in 0..opts.steps {
@@ -340,7 +335,7 @@ pub fn train_dynamics(
         if step % 10 == 0 || step + 1 == opts.steps {
             bar.set_message(format!("loss {ema:.4}"));
         }
-        bar.inc(1);
+        bar.inc();
     }
     bar.finish();
 

@@ -13,7 +13,6 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::Rng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
@@ -31,6 +30,7 @@ use super::schedule::{NoiseSchedule, SamplerSpec, ScheduleSpec};
 use crate::data::TrajectorySet;
 use crate::nn::unet::UnetConfig;
 use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::progress::Progress;
 
 /// How long to train.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -305,20 +305,14 @@ impl Batches {
     }
 }
 
-/// A progress bar showing the loss, or a hidden one.
-pub(crate) fn progress_bar(total: usize, show: bool, what: &str) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let pb = ProgressBar::new(total as u64);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}<{eta_precise}] {wide_bar} {pos}/{len} loss {msg}",
-        )
-        .expect("valid template"),
-    );
-    pb.set_prefix(what.to_string());
-    pb
+/// A progress display showing the loss, or a hidden one.
+pub(crate) fn progress_bar(total: usize, show: bool, what: &str) -> Progress {
+    Progress::new(
+        total,
+        show,
+        "{prefix} [{elapsed_precise}<{eta_precise}] {wide_bar} {pos}/{len} loss {msg}",
+        what,
+    )
 }
 
 /// An optimizer loop over `steps` steps: `loss(step, rng)` builds the
@@ -329,7 +323,7 @@ pub(crate) fn optimize(
     o: &OptimOptions,
     steps: usize,
     rng: &mut GaussianRng,
-    pb: &ProgressBar,
+    pb: &Progress,
     mut loss: impl FnMut(usize, &mut GaussianRng) -> candle_core::Result<Tensor>,
 ) -> Result<(VarMap, Vec<f32>), PolicyError> {
     let mut opt = AdamW::new(weights.all_vars(), o.adamw(o.lr))?;
@@ -351,7 +345,7 @@ pub(crate) fn optimize(
             return Err(PolicyError::Data(format!("loss became {v} at step {step}")));
         }
         losses.push(v);
-        pb.inc(1);
+        pb.inc();
         if step % 10 == 0 || step + 1 == steps {
             pb.set_message(format!("{v:.4}"));
         }

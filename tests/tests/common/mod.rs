@@ -128,7 +128,7 @@ pub const NDAPCTL: Bin = Bin {
     name: "ndapctl",
 };
 pub const NDAP: Bin = Bin {
-    package: "ndap-daemon",
+    package: "ndap-tools",
     name: "ndap",
 };
 
@@ -157,7 +157,12 @@ fn build(bin: Bin) -> PathBuf {
             "--release",
             "--message-format=json-render-diagnostics",
         ])
-        .args(["-p", bin.package, "--bin", bin.name])
+        // The whole workspace's features, as `cargo test --workspace` and
+        // `cargo build --workspace` resolve them: building one package alone
+        // (ndapd without the offline tools) resolves some shared dependencies
+        // with other features, and the two builds would keep rebuilding
+        // candle and ndap-rt over each other in one target directory.
+        .args(["--workspace", "--bin", bin.name])
         .current_dir(workspace_root())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -176,9 +181,9 @@ fn build(bin: Bin) -> PathBuf {
     };
     assert!(
         status.success(),
-        "cargo build -p {} --bin {} failed ({status}):\n{stderr}",
-        bin.package,
-        bin.name
+        "cargo build --workspace --bin {} (package {}) failed ({status}):\n{stderr}",
+        bin.name,
+        bin.package
     );
     stdout
         .lines()

@@ -4,9 +4,9 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RegionConfig, ResetDistribution, TaskConfig};
-use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_models::data::{SetMeta, TrajectorySet};
 use ndap_sim::episode::{InitialState, sample_initial_state};
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 

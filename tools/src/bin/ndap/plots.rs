@@ -3,9 +3,9 @@
 //! paper's Fig. 3/4 view), and data efficiency (the paper's Fig. 5).
 
 use anyhow::{Context, Result, anyhow};
-use ndap_daemon::lockstep::EpisodeResult;
 use ndap_models::region::SupportRegion;
 use ndap_rt::task::pusht::TABLE_SIZE;
+use ndap_tools::lockstep::EpisodeResult;
 use plotters::prelude::*;
 use std::path::Path;
 

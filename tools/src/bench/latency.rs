@@ -26,9 +26,9 @@
 use super::children::{BenchChild, installed, output_to};
 use super::cyclictest::{Cyclictest, CyclictestResult, INSTALL_HINT};
 use super::{print_header, print_row, procfs, summary_json};
-use crate::client::ControlClient;
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RobotProfile, Trigger};
+use ndap_daemon::client::ControlClient;
 use ndap_rt::stats::Histogram;
 use ndap_rt::supervisor::SupervisorState;
 use ndap_rt::wire::{ControlRequest, LatencySummary, StatusSnapshot, control_op};
@@ -478,7 +478,7 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
     println!(
         "  ndapd: {} cycles, final state {}, {} stale events, {} rejected states, {} refused GOTOs; stopped: {}",
         st.cycles,
-        crate::control::state_name(st.supervisor_state),
+        ndap_daemon::control::state_name(st.supervisor_state),
         st.stale_events,
         st.rejected_states,
         gotos_refused,
@@ -528,7 +528,7 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
         "ndapd": {
             "cycles": st.cycles,
             "cycles_before_window": status_before.map(|s| s.cycles),
-            "final_state": crate::control::state_name(st.supervisor_state),
+            "final_state": ndap_daemon::control::state_name(st.supervisor_state),
             "stale_events": st.stale_events,
             "rejected_states": st.rejected_states,
             "robot_fault_code": st.robot_fault_code,

@@ -7,7 +7,6 @@
 //! checkpoint, and so does every checkpoint of a recorded run.
 
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::lockstep::LockstepRig;
 use ndap_daemon::planning::load_planner;
 use ndap_daemon::recording::{self, ReplayError};
 use ndap_rt::recorder::{
@@ -15,6 +14,7 @@ use ndap_rt::recorder::{
     write_dump,
 };
 use ndap_sim::episode::sample_initial_state;
+use ndap_tools::lockstep::LockstepRig;
 use std::sync::Arc;
 
 fn ndap_config() -> Config {

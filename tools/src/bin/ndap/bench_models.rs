@@ -4,7 +4,6 @@
 //! `--json PATH`, `--plot PATH.svg` for the latency histogram).
 
 use anyhow::{Context, Result};
-use ndap_daemon::bench::summary_json;
 use ndap_daemon::planning::resolve_weights;
 use ndap_models::bench_inference::bench_unet;
 use ndap_models::obs::TaskState;
@@ -12,6 +11,7 @@ use ndap_models::planner::{ActionChunk, PlanInput, Planner};
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
 use ndap_rt::stats::Histogram;
+use ndap_tools::bench::summary_json;
 use serde::Serialize;
 use serde_json::Value;
 use std::path::Path;
@@ -44,7 +44,7 @@ fn histogram_of(ns: impl IntoIterator<Item = u64>) -> Histogram {
 
 fn write_plot(path: Option<&Path>, title: &str, series: &[(String, Histogram)]) -> Result<()> {
     if let Some(p) = path {
-        ndap_daemon::bench::plot::latency_histograms(p, title, series)?;
+        ndap_tools::bench::plot::latency_histograms(p, title, series)?;
         println!("wrote {}", p.display());
     }
     Ok(())

@@ -23,7 +23,7 @@ use ndap_sim::Simulator;
 use ndap_sim::episode::InitialState;
 use serde::Serialize;
 
-use crate::controller::{Controller, Event};
+use ndap_daemon::controller::{Controller, Event};
 
 /// Servo cycles allowed for the daemon to accept its first state and start
 /// RUN after a reset.

@@ -126,7 +126,7 @@ fn bench_latency(a: LatencyArgs) -> Result<()> {
         Some(other) => bail!("--trigger {other:?}: valid triggers are clock, state"),
     };
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
-    let opts = ndap_daemon::bench::suite::LatencyOptions {
+    let opts = ndap_tools::bench::suite::LatencyOptions {
         seconds: a.seconds,
         rate_hz: a.rate,
         priority: a.priority,
@@ -140,7 +140,7 @@ fn bench_latency(a: LatencyArgs) -> Result<()> {
         plot: a.plot,
     };
     // Settings are checked before the JSON path is touched or anything starts.
-    ndap_daemon::bench::suite::validate(&opts)?;
+    ndap_tools::bench::suite::validate(&opts)?;
     if let Some(p) = &a.json
         && let Some(dir) = p.parent()
         && !dir.as_os_str().is_empty()
@@ -152,7 +152,7 @@ fn bench_latency(a: LatencyArgs) -> Result<()> {
             dir.display()
         );
     }
-    let report = ndap_daemon::bench::suite::run(&opts)?;
+    let report = ndap_tools::bench::suite::run(&opts)?;
     if let Some(path) = a.json {
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;

@@ -17,11 +17,11 @@
 use super::children::{BenchChild, output_to};
 use super::cyclictest::{Cyclictest, INSTALL_HINT};
 use super::summary_json;
-use crate::controller::Controller;
-use crate::rt_setup::{self, RtReport};
-use crate::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RobotProfile};
+use ndap_daemon::controller::Controller;
+use ndap_daemon::rt_setup::{self, RtReport};
+use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
 use ndap_rt::limits::JointSmoother;
 use ndap_rt::profile::{hardware_limits, kinematics_for, settle_ik};
 use ndap_rt::stats::Histogram;

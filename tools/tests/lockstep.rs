@@ -2,11 +2,11 @@
 //! controller (IK, ruckig, limits) into the real simulator core.
 
 use ndap_config::{Config, RobotProfile};
-use ndap_daemon::lockstep::LockstepRig;
 use ndap_models::obs::{TaskState, action_to_m};
 use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 use ndap_rt::task::Pose2;
 use ndap_sim::episode::InitialState;
+use ndap_tools::lockstep::LockstepRig;
 
 /// Sweeps the pusher along a square, 8 steps per chunk, replanning every
 /// 8 ticks like the diffusion policy.

@@ -5,8 +5,8 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -82,7 +82,7 @@ impl Proc {
         }
         // SCHED_FIFO refused (no CAP_SYS_NICE): the child runs normally,
         // which `is_fifo` reports.
-        ndap_daemon::child_process::ChildSetup {
+        ndap_tools::child_process::ChildSetup {
             death_signal: libc::SIGTERM,
             cpus: None,
             fifo,
@@ -101,7 +101,7 @@ impl Proc {
 
     /// Whether the child runs under SCHED_FIFO.
     pub fn is_fifo(&self) -> bool {
-        ndap_daemon::child_process::is_fifo(self.child.id())
+        ndap_tools::child_process::is_fifo(self.child.id())
     }
 
     /// Its exit status, if it has exited.
@@ -171,7 +171,7 @@ pub fn sibling_binary(name: &str) -> Result<PathBuf> {
     // Under `cargo run --bin ndap`, make sure the sibling binaries are built
     // and current. (Only then: a test that runs the built binary inherits
     // CARGO from `cargo test`, and must not take cargo's build lock.)
-    let under_cargo_run = std::env::var("CARGO_PKG_NAME").is_ok_and(|p| p == "ndap-daemon");
+    let under_cargo_run = std::env::var("CARGO_PKG_NAME").is_ok_and(|p| p == "ndap-tools");
     if let (true, Ok(cargo)) = (under_cargo_run, std::env::var("CARGO")) {
         let profile = if dir.ends_with("release") {
             vec!["--release"]
@@ -186,6 +186,10 @@ pub fn sibling_binary(name: &str) -> Result<PathBuf> {
                 "ndap-sim",
                 "-p",
                 "ndap-daemon",
+                // With ndap's own package, so features resolve as for the
+                // `cargo run` that started us and nothing is rebuilt.
+                "-p",
+                "ndap-tools",
                 "--bins",
             ])
             .args(profile)

@@ -1,0 +1,15 @@
+//! ndap-tools: everything ndap runs offline, on the far side of the
+//! real-time line from ndapd (crate `ndap-daemon`).
+//!
+//! - [`lockstep`]: in-process episodes, the simulator core and the servo
+//!   cycle's controller stepped together (collection, evaluation, tests).
+//! - [`bench`]: `ndap bench latency`, the servo loop's timing measured
+//!   side by side with cyclictest.
+//! - [`child_process`]: how the tools start the simulator, the daemon and
+//!   the benchmarks' helpers.
+//!
+//! The `ndap` binary itself is `src/bin/ndap/main.rs`.
+
+pub mod bench;
+pub mod child_process;
+pub mod lockstep;

@@ -16,7 +16,7 @@
 
 use anyhow::{Context, Result};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use ndap_models::data::{Trajectory, TrajectorySet};
 use ndap_models::obs::TaskState;

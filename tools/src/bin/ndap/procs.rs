@@ -186,6 +186,10 @@ pub fn sibling_binary(name: &str) -> Result<PathBuf> {
                 "ndap-sim",
                 "-p",
                 "ndap-daemon",
+                // With ndap's own package, so features resolve as for the
+                // `cargo run` that started us and nothing is rebuilt.
+                "-p",
+                "ndap-tools",
                 "--bins",
             ])
             .args(profile)

@@ -29,13 +29,13 @@ fn conv_layers(c: &mut Criterion) {
         let w = values(co * ci * k, 1.0);
         let b = values(co, 2.0);
         let x = values(t * ci, 3.0);
-        let conv = Conv1d::new(ci, co, k, 1, k / 2, t, &w, &b);
+        let conv = Conv1d::new(isa, ci, co, k, 1, k / 2, t, &w, &b);
         let mut act = Act::new(k / 2, Act::size_for(k / 2, t, ci));
         act.set_shape(t, ci);
         act.interior_mut().copy_from_slice(&x);
         let mut y = vec![0.0; t * co];
         c.bench_function(&format!("conv1d_runtime_t{t}_{ci}x{co}_k{k}"), |bch| {
-            bch.iter(|| conv.forward(isa, black_box(&act), &mut y))
+            bch.iter(|| conv.forward(black_box(&act), &mut y))
         });
 
         let dev = Device::Cpu;

@@ -51,6 +51,14 @@ impl Latency {
     }
 }
 
+/// The runtime's chunk latency on one kernel path.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PathLatency {
+    pub isa: Isa,
+    pub latency: Latency,
+    pub gflops: f64,
+}
+
 /// Result of [`bench_unet`].
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct InferenceReport {
@@ -61,8 +69,11 @@ pub struct InferenceReport {
     pub iters: usize,
     pub flops_per_forward: u64,
     pub flops_per_chunk: u64,
-    /// Per chunk (`nfe` forwards) on the runtime.
+    /// Per chunk (`nfe` forwards) on the runtime, on the kernel path
+    /// `Isa::detect` picks (`isa`).
     pub runtime: Latency,
+    /// The runtime forced onto every other path this CPU runs.
+    pub other_paths: Vec<PathLatency>,
     /// Per chunk on candle (batch 1, same weights).
     pub candle: Latency,
     /// candle p50 / runtime p50.
@@ -82,7 +93,7 @@ impl InferenceReport {
     pub fn print_table(&self) {
         let c = &self.config;
         println!(
-            "U-Net down_dims {:?} horizon {} k {} cond {} ({} params), {:?} kernels, nfe {}, {} chunks",
+            "U-Net down_dims {:?} horizon {} k {} cond {} ({} params), {} kernels, nfe {}, {} chunks",
             c.down_dims,
             c.horizon,
             c.kernel_size,
@@ -93,15 +104,24 @@ impl InferenceReport {
             self.iters
         );
         println!(
-            "{:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
+            "{:<28} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
             "per chunk", "p50 µs", "p99 µs", "p99.9 µs", "mean µs", "max µs", "GFLOP/s"
         );
-        for (name, l, g) in [
-            ("runtime", &self.runtime, self.runtime_gflops),
-            ("candle", &self.candle, self.candle_gflops),
-        ] {
+        let rows = [(
+            format!("runtime {} (chosen)", self.isa),
+            &self.runtime,
+            self.runtime_gflops,
+        )]
+        .into_iter()
+        .chain(
+            self.other_paths
+                .iter()
+                .map(|p| (format!("runtime {}", p.isa), &p.latency, p.gflops)),
+        )
+        .chain([("candle".to_string(), &self.candle, self.candle_gflops)]);
+        for (name, l, g) in rows {
             println!(
-                "{:<10} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9.2}",
+                "{:<28} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>9.2}",
                 name, l.p50_us, l.p99_us, l.p999_us, l.mean_us, l.max_us, g
             );
         }
@@ -130,7 +150,8 @@ pub fn bench_unet(
             "nfe = {nfe} and iters = {iters} must be > 0"
         )));
     }
-    let mut rt = UnetRuntime::from_varmap(cfg, vm)?;
+    let isa = Isa::detect();
+    let mut rt = UnetRuntime::from_varmap_isa(cfg, vm, isa)?;
     let model = ConditionalUnet1d::new(VarBuilder::from_varmap(vm, DType::F32, &Device::Cpu), cfg)?;
     let n = cfg.horizon * cfg.action_dim;
     let x0: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
@@ -143,25 +164,12 @@ pub fn bench_unet(
         .collect();
     let warm = (iters / 10).clamp(2, 20);
 
-    // Runtime.
-    let (mut x, mut y) = (x0.clone(), vec![0.0f32; n]);
-    let mut run_rt = |x: &mut Vec<f32>, y: &mut Vec<f32>| {
-        for &t in &ts {
-            rt.forward(x, t, &cond, y);
-            std::mem::swap(x, y);
-        }
-    };
-    for _ in 0..warm {
-        run_rt(&mut x, &mut y);
+    let rt_ns = time_runtime(&mut rt, &x0, &ts, &cond, warm, iters);
+    let mut other_ns = Vec::new();
+    for other in Isa::available().into_iter().filter(|&o| o != isa) {
+        let mut r = UnetRuntime::from_varmap_isa(cfg, vm, other)?;
+        other_ns.push((other, time_runtime(&mut r, &x0, &ts, &cond, warm, iters)));
     }
-    let mut rt_ns = Vec::with_capacity(iters);
-    for _ in 0..iters {
-        x.copy_from_slice(&x0);
-        let t0 = Instant::now();
-        run_rt(&mut x, &mut y);
-        rt_ns.push(t0.elapsed().as_nanos() as u64);
-    }
-    std::hint::black_box(&x);
 
     // candle, batch 1, same inputs.
     let dev = Device::Cpu;
@@ -196,6 +204,17 @@ pub fn bench_unet(
     let gflops = |us: f64| flops_per_chunk as f64 / (us * 1e3);
     let roof_gflops = sgemm_roof_gflops();
     let runtime_gflops = gflops(runtime.p50_us);
+    let other_paths = other_ns
+        .into_iter()
+        .map(|(isa, ns)| {
+            let latency = Latency::from_samples(ns);
+            PathLatency {
+                isa,
+                gflops: gflops(latency.p50_us),
+                latency,
+            }
+        })
+        .collect();
     Ok(InferenceReport {
         config: cfg.clone(),
         n_params: cfg.n_params(),
@@ -211,8 +230,40 @@ pub fn bench_unet(
         roof_gflops,
         runtime_fraction_of_roof: runtime_gflops / roof_gflops,
         runtime,
+        other_paths,
         candle,
     })
+}
+
+/// Chunk latencies (ns) of `iters` chunks on `rt`, after `warm` untimed
+/// ones; each chunk starts from `x0` and feeds every output back in.
+fn time_runtime(
+    rt: &mut UnetRuntime,
+    x0: &[f32],
+    ts: &[f32],
+    cond: &[f32],
+    warm: usize,
+    iters: usize,
+) -> Vec<u64> {
+    let (mut x, mut y) = (x0.to_vec(), vec![0.0f32; x0.len()]);
+    let mut chunk = |x: &mut Vec<f32>, y: &mut Vec<f32>| {
+        for &t in ts {
+            rt.forward(x, t, cond, y);
+            std::mem::swap(x, y);
+        }
+    };
+    for _ in 0..warm {
+        chunk(&mut x, &mut y);
+    }
+    let mut ns = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        x.copy_from_slice(x0);
+        let t0 = Instant::now();
+        chunk(&mut x, &mut y);
+        ns.push(t0.elapsed().as_nanos() as u64);
+    }
+    std::hint::black_box(&x);
+    ns
 }
 
 /// The one-core compute roof of FACTS.md: 512³ sgemm on `matrixmultiply`,

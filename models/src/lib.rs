@@ -11,10 +11,12 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod bench_gemm;
 pub mod bench_inference;
 pub mod data;
 pub mod dynamics;
 pub mod interaction;
+pub mod kernels;
 pub mod mppi;
 pub mod ndap;
 pub mod nn;

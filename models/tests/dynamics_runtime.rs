@@ -8,6 +8,7 @@ mod common;
 use ndap_models::dynamics::{
     Backend, BatchDynamics, DynamicsModel, DynamicsRuntime, DynamicsWeights, Normaliser,
 };
+use ndap_models::kernels::Isa;
 use ndap_rt::alloc_count::{CountingAllocator, thread_allocations};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -58,16 +59,28 @@ fn rel_err<const N: usize>(got: &[[f32; N]], want: &[[f32; N]]) -> f64 {
 }
 
 #[test]
-fn the_runtime_matches_candle_within_1e_4_on_both_backends() {
-    // 300 rows: not a multiple of the 8-row tile; 37 and 50 wide: not
-    // multiples of the 16-wide panels; 256: the shipped size.
+fn the_runtime_matches_candle_within_1e_4_on_both_backends_and_every_path() {
+    // 300 rows: not a multiple of any tile height (4, 6, 8); 37 and 50
+    // wide: not multiples of any panel width (8, 16, 32); 256: the shipped
+    // size.
     for hidden in [vec![256, 256], vec![37, 50, 19]] {
         let (states, actions, norm) = batch(300, 3);
         let w = DynamicsWeights::random_init(&hidden, norm, 5);
         let model = DynamicsModel::from_weights(&w, &candle_core::Device::Cpu).unwrap();
         let want = model.step_rows(&states, &actions).unwrap();
-        for backend in [Backend::Packed, Backend::Matrixmultiply] {
-            let mut rt = DynamicsRuntime::with_backend(&w, 300, backend);
+        let runtimes = Isa::available()
+            .into_iter()
+            .map(|isa| {
+                (
+                    format!("packed {isa}"),
+                    DynamicsRuntime::with_isa(&w, 300, isa),
+                )
+            })
+            .chain([(
+                "matrixmultiply".to_string(),
+                DynamicsRuntime::with_backend(&w, 300, Backend::Matrixmultiply),
+            )]);
+        for (backend, mut rt) in runtimes {
             let mut got = vec![[0.0; 5]; 300];
             rt.step_batch(&states, &actions, &mut got);
             // The next state is dominated by the current one; compare the
@@ -80,11 +93,8 @@ fn the_runtime_matches_candle_within_1e_4_on_both_backends() {
             };
             let e_state = rel_err(&got, &want);
             let e_motion = rel_err(&motion(&got), &motion(&want));
-            assert!(e_state <= 1e-4, "{hidden:?} {backend:?}: state {e_state}");
-            assert!(
-                e_motion <= 1e-4,
-                "{hidden:?} {backend:?}: motion {e_motion}"
-            );
+            assert!(e_state <= 1e-4, "{hidden:?} {backend}: state {e_state}");
+            assert!(e_motion <= 1e-4, "{hidden:?} {backend}: motion {e_motion}");
             // A smaller batch through the same buffers gives the same rows.
             let mut few = vec![[0.0; 5]; 7];
             rt.step_batch(&states[..7], &actions[..7], &mut few);
@@ -121,21 +131,28 @@ fn predictions_move_rigidly_with_the_scene() {
 }
 
 #[test]
-fn the_packed_runtime_never_allocates_per_call() {
+fn the_packed_runtime_never_allocates_per_call_on_every_path() {
     let (states, actions, norm) = batch(256, 6);
     let w = DynamicsWeights::random_init(&[256, 256], norm, 1);
-    let mut rt = DynamicsRuntime::new(&w, 256);
-    let mut next = vec![[0.0; 5]; 256];
-    let mut res = vec![[0.0; 5]; 256];
-    rt.step_batch(&states, &actions, &mut next);
-    let before = thread_allocations();
-    for i in 0..50 {
-        let n = 256 - i;
-        rt.step_batch(&states[..n], &actions[..n], &mut next[..n]);
-        rt.residuals(&states[..n], &actions[..n], &mut res[..n]);
+    for isa in Isa::available() {
+        let mut rt = DynamicsRuntime::with_isa(&w, 256, isa);
+        assert_eq!(rt.isa(), isa);
+        let mut next = vec![[0.0; 5]; 256];
+        let mut res = vec![[0.0; 5]; 256];
+        rt.step_batch(&states, &actions, &mut next);
+        let before = thread_allocations();
+        for i in 0..50 {
+            let n = 256 - i;
+            rt.step_batch(&states[..n], &actions[..n], &mut next[..n]);
+            rt.residuals(&states[..n], &actions[..n], &mut res[..n]);
+        }
+        assert_eq!(
+            thread_allocations() - before,
+            0,
+            "{isa}: allocations in 100 calls"
+        );
+        assert!(next.iter().flatten().all(|v| v.is_finite()));
     }
-    assert_eq!(thread_allocations() - before, 0, "allocations in 100 calls");
-    assert!(next.iter().flatten().all(|v| v.is_finite()));
 }
 
 #[test]

@@ -6,6 +6,7 @@
 
 use ndap_config::MppiConfig;
 use ndap_models::dynamics::{DynamicsWeights, Normaliser};
+use ndap_models::kernels::Isa;
 use ndap_models::mppi::bench_mppi;
 
 #[test]
@@ -24,17 +25,34 @@ fn the_bench_report_adds_up() {
     let want = 2.0 * macs as f64 * (32 * 4 * 3) as f64 / 1e9;
     assert!((r.model_gflop_per_replan - want).abs() < 1e-12);
     assert_eq!(r.layer_sizes, vec![6, 48, 32, 5]);
+    // Every other path this CPU runs is timed next to the chosen one.
+    let others: Vec<&str> = r
+        .rollout_other_paths
+        .iter()
+        .map(|p| p.isa.as_str())
+        .collect();
+    let want: Vec<&str> = Isa::available()
+        .into_iter()
+        .filter(|&i| i != Isa::detect())
+        .map(Isa::name)
+        .collect();
+    assert_eq!((r.isa.as_str(), others), (Isa::detect().name(), want));
     for l in [
         r.replan,
         r.rollout,
         r.rollout_matrixmultiply,
         r.rollout_candle,
-    ] {
+    ]
+    .into_iter()
+    .chain(r.rollout_other_paths.iter().map(|p| p.latency))
+    {
         assert!(l.n >= 5 && l.p50_ms > 0.0 && l.p50_ms <= l.p99_ms && l.p99_ms <= l.max_ms);
     }
     assert!(r.peak_gflops > 0.5, "roof {}", r.peak_gflops);
     assert!((r.rollout_fraction_of_peak - r.rollout_gflops / r.peak_gflops).abs() < 1e-9);
     assert!((r.candle_over_packed - r.rollout_candle.p50_ms / r.rollout.p50_ms).abs() < 1e-9);
+    let best = r.rollout_matrixmultiply.p50_ms.min(r.rollout_candle.p50_ms);
+    assert!((r.best_alternative_over_packed - best / r.rollout.p50_ms).abs() < 1e-9);
     let json = serde_json::to_string(&r).unwrap();
     assert!(json.contains("rollout_fraction_of_peak"));
 }

@@ -5,6 +5,7 @@
 
 use ndap_config::MppiConfig;
 use ndap_models::dynamics::{BatchDynamics, DynamicsRuntime, DynamicsWeights, Normaliser};
+use ndap_models::kernels::Isa;
 use ndap_models::mppi::{ACTION_MAX_MM, ACTION_MIN_MM, Mppi, MppiError, MppiPlanner};
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanOutcome, Planner};
@@ -303,10 +304,16 @@ fn bad_configs_are_refused_by_field() {
 }
 
 #[test]
-fn a_replan_on_the_learned_runtime_never_allocates() {
+fn a_replan_on_the_learned_runtime_never_allocates_on_every_path() {
+    for isa in Isa::available() {
+        replan_never_allocates(isa);
+    }
+}
+
+fn replan_never_allocates(isa: Isa) {
     let w = DynamicsWeights::random_init(&[256, 256], Normaliser::identity(), 4);
     let c = cfg();
-    let m = Mppi::new(&c, DynamicsRuntime::new(&w, c.samples as usize)).unwrap();
+    let m = Mppi::new(&c, DynamicsRuntime::with_isa(&w, c.samples as usize, isa)).unwrap();
     let mut planner = MppiPlanner::towards_goal(m, 4).unwrap();
     let mut chunk = ActionChunk::default();
     let mut input = PlanInput {
@@ -326,7 +333,7 @@ fn a_replan_on_the_learned_runtime_never_allocates() {
     assert_eq!(
         thread_allocations() - before,
         0,
-        "allocations in 10 replans"
+        "{isa}: allocations in 10 replans"
     );
     assert_eq!(chunk.len, 4);
     assert!(chunk.is_valid(0.512, 0.0));

@@ -1,9 +1,11 @@
 //! The real-time rule for the diffusion planner: after construction, `step`
 //! makes zero heap allocations — on ticks that only record the observation
 //! and on ticks that sample a new chunk — for the 1-step and 2-step
-//! distilled samplers and the 8-step DDIM teacher. No warm-up step is
-//! needed: the runtime warms its kernels in its constructor.
+//! distilled samplers and the 8-step DDIM teacher, on every kernel path
+//! this CPU runs. No warm-up step is needed: the runtime warms its kernels
+//! in its constructor.
 
+use ndap_models::kernels::Isa;
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
 use ndap_models::policy::init::clone_varmap;
@@ -36,11 +38,15 @@ fn planner_steps_allocate_nothing_for_every_sampler() {
         parameterisation: Parameterisation::V,
         clip_sample: true,
     };
-    for spec in [
+    let specs = [
         student(vec![84]),
         student(vec![84, 36]),
         SamplerSpec::ddim(100, 8),
-    ] {
+    ];
+    for (isa, spec) in Isa::available()
+        .into_iter()
+        .flat_map(|isa| specs.iter().map(move |s| (isa, s.clone())))
+    {
         let mut meta = base.meta.clone();
         meta.sampler = spec.clone();
         let p = TrainedPolicy {
@@ -48,7 +54,7 @@ fn planner_steps_allocate_nothing_for_every_sampler() {
             weights: clone_varmap(&base.weights).unwrap(),
             losses: vec![],
         };
-        let mut planner = DiffusionPlanner::new(&p, 1).unwrap();
+        let mut planner = DiffusionPlanner::with_isa(&p, 1, isa).unwrap();
         let mut chunk = ActionChunk::default();
         let before = thread_allocations();
         let mut new_chunks = 0;
@@ -67,10 +73,10 @@ fn planner_steps_allocate_nothing_for_every_sampler() {
         planner.reset();
         let allocs = thread_allocations() - before;
         println!(
-            "{:?} {:?}: 40 steps, {new_chunks} chunks, {allocs} allocations",
+            "{isa} {:?} {:?}: 40 steps, {new_chunks} chunks, {allocs} allocations",
             spec.kind, spec.timesteps
         );
         assert_eq!(new_chunks, 5);
-        assert_eq!(allocs, 0, "{:?}", spec.timesteps);
+        assert_eq!(allocs, 0, "{isa} {:?}", spec.timesteps);
     }
 }

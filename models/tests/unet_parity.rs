@@ -120,12 +120,9 @@ fn parity(cfg: &UnetConfig, seed: u64, isa: Isa) -> f64 {
     worst
 }
 
+/// Every kernel path this CPU runs (each is checked against candle).
 fn isas() -> Vec<Isa> {
-    let mut v = vec![Isa::PORTABLE];
-    if Isa::detect() != Isa::PORTABLE {
-        v.push(Isa::detect());
-    }
-    v
+    Isa::available()
 }
 
 #[test]

@@ -10,6 +10,7 @@
 use super::features::{FEAT_DIM, OUT_DIM, decode_cs, features_cs, may_touch};
 use super::file::DynamicsWeights;
 use super::kernel::{PackedLinear, padded};
+use crate::kernels::{Isa, edge_tile_note};
 use crate::obs::{ACTION_DIM, STATE_DIM};
 use crate::runtime::gemm;
 
@@ -92,6 +93,16 @@ impl DynamicsRuntime {
     /// If `capacity` is 0 or the weights' shapes are inconsistent (a loaded
     /// file has been checked already).
     pub fn with_backend(weights: &DynamicsWeights, capacity: usize, backend: Backend) -> Self {
+        Self::build(weights, capacity, backend, Isa::detect())
+    }
+
+    /// [`Backend::Packed`] on `isa`'s kernels (tests and benches force each
+    /// path this CPU runs).
+    pub fn with_isa(weights: &DynamicsWeights, capacity: usize, isa: Isa) -> Self {
+        Self::build(weights, capacity, Backend::Packed, isa)
+    }
+
+    fn build(weights: &DynamicsWeights, capacity: usize, backend: Backend, isa: Isa) -> Self {
         assert!(capacity > 0, "capacity must be positive");
         let n = &weights.meta.normaliser;
         let arr = |v: &[f32]| -> [f32; FEAT_DIM] { v.try_into().expect("FEAT_DIM columns") };
@@ -100,7 +111,7 @@ impl DynamicsRuntime {
             .layers
             .iter()
             .map(|l| Layer {
-                packed: PackedLinear::new(l.in_dim, l.out_dim, &l.weight, &l.bias),
+                packed: PackedLinear::with_isa(isa, l.in_dim, l.out_dim, &l.weight, &l.bias),
                 weight: l.weight.clone(),
                 bias: l.bias.clone(),
             })
@@ -111,6 +122,15 @@ impl DynamicsRuntime {
                 .is_some_and(|l| l.packed.in_dim() == FEAT_DIM)
                 && layers.last().is_some_and(|l| l.packed.out_dim() == OUT_DIM)
         );
+        if backend == Backend::Packed {
+            let hidden: Vec<usize> = layers[..layers.len() - 1]
+                .iter()
+                .map(|l| l.packed.out_dim())
+                .collect();
+            if let Some(note) = edge_tile_note(isa, "dynamics MLP hidden layers", &hidden) {
+                eprintln!("{note}");
+            }
+        }
         let stride = layers
             .iter()
             .map(|l| padded(l.packed.out_dim()))
@@ -150,7 +170,12 @@ impl DynamicsRuntime {
 
     /// The kernel's instruction set (for reports).
     pub fn isa_name(&self) -> &'static str {
-        self.layers[0].packed.isa_name()
+        self.isa().name()
+    }
+
+    /// The kernels the packed backend runs on.
+    pub fn isa(&self) -> Isa {
+        self.layers[0].packed.isa()
     }
 
     /// Runs one full batch, so anything lazily set up on first use happens

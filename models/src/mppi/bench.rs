@@ -16,6 +16,7 @@ use serde::Serialize;
 
 use super::{Mppi, MppiError};
 use crate::dynamics::{Backend, BatchDynamics, DynamicsModel, DynamicsRuntime, DynamicsWeights};
+use crate::kernels::Isa;
 use crate::obs::{ACTION_DIM, STATE_DIM};
 
 /// Percentiles of a set of durations, ms.
@@ -42,14 +43,25 @@ impl Latency {
     }
 }
 
+/// A latency on one kernel path.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PathLatency {
+    pub isa: String,
+    pub latency: Latency,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct MppiBenchReport {
     pub samples: usize,
     pub horizon: usize,
     pub iterations: usize,
     pub layer_sizes: Vec<usize>,
-    /// Instruction set of the packed kernel.
+    /// Instruction set of the packed kernel (the one `Isa::detect` picks,
+    /// which the planner runs).
     pub isa: String,
+    /// The same packed rollout forced onto every other kernel path this CPU
+    /// runs (so a slow dispatch shows up next to the chosen one).
+    pub rollout_other_paths: Vec<PathLatency>,
     /// Full replans (noise, bounds, rollouts, costs, update), closed loop
     /// on the model's own predictions.
     pub replan: Latency,
@@ -74,6 +86,9 @@ pub struct MppiBenchReport {
     pub candle_threads: usize,
     /// candle p50 / packed p50.
     pub candle_over_packed: f64,
+    /// The faster of matrixmultiply and candle, p50, over the packed p50
+    /// (≥ 1 means the chosen path beats every alternative).
+    pub best_alternative_over_packed: f64,
     /// Every replan's latency, ms, in run order (for the histogram figure).
     #[serde(skip)]
     pub replan_samples_ms: Vec<f64>,
@@ -86,17 +101,31 @@ impl MppiBenchReport {
             self.samples, self.horizon, self.iterations, self.layer_sizes, self.isa
         );
         println!(
-            "{:<34} {:>6} {:>10} {:>10} {:>10} {:>10}",
+            "{:<40} {:>6} {:>10} {:>10} {:>10} {:>10}",
             "", "n", "p50 ms", "p99 ms", "p99.9 ms", "max ms"
         );
-        for (name, l) in [
-            ("replan", &self.replan),
-            ("rollout K×H, packed kernel", &self.rollout),
-            ("rollout K×H, matrixmultiply", &self.rollout_matrixmultiply),
-            ("rollout K×H, candle", &self.rollout_candle),
-        ] {
+        let chosen = format!("rollout K×H, packed {} (chosen)", self.isa);
+        let others: Vec<(String, &Latency)> = self
+            .rollout_other_paths
+            .iter()
+            .map(|p| (format!("rollout K×H, packed {}", p.isa), &p.latency))
+            .collect();
+        let rows = [
+            ("replan".to_string(), &self.replan),
+            (chosen, &self.rollout),
+        ]
+        .into_iter()
+        .chain(others)
+        .chain([
+            (
+                "rollout K×H, matrixmultiply".into(),
+                &self.rollout_matrixmultiply,
+            ),
+            ("rollout K×H, candle".into(), &self.rollout_candle),
+        ]);
+        for (name, l) in rows {
             println!(
-                "{:<34} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
+                "{:<40} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
                 name, l.n, l.p50_ms, l.p99_ms, l.p999_ms, l.max_ms
             );
         }
@@ -113,8 +142,8 @@ impl MppiBenchReport {
             self.replan_gflops
         );
         println!(
-            "candle ({} threads) is {:.1}× the packed rollout's p50",
-            self.candle_threads, self.candle_over_packed
+            "candle ({} threads) is {:.1}× the packed rollout's p50; the best alternative is {:.2}× it",
+            self.candle_threads, self.candle_over_packed, self.best_alternative_over_packed
         );
     }
 }
@@ -261,6 +290,19 @@ pub fn bench_mppi(
     let reps = iters.clamp(10, 200);
     let mut packed = DynamicsRuntime::new(model, k);
     let rollout = time_rollout(&mut packed, &s0, &acts, reps);
+    let rollout_other_paths = Isa::available()
+        .into_iter()
+        .filter(|&isa| isa != packed.isa())
+        .map(|isa| PathLatency {
+            isa: isa.name().into(),
+            latency: time_rollout(
+                &mut DynamicsRuntime::with_isa(model, k, isa),
+                &s0,
+                &acts,
+                reps,
+            ),
+        })
+        .collect();
     let mut mm = DynamicsRuntime::with_backend(model, k, Backend::Matrixmultiply);
     let rollout_mm = time_rollout(&mut mm, &s0, &acts, reps);
     let rollout_candle =
@@ -280,6 +322,7 @@ pub fn bench_mppi(
         iterations: n_it,
         layer_sizes: model.meta.layer_sizes.clone(),
         isa: packed.isa_name().into(),
+        rollout_other_paths,
         replan,
         sample_steps_per_replan: steps_replan,
         sample_steps_per_ms: steps_replan as f64 / replan.p50_ms,
@@ -293,6 +336,7 @@ pub fn bench_mppi(
         rollout_candle,
         candle_threads: candle_core::utils::get_num_threads(),
         candle_over_packed: rollout_candle.p50_ms / rollout.p50_ms,
+        best_alternative_over_packed: rollout_mm.p50_ms.min(rollout_candle.p50_ms) / rollout.p50_ms,
         replan_samples_ms,
     })
 }

@@ -44,6 +44,19 @@ impl DiffusionPlanner {
         Ok(Self::with_sampler(sampler, policy, seed))
     }
 
+    /// As [`Self::new`] with the network on `isa`'s kernels (tests force
+    /// every path this CPU runs).
+    pub fn with_isa(
+        policy: &TrainedPolicy,
+        seed: u64,
+        isa: crate::kernels::Isa,
+    ) -> Result<Self, PolicyError> {
+        let net =
+            crate::runtime::UnetRuntime::from_varmap_isa(&policy.meta.unet, &policy.weights, isa)?;
+        let sampler = RuntimeSampler::from_runtime(net, &policy.meta);
+        Ok(Self::with_sampler(sampler, policy, seed))
+    }
+
     /// Loads a policy file (see [`TrainedPolicy::load`]).
     pub fn load(path: &Path, seed: u64) -> Result<Self, PolicyError> {
         Self::new(&TrainedPolicy::load(path)?, seed)

@@ -9,8 +9,7 @@
 //! packed once from candle's `[C_out][C_in][k]` weight.
 
 use super::act::Act;
-use super::isa::Isa;
-use super::packed::PackedB;
+use crate::kernels::{Isa, PackedMatrix};
 
 #[derive(Debug)]
 pub struct Conv1d {
@@ -21,15 +20,17 @@ pub struct Conv1d {
     pad: usize,
     t_in: usize,
     t_out: usize,
-    w: PackedB,
+    w: PackedMatrix,
+    bias: Vec<f32>,
 }
 
 impl Conv1d {
-    /// `weight` is candle/PyTorch's `[c_out][c_in][k]`, row-major; the layer
-    /// always sees inputs of length `t_in` (fixed by the network shape, and
-    /// used to pick the GEMM tile).
+    /// `weight` is candle/PyTorch's `[c_out][c_in][k]`, row-major, packed
+    /// for `isa`'s kernels; the layer always sees inputs of length `t_in`
+    /// (fixed by the network shape).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
+        isa: Isa,
         c_in: usize,
         c_out: usize,
         k: usize,
@@ -42,7 +43,8 @@ impl Conv1d {
         assert_eq!(weight.len(), c_out * c_in * k, "conv weight length");
         assert!(stride >= 1 && t_in + 2 * pad >= k, "conv geometry");
         let t_out = (t_in + 2 * pad - k) / stride + 1;
-        let w = PackedB::pack(k * c_in, c_out, t_out, bias, |p, co| {
+        assert_eq!(bias.len(), c_out, "conv bias length");
+        let w = PackedMatrix::pack(isa, k * c_in, c_out, |p, co| {
             let (kk, ci) = (p / c_in, p % c_in);
             weight[(co * c_in + ci) * k + kk]
         });
@@ -55,6 +57,7 @@ impl Conv1d {
             t_in,
             t_out,
             w,
+            bias: bias.to_vec(),
         }
     }
 
@@ -76,7 +79,7 @@ impl Conv1d {
     /// # Panics
     /// If `x` is not `[t_in][c_in]` with at least `pad` zero rows, or `y` is
     /// not `t_out·c_out` long.
-    pub fn forward(&self, isa: Isa, x: &Act, y: &mut [f32]) {
+    pub fn forward(&self, x: &Act, y: &mut [f32]) {
         assert!(
             x.c() == self.c_in && x.t() == self.t_in && x.pad() >= self.pad,
             "conv input is {}x{} (pad {}), layer wants {}x{} (pad {})",
@@ -91,8 +94,19 @@ impl Conv1d {
         let a_off = (x.pad() - self.pad) * self.c_in;
         let lda = self.stride * self.c_in;
         debug_assert_eq!(self.w.k(), self.k * self.c_in);
-        self.w
-            .gemm(isa, self.t_out, x.padded(), a_off, lda, y, self.c_out);
+        // Rows of A overlap (stride `lda` < `k·c_in`): the padded input is
+        // read in place, no im2col copy.
+        let a = &x.padded()[a_off..];
+        self.w.product(
+            self.t_out,
+            a,
+            lda,
+            1,
+            Some(&self.bias),
+            false,
+            y,
+            self.c_out,
+        );
     }
 }
 
@@ -135,11 +149,7 @@ mod tests {
 
     #[test]
     fn matches_the_definition_for_stride_one_and_two() {
-        let mut isas = vec![Isa::PORTABLE];
-        if Isa::detect() != Isa::PORTABLE {
-            isas.push(Isa::detect());
-        }
-        for isa in isas {
+        for isa in Isa::available() {
             for &(t, ci, co, k, s, pad) in &[
                 (16, 3, 20, 5, 1, 2),
                 (8, 16, 16, 3, 2, 1),
@@ -154,12 +164,12 @@ mod tests {
                     .map(|i| ((i * 17 % 19) as f32 - 9.0) * 0.05)
                     .collect();
                 let b: Vec<f32> = (0..co).map(|i| i as f32 * 0.1).collect();
-                let conv = Conv1d::new(ci, co, k, s, pad, t, &w, &b);
+                let conv = Conv1d::new(isa, ci, co, k, s, pad, t, &w, &b);
                 let mut act = Act::new(2, 1024);
                 act.set_shape(t, ci);
                 act.interior_mut().copy_from_slice(&x);
                 let mut y = vec![0.0; conv.t_out() * co];
-                conv.forward(isa, &act, &mut y);
+                conv.forward(&act, &mut y);
                 let want = naive(&x, t, ci, co, k, s, pad, &w, &b);
                 for (a, b) in y.iter().zip(&want) {
                     assert!(

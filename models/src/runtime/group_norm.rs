@@ -8,8 +8,8 @@
 //! same pass as Mish and the epilogue: one read and one write per element.
 
 use super::film::film_row;
-use super::isa::{Isa, IsaKind};
 use super::mish::mish;
+use crate::kernels::{Isa, IsaKind};
 
 /// Learned parameters of one GroupNorm.
 #[derive(Debug, Clone)]
@@ -66,6 +66,9 @@ pub fn group_norm_mish(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: an AVX-512 `Isa` only comes from run-time detection.
         IsaKind::Avx512 => unsafe { body_avx512(x, p, s, then) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an AVX2+FMA `Isa` only comes from run-time detection.
+        IsaKind::Avx2Fma => unsafe { body_avx2(x, p, s, then) },
         _ => body(x, p, s, then),
     }
 }
@@ -74,6 +77,13 @@ pub fn group_norm_mish(
 #[target_feature(enable = "avx512f")]
 unsafe fn body_avx512(x: &mut [f32], p: &GroupNormParams, s: &mut GnScratch, then: Then) {
     // The same code, compiled so the per-row loops use 16-lane vectors.
+    body(x, p, s, then)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn body_avx2(x: &mut [f32], p: &GroupNormParams, s: &mut GnScratch, then: Then) {
+    // The same code, compiled so the per-row loops use 8-lane vectors.
     body(x, p, s, then)
 }
 
@@ -179,11 +189,7 @@ mod tests {
             .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.7 + 3.0)
             .collect();
         let want = naive(&x, t, &p);
-        let mut isas = vec![Isa::PORTABLE];
-        if Isa::detect() != Isa::PORTABLE {
-            isas.push(Isa::detect());
-        }
-        for isa in isas {
+        for isa in Isa::available() {
             let mut s = GnScratch::new(32);
             let mut y = x.clone();
             group_norm_mish(isa, &mut y, &p, &mut s, Then::Nothing);

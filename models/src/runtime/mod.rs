@@ -2,9 +2,10 @@
 //! caller owns; nothing here allocates after construction, so the planner
 //! thread can run a network per 10 Hz tick without touching the heap.
 //!
-//! - [`gemm`]: row-major sgemm over `matrixmultiply` (general shapes).
-//! - [`packed`]: GEMM against a right-hand side packed once (the weights),
-//!   the workhorse of the small-batch layers below; [`isa`] picks AVX-512 or
+//! - [`gemm`]: row-major sgemm over `matrixmultiply`, the reference the
+//!   benchmarks compare against, and the single-core roof.
+//! - The products run on [`crate::kernels`] (weights packed once at load as
+//!   [`crate::kernels::PackedMatrix`]); [`Isa`] picks AVX-512, AVX2+FMA or
 //!   portable kernels at construction.
 //! - [`act`], [`conv1d`], [`linear`], [`group_norm`], [`mish`], [`film`],
 //!   [`upsample`], [`embedding`]: the U-Net's layers on `[T][C]` buffers.
@@ -18,13 +19,11 @@ pub mod error;
 pub mod film;
 pub mod gemm;
 pub mod group_norm;
-pub mod isa;
 pub mod linear;
 pub mod mish;
-pub mod packed;
 pub mod unet;
 pub mod upsample;
 
+pub use crate::kernels::{Isa, IsaKind};
 pub use error::RuntimeError;
-pub use isa::Isa;
 pub use unet::UnetRuntime;

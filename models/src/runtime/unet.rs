@@ -19,14 +19,16 @@ use super::conv1d::Conv1d;
 use super::embedding::SinusoidalEmbedding;
 use super::error::RuntimeError;
 use super::group_norm::{GnScratch, GroupNormParams, Then, group_norm_mish};
-use super::isa::Isa;
 use super::linear::Linear;
 use super::mish::mish_in_place;
 use super::upsample::upsample_nearest2x;
+use crate::kernels::{Isa, edge_tile_note};
 use crate::nn::unet::{GROUP_NORM_EPS, UnetConfig};
 
 /// Weights looked up by name, checked against the config's expected shapes.
 struct Weights<'a, F: Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>> {
+    /// The kernels the layers are packed for.
+    isa: Isa,
     get: &'a F,
     shapes: HashMap<String, Vec<usize>>,
 }
@@ -74,7 +76,9 @@ impl<F: Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>> Weights<'_, F> {
     ) -> Result<Conv1d, RuntimeError> {
         let w = self.take(&format!("{p}.weight"))?;
         let b = self.take(&format!("{p}.bias"))?;
-        Ok(Conv1d::new(c_in, c_out, k, stride, pad, t_in, &w, &b))
+        Ok(Conv1d::new(
+            self.isa, c_in, c_out, k, stride, pad, t_in, &w, &b,
+        ))
     }
 
     fn norm(&self, p: &str, groups: usize) -> Result<GroupNormParams, RuntimeError> {
@@ -89,7 +93,7 @@ impl<F: Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>> Weights<'_, F> {
     fn linear(&self, p: &str, d_in: usize, d_out: usize) -> Result<Linear, RuntimeError> {
         let w = self.take(&format!("{p}.weight"))?;
         let b = self.take(&format!("{p}.bias"))?;
-        Ok(Linear::new(d_in, d_out, &w, &b))
+        Ok(Linear::new(self.isa, d_in, d_out, &w, &b))
     }
 }
 
@@ -124,7 +128,7 @@ impl ResRt {
     fn forward(&self, isa: Isa, x: &Act, out: &mut Act, s: &mut ResScratch) {
         let (t, c) = (self.t, self.c_out);
         s.h.set_shape(t, c);
-        self.b0.conv.forward(isa, x, s.h.interior_mut());
+        self.b0.conv.forward(x, s.h.interior_mut());
         let film = &s.film[self.film_off..self.film_off + 2 * c];
         let then = Then::Film {
             scale: &film[..c],
@@ -133,11 +137,11 @@ impl ResRt {
         group_norm_mish(isa, s.h.interior_mut(), &self.b0.norm, s.gn, then);
         out.set_shape(t, c);
         match &self.residual {
-            Some(r) => r.forward(isa, x, out.interior_mut()),
+            Some(r) => r.forward(x, out.interior_mut()),
             None => out.interior_mut().copy_from_slice(x.interior()),
         }
         let tmp = &mut s.tmp[..t * c];
-        self.b1.conv.forward(isa, s.h, tmp);
+        self.b1.conv.forward(s.h, tmp);
         group_norm_mish(
             isa,
             tmp,
@@ -219,7 +223,11 @@ impl UnetRuntime {
         isa: Isa,
     ) -> Result<Self, RuntimeError> {
         cfg.validate().map_err(RuntimeError::Config)?;
+        if let Some(note) = edge_tile_note(isa, "U-Net down_dims", &cfg.down_dims) {
+            eprintln!("{note}");
+        }
         let w = Weights {
+            isa,
             get: &get,
             shapes: cfg.param_shapes().into_iter().collect(),
         };
@@ -329,7 +337,7 @@ impl UnetRuntime {
             fw.extend(w.take(&format!("{p}.cond_encoder.1.weight"))?);
             fb.extend(w.take(&format!("{p}.cond_encoder.1.bias"))?);
         }
-        let film_enc = Linear::new(cond_dim, film_off, &fw, &fb);
+        let film_enc = Linear::new(isa, cond_dim, film_off, &fw, &fb);
 
         let step_l1 = w.linear("diffusion_step_encoder.1", d, 4 * d)?;
         let step_l2 = w.linear("diffusion_step_encoder.3", 4 * d, d)?;
@@ -379,6 +387,15 @@ impl UnetRuntime {
 
     /// From a candle VarMap holding the model's variables (any float dtype).
     pub fn from_varmap(cfg: &UnetConfig, vm: &candle_nn::VarMap) -> Result<Self, RuntimeError> {
+        Self::from_varmap_isa(cfg, vm, Isa::detect())
+    }
+
+    /// As [`Self::from_varmap`] on `isa`'s kernels.
+    pub fn from_varmap_isa(
+        cfg: &UnetConfig,
+        vm: &candle_nn::VarMap,
+        isa: Isa,
+    ) -> Result<Self, RuntimeError> {
         let data = vm.data().lock().map_err(|_| RuntimeError::Read {
             name: "<VarMap>".into(),
             reason: "VarMap mutex poisoned".into(),
@@ -398,7 +415,7 @@ impl UnetRuntime {
             host.insert(name, (var.dims().to_vec(), values));
         }
         drop(data);
-        Self::from_tensors(cfg, |n| host.get(n).cloned())
+        Self::from_tensors_isa(cfg, |n| host.get(n).cloned(), isa)
     }
 
     /// From a safetensors file (e.g. `VarMap::save`) of f32 tensors.
@@ -476,12 +493,12 @@ impl UnetRuntime {
 
         // Conditioning: step MLP, concat, Mish (shared by every FiLM), FiLM.
         self.embed.write(timestep, &mut self.emb);
-        self.step_l1.forward(isa, &self.emb, &mut self.hidden);
+        self.step_l1.forward(&self.emb, &mut self.hidden);
         mish_in_place(&mut self.hidden);
-        self.step_l2.forward(isa, &self.hidden, &mut self.cond[..d]);
+        self.step_l2.forward(&self.hidden, &mut self.cond[..d]);
         self.cond[d..].copy_from_slice(cond);
         mish_in_place(&mut self.cond);
-        self.film_enc.forward(isa, &self.cond, &mut self.film);
+        self.film_enc.forward(&self.cond, &mut self.film);
 
         let mut s = ResScratch {
             h: &mut self.h,
@@ -498,7 +515,7 @@ impl UnetRuntime {
             lvl.res1.forward(isa, nxt, skip, &mut s);
             if let Some(ds) = &lvl.downsample {
                 cur.set_shape(ds.t_out(), ds.c_out());
-                ds.forward(isa, skip, cur.interior_mut());
+                ds.forward(skip, cur.interior_mut());
             }
         }
         let last = self.skips.last().expect("at least one level");
@@ -526,12 +543,12 @@ impl UnetRuntime {
             ups.set_shape(2 * t, c);
             upsample_nearest2x(cur.interior(), c, ups.interior_mut());
             cur.set_shape(2 * t, c);
-            lvl.upsample_conv.forward(isa, ups, cur.interior_mut());
+            lvl.upsample_conv.forward(ups, cur.interior_mut());
         }
 
         let h = &mut *s.h;
         h.set_shape(cfg.horizon, cfg.down_dims[0]);
-        self.final_block.conv.forward(isa, cur, h.interior_mut());
+        self.final_block.conv.forward(cur, h.interior_mut());
         group_norm_mish(
             isa,
             h.interior_mut(),
@@ -539,6 +556,6 @@ impl UnetRuntime {
             s.gn,
             Then::Nothing,
         );
-        self.final_conv.forward(isa, h, out);
+        self.final_conv.forward(h, out);
     }
 }

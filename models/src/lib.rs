@@ -13,11 +13,13 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod bench_gemm;
 pub mod bench_inference;
 pub mod dart;
 pub mod data;
 pub mod dynamics;
 pub mod interaction;
+pub mod kernels;
 pub mod mppi;
 pub mod ndap;
 pub mod nn;

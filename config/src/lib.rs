@@ -7,10 +7,13 @@
 //! daemon.
 
 mod error;
+pub mod perturb;
+pub mod physics;
 mod schema;
 mod validate;
 
 pub use error::{ConfigError, FieldProblem};
+pub use physics::PhysicsConfig;
 pub use schema::*;
 
 use std::path::Path;

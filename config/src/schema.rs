@@ -2,6 +2,7 @@
 //! `_s`) because an operator edits these files by hand and a bare number
 //! invites unit mistakes. Internally ndap works in SI units (m, rad, s).
 
+use crate::PhysicsConfig;
 use serde::{Deserialize, Serialize};
 
 /// The whole config file.
@@ -173,6 +174,8 @@ pub struct SimConfig {
     /// In lockstep, how long a tick waits for its command before counting a
     /// miss, 1..=60000 ms.
     pub lockstep_timeout_ms: u32,
+    /// `[sim.physics]`: friction, mass properties, pusher size, damping.
+    pub physics: PhysicsConfig,
 }
 
 impl Default for SimConfig {
@@ -186,6 +189,7 @@ impl Default for SimConfig {
             gripper_speed_mm_s: 50.0,
             reference_quirks: true,
             lockstep_timeout_ms: 1000,
+            physics: PhysicsConfig::default(),
         }
     }
 }

@@ -1,7 +1,11 @@
 //! Value checks. Each check appends to one list, so a file with several
 //! mistakes reports all of them at once.
 
-use crate::{Config, FieldProblem};
+use crate::physics::{
+    COM_OFFSET_MM_RANGE, DAMPING_PER_S_RANGE, FRICTION_RANGE, INERTIA_SCALE_RANGE,
+    PUSHER_RADIUS_MM_RANGE,
+};
+use crate::{Config, FieldProblem, PhysicsConfig};
 use std::fmt::Display;
 use std::ops::RangeInclusive;
 
@@ -80,6 +84,8 @@ impl Config {
                 ),
             );
         }
+
+        check_physics(&mut c, &s.physics);
 
         let t = &self.task;
         c.range("task.max_seconds", t.max_seconds, 1.0..=600.0);
@@ -161,5 +167,47 @@ impl Config {
         } else {
             Err(c.problems)
         }
+    }
+}
+
+fn check_physics(c: &mut Checker, p: &PhysicsConfig) {
+    c.range(
+        "sim.physics.pusher_friction",
+        p.pusher_friction,
+        FRICTION_RANGE,
+    );
+    c.range("sim.physics.wall_friction", p.wall_friction, FRICTION_RANGE);
+    c.range(
+        "sim.physics.com_offset_x_mm",
+        p.com_offset_x_mm,
+        COM_OFFSET_MM_RANGE,
+    );
+    c.range(
+        "sim.physics.com_offset_y_mm",
+        p.com_offset_y_mm,
+        COM_OFFSET_MM_RANGE,
+    );
+    c.range(
+        "sim.physics.inertia_scale",
+        p.inertia_scale,
+        INERTIA_SCALE_RANGE,
+    );
+    c.range(
+        "sim.physics.pusher_radius_mm",
+        p.pusher_radius_mm,
+        PUSHER_RADIUS_MM_RANGE,
+    );
+    c.range(
+        "sim.physics.damping_per_s",
+        p.damping_per_s,
+        DAMPING_PER_S_RANGE,
+    );
+    // A damping the wipe overrides would silently do nothing.
+    if p.wipe_velocity && p.damping_per_s != 0.0 {
+        c.problem(
+            "sim.physics.damping_per_s",
+            p.damping_per_s,
+            "applies only with sim.physics.wipe_velocity = false (the wipe already stops the block every step)",
+        );
     }
 }

@@ -113,3 +113,48 @@ fn missing_file_names_the_file() {
         .to_string();
     assert!(msg.contains("/nonexistent/ndap.toml"), "{msg}");
 }
+
+#[test]
+fn physics_knobs_default_to_the_gym_pusht_match() {
+    let p = Config::shipped_default().sim.physics;
+    assert_eq!((p.pusher_friction, p.wall_friction), (0.0, 0.0));
+    assert_eq!((p.com_offset_x_mm, p.com_offset_y_mm), (0.0, 0.0));
+    assert_eq!((p.inertia_scale, p.pusher_radius_mm), (1.0, 15.0));
+    assert!(p.wipe_velocity);
+    assert_eq!(p.damping_per_s, 0.0);
+    assert_eq!(p, ndap_config::PhysicsConfig::default());
+}
+
+#[test]
+fn physics_knobs_out_of_range_name_the_field_and_range() {
+    let msgs = invalid(
+        "[sim.physics]\npusher_friction = 3.0\ncom_offset_y_mm = -25.0\n\
+         inertia_scale = 0.0\npusher_radius_mm = 21.0\n",
+    );
+    assert_eq!(
+        msgs,
+        vec![
+            "sim.physics.pusher_friction = 3: must be in 0..=2",
+            "sim.physics.com_offset_y_mm = -25: must be in -20..=20",
+            "sim.physics.inertia_scale = 0: must be in 0.25..=4",
+            "sim.physics.pusher_radius_mm = 21: must be in 5..=20",
+        ]
+    );
+}
+
+#[test]
+fn damping_without_turning_the_wipe_off_is_refused() {
+    let msgs = invalid("[sim.physics]\ndamping_per_s = 10.0\n");
+    assert_eq!(msgs.len(), 1);
+    assert!(
+        msgs[0].starts_with(
+            "sim.physics.damping_per_s = 10: applies only with sim.physics.wipe_velocity = false"
+        ),
+        "{msgs:?}"
+    );
+    let ok = Config::from_toml_str(
+        "[sim.physics]\nwipe_velocity = false\ndamping_per_s = 10.0\n",
+        "t.toml",
+    );
+    assert!(ok.is_ok());
+}

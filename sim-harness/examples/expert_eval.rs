@@ -117,9 +117,9 @@ fn main() -> anyhow::Result<()> {
         config.task.reset = reset;
         let physics = PhysicsParams {
             tick_dt: 1.0 / f64::from(config.sim.rate_hz),
-            reference_quirks: config.sim.reference_quirks,
             ..PhysicsParams::default()
-        };
+        }
+        .with_sim_config(&config.sim);
         let mut lp = GantryLoop::new(&config)?;
         if let Some(seed) = args.trace {
             let mut expert = Expert::new(params, &physics, seed);

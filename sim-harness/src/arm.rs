@@ -124,6 +124,13 @@ impl ArmEmulator {
         self.limits.n_joints
     }
 
+    /// Changes how fast the joints follow their commands (a perturbed
+    /// episode's arm); the caller keeps it at most a tenth of the tick rate,
+    /// as config validation does.
+    pub fn set_servo_bandwidth(&mut self, servo_bandwidth_hz: f64) {
+        self.omega = 2.0 * core::f64::consts::PI * servo_bandwidth_hz;
+    }
+
     pub fn limits(&self) -> &JointLimits {
         &self.limits
     }

@@ -32,6 +32,12 @@ pub enum SimError {
         y_mm: f64,
         theta_deg: f64,
     },
+    #[error("perturbed physics: {0}")]
+    InvalidPhysics(#[from] crate::physics::InvalidPhysicsParam),
+    #[error(
+        "perturbed physics: sim.servo_bandwidth_hz = {hz}: must be in 1..={max} (a tenth of sim.rate_hz)"
+    )]
+    InvalidServoBandwidth { hz: f64, max: f64 },
     #[error("{field} = {value}: {rule}")]
     InvalidRequest {
         field: &'static str,
@@ -48,6 +54,8 @@ pub struct Simulator {
     arm: ArmEmulator,
     gripper: Option<Gripper>,
     world: PushTWorld,
+    /// The world's parameters from the next reset on ([`Self::set_physics`]).
+    physics: PhysicsParams,
     episode: Episode,
     bounds: JointBounds,
     state: RobotState,
@@ -76,10 +84,10 @@ impl Simulator {
         let limits = *hardware_limits(config.robot.profile);
         let physics = PhysicsParams {
             tick_dt,
-            reference_quirks: config.sim.reference_quirks,
             slot_fixture: config.task.name == TaskName::InsertT,
             ..PhysicsParams::default()
-        };
+        }
+        .with_sim_config(&config.sim);
         let mut sim = Self {
             tick_dt,
             task: config.task.clone(),
@@ -97,6 +105,7 @@ impl Simulator {
                 .has_gripper()
                 .then(|| Gripper::new(config.sim.gripper_speed_mm_s * 1e-3)),
             world: PushTWorld::new(&physics),
+            physics,
             episode: Episode::new(0, &config.task, tick_dt),
             bounds: joint_bounds(&limits, 1.0),
             state: RobotState::zeroed(),
@@ -128,7 +137,8 @@ impl Simulator {
         })?;
         self.arm.teleport(q);
         let ee = self.kin.ee_xy_table(&q);
-        self.world.reset(init.block, ee);
+        // Validated by `new` or `set_physics`.
+        self.world.reset_with(&self.physics, init.block, ee)?;
         self.episode = Episode::new(index, &self.task, self.tick_dt);
         self.episode.observe(&self.world.block_pose());
         // A reset is a new state: it gets its own sequence number, so a
@@ -136,6 +146,25 @@ impl Simulator {
         self.tick += 1;
         self.episode_first_seq = self.tick;
         self.publishable_state(false);
+        Ok(())
+    }
+
+    /// Takes the arm's servo bandwidth and the object physics (`[sim.physics]`,
+    /// `reference_quirks`) from `sim`, e.g. a perturbed episode's: the arm
+    /// from now on, the world from the next reset. The rate, mode and the
+    /// other `[sim]` fields stay the ones the simulator was built with.
+    pub fn set_physics(&mut self, sim: &ndap_config::SimConfig) -> Result<(), SimError> {
+        let max = 0.1 / self.tick_dt;
+        if !(1.0..=max).contains(&sim.servo_bandwidth_hz) {
+            return Err(SimError::InvalidServoBandwidth {
+                hz: sim.servo_bandwidth_hz,
+                max,
+            });
+        }
+        let physics = self.physics.with_sim_config(sim);
+        physics.validate()?;
+        self.physics = physics;
+        self.arm.set_servo_bandwidth(sim.servo_bandwidth_hz);
         Ok(())
     }
 

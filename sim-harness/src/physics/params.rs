@@ -32,7 +32,10 @@
 //! defaults, contacts recomputed every step, and stiff soft-contacts that
 //! approximate the reference's rigid velocity constraint.
 
-use ndap_rt::task::pusht::{BLOCK_MASS, REFERENCE_COG, REFERENCE_INERTIA, TRUE_COM, TRUE_INERTIA};
+use ndap_config::SimConfig;
+use ndap_rt::task::pusht::{
+    BLOCK_MASS, PUSHER_RADIUS, REFERENCE_COG, REFERENCE_INERTIA, TRUE_COM, TRUE_INERTIA,
+};
 
 /// Physics parameters of [`super::PushTWorld`]. `Default` is the setting
 /// that matches gym-pusht best (see `docs/sim-fidelity.md`).
@@ -75,6 +78,18 @@ pub struct PhysicsParams {
     pub max_corrective_velocity: f64,
     /// Insert-T: the static slot fixture at the goal (`ndap_rt::task::insertt`).
     pub slot_fixture: bool,
+    /// Radius of the pusher disk, m (the reference: 15 mm,
+    /// [`ndap_rt::task::pusht::PUSHER_RADIUS`]).
+    pub pusher_radius: f64,
+    /// Shift of the block's centre of mass from the one
+    /// [`Self::reference_quirks`] selects, body frame, m.
+    pub com_offset: [f64; 2],
+    /// Factor on the block's moment of inertia about its centre of mass.
+    pub inertia_scale: f64,
+    /// Linear and angular damping of the block, 1/s (rapier's
+    /// `v ← v / (1 + dt·damping)` per step). Only matters without
+    /// [`Self::wipe_velocity`].
+    pub damping_per_s: f64,
 }
 
 impl Default for PhysicsParams {
@@ -115,6 +130,10 @@ impl Default for PhysicsParams {
             wall_contact_natural_frequency: 1000.0,
             max_corrective_velocity: 1.0,
             slot_fixture: false,
+            pusher_radius: PUSHER_RADIUS,
+            com_offset: [0.0; 2],
+            inertia_scale: 1.0,
+            damping_per_s: 0.0,
         }
     }
 }
@@ -234,23 +253,65 @@ impl PhysicsParams {
             "max_corrective_velocity",
             self.max_corrective_velocity,
             "finite and > 0 m/s",
+        )?;
+        check(
+            pos(self.pusher_radius) && self.pusher_radius <= 0.05,
+            "pusher_radius",
+            self.pusher_radius,
+            "in (0, 0.05] m",
+        )?;
+        check(
+            self.com_offset
+                .iter()
+                .all(|c| c.is_finite() && c.abs() <= 0.05),
+            "com_offset",
+            format!("{:?}", self.com_offset),
+            "finite, each |component| <= 0.05 m",
+        )?;
+        check(
+            pos(self.inertia_scale),
+            "inertia_scale",
+            self.inertia_scale,
+            "finite and > 0",
+        )?;
+        check(
+            nonneg(self.damping_per_s),
+            "damping_per_s",
+            self.damping_per_s,
+            "finite and >= 0 1/s",
         )
     }
 
-    /// The block's mass properties under [`Self::reference_quirks`].
+    /// These parameters with the user's `[sim]` settings: the mass-property
+    /// quirks and every `[sim.physics]` knob (converted to SI units). The
+    /// solver settings and the tick stay as they are.
+    pub fn with_sim_config(self, sim: &SimConfig) -> Self {
+        let p = &sim.physics;
+        Self {
+            reference_quirks: sim.reference_quirks,
+            wipe_velocity: p.wipe_velocity,
+            pusher_friction: p.pusher_friction,
+            wall_friction: p.wall_friction,
+            pusher_radius: p.pusher_radius_mm * 1e-3,
+            com_offset: [p.com_offset_x_mm * 1e-3, p.com_offset_y_mm * 1e-3],
+            inertia_scale: p.inertia_scale,
+            damping_per_s: p.damping_per_s,
+            ..self
+        }
+    }
+
+    /// The block's mass properties under [`Self::reference_quirks`], with
+    /// [`Self::com_offset`] and [`Self::inertia_scale`] applied.
     pub fn block_mass_props(&self) -> BlockMassProps {
-        if self.reference_quirks {
-            BlockMassProps {
-                mass: BLOCK_MASS,
-                com: REFERENCE_COG,
-                inertia: REFERENCE_INERTIA,
-            }
+        let (com, inertia) = if self.reference_quirks {
+            (REFERENCE_COG, REFERENCE_INERTIA)
         } else {
-            BlockMassProps {
-                mass: BLOCK_MASS,
-                com: TRUE_COM,
-                inertia: TRUE_INERTIA,
-            }
+            (TRUE_COM, TRUE_INERTIA)
+        };
+        BlockMassProps {
+            mass: BLOCK_MASS,
+            com: [com[0] + self.com_offset[0], com[1] + self.com_offset[1]],
+            inertia: inertia * self.inertia_scale,
         }
     }
 
@@ -278,6 +339,11 @@ impl PhysicsParams {
             }
             "max_corrective_velocity" => self.max_corrective_velocity = num(name, value)?,
             "slot_fixture" => self.slot_fixture = parse_bool(name, value)?,
+            "pusher_radius" => self.pusher_radius = num(name, value)?,
+            "com_offset_x" => self.com_offset[0] = num(name, value)?,
+            "com_offset_y" => self.com_offset[1] = num(name, value)?,
+            "inertia_scale" => self.inertia_scale = num(name, value)?,
+            "damping_per_s" => self.damping_per_s = num(name, value)?,
             _ => return Err(format!("unknown physics parameter {name:?}")),
         }
         Ok(())

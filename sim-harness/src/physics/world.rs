@@ -3,7 +3,7 @@
 
 use super::params::{InvalidPhysicsParam, PhysicsParams};
 use ndap_rt::task::insertt;
-use ndap_rt::task::pusht::{BAR, GOAL_POSE, PUSHER_RADIUS, STEM, WALL_RADIUS, WALLS};
+use ndap_rt::task::pusht::{BAR, GOAL_POSE, STEM, WALL_RADIUS, WALLS};
 use ndap_rt::task::{Pose2, wrap_angle};
 use rapier2d::prelude::*;
 
@@ -175,6 +175,10 @@ impl PushTWorld {
                     mp.mass as f32,
                     mp.inertia as f32,
                 ))
+                // The table's drag, for a block that keeps its momentum
+                // (zero, and irrelevant, when its velocity is wiped).
+                .linear_damping(p.damping_per_s as f32)
+                .angular_damping(p.damping_per_s as f32)
                 // A resting block must never be put to sleep: the pusher's
                 // first touch would then depend on island wake-up logic.
                 .can_sleep(false),
@@ -197,7 +201,7 @@ impl PushTWorld {
         let pusher_handle =
             bodies.insert(RigidBodyBuilder::kinematic_position_based().translation(v2(pusher_xy)));
         colliders.insert_with_parent(
-            ColliderBuilder::ball(PUSHER_RADIUS as f32)
+            ColliderBuilder::ball(p.pusher_radius as f32)
                 .density(0.0)
                 .friction(p.pusher_friction as f32)
                 .friction_combine_rule(CoefficientCombineRule::Multiply)
@@ -241,6 +245,19 @@ impl PushTWorld {
     /// bit for bit like a new one.
     pub fn reset(&mut self, block: Pose2, pusher_xy: [f64; 2]) {
         *self = Self::build(&self.params, block, pusher_xy);
+    }
+
+    /// Like [`Self::reset`], into a world with other parameters (a
+    /// perturbed episode). Nothing changes when `params` is invalid.
+    pub fn reset_with(
+        &mut self,
+        params: &PhysicsParams,
+        block: Pose2,
+        pusher_xy: [f64; 2],
+    ) -> Result<(), InvalidPhysicsParam> {
+        params.validate()?;
+        *self = Self::build(params, block, pusher_xy);
+        Ok(())
     }
 
     /// Advances one simulator tick with the pusher driven to `pusher_xy` (m)
@@ -336,6 +353,6 @@ impl PushTWorld {
     /// (geometric test on the current poses, with 0.1 mm of tolerance).
     pub fn in_contact(&self) -> bool {
         let d = ndap_rt::task::pusht::distance_to_block(&self.block_pose(), self.pusher_xy());
-        d <= PUSHER_RADIUS + 1e-4
+        d <= self.params.pusher_radius + 1e-4
     }
 }

@@ -16,13 +16,13 @@
 
 use anyhow::{Context, Result};
 use ndap_config::{Config, PlannerMethod};
-use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use ndap_models::data::{Trajectory, TrajectorySet};
 use ndap_models::obs::TaskState;
 use ndap_models::policy::TrainedPolicy;
 use ndap_models::policy::fit::{OpenLoopFit, open_loop_fit};
 use ndap_sim::episode::InitialState;
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use serde::Serialize;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

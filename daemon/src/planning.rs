@@ -9,7 +9,7 @@ use ndap_config::{Config, MppiTarget, PlannerMethod};
 use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
 use ndap_models::dynamics::runtime::DynamicsRuntime;
 use ndap_models::mppi::{Mppi, MppiPlanner};
-use ndap_models::ndap::{DEFAULT_HYSTERESIS_MM, NdapPlanner};
+use ndap_models::ndap::NdapPlanner;
 use ndap_models::planner::Planner;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
@@ -133,12 +133,7 @@ pub fn load_planner_with(
             let region = load_region(&p.policy_weights)?;
             let mppi = MppiPlanner::new(load_mppi(config)?, region.center(), MPPI_CHUNK_STEPS)
                 .map_err(|e| method_err(p.method, e.to_string()))?;
-            Ok(Box::new(NdapPlanner::new(
-                policy,
-                mppi,
-                region,
-                DEFAULT_HYSTERESIS_MM,
-            )))
+            Ok(Box::new(NdapPlanner::new(policy, mppi, region)))
         }
     }
 }

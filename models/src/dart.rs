@@ -84,7 +84,7 @@ impl DartNoise {
     }
 
     /// The next tick's perturbation, metres.
-    pub fn next(&mut self) -> [f64; 2] {
+    pub fn next_offset_m(&mut self) -> [f64; 2] {
         let k = self.sigma_m * (1.0 - self.rho * self.rho).sqrt();
         for v in &mut self.state_m {
             *v = self.rho * *v + k * f64::from(self.rng.draw());
@@ -100,7 +100,7 @@ mod tests {
     #[test]
     fn perturbation_has_the_set_deviation_and_correlation_and_is_seeded() {
         let mut n = DartNoise::new(8.0, 0.7, 5).unwrap();
-        let xs: Vec<[f64; 2]> = (0..20_000).map(|_| n.next()).collect();
+        let xs: Vec<[f64; 2]> = (0..20_000).map(|_| n.next_offset_m()).collect();
         let m = xs.len() as f64;
         for axis in 0..2 {
             let mean = xs.iter().map(|v| v[axis]).sum::<f64>() / m;
@@ -118,11 +118,11 @@ mod tests {
             );
         }
         n.reset();
-        let again: Vec<[f64; 2]> = (0..5).map(|_| n.next()).collect();
+        let again: Vec<[f64; 2]> = (0..5).map(|_| n.next_offset_m()).collect();
         assert_eq!(again[..], xs[..5]);
         let other: Vec<[f64; 2]> = {
             let mut o = DartNoise::new(8.0, 0.7, 6).unwrap();
-            (0..5).map(|_| o.next()).collect()
+            (0..5).map(|_| o.next_offset_m()).collect()
         };
         assert_ne!(other[..], xs[..5]);
     }
@@ -139,6 +139,6 @@ mod tests {
                 .to_string()
                 .contains("rho")
         );
-        assert_eq!(DartNoise::new(0.0, 0.0, 0).unwrap().next(), [0.0, 0.0]);
+        assert_eq!(DartNoise::new(0.0, 0.0, 0).unwrap().next_offset_m(), [0.0, 0.0]);
     }
 }

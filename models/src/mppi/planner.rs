@@ -231,6 +231,13 @@ impl<D: BatchDynamics> Mppi<D> {
         self.gauss = Gaussian::new(self.seed);
     }
 
+    /// A reset whose sampling noise comes from `episode_seed` mixed with the
+    /// configured seed, so evaluation episodes do not share one stream.
+    pub fn reset_for_episode(&mut self, episode_seed: u64) {
+        self.prev_action = None;
+        self.gauss = Gaussian::new(crate::policy::noise::episode_seed(self.seed, episode_seed));
+    }
+
     /// Step 1 of a replan: the plan one step later. Public so the warm
     /// start can be tested on its own.
     pub fn shift_plan(&mut self) {
@@ -435,6 +442,10 @@ impl<D: BatchDynamics> Planner for MppiPlanner<D> {
 
     fn reset(&mut self) {
         self.mppi.reset();
+    }
+
+    fn begin_episode(&mut self, episode_seed: u64) {
+        self.mppi.reset_for_episode(episode_seed);
     }
 
     fn mode(&self) -> PlanMode {

@@ -81,7 +81,7 @@ impl Planner for ExpertPlanner {
             .act(input.state.block, input.state.pusher_xy, GOAL_POSE);
         let executed = match &mut self.dart {
             Some(d) => {
-                let e = d.next();
+                let e = d.next_offset_m();
                 [
                     (intended[0] + e[0]).clamp(0.0, TABLE_SIZE),
                     (intended[1] + e[1]).clamp(0.0, TABLE_SIZE),

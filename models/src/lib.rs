@@ -15,6 +15,7 @@ pub mod bench_inference;
 pub mod data;
 pub mod dynamics;
 pub mod interaction;
+pub mod kernels;
 pub mod mppi;
 pub mod ndap;
 pub mod nn;

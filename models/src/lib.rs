@@ -14,6 +14,7 @@
 pub mod bench_inference;
 pub mod data;
 pub mod dynamics;
+pub mod engine;
 pub mod interaction;
 pub mod kernels;
 pub mod mppi;

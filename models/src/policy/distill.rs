@@ -137,6 +137,17 @@ pub fn distill_rounds(
     data: &TrajectorySet,
     progress: bool,
 ) -> Result<Vec<TrainedPolicy>, PolicyError> {
+    distill_rounds_on(teacher, opts, data, progress, None)
+}
+
+/// [`distill_rounds`] on the training engine (`Some`) or on candle.
+pub fn distill_rounds_on(
+    teacher: &TrainedPolicy,
+    opts: &DistillOptions,
+    data: &TrajectorySet,
+    progress: bool,
+    engine: Option<&crate::engine::EngineRun>,
+) -> Result<Vec<TrainedPolicy>, PolicyError> {
     opts.optim.validate()?;
     let start = teacher_sampler(teacher, opts);
     let n = start.nfe();
@@ -200,46 +211,69 @@ pub fn distill_rounds(
         let tts = cur_sampler.timesteps.clone();
         let t_param = cur_sampler.parameterisation;
         let clip = cur_sampler.clip_sample;
-        let (weights, losses) = optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
-            let (x0, cond) = batches.next(o.batch_size, rng)?;
-            let b = x0.dim(0)?;
-            let i: Vec<usize> = (0..b)
-                .map(|_| rng.uniform().random_range(0..student_ts.len()))
-                .collect();
-            let at = |j: usize| tts.get(j).copied();
-            // Student step from τ[k·i] to τ[k·i + k]; the teacher's k steps
-            // pass through the timesteps in between.
-            let coefs = (0..k)
-                .map(|j| {
-                    let c: Vec<_> = i
-                        .iter()
-                        .map(|&i| schedule.coef(tts[k * i + j], at(k * i + j + 1), false))
-                        .collect();
-                    CoefTensors::new(&c)
-                })
-                .collect::<candle_core::Result<Vec<_>>>()?;
-            let (first, last) = (&coefs[0], &coefs[k - 1]);
-            let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
-            let z = diffuse(&x0, &eps, first)?;
-            // Deterministic teacher steps (no gradient through them).
-            let mut z_end = z.clone();
-            for c in &coefs {
-                let m = teacher_net.forward(&z_end, &c.timestep, &cond)?.detach();
-                z_end = ddim_step(&z_end, &m, c, t_param, clip)?;
-            }
-            // The x̃ one DDIM step from z must predict to land on z_end:
-            // α″, σ″ are the last step's target, α, σ the first step's start.
-            let ratio = last.sqrt_1m_ab_prev.broadcast_div(&first.sqrt_1m_ab)?;
-            let num = (&z_end - z.broadcast_mul(&ratio)?)?;
-            let den = (&last.sqrt_ab_prev - ratio.broadcast_mul(&first.sqrt_ab)?)?;
-            let x_t = num.broadcast_div(&den)?;
-            let eps_t =
-                (&z - x_t.broadcast_mul(&first.sqrt_ab)?)?.broadcast_div(&first.sqrt_1m_ab)?;
-            let v_t =
-                (eps_t.broadcast_mul(&first.sqrt_ab)? - x_t.broadcast_mul(&first.sqrt_1m_ab)?)?;
-            let v = student_net.forward(&z, &first.timestep, &cond)?;
-            (v - v_t.detach())?.sqr()?.mean_all()
-        })?;
+        let round = crate::engine::distill::RoundSpec {
+            schedule: &schedule,
+            teacher_timesteps: &cur_sampler.timesteps,
+            n_student_steps: student_ts.len(),
+            k,
+            teacher_param: cur_sampler.parameterisation,
+            clip: cur_sampler.clip_sample,
+        };
+        let (weights, losses) = if let Some(run) = engine {
+            crate::engine::distill::engine_round(
+                &teacher.meta.unet,
+                &cur_weights,
+                &student_weights,
+                o,
+                steps,
+                &mut batches,
+                &mut rng,
+                &pb,
+                &round,
+                run,
+            )?
+        } else {
+            optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
+                let (x0, cond) = batches.next(o.batch_size, rng)?;
+                let b = x0.dim(0)?;
+                let i: Vec<usize> = (0..b)
+                    .map(|_| rng.uniform().random_range(0..student_ts.len()))
+                    .collect();
+                let at = |j: usize| tts.get(j).copied();
+                // Student step from τ[k·i] to τ[k·i + k]; the teacher's k steps
+                // pass through the timesteps in between.
+                let coefs = (0..k)
+                    .map(|j| {
+                        let c: Vec<_> = i
+                            .iter()
+                            .map(|&i| schedule.coef(tts[k * i + j], at(k * i + j + 1), false))
+                            .collect();
+                        CoefTensors::new(&c)
+                    })
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let (first, last) = (&coefs[0], &coefs[k - 1]);
+                let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
+                let z = diffuse(&x0, &eps, first)?;
+                // Deterministic teacher steps (no gradient through them).
+                let mut z_end = z.clone();
+                for c in &coefs {
+                    let m = teacher_net.forward(&z_end, &c.timestep, &cond)?.detach();
+                    z_end = ddim_step(&z_end, &m, c, t_param, clip)?;
+                }
+                // The x̃ one DDIM step from z must predict to land on z_end:
+                // α″, σ″ are the last step's target, α, σ the first step's start.
+                let ratio = last.sqrt_1m_ab_prev.broadcast_div(&first.sqrt_1m_ab)?;
+                let num = (&z_end - z.broadcast_mul(&ratio)?)?;
+                let den = (&last.sqrt_ab_prev - ratio.broadcast_mul(&first.sqrt_ab)?)?;
+                let x_t = num.broadcast_div(&den)?;
+                let eps_t =
+                    (&z - x_t.broadcast_mul(&first.sqrt_ab)?)?.broadcast_div(&first.sqrt_1m_ab)?;
+                let v_t = (eps_t.broadcast_mul(&first.sqrt_ab)?
+                    - x_t.broadcast_mul(&first.sqrt_1m_ab)?)?;
+                let v = student_net.forward(&z, &first.timestep, &cond)?;
+                (v - v_t.detach())?.sqr()?.mean_all()
+            })?
+        };
         let student_sampler = SamplerSpec {
             kind: SamplerKind::Distilled,
             timesteps: student_ts.clone(),

@@ -78,6 +78,8 @@ pub enum PolicyError {
     Candle(#[from] candle_core::Error),
     #[error("runtime: {0}")]
     Runtime(#[from] crate::runtime::RuntimeError),
+    #[error("training engine: {0}")]
+    Engine(#[from] crate::engine::EngineError),
 }
 
 impl PolicyError {

@@ -49,6 +49,31 @@ impl GaussianRng {
         (r * c) as f32
     }
 
+    /// Everything needed to continue this exact stream later.
+    pub fn state(&self) -> RngState {
+        RngState {
+            seed: self.rng.get_seed(),
+            stream: self.rng.get_stream(),
+            word_pos: self.rng.get_word_pos().to_string(),
+            spare: self.spare,
+        }
+    }
+
+    /// The generator [`GaussianRng::state`] described.
+    pub fn from_state(s: &RngState) -> Result<Self, String> {
+        let pos: u128 = s
+            .word_pos
+            .parse()
+            .map_err(|e| format!("rng word_pos `{}`: {e}", s.word_pos))?;
+        let mut rng = ChaCha8Rng::from_seed(s.seed);
+        rng.set_stream(s.stream);
+        rng.set_word_pos(pos);
+        Ok(Self {
+            rng,
+            spare: s.spare,
+        })
+    }
+
     /// Fills `out` with standard-normal values.
     pub fn fill(&mut self, out: &mut [f32]) {
         for v in out {
@@ -64,9 +89,29 @@ impl GaussianRng {
     }
 }
 
+/// A [`GaussianRng`]'s position in its stream (for checkpoints).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    /// ChaCha's 128-bit word position, in decimal.
+    pub word_pos: String,
+    pub spare: Option<f32>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restored_state_continues_the_same_stream() {
+        let mut a = GaussianRng::new(5);
+        a.draw();
+        a.uniform().next_u32();
+        let mut b = GaussianRng::from_state(&a.state()).unwrap();
+        assert_eq!(a.vec(7), b.vec(7));
+        assert_eq!(a.uniform().next_u64(), b.uniform().next_u64());
+    }
 
     #[test]
     fn draws_are_seeded_and_standard_normal() {

@@ -121,7 +121,11 @@ pub fn sample(
     let mut z = Tensor::from_vec(rng.vec(n), shape, &Device::Cpu)?;
     for c in schedule.coefs(spec) {
         let ct = CoefTensors::repeat(&c, b)?;
-        let m = net.forward(&z, &ct.timestep, cond)?;
+        // `detach`: with trainable weights (a VarMap's variables) every op
+        // records its inputs, so without it the returned sample would keep
+        // the graph of every step alive (a DDPM-100 sample at batch 464
+        // grew to 23 GB). Sampling never backpropagates.
+        let m = net.forward(&z, &ct.timestep, cond)?.detach();
         z = match spec.kind {
             SamplerKind::Ddim | SamplerKind::Distilled => {
                 ddim_step(&z, &m, &ct, spec.parameterisation, spec.clip_sample)?
@@ -134,7 +138,8 @@ pub fn sample(
                 };
                 ddpm_step(&z, &m, &ct, spec.parameterisation, spec.clip_sample, &noise)?
             }
-        };
+        }
+        .detach();
     }
     Ok(z)
 }

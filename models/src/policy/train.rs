@@ -282,12 +282,8 @@ impl Batches {
         batch: usize,
         rng: &mut GaussianRng,
     ) -> candle_core::Result<(Tensor, Tensor)> {
-        if self.pos >= self.order.len() {
-            self.order.shuffle(rng.uniform());
-            self.pos = 0;
-        }
-        let idx = &self.order[self.pos..(self.pos + batch).min(self.order.len())];
-        self.pos += idx.len();
+        let r = self.next_indices(batch, rng);
+        let idx = &self.order[r];
         let w = &self.windows;
         let (h, g) = (w.horizons.horizon, w.cond_dim());
         let x0: Vec<f32> = idx
@@ -302,6 +298,51 @@ impl Batches {
             Tensor::from_vec(x0, (idx.len(), h, ACTION_DIM), &Device::Cpu)?,
             Tensor::from_vec(cond, (idx.len(), g), &Device::Cpu)?,
         ))
+    }
+}
+
+impl Batches {
+    /// Where in [`Batches::order_state`]'s order the next batch's window
+    /// indices are, reshuffling at the start of each pass (the last batch
+    /// of a pass may be short). Allocates nothing.
+    pub fn next_indices(&mut self, batch: usize, rng: &mut GaussianRng) -> std::ops::Range<usize> {
+        if self.pos >= self.order.len() {
+            self.order.shuffle(rng.uniform());
+            self.pos = 0;
+        }
+        let start = self.pos;
+        self.pos = (self.pos + batch).min(self.order.len());
+        start..self.pos
+    }
+
+    /// The pass order and position (what a checkpoint must keep to resume
+    /// the same batches).
+    pub fn order_state(&self) -> (&[usize], usize) {
+        (&self.order, self.pos)
+    }
+
+    /// Restores [`Batches::order_state`]; the error says why it does not fit.
+    pub fn set_order_state(&mut self, order: Vec<usize>, pos: usize) -> Result<(), String> {
+        let mut seen = vec![false; self.windows.len()];
+        if order.len() != seen.len()
+            || order
+                .iter()
+                .any(|&i| i >= seen.len() || std::mem::replace(&mut seen[i], true))
+        {
+            return Err(format!(
+                "batch order is not a permutation of the {} windows",
+                seen.len()
+            ));
+        }
+        if pos != usize::MAX && pos > order.len() {
+            return Err(format!(
+                "batch position {pos} is past the {} windows",
+                order.len()
+            ));
+        }
+        self.order = order;
+        self.pos = pos;
+        Ok(())
     }
 }
 
@@ -394,11 +435,28 @@ pub fn train_dp(
         let pred = net.forward(&z, &c.timestep, &cond)?;
         (pred - eps)?.sqr()?.mean_all()
     })?;
-    let summary = TrainSummary::from_losses(
-        &losses,
+    Ok(dp_policy(
+        opts,
+        data,
+        normalizer,
         batches.windows.len(),
+        final_weights,
+        losses,
         started.elapsed().as_secs_f64(),
-    );
+    ))
+}
+
+/// The policy file's contents after a DP training run (either trainer).
+pub(crate) fn dp_policy(
+    opts: &TrainOptions,
+    data: &TrajectorySet,
+    normalizer: PolicyNormalizer,
+    windows: usize,
+    weights: VarMap,
+    losses: Vec<f32>,
+    seconds: f64,
+) -> TrainedPolicy {
+    let summary = TrainSummary::from_losses(&losses, windows, seconds);
     let meta = PolicyMeta {
         format_version: FORMAT_VERSION,
         task: opts.task.clone(),
@@ -416,9 +474,9 @@ pub fn train_dp(
         n_demos: data.episodes.len(),
         support_region: None,
     };
-    Ok(TrainedPolicy {
+    TrainedPolicy {
         meta,
-        weights: final_weights,
+        weights,
         losses,
-    })
+    }
 }

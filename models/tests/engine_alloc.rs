@@ -61,7 +61,7 @@ fn training_steps_allocate_nothing_after_the_first() {
             ..OptimOptions::default()
         };
         let mut trainer = Trainer::new(&cfg, flat.clone(), &o, 50, threads, Isa::detect()).unwrap();
-        let mut step = |tr: &mut Trainer, len: usize| {
+        let step = |tr: &mut Trainer, len: usize| {
             tr.step(|b| {
                 b.sample[..len * s].copy_from_slice(&x[..len * s]);
                 b.target[..len * s].copy_from_slice(&eps[..len * s]);

@@ -11,6 +11,7 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod bench_gemm;
 pub mod bench_inference;
 pub mod data;
 pub mod dynamics;

@@ -5,7 +5,6 @@
 //! trained by [`Trainer`].
 
 use candle_nn::VarMap;
-use indicatif::ProgressBar;
 use rand::Rng;
 
 use super::dp::EngineRun;
@@ -20,6 +19,7 @@ use crate::policy::schedule::{
     NoiseSchedule, Parameterisation, SamplerKind, StepCoef, step_in_place,
 };
 use crate::policy::train::{Batches, OptimOptions};
+use crate::progress::Progress;
 
 /// What one round distils: the student's step `i` covers the teacher's
 /// steps `k·i … k·i + k − 1` on `teacher_timesteps`.
@@ -141,7 +141,7 @@ pub(crate) fn engine_round(
     steps: usize,
     batches: &mut Batches,
     rng: &mut GaussianRng,
-    pb: &ProgressBar,
+    pb: &Progress,
     r: &RoundSpec,
     run: &EngineRun,
 ) -> Result<(VarMap, Vec<f32>), PolicyError> {
@@ -163,7 +163,7 @@ pub(crate) fn engine_round(
         let mut filled = Ok(());
         let l = trainer.step(|b| filled = targets.fill(r, batches, o.batch_size, rng, b))?;
         filled?;
-        pb.inc(1);
+        pb.inc();
         if trainer.steps_done() % 10 == 0 {
             pb.set_message(format!("{l:.4}"));
         }

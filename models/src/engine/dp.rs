@@ -121,7 +121,9 @@ pub fn train_dp_engine(
             .map_err(engine_err)?;
     }
     let pb = progress_bar(steps, progress, "train dp (engine)");
-    pb.set_position(trainer.steps_done() as u64);
+    for _ in 0..trainer.steps_done() {
+        pb.inc();
+    }
     let mut last_save = Instant::now();
     let save = |t: &Trainer, rng: &GaussianRng, b: &Batches, p: &Path| {
         Checkpoint::capture(&key, t, rng, b)
@@ -137,7 +139,7 @@ pub fn train_dp_engine(
             .step(|b| src.fill(o.batch_size, &mut rng, b))
             .map_err(engine_err)?;
         this_sitting += 1;
-        pb.inc(1);
+        pb.inc();
         let k = trainer.steps_done();
         if k % 10 == 0 || k == steps {
             pb.set_message(format!("{l:.4}"));

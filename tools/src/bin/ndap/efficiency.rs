@@ -119,6 +119,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 down_dims: o.down_dims.clone(),
                 region_margin_mm: 5.0,
                 demos: Some(n),
+                engine: train::EngineArgs::default(),
             })
             .with_context(|| format!("training on {n} demonstrations"))?;
         }

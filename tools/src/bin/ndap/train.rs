@@ -2,8 +2,9 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_models::data::TrajectorySet;
+use ndap_models::engine::{EngineRun, train_dp_engine};
 use ndap_models::obs::TaskState;
-use ndap_models::policy::distill::{DistillOptions, distill_rounds};
+use ndap_models::policy::distill::{DistillOptions, distill_rounds_on};
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::train::{TrainLength, TrainOptions, train_dp};
 use ndap_models::region::SupportRegion;
@@ -34,6 +35,70 @@ pub fn support_region(set: &TrajectorySet, margin_mm: f64) -> Result<SupportRegi
     Ok(SupportRegion::from_poses(&poses, margin_mm)?)
 }
 
+/// Which trainer runs, and the engine's threads and checkpoints.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EngineArgs {
+    /// `engine` (the hand-written backward, default) or `candle` (the
+    /// reference path).
+    #[arg(long, default_value = "engine", value_parser = ["engine", "candle"])]
+    pub engine: String,
+    /// Worker threads of the engine (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write a checkpoint here every --checkpoint-minutes and at the end.
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Continue from --checkpoint (bit for bit).
+    #[arg(long, requires = "checkpoint")]
+    pub resume: bool,
+}
+
+impl Default for EngineArgs {
+    /// The engine on every core, no checkpoints (what the CLI defaults to).
+    fn default() -> Self {
+        Self {
+            engine: "engine".into(),
+            threads: None,
+            checkpoint: None,
+            checkpoint_minutes: 5.0,
+            resume: false,
+        }
+    }
+}
+
+impl EngineArgs {
+    /// The engine settings, or `None` for the candle path.
+    fn run(&self) -> Result<Option<EngineRun>> {
+        if self.engine == "candle" {
+            if self.checkpoint.is_some() {
+                bail!("--checkpoint: only the engine (--engine engine) checkpoints");
+            }
+            return Ok(None);
+        }
+        let mut run = EngineRun::all_cores();
+        if let Some(t) = self.threads {
+            if t == 0 {
+                bail!("--threads must be at least 1");
+            }
+            run.threads = t;
+        }
+        if !(self.checkpoint_minutes > 0.0 && self.checkpoint_minutes.is_finite()) {
+            bail!(
+                "--checkpoint-minutes {} must be > 0",
+                self.checkpoint_minutes
+            );
+        }
+        run.checkpoint_every = std::time::Duration::from_secs_f64(60.0 * self.checkpoint_minutes);
+        run.checkpoint = self.checkpoint.clone();
+        if self.resume {
+            run.resume = self.checkpoint.clone();
+        }
+        Ok(Some(run))
+    }
+}
+
 pub struct DpArgs<'a> {
     pub data: &'a Path,
     pub out: &'a Path,
@@ -46,6 +111,7 @@ pub struct DpArgs<'a> {
     pub down_dims: Option<Vec<usize>>,
     pub region_margin_mm: f64,
     pub demos: Option<usize>,
+    pub engine: EngineArgs,
 }
 
 pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
@@ -93,7 +159,17 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
         opts.optim.length,
         opts.optim.batch_size
     );
-    let mut policy = train_dp(&opts, &set, true)?;
+    let mut policy = match a.engine.run()? {
+        Some(run) => {
+            println!(
+                "engine: {} threads, {} kernels",
+                run.threads,
+                run.isa.name()
+            );
+            train_dp_engine(&opts, &set, &run, true)?
+        }
+        None => train_dp(&opts, &set, true)?,
+    };
     policy.meta.support_region = Some(serde_json::to_string(&region)?);
     policy.save(a.out)?;
     let s = &policy.meta.training_summary;
@@ -121,6 +197,7 @@ pub struct DistillArgs<'a> {
     pub batch: Option<usize>,
     pub seed: u64,
     pub tiny: bool,
+    pub engine: EngineArgs,
 }
 
 /// Progressive rounds from the teacher's DDIM sampler down to one step;
@@ -145,7 +222,11 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
     if let Some(b) = a.batch {
         opts.optim.batch_size = b;
     }
-    let mut rounds = distill_rounds(&teacher, &opts, &set, true)?;
+    if a.engine.checkpoint.is_some() {
+        bail!("--checkpoint: distillation rounds do not checkpoint yet");
+    }
+    let run = a.engine.run()?;
+    let mut rounds = distill_rounds_on(&teacher, &opts, &set, true, run.as_ref())?;
     let region = teacher.meta.support_region.clone();
     let mut wrote = 0;
     for student in rounds.iter_mut() {

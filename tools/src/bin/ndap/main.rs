@@ -115,6 +115,8 @@ enum TrainCmd {
         /// Use only the first N demonstrations.
         #[arg(long)]
         demos: Option<usize>,
+        #[command(flatten)]
+        engine: train::EngineArgs,
     },
     /// The neural dynamics model, on random interactions.
     Dynamics {
@@ -158,6 +160,8 @@ enum TrainCmd {
         seed: u64,
         #[arg(long)]
         tiny: bool,
+        #[command(flatten)]
+        engine: train::EngineArgs,
     },
 }
 
@@ -273,6 +277,7 @@ fn main() {
             down_dims,
             region_margin_mm,
             demos,
+            engine,
         }) => train::dp(&train::DpArgs {
             data: &data,
             out: &out,
@@ -285,6 +290,7 @@ fn main() {
             down_dims,
             region_margin_mm,
             demos,
+            engine,
         })
         .map(|_| ()),
         Cmd::Train(TrainCmd::Dynamics {
@@ -315,6 +321,7 @@ fn main() {
             batch,
             seed,
             tiny,
+            engine,
         }) => train::distill(&train::DistillArgs {
             teacher: &teacher,
             data: &data,
@@ -324,6 +331,7 @@ fn main() {
             batch,
             seed,
             tiny,
+            engine,
         }),
         Cmd::Eval {
             method,

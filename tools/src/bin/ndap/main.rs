@@ -121,6 +121,8 @@ enum TrainCmd {
         /// Use only the first N demonstrations.
         #[arg(long)]
         demos: Option<usize>,
+        #[command(flatten)]
+        engine: train::EngineArgs,
     },
     /// The neural dynamics model, on random interactions.
     Dynamics {
@@ -164,6 +166,8 @@ enum TrainCmd {
         seed: u64,
         #[arg(long)]
         tiny: bool,
+        #[command(flatten)]
+        engine: train::EngineArgs,
     },
 }
 
@@ -302,6 +306,7 @@ fn main() {
             down_dims,
             region_margin_mm,
             demos,
+            engine,
         }) => train::dp(&train::DpArgs {
             data: &data,
             out: &out,
@@ -314,6 +319,7 @@ fn main() {
             down_dims,
             region_margin_mm,
             demos,
+            engine,
         })
         .map(|_| ()),
         Cmd::Train(TrainCmd::Dynamics {
@@ -344,6 +350,7 @@ fn main() {
             batch,
             seed,
             tiny,
+            engine,
         }) => train::distill(&train::DistillArgs {
             teacher: &teacher,
             data: &data,
@@ -353,6 +360,7 @@ fn main() {
             batch,
             seed,
             tiny,
+            engine,
         }),
         Cmd::Eval {
             method,

@@ -139,6 +139,9 @@ mod tests {
                 .to_string()
                 .contains("rho")
         );
-        assert_eq!(DartNoise::new(0.0, 0.0, 0).unwrap().next_offset_m(), [0.0, 0.0]);
+        assert_eq!(
+            DartNoise::new(0.0, 0.0, 0).unwrap().next_offset_m(),
+            [0.0, 0.0]
+        );
     }
 }

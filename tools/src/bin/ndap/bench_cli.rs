@@ -39,6 +39,27 @@ pub enum BenchCmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Training throughput of the engine and of candle on the same U-Net:
+    /// samples/s, GFLOP/s and the fraction of the single-core sgemm roof
+    /// measured in the same run, per batch size and thread count.
+    Train {
+        /// U-Net channel widths per level.
+        #[arg(long, value_delimiter = ',', default_value = "32,64,128")]
+        down_dims: Vec<usize>,
+        #[arg(long, value_delimiter = ',', default_value = "32,256")]
+        batches: Vec<usize>,
+        /// Engine thread counts (default: 1 and all cores).
+        #[arg(long, value_delimiter = ',')]
+        threads: Option<Vec<usize>>,
+        /// Timed engine steps per setting (after one warm-up step).
+        #[arg(long, default_value_t = 8)]
+        engine_steps: usize,
+        /// Timed candle steps per batch (candle is slow).
+        #[arg(long, default_value_t = 2)]
+        candle_steps: usize,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Wake-up and end-to-end latency of the servo loop, side by side with
     /// cyclictest at the same rate, priority and CPU in the same run:
     /// the servo loop in-process (allocations, stage costs), then real
@@ -108,6 +129,21 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 plot.as_deref(),
             )
         }),
+        BenchCmd::Train {
+            down_dims,
+            batches,
+            threads,
+            engine_steps,
+            candle_steps,
+            json,
+        } => bench_train(
+            down_dims,
+            batches,
+            threads,
+            engine_steps,
+            candle_steps,
+            json,
+        ),
         BenchCmd::Latency(args) => bench_latency(args),
     }
 }
@@ -154,6 +190,79 @@ fn bench_latency(a: LatencyArgs) -> Result<()> {
     }
     let report = ndap_tools::bench::suite::run(&opts)?;
     if let Some(path) = a.json {
+        std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn bench_train(
+    down_dims: Vec<usize>,
+    batches: Vec<usize>,
+    threads: Option<Vec<usize>>,
+    engine_steps: usize,
+    candle_steps: usize,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    use ndap_models::engine::bench::{TrainBenchOptions, bench_train};
+    if batches.contains(&0) || engine_steps == 0 {
+        bail!("--batches and --engine-steps must be at least 1");
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = threads.unwrap_or_else(|| if cores > 1 { vec![1, cores] } else { vec![1] });
+    if let Some(t) = threads.iter().find(|&&t| t == 0 || t > cores) {
+        bail!("--threads {t}: must be in 1..={cores} (this machine's cores)");
+    }
+    let unet = ndap_models::nn::unet::UnetConfig {
+        down_dims,
+        ..ndap_models::nn::unet::UnetConfig::default()
+    };
+    let report = bench_train(&TrainBenchOptions {
+        unet,
+        batches: batches.clone(),
+        threads,
+        engine_steps,
+        candle_steps,
+        isa: ndap_models::kernels::Isa::detect(),
+    })
+    .map_err(|e| anyhow::anyhow!("bench train: {e}"))?;
+    println!(
+        "train bench on {} ({}), U-Net {:?} ({} parameters, {:.1} MFLOP per sample per step); \
+         single-core roof {:.1} GFLOP/s (512³ sgemm, this run)",
+        report.cpu,
+        report.isa,
+        report.unet.down_dims,
+        report.n_params,
+        report.mflop_per_sample,
+        report.single_core_roof_gflops
+    );
+    println!(
+        "{:<8} {:>6} {:>8} {:>12} {:>12} {:>10} {:>12}",
+        "engine", "batch", "threads", "step p50 ms", "samples/s", "GFLOP/s", "of roof"
+    );
+    for r in &report.rows {
+        println!(
+            "{:<8} {:>6} {:>8} {:>12.1} {:>12.1} {:>10.1} {:>11.0}%",
+            r.engine,
+            r.batch,
+            r.threads,
+            r.step_ms_p50,
+            r.samples_per_s,
+            r.gflops,
+            100.0 * r.fraction_of_roof
+        );
+    }
+    for &b in &batches {
+        if let (Some(e), Some(c)) = (report.best("engine", b), report.best("candle", b)) {
+            println!(
+                "batch {b}: engine {:.1}× candle ({} threads against candle's best)",
+                e.samples_per_s / c.samples_per_s,
+                e.threads
+            );
+        }
+    }
+    if let Some(path) = json {
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", path.display()))?;
         println!("wrote {}", path.display());

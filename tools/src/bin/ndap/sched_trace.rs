@@ -236,7 +236,17 @@ mod tests {
         let after = tracefs_settings();
         assert_eq!(after[0].trim(), before[0]);
         assert_eq!(after[1], before[1]);
-        assert_eq!(after[2], before[2]);
+        // The kernel rounds a buffer size it is given (1408 KiB written
+        // reads back as 1410 on one machine), so the restored size is
+        // compared with what the kernel makes of the saved value: written
+        // again here, after the restore was read. A restore that never
+        // happened would still show the armed 1024 KiB.
+        std::fs::write(Path::new(TRACEFS).join("buffer_size_kb"), &before[2]).unwrap();
+        let restorable = buffer_kib(
+            &std::fs::read_to_string(Path::new(TRACEFS).join("buffer_size_kb")).unwrap(),
+        )
+        .to_string();
+        assert_eq!(after[2], restorable, "saved {}", before[2]);
         // Arming takes only an empty event list, and empties it again.
         assert_eq!(after[3].trim(), "");
         let _ = std::fs::remove_dir_all(&dir);

@@ -1,7 +1,7 @@
 //! The servo cycle's logic, free of I/O and clocks: one accepted (or absent)
 //! RobotState in, at most one JointCommand out.
 //!
-//! Order per cycle (DESIGN.md "Data flow"): validate the newest state, step
+//! Order per cycle (`docs/architecture.md`, "Data flow"): validate the newest state, step
 //! the supervisor, pick the set-point for its state (IK for task-space
 //! targets), smooth it with ruckig under the planning limits, enforce the
 //! hardware limits, and emit the command. Because it holds no clock and does

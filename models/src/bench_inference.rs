@@ -266,7 +266,7 @@ fn time_runtime(
     ns
 }
 
-/// The one-core compute roof of FACTS.md: 512³ sgemm on `matrixmultiply`,
+/// The one-core compute roof the benchmarks quote (`docs/performance.md`): 512³ sgemm on `matrixmultiply`,
 /// best of 5 after a warm-up.
 pub fn sgemm_roof_gflops() -> f64 {
     crate::runtime::gemm::single_core_roof_gflops()

@@ -1,6 +1,6 @@
 //! The fault matrix (docs/reliability.md): each case injects one fault into
 //! real `ndap-sim --realtime` and `ndapd` processes and asserts the outcome
-//! DESIGN.md "Reliability and safety" promises, and that nothing is lost on
+//! `docs/architecture.md` ("Reliability promises") states, and that nothing is lost on
 //! the way (the daemon's counters and log, the simulator's episode).
 //!
 //! How "never reaches a command" is checked: a [`CommandTape`] records every

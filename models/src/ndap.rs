@@ -92,6 +92,13 @@ impl NdapPlanner {
     pub fn switches(&self) -> u64 {
         self.handoff.handoffs()
     }
+
+    /// MPPI drives again until the block is inside R.
+    fn restart_handoff(&mut self) {
+        self.handoff.reset();
+        self.mode = PlanMode::Mppi;
+        self.mode_tick = 0;
+    }
 }
 
 impl Planner for NdapPlanner {
@@ -102,15 +109,14 @@ impl Planner for NdapPlanner {
     fn reset(&mut self) {
         self.policy.reset();
         self.mppi.reset();
-        self.handoff.reset();
-        self.mode = PlanMode::Mppi;
-        self.mode_tick = 0;
+        self.restart_handoff();
     }
 
     fn begin_episode(&mut self, episode_seed: u64) {
-        self.reset();
+        // Each planner resets itself onto the episode's noise stream.
         self.policy.begin_episode(episode_seed);
         self.mppi.begin_episode(episode_seed);
+        self.restart_handoff();
     }
 
     fn mode(&self) -> PlanMode {
@@ -127,13 +133,14 @@ impl Planner for NdapPlanner {
         }
         if input.tick == 0 {
             // A new episode (also when the daemon restarts RUN).
-            self.handoff.reset();
-            self.mode_tick = 0;
+            self.restart_handoff();
         }
         let inside = self.region.contains(&input.state.block, 0.0);
         let (mode, takes_over) = self.handoff.decide(inside);
         if takes_over {
-            self.policy.reset();
+            // The policy sees tick 0: it starts a fresh observation history
+            // and samples at once, on the noise stream it already has (a
+            // reset here would re-seed it and lose the episode's stream).
             self.mode_tick = 0;
         }
         self.mode = mode;

@@ -36,11 +36,10 @@ impl ExpertPlanner {
 
     /// The same expert under DART noise of `noise_mm` per axis (0: none).
     pub fn with_dart(config: &Config, noise_mm: f64) -> Result<Self, DartError> {
+        ndap_models::dart::validate_noise_mm(noise_mm)?;
         let mut p = Self::new(config, 0);
         if noise_mm > 0.0 {
             p.dart = Some(DartNoise::new(noise_mm, DART_RHO, 0)?);
-        } else {
-            ndap_models::dart::validate_noise_mm(noise_mm)?;
         }
         Ok(p)
     }

@@ -148,6 +148,12 @@ impl PlannerDriver {
         shared
             .planner_switches
             .store(self.counters.mode_switches, Ordering::Relaxed);
+        if let Some(c) = self.planner.handoff_counts() {
+            shared.planner_handoffs.store(c.handoffs, Ordering::Relaxed);
+            shared
+                .planner_fallbacks
+                .store(c.fallbacks, Ordering::Relaxed);
+        }
         shared
             .planner_errors
             .store(self.counters.errors, Ordering::Relaxed);

@@ -6,15 +6,18 @@
 use std::path::{Path, PathBuf};
 
 use ndap_config::{Config, MppiTarget, PlannerMethod};
+use ndap_models::dynamics::BatchDynamics;
 use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
 use ndap_models::dynamics::runtime::DynamicsRuntime;
-use ndap_models::mppi::{Mppi, MppiPlanner};
-use ndap_models::ndap::{DEFAULT_HYSTERESIS_MM, NdapPlanner};
+use ndap_models::mppi::budget::{ReplanBudget, check_fits};
+use ndap_models::mppi::{Mppi, MppiPlanner, RegionGoal};
+use ndap_models::ndap::{DEFAULT_EXIT_TICKS, NdapPlanner, Premise};
 use ndap_models::planner::Planner;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
 use ndap_models::policy::schedule::SamplerSpec;
 use ndap_models::region::SupportRegion;
+use ndap_models::tube::StateTube;
 use ndap_rt::task::pusht::GOAL_POSE;
 
 #[derive(Debug, thiserror::Error)]
@@ -118,29 +121,66 @@ pub fn load_planner_with(
             0,
             sampler,
         )?)),
-        PlannerMethod::Mppi => {
-            let mppi = load_mppi(config)?;
-            let target = match p.mppi_target {
-                MppiTarget::Goal => GOAL_POSE,
-                MppiTarget::Region => load_region(&p.policy_weights)?.center(),
-            };
-            let planner = MppiPlanner::new(mppi, target, MPPI_CHUNK_STEPS)
-                .map_err(|e| method_err(p.method, e.to_string()))?;
-            Ok(Box::new(planner))
-        }
+        PlannerMethod::Mppi => Ok(Box::new(mppi_planner(config, load_mppi(config)?)?)),
         PlannerMethod::Ndap => {
             let policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
-            let region = load_region(&p.policy_weights)?;
-            let mppi = MppiPlanner::new(load_mppi(config)?, region.center(), MPPI_CHUNK_STEPS)
-                .map_err(|e| method_err(p.method, e.to_string()))?;
+            let premise = load_premise(&p.policy_weights)?;
+            let mppi = region_mppi(config, load_mppi(config)?, premise.region.clone())?;
             Ok(Box::new(NdapPlanner::new(
                 policy,
                 mppi,
-                region,
-                DEFAULT_HYSTERESIS_MM,
+                premise,
+                DEFAULT_EXIT_TICKS,
             )))
         }
     }
+}
+
+/// `method = "mppi"` over `mppi`: toward the goal or into R, as
+/// `planner.mppi_target` says.
+pub fn mppi_planner<D: BatchDynamics>(
+    config: &Config,
+    mppi: Mppi<D>,
+) -> Result<MppiPlanner<D>, PlannerLoadError> {
+    let p = &config.planner;
+    match p.mppi_target {
+        MppiTarget::Goal => MppiPlanner::new(mppi, GOAL_POSE, MPPI_CHUNK_STEPS)
+            .map_err(|e| method_err(p.method, e.to_string())),
+        MppiTarget::Region => region_mppi(config, mppi, load_region(&p.policy_weights)?),
+    }
+}
+
+/// MPPI planning into `region` (refused when R has fewer points than its
+/// dimension).
+fn region_mppi<D: BatchDynamics>(
+    config: &Config,
+    mppi: Mppi<D>,
+    region: SupportRegion,
+) -> Result<MppiPlanner<D>, PlannerLoadError> {
+    let p = &config.planner;
+    let goal = RegionGoal::new(region).map_err(|e| {
+        let resolved = resolve_weights(&p.policy_weights);
+        PlannerLoadError::Policy {
+            path: resolved.display().to_string(),
+            detail: format!("field `support_region`: {e}"),
+        }
+    })?;
+    MppiPlanner::into_region(mppi, goal, MPPI_CHUNK_STEPS)
+        .map_err(|e| method_err(p.method, e.to_string()))
+}
+
+/// Times a few replans of the configured MPPI and refuses a setting whose
+/// replan does not fit the planner period (see `ndap_models::mppi::budget`).
+/// Only for methods that run MPPI; `None` for `dp`.
+pub fn check_mppi_budget(config: &Config) -> Result<Option<ReplanBudget>, PlannerLoadError> {
+    if config.planner.method == PlannerMethod::Dp {
+        return Ok(None);
+    }
+    let mut planner = mppi_planner(config, load_mppi(config)?)?;
+    let period = 1.0 / f64::from(config.planner.rate_hz.max(1));
+    check_fits(&mut planner, period)
+        .map(Some)
+        .map_err(|e| method_err(config.planner.method, e.to_string()))
 }
 
 /// MPPI hands over this many plan steps per replan, so the pusher keeps
@@ -169,14 +209,41 @@ pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
 
 /// The support region stored with the policy at `path`.
 pub fn load_region(path: &str) -> Result<SupportRegion, PlannerLoadError> {
+    Ok(load_premise_parts(path, false)?.0)
+}
+
+/// R and the demonstrations' state tube stored with the policy at `path`.
+pub fn load_premise(path: &str) -> Result<Premise, PlannerLoadError> {
+    let (region, tube) = load_premise_parts(path, true)?;
+    Ok(Premise {
+        region,
+        tube: tube.expect("asked for"),
+    })
+}
+
+fn load_premise_parts(
+    path: &str,
+    with_tube: bool,
+) -> Result<(SupportRegion, Option<StateTube>), PlannerLoadError> {
     let resolved = resolve_weights(path);
     let err = |detail: String| PlannerLoadError::Policy {
         path: resolved.display().to_string(),
         detail,
     };
     let policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
-    let json = policy.meta.support_region.ok_or_else(|| {
+    let json = policy.meta.support_region.as_deref().ok_or_else(|| {
         err("holds no support region (field `support_region`); train the policy with `ndap train dp`, which stores it".into())
     })?;
-    serde_json::from_str(&json).map_err(|e| err(format!("field `support_region`: {e}")))
+    let region =
+        SupportRegion::from_json(json).map_err(|e| err(format!("field `support_region`: {e}")))?;
+    if !with_tube {
+        return Ok((region, None));
+    }
+    let json = policy.meta.state_tube.as_deref().ok_or_else(|| {
+        err(format!(
+            "holds no state tube (field `state_tube`, NDAP's fallback test); add it with `ndap train tube --policy {path} --data DEMOS` (the demonstrations it was trained on), or retrain with `ndap train dp`"
+        ))
+    })?;
+    let tube = StateTube::from_json(json).map_err(|e| err(format!("field `state_tube`: {e}")))?;
+    Ok((region, Some(tube)))
 }

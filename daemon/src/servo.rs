@@ -59,6 +59,8 @@ pub struct Shared {
     pub planner_latency: SharedHistogram,
     pub planner_mode: AtomicU32,
     pub planner_switches: AtomicU64,
+    pub planner_handoffs: AtomicU64,
+    pub planner_fallbacks: AtomicU64,
     pub planner_errors: AtomicU64,
 }
 
@@ -73,6 +75,8 @@ impl Shared {
         s.planner_latency = self.planner_latency.snapshot().summary();
         s.mode = self.planner_mode.load(Ordering::Relaxed);
         s.mode_switches = self.planner_switches.load(Ordering::Relaxed);
+        s.handoffs = self.planner_handoffs.load(Ordering::Relaxed);
+        s.fallbacks = self.planner_fallbacks.load(Ordering::Relaxed);
         s
     }
 
@@ -92,6 +96,8 @@ impl Shared {
             planner_latency: SharedHistogram::new(),
             planner_mode: AtomicU32::new(0),
             planner_switches: AtomicU64::new(0),
+            planner_handoffs: AtomicU64::new(0),
+            planner_fallbacks: AtomicU64::new(0),
             planner_errors: AtomicU64::new(0),
         }))
     }
@@ -299,6 +305,8 @@ pub fn snapshot(
         ee_xy: controller.ee_xy(),
         target_xy: controller.target_xy(),
         mode_switches: 0,
+        handoffs: 0,
+        fallbacks: 0,
         last_fault_reason: FixedText::EMPTY,
         ..StatusSnapshot::default()
     };

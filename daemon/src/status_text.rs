@@ -43,6 +43,8 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "ee_mm": [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3],
         "target_mm": if s.target_xy[0].is_finite() { json!([s.target_xy[0] * 1e3, s.target_xy[1] * 1e3]) } else { Value::Null },
         "mode_switches": s.mode_switches,
+        "handoffs": s.handoffs,
+        "fallbacks": s.fallbacks,
     })
 }
 
@@ -125,9 +127,11 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
     [
         format!("ndapd '{instance}': {}", state_name(s.supervisor_state)),
         format!(
-            "mode             {} ({} switches)",
+            "mode             {} ({} switches; NDAP: {} hand-offs, {} fallbacks)",
             mode_name(s.mode),
-            s.mode_switches
+            s.mode_switches,
+            s.handoffs,
+            s.fallbacks
         ),
         format!(
             "uptime           {:.1} s, {} cycles",

@@ -1,6 +1,8 @@
 //! ndap-models: the learned parts of ndap.
 //!
 //! - [`data`]: trajectory sets (demonstrations and random interactions) on disk.
+//! - [`dart`]: noise injected into the expert's executed actions (DART), so
+//!   few demonstrations still hold recovery states.
 //! - [`obs`]: the observation and action layout the models share.
 //! - [`planner`]: the interface the planner task (in ndapd, or in lockstep
 //!   evaluation) drives at 10 Hz, and the action chunk it hands the servo loop.
@@ -13,16 +15,21 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod bench_gemm;
 pub mod bench_inference;
+pub mod dart;
 pub mod data;
 pub mod dynamics;
+pub mod engine;
 pub mod interaction;
+pub mod kernels;
 pub mod mppi;
 pub mod ndap;
 pub mod nn;
 pub mod obs;
 pub mod planner;
 pub mod policy;
+mod progress;
 pub mod region;
 pub mod runtime;
 pub mod tube;

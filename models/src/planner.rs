@@ -133,12 +133,13 @@ pub trait Planner: Send {
     /// Forget the history: a new episode starts, with the noise stream the
     /// planner was built with.
     fn reset(&mut self);
-    /// Forget the history and restart every random stream from `seed`
-    /// (derive it from the episode's seed with [`episode_seed`]), so
-    /// episodes do not share one noise stream. A planner without
-    /// randomness has nothing to re-seed and just resets.
-    fn reset_seeded(&mut self, seed: u64) {
-        let _ = seed;
+    /// A new episode with its own seed: a planner that draws noise (DART
+    /// perturbations, sampling noise) derives its stream from
+    /// `episode_seed`, so episodes do not share one noise sequence and a
+    /// result does not depend on which rig ran which episode. The default
+    /// is a plain [`Planner::reset`].
+    fn begin_episode(&mut self, episode_seed: u64) {
+        let _ = episode_seed;
         self.reset();
     }
     /// NDAP's hand-off counters; `None` for a planner that never hands off.
@@ -153,4 +154,11 @@ pub trait Planner: Send {
         input: &PlanInput,
         chunk: &mut ActionChunk,
     ) -> Result<PlanOutcome, PlanError>;
+    /// The action a recording should keep for the last step, when it is not
+    /// the one executed: a demonstrator under DART noise ([`crate::dart`])
+    /// executes a perturbed target but labels the step with its intended one.
+    /// `None` (every planner but such a demonstrator): record what runs.
+    fn recorded_target_m(&self) -> Option<[f64; 2]> {
+        None
+    }
 }

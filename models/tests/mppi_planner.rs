@@ -5,6 +5,7 @@
 
 use ndap_config::MppiConfig;
 use ndap_models::dynamics::{BatchDynamics, DynamicsRuntime, DynamicsWeights, Normaliser};
+use ndap_models::kernels::Isa;
 use ndap_models::mppi::{ACTION_MAX_MM, ACTION_MIN_MM, Mppi, MppiError, MppiPlanner};
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanOutcome, Planner};
@@ -229,6 +230,10 @@ fn every_plan_respects_the_step_bound_and_the_table() {
     let mut c = cfg();
     c.max_step_mm = 15.0;
     c.noise_sigma_mm = 60.0; // wild samples, so the bounds have work to do
+    // Selective (2 % of each iteration's cost spread): the update follows
+    // the best samples, which run at the bound, instead of averaging
+    // saturated samples of many directions into a shorter step.
+    c.temperature = 0.02;
     let mut m = mppi(&c);
     // The block in a far corner with its target off the table: the plans
     // rush at the block as fast as allowed and then push into the corner.
@@ -236,7 +241,7 @@ fn every_plan_respects_the_step_bound_and_the_table() {
     let mut s = [440.0, 440.0, 0.3, 60.0, 100.0];
     let mut prev = [s[3], s[4]];
     let mut at_limit = 0;
-    for tick in 0..40 {
+    for tick in 0..60 {
         let plan = m.replan(&s, &target).unwrap().to_vec();
         let mut p = prev;
         for (t, a) in plan.iter().enumerate() {
@@ -257,7 +262,7 @@ fn every_plan_respects_the_step_bound_and_the_table() {
     // average of saturated samples is a little shorter than each).
     assert!(
         at_limit > 100,
-        "{at_limit} of 480 plan steps near the step limit"
+        "{at_limit} of 720 plan steps near the step limit"
     );
     // And the block really went for the off-table target.
     assert!(s[0] > 480.0 && s[1] > 480.0, "{s:?}");
@@ -303,10 +308,16 @@ fn bad_configs_are_refused_by_field() {
 }
 
 #[test]
-fn a_replan_on_the_learned_runtime_never_allocates() {
+fn a_replan_on_the_learned_runtime_never_allocates_on_every_path() {
+    for isa in Isa::available() {
+        replan_never_allocates(isa);
+    }
+}
+
+fn replan_never_allocates(isa: Isa) {
     let w = DynamicsWeights::random_init(&[256, 256], Normaliser::identity(), 4);
     let c = cfg();
-    let m = Mppi::new(&c, DynamicsRuntime::new(&w, c.samples as usize)).unwrap();
+    let m = Mppi::new(&c, DynamicsRuntime::with_isa(&w, c.samples as usize, isa)).unwrap();
     let mut planner = MppiPlanner::towards_goal(m, 4).unwrap();
     let mut chunk = ActionChunk::default();
     let mut input = PlanInput {
@@ -326,7 +337,7 @@ fn a_replan_on_the_learned_runtime_never_allocates() {
     assert_eq!(
         thread_allocations() - before,
         0,
-        "allocations in 10 replans"
+        "{isa}: allocations in 10 replans"
     );
     assert_eq!(chunk.len, 4);
     assert!(chunk.is_valid(0.512, 0.0));

@@ -99,6 +99,8 @@ fn code_layouts() -> Vec<Layout> {
             ee_xy,
             target_xy,
             mode_switches,
+            handoffs,
+            fallbacks,
             last_fault_reason
         }),
         layout!(ControlResponse {

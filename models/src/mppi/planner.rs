@@ -241,14 +241,15 @@ impl<D: BatchDynamics> Mppi<D> {
     /// Forgets the plan and restarts the noise stream: a new episode
     /// replans exactly as a fresh planner would.
     pub fn reset(&mut self) {
-        self.reset_seeded(self.seed);
+        self.prev_action = None;
+        self.gauss = Gaussian::new(self.seed);
     }
 
-    /// As [`Self::reset`], with the noise stream restarted from `seed`
-    /// (an episode's own, [`crate::planner::episode_seed`]).
-    pub fn reset_seeded(&mut self, seed: u64) {
+    /// A reset whose sampling noise comes from `episode_seed` mixed with the
+    /// configured seed, so evaluation episodes do not share one stream.
+    pub fn reset_for_episode(&mut self, episode_seed: u64) {
         self.prev_action = None;
-        self.gauss = Gaussian::new(seed);
+        self.gauss = Gaussian::new(crate::policy::noise::episode_seed(self.seed, episode_seed));
     }
 
     /// Step 1 of a replan: the plan one step later. Public so the warm
@@ -512,8 +513,8 @@ impl<D: BatchDynamics> Planner for MppiPlanner<D> {
         self.mppi.reset();
     }
 
-    fn reset_seeded(&mut self, seed: u64) {
-        self.mppi.reset_seeded(seed);
+    fn begin_episode(&mut self, episode_seed: u64) {
+        self.mppi.reset_for_episode(episode_seed);
     }
 
     fn mode(&self) -> PlanMode {

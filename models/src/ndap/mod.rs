@@ -105,16 +105,16 @@ impl Planner for NdapPlanner {
     }
 
     fn reset(&mut self) {
-        self.reset_seeded(0);
+        self.begin_episode(0);
     }
 
-    fn reset_seeded(&mut self, seed: u64) {
-        self.episode_seed = seed;
+    fn begin_episode(&mut self, episode_seed: u64) {
+        self.episode_seed = episode_seed;
         self.restarts = 0;
         // Two streams from one seed, so the policy and MPPI never share one.
         let (p, m) = (self.next_seed(), self.next_seed());
-        self.policy.reset_seeded(p);
-        self.mppi.reset_seeded(m);
+        self.policy.begin_episode(p);
+        self.mppi.begin_episode(m);
         self.mode_tick = 0;
     }
 
@@ -144,12 +144,12 @@ impl Planner for NdapPlanner {
                 Transition::Stay => {}
                 Transition::Handoff => {
                     let seed = self.next_seed();
-                    self.policy.reset_seeded(seed);
+                    self.policy.begin_episode(seed);
                     self.mode_tick = 0;
                 }
                 Transition::Fallback => {
                     let seed = self.next_seed();
-                    self.mppi.reset_seeded(seed);
+                    self.mppi.begin_episode(seed);
                     self.mode_tick = 0;
                 }
             }

@@ -13,7 +13,6 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::Rng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
@@ -31,6 +30,7 @@ use super::schedule::{NoiseSchedule, SamplerSpec, ScheduleSpec};
 use crate::data::TrajectorySet;
 use crate::nn::unet::UnetConfig;
 use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::progress::Progress;
 
 /// How long to train.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -282,12 +282,8 @@ impl Batches {
         batch: usize,
         rng: &mut GaussianRng,
     ) -> candle_core::Result<(Tensor, Tensor)> {
-        if self.pos >= self.order.len() {
-            self.order.shuffle(rng.uniform());
-            self.pos = 0;
-        }
-        let idx = &self.order[self.pos..(self.pos + batch).min(self.order.len())];
-        self.pos += idx.len();
+        let r = self.next_indices(batch, rng);
+        let idx = &self.order[r];
         let w = &self.windows;
         let (h, g) = (w.horizons.horizon, w.cond_dim());
         let x0: Vec<f32> = idx
@@ -305,20 +301,59 @@ impl Batches {
     }
 }
 
-/// A progress bar showing the loss, or a hidden one.
-pub(crate) fn progress_bar(total: usize, show: bool, what: &str) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
+impl Batches {
+    /// Where in [`Batches::order_state`]'s order the next batch's window
+    /// indices are, reshuffling at the start of each pass (the last batch
+    /// of a pass may be short). Allocates nothing.
+    pub fn next_indices(&mut self, batch: usize, rng: &mut GaussianRng) -> std::ops::Range<usize> {
+        if self.pos >= self.order.len() {
+            self.order.shuffle(rng.uniform());
+            self.pos = 0;
+        }
+        let start = self.pos;
+        self.pos = (self.pos + batch).min(self.order.len());
+        start..self.pos
     }
-    let pb = ProgressBar::new(total as u64);
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{prefix} [{elapsed_precise}<{eta_precise}] {wide_bar} {pos}/{len} loss {msg}",
-        )
-        .expect("valid template"),
-    );
-    pb.set_prefix(what.to_string());
-    pb
+
+    /// The pass order and position (what a checkpoint must keep to resume
+    /// the same batches).
+    pub fn order_state(&self) -> (&[usize], usize) {
+        (&self.order, self.pos)
+    }
+
+    /// Restores [`Batches::order_state`]; the error says why it does not fit.
+    pub fn set_order_state(&mut self, order: Vec<usize>, pos: usize) -> Result<(), String> {
+        let mut seen = vec![false; self.windows.len()];
+        if order.len() != seen.len()
+            || order
+                .iter()
+                .any(|&i| i >= seen.len() || std::mem::replace(&mut seen[i], true))
+        {
+            return Err(format!(
+                "batch order is not a permutation of the {} windows",
+                seen.len()
+            ));
+        }
+        if pos != usize::MAX && pos > order.len() {
+            return Err(format!(
+                "batch position {pos} is past the {} windows",
+                order.len()
+            ));
+        }
+        self.order = order;
+        self.pos = pos;
+        Ok(())
+    }
+}
+
+/// A progress display showing the loss, or a hidden one.
+pub(crate) fn progress_bar(total: usize, show: bool, what: &str) -> Progress {
+    Progress::new(
+        total,
+        show,
+        "{prefix} [{elapsed_precise}<{eta_precise}] {wide_bar} {pos}/{len} loss {msg}",
+        what,
+    )
 }
 
 /// An optimizer loop over `steps` steps: `loss(step, rng)` builds the
@@ -329,7 +364,7 @@ pub(crate) fn optimize(
     o: &OptimOptions,
     steps: usize,
     rng: &mut GaussianRng,
-    pb: &ProgressBar,
+    pb: &Progress,
     mut loss: impl FnMut(usize, &mut GaussianRng) -> candle_core::Result<Tensor>,
 ) -> Result<(VarMap, Vec<f32>), PolicyError> {
     let mut opt = AdamW::new(weights.all_vars(), o.adamw(o.lr))?;
@@ -351,7 +386,7 @@ pub(crate) fn optimize(
             return Err(PolicyError::Data(format!("loss became {v} at step {step}")));
         }
         losses.push(v);
-        pb.inc(1);
+        pb.inc();
         if step % 10 == 0 || step + 1 == steps {
             pb.set_message(format!("{v:.4}"));
         }
@@ -394,11 +429,28 @@ pub fn train_dp(
         let pred = net.forward(&z, &c.timestep, &cond)?;
         (pred - eps)?.sqr()?.mean_all()
     })?;
-    let summary = TrainSummary::from_losses(
-        &losses,
+    Ok(dp_policy(
+        opts,
+        data,
+        normalizer,
         batches.windows.len(),
+        final_weights,
+        losses,
         started.elapsed().as_secs_f64(),
-    );
+    ))
+}
+
+/// The policy file's contents after a DP training run (either trainer).
+pub(crate) fn dp_policy(
+    opts: &TrainOptions,
+    data: &TrajectorySet,
+    normalizer: PolicyNormalizer,
+    windows: usize,
+    weights: VarMap,
+    losses: Vec<f32>,
+    seconds: f64,
+) -> TrainedPolicy {
+    let summary = TrainSummary::from_losses(&losses, windows, seconds);
     let meta = PolicyMeta {
         format_version: FORMAT_VERSION,
         task: opts.task.clone(),
@@ -417,9 +469,9 @@ pub fn train_dp(
         support_region: None,
         state_tube: None,
     };
-    Ok(TrainedPolicy {
+    TrainedPolicy {
         meta,
-        weights: final_weights,
+        weights,
         losses,
-    })
+    }
 }

@@ -100,6 +100,10 @@ pub struct StatusSnapshot {
     pub ee_xy: [f64; 2],
     pub target_xy: [f64; 2],
     pub mode_switches: u64,
+    /// NDAP: MPPI → policy hand-offs, and policy → MPPI fallbacks (the
+    /// block left the demonstrations' state tube), since start-up.
+    pub handoffs: u64,
+    pub fallbacks: u64,
     pub last_fault_reason: FixedText<64>,
 }
 

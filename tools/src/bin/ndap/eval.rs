@@ -1,0 +1,439 @@
+//! `ndap eval`: seeded lockstep episodes of one or more methods on the
+//! in-process rig, both cores, per-episode JSON, a summary table and SVG
+//! figures. Ctrl-C stops taking new episodes; the ones already finished are
+//! still written.
+
+use anyhow::{Context, Result, bail};
+use ndap_config::{Config, PlannerMethod};
+use ndap_daemon::planning::{SamplerChoice, load_planner_with};
+use ndap_models::planner::Planner;
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::collect::{describe_reset, initial_states, parse_region};
+use ndap_sim::episode::{InitialState, initial_state_with_block};
+
+pub struct EvalOptions<'a> {
+    pub config: Config,
+    pub methods: Vec<PlannerMethod>,
+    pub episodes: usize,
+    pub seed: u64,
+    pub region: &'a str,
+    pub threads: usize,
+    pub json: Option<&'a Path>,
+    pub label: Option<String>,
+    pub sampler: Option<SamplerChoice>,
+    /// Watch the policy's support region: report when the block enters it.
+    pub watch_region: bool,
+    /// Episode length override, s.
+    pub seconds: Option<f64>,
+    /// Write the figures (success by method, initial-pose maps) here.
+    pub plot_dir: Option<&'a Path>,
+    /// MPPI plans on the simulator's own physics (`--dynamics oracle`).
+    pub oracle: bool,
+    /// End each episode when the block enters R (reach-R runs).
+    pub stop_in_region: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub label: String,
+    /// Empty in files written before the task was recorded.
+    #[serde(default)]
+    pub task: String,
+    pub method: String,
+    pub weights: String,
+    pub reset: String,
+    pub episodes: usize,
+    pub success_rate: f64,
+    pub mean_max_coverage: f64,
+    pub mean_time_to_success_s: Option<f64>,
+    pub planner_errors: u64,
+    pub reflex_stops: usize,
+    /// With a watched region: the fraction of episodes whose block entered
+    /// R, and the fraction inside R at the end.
+    pub entered_region_rate: Option<f64>,
+    pub inside_region_at_end_rate: Option<f64>,
+    pub mean_time_to_region_s: Option<f64>,
+    pub seconds_per_episode: f64,
+    pub interrupted: bool,
+    /// With `--region support`: the rejection sampler's counts.
+    #[serde(default)]
+    pub support_draws: Option<SupportDraws>,
+}
+
+/// Starts drawn from the policy's support region by rejection from its
+/// bounding box: how many were kept and how many rejected on the way.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct SupportDraws {
+    pub accepted: usize,
+    pub rejected: usize,
+}
+
+/// Rejections allowed per start before R is called unsampleable.
+const MAX_SUPPORT_DRAWS: usize = 100_000;
+
+/// Initial states for seeds `seed..seed+n` with the block uniform in `r`
+/// (the policy's R, hull + margin) and the pusher from the task's reset
+/// distribution; also the total number of rejected block draws.
+pub fn support_initial_states(
+    task: &ndap_config::TaskConfig,
+    r: &ndap_models::region::SupportRegion,
+    seed: u64,
+    n: usize,
+) -> Result<(Vec<(u64, InitialState)>, usize)> {
+    let mut rejected = 0;
+    let mut out = Vec::with_capacity(n);
+    for s in seed..seed + n as u64 {
+        let (block, rej) = r.sample_seeded(s, MAX_SUPPORT_DRAWS).with_context(|| {
+            format!("seed {s}: no draw of {MAX_SUPPORT_DRAWS} landed in the support region")
+        })?;
+        rejected += rej;
+        out.push((s, initial_state_with_block(task, block, s)));
+    }
+    Ok((out, rejected))
+}
+
+/// One method's results: the JSON of `ndap eval --json` for one method, and
+/// an element of `runs` for several.
+#[derive(Serialize, Deserialize)]
+pub struct MethodRun {
+    pub summary: EvalSummary,
+    pub episodes: Vec<EpisodeResult>,
+}
+
+#[derive(Serialize)]
+struct OneMethodJson<'a> {
+    summary: &'a EvalSummary,
+    command: &'a str,
+    episodes: &'a [EpisodeResult],
+}
+
+#[derive(Serialize)]
+struct MethodsJson<'a> {
+    command: &'a str,
+    runs: &'a [MethodRun],
+}
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigint(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+}
+
+/// Every method of `o`, one after the other on the same seeds, then the
+/// combined table, the JSON and the figures.
+pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
+    let mut runs = Vec::new();
+    for &method in &o.methods {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            break;
+        }
+        if o.methods.len() > 1 {
+            eprintln!("== {}", method.name());
+        }
+        runs.push(eval_one(&o, method)?);
+    }
+    let summaries: Vec<EvalSummary> = runs.iter().map(|r| r.summary.clone()).collect();
+    print_summary(&summaries);
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    if let Some(path) = o.json {
+        let text = match runs.as_slice() {
+            [one] => serde_json::to_string_pretty(&OneMethodJson {
+                summary: &one.summary,
+                command: &command,
+                episodes: &one.episodes,
+            })?,
+            _ => serde_json::to_string_pretty(&MethodsJson {
+                command: &command,
+                runs: &runs,
+            })?,
+        };
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(dir) = o.plot_dir {
+        let region = ndap_daemon::planning::load_region(&o.config.planner.policy_weights).ok();
+        write_figures(&runs, region.as_ref(), o.config.task.name.name(), dir)?;
+    }
+    Ok(runs)
+}
+
+/// `success_by_method.svg` and one `initial_poses_<label>.svg` per run.
+pub fn write_figures(
+    runs: &[MethodRun],
+    region: Option<&ndap_models::region::SupportRegion>,
+    task: &str,
+    dir: &Path,
+) -> Result<()> {
+    crate::plots::ensure_dir(dir)?;
+    let summaries: Vec<EvalSummary> = runs.iter().map(|r| r.summary.clone()).collect();
+    let path = dir.join("success_by_method.svg");
+    let n = summaries.iter().map(|s| s.episodes).max().unwrap_or(0);
+    crate::plots::success_by_method(
+        &summaries,
+        &format!("{task}: success by method ({n} episodes)"),
+        &path,
+    )?;
+    println!("wrote {}", path.display());
+    for r in runs {
+        let slug: String = r
+            .summary
+            .label
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let path = dir.join(format!("initial_poses_{slug}.svg"));
+        let s = &r.summary;
+        crate::plots::initial_pose_map(
+            &r.episodes,
+            region,
+            &format!(
+                "{}: success {:.2} over {} episodes",
+                s.label, s.success_rate, s.episodes
+            ),
+            &path,
+        )?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
+    let mut config = o.config.clone();
+    config.planner.method = method;
+    let support = o.region == "support";
+    if !support {
+        config.task = parse_region(o.region, &config)?;
+    }
+    if let Some(t) = o.seconds {
+        if !(1.0..=600.0).contains(&t) {
+            bail!("--seconds {t}: must be in 1..=600");
+        }
+        config.task.max_seconds = t;
+    }
+    let region = if o.watch_region {
+        Some(ndap_daemon::planning::load_region(
+            &config.planner.policy_weights,
+        )?)
+    } else {
+        None
+    };
+    if o.oracle && method != PlannerMethod::Mppi {
+        bail!(
+            "--dynamics oracle: only with --method mppi (NDAP's MPPI plans on the learned model)"
+        );
+    }
+    if o.stop_in_region && region.is_none() {
+        bail!("--stop-in-region needs --watch-region (the region to stop in)");
+    }
+    // Load once up front: a bad file fails before any episode runs.
+    let sampler = o.sampler.as_ref();
+    let make = || -> Result<Box<dyn Planner>> {
+        Ok(if o.oracle {
+            Box::new(ndap_tools::oracle::oracle_mppi(&config)?)
+        } else {
+            load_planner_with(&config, sampler)?
+        })
+    };
+    make().context("cannot load the planner")?;
+    if !o.oracle {
+        report_mppi_budget(&config);
+    }
+    let (episodes, support_draws) = if support {
+        let r = ndap_daemon::planning::load_region(&config.planner.policy_weights)
+            .context("--region support draws from the policy's support region")?;
+        let (e, rejected) = support_initial_states(&config.task, &r, o.seed, o.episodes)?;
+        eprintln!(
+            "  --region support: {} starts drawn uniformly from R (hull of {} demo starts + {} mm), \
+             {rejected} draws rejected",
+            e.len(),
+            r.len(),
+            r.margin_mm
+        );
+        (
+            e,
+            Some(SupportDraws {
+                accepted: o.episodes,
+                rejected,
+            }),
+        )
+    } else {
+        (initial_states(&config.task, o.seed, o.episodes), None)
+    };
+    // SAFETY: the handler only stores to an atomic.
+    unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
+    let results = run_parallel(
+        &EpisodeBatch {
+            config: &config,
+            episodes: &episodes,
+            threads: o.threads,
+            record: false,
+            region: region.as_ref(),
+            stop_in_region: o.stop_in_region,
+        },
+        || make().expect("loaded once already"),
+        &|_, r: &EpisodeResult| {
+            eprintln!(
+                "  seed {:>5}: {} max coverage {:.3}{}{}",
+                r.seed,
+                if r.success { "success" } else { "failure" },
+                r.max_coverage,
+                r.time_to_success_s
+                    .map(|t| format!(" in {t:.1} s"))
+                    .unwrap_or_default(),
+                match r.entered_region_s {
+                    Some(t) => format!(", entered R at {t:.1} s"),
+                    None if r.inside_region_at_end.is_some() => ", never in R".into(),
+                    None => String::new(),
+                }
+            )
+        },
+        &INTERRUPTED,
+    )?;
+    let done: Vec<&EpisodeResult> = results.iter().flatten().collect();
+    if done.is_empty() {
+        bail!("no episode finished");
+    }
+    let n = done.len() as f64;
+    let successes: Vec<f64> = done.iter().filter_map(|r| r.time_to_success_s).collect();
+    let weights = match method {
+        PlannerMethod::Dp => config.planner.policy_weights.clone(),
+        PlannerMethod::Mppi if o.oracle => "oracle (the simulator's physics)".into(),
+        PlannerMethod::Mppi => config.planner.dynamics_weights.clone(),
+        PlannerMethod::Ndap => format!(
+            "{} + {}",
+            config.planner.policy_weights, config.planner.dynamics_weights
+        ),
+    };
+    let summary = EvalSummary {
+        label: match &o.label {
+            Some(l) if o.methods.len() > 1 => format!("{l} {}", method.name()),
+            Some(l) => l.clone(),
+            None => method.name().into(),
+        },
+        method: method.name().into(),
+        task: config.task.name.name().into(),
+        weights,
+        reset: if support {
+            "support".into()
+        } else {
+            describe_reset(&config.task)
+        },
+        support_draws,
+        episodes: done.len(),
+        success_rate: done.iter().filter(|r| r.success).count() as f64 / n,
+        mean_max_coverage: done.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+        mean_time_to_success_s: (!successes.is_empty())
+            .then(|| successes.iter().sum::<f64>() / successes.len() as f64),
+        planner_errors: done.iter().map(|r| r.planner_errors).sum(),
+        reflex_stops: done.iter().filter(|r| r.reflex_stop).count(),
+        entered_region_rate: region
+            .as_ref()
+            .map(|_| done.iter().filter(|r| r.entered_region_s.is_some()).count() as f64 / n),
+        inside_region_at_end_rate: region.as_ref().map(|_| {
+            done.iter()
+                .filter(|r| r.inside_region_at_end == Some(true))
+                .count() as f64
+                / n
+        }),
+        mean_time_to_region_s: {
+            let t: Vec<f64> = done.iter().filter_map(|r| r.entered_region_s).collect();
+            (!t.is_empty()).then(|| t.iter().sum::<f64>() / t.len() as f64)
+        },
+        seconds_per_episode: config.task.max_seconds,
+        interrupted: INTERRUPTED.load(Ordering::SeqCst),
+    };
+    Ok(MethodRun {
+        summary,
+        episodes: done.into_iter().cloned().collect(),
+    })
+}
+
+/// Prints whether the configured MPPI would fit ndapd's planner period on
+/// this machine. Lockstep evaluation is not timed, so a setting that does
+/// not fit still runs, with a warning: ndapd refuses it at start-up.
+fn report_mppi_budget(config: &Config) {
+    match ndap_daemon::planning::check_mppi_budget(config) {
+        Ok(Some(b)) => eprintln!(
+            "mppi: {} sample-steps per replan, fastest replan {:.1} ms ({:.0} % of the {:.0} ms period, {:.0} sample-steps/s)",
+            b.sample_steps,
+            b.replan_s * 1e3,
+            b.load() * 100.0,
+            b.period_s * 1e3,
+            b.sample_steps_per_s
+        ),
+        Ok(None) => {}
+        Err(e) => eprintln!(
+            "warning: {e}
+  (lockstep evaluation is not timed, so it runs anyway; ndapd refuses this setting)"
+        ),
+    }
+}
+
+/// `ndap plot`: the figures of `ndap eval --plot` from saved JSON files.
+pub fn plot_files(files: &[std::path::PathBuf], policy: Option<&str>, dir: &Path) -> Result<()> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum EvalFile {
+        Several { runs: Vec<MethodRun> },
+        One(Box<MethodRun>),
+    }
+    let mut runs = Vec::new();
+    for f in files {
+        let bytes = std::fs::read(f).with_context(|| format!("cannot read {}", f.display()))?;
+        match serde_json::from_slice::<EvalFile>(&bytes) {
+            Ok(EvalFile::Several { runs: r }) => runs.extend(r),
+            Ok(EvalFile::One(r)) => runs.push(*r),
+            Err(e) => bail!(
+                "{}: not an `ndap eval --json` file ({e}); expected `summary` and `episodes`, or `runs`",
+                f.display()
+            ),
+        }
+    }
+    let region = policy
+        .map(ndap_daemon::planning::load_region)
+        .transpose()
+        .context("--policy")?;
+    let task = runs
+        .first()
+        .map(|r| r.summary.task.clone())
+        .filter(|t| !t.is_empty())
+        .unwrap_or_else(|| "push-t".into());
+    write_figures(&runs, region.as_ref(), &task, dir)
+}
+
+pub fn print_summary(rows: &[EvalSummary]) {
+    println!(
+        "\n{:<24} {:<6} {:>8} {:>9} {:>13} {:>10}  reset",
+        "label", "method", "episodes", "success", "mean max cov", "t success"
+    );
+    for s in rows {
+        println!(
+            "{:<24} {:<6} {:>8} {:>9.3} {:>13.3} {:>10}  {}{}",
+            s.label,
+            s.method,
+            s.episodes,
+            s.success_rate,
+            s.mean_max_coverage,
+            s.mean_time_to_success_s
+                .map(|t| format!("{t:.1} s"))
+                .unwrap_or_else(|| "-".into()),
+            s.reset,
+            if s.interrupted { " (interrupted)" } else { "" }
+        );
+        if let Some(entered) = s.entered_region_rate {
+            println!(
+                "{:<24} reach R within {:.0} s: {:.3} (inside at the end {:.3}, mean time {})",
+                "",
+                s.seconds_per_episode,
+                entered,
+                s.inside_region_at_end_rate.unwrap_or(0.0),
+                s.mean_time_to_region_s
+                    .map_or("-".into(), |t| format!("{t:.1} s"))
+            );
+        }
+    }
+}

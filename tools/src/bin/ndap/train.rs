@@ -1,0 +1,369 @@
+//! `ndap train dp|distill|dynamics`: candle training, safetensors out.
+
+use anyhow::{Context, Result, bail};
+use ndap_models::data::TrajectorySet;
+use ndap_models::engine::{EngineRun, train_dp_engine};
+use ndap_models::obs::TaskState;
+use ndap_models::policy::distill::{DistillOptions, distill_rounds_on};
+use ndap_models::policy::file::TrainedPolicy;
+use ndap_models::policy::train::{TrainLength, TrainOptions, train_dp};
+use ndap_models::region::SupportRegion;
+use ndap_models::tube::StateTube;
+use std::path::Path;
+
+pub fn load_set(path: &Path, kind: &str) -> Result<TrajectorySet> {
+    let set = TrajectorySet::load(path)?;
+    if set.meta.kind != kind {
+        bail!(
+            "{}: holds {:?}, expected {kind:?} (make one with `ndap collect {kind}`)",
+            path.display(),
+            set.meta.kind
+        );
+    }
+    if set.episodes.is_empty() {
+        bail!("{}: no episodes", path.display());
+    }
+    Ok(set)
+}
+
+/// R of a demonstration set: the hull of its initial block poses.
+pub fn support_region(set: &TrajectorySet, margin_mm: f64) -> Result<SupportRegion> {
+    let poses: Vec<_> = set
+        .episodes
+        .iter()
+        .map(|e| TaskState::from_row(&e.states[0]).block)
+        .collect();
+    Ok(SupportRegion::from_poses(&poses, margin_mm)?)
+}
+
+/// Which trainer runs, and the engine's threads and checkpoints.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EngineArgs {
+    /// `engine` (the hand-written backward, default) or `candle` (the
+    /// reference path).
+    #[arg(long, default_value = "engine", value_parser = ["engine", "candle"])]
+    pub engine: String,
+    /// Worker threads of the engine (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Write a checkpoint here every --checkpoint-minutes and at the end.
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Continue from --checkpoint (bit for bit).
+    #[arg(long, requires = "checkpoint")]
+    pub resume: bool,
+}
+
+impl Default for EngineArgs {
+    /// The engine on every core, no checkpoints (what the CLI defaults to).
+    fn default() -> Self {
+        Self {
+            engine: "engine".into(),
+            threads: None,
+            checkpoint: None,
+            checkpoint_minutes: 5.0,
+            resume: false,
+        }
+    }
+}
+
+impl EngineArgs {
+    /// The engine settings, or `None` for the candle path.
+    fn run(&self) -> Result<Option<EngineRun>> {
+        if self.engine == "candle" {
+            if self.checkpoint.is_some() {
+                bail!("--checkpoint: only the engine (--engine engine) checkpoints");
+            }
+            return Ok(None);
+        }
+        let mut run = EngineRun::all_cores();
+        if let Some(t) = self.threads {
+            if t == 0 {
+                bail!("--threads must be at least 1");
+            }
+            run.threads = t;
+        }
+        if !(self.checkpoint_minutes > 0.0 && self.checkpoint_minutes.is_finite()) {
+            bail!(
+                "--checkpoint-minutes {} must be > 0",
+                self.checkpoint_minutes
+            );
+        }
+        run.checkpoint_every = std::time::Duration::from_secs_f64(60.0 * self.checkpoint_minutes);
+        run.checkpoint = self.checkpoint.clone();
+        if self.resume {
+            run.resume = self.checkpoint.clone();
+        }
+        Ok(Some(run))
+    }
+}
+
+pub struct DpArgs<'a> {
+    pub data: &'a Path,
+    pub out: &'a Path,
+    pub steps: Option<usize>,
+    pub epochs: Option<usize>,
+    pub batch: Option<usize>,
+    pub lr: Option<f64>,
+    pub seed: u64,
+    pub tiny: bool,
+    pub down_dims: Option<Vec<usize>>,
+    pub region_margin_mm: f64,
+    /// Width of the demonstrations' state tube (scaled mm).
+    pub tube_margin_mm: f64,
+    pub demos: Option<usize>,
+    pub engine: EngineArgs,
+}
+
+pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
+    let mut set = load_set(a.data, "demos")?;
+    if let Some(n) = a.demos {
+        if n == 0 || n > set.episodes.len() {
+            bail!(
+                "--demos {n}: {} holds {} demonstrations",
+                a.data.display(),
+                set.episodes.len()
+            );
+        }
+        // The first n: data-efficiency runs use nested subsets.
+        set.episodes.truncate(n);
+    }
+    let mut opts = if a.tiny {
+        TrainOptions::tiny()
+    } else {
+        TrainOptions::default()
+    };
+    opts.task = set.meta.task.clone();
+    if let Some(s) = a.steps {
+        opts.optim.length = TrainLength::Steps(s);
+    }
+    if let Some(e) = a.epochs {
+        opts.optim.length = TrainLength::Epochs(e);
+    }
+    if let Some(b) = a.batch {
+        opts.optim.batch_size = b;
+    }
+    if let Some(lr) = a.lr {
+        opts.optim.lr = lr;
+    }
+    if let Some(d) = &a.down_dims {
+        opts.unet.down_dims = d.clone();
+    }
+    opts.optim.seed = a.seed;
+    let region = support_region(&set, a.region_margin_mm)?;
+    println!(
+        "train dp: {} demos, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
+        set.episodes.len(),
+        set.total_actions(),
+        opts.unet.down_dims,
+        opts.unet.n_params(),
+        opts.optim.length,
+        opts.optim.batch_size
+    );
+    let mut policy = match a.engine.run()? {
+        Some(run) => {
+            println!(
+                "engine: {} threads, {} kernels",
+                run.threads,
+                run.isa.name()
+            );
+            train_dp_engine(&opts, &set, &run, true)?
+        }
+        None => train_dp(&opts, &set, true)?,
+    };
+    policy.meta.support_region = Some(serde_json::to_string(&region)?);
+    policy.meta.state_tube = Some(state_tube_json(&set, a.tube_margin_mm)?);
+    policy.save(a.out)?;
+    let s = &policy.meta.training_summary;
+    println!(
+        "wrote {}: {} steps in {:.0} s, loss {:.4} -> {:.4}; support region of {} demos, s_R = ({:.1} mm, {:.1} mm, {:.1}°)",
+        a.out.display(),
+        s.steps,
+        s.seconds,
+        s.first_loss,
+        s.final_loss,
+        region.len(),
+        region.center().x * 1e3,
+        region.center().y * 1e3,
+        region.center().theta.to_degrees()
+    );
+    Ok(policy)
+}
+
+/// Default width of the demonstrations' state tube (scaled mm): NDAP's
+/// fallback fires only this far from every demo state (docs/planner.md).
+pub const DEFAULT_TUBE_MARGIN_MM: f64 = 30.0;
+
+/// The state tube of a demonstration set, as the policy file stores it.
+pub fn state_tube_json(set: &TrajectorySet, margin_mm: f64) -> Result<String> {
+    Ok(serde_json::to_string(&StateTube::from_demos(
+        set, margin_mm,
+    )?)?)
+}
+
+pub struct TubeArgs<'a> {
+    pub policy: &'a Path,
+    pub data: &'a Path,
+    pub margin_mm: f64,
+}
+
+/// `ndap train tube`: stores the state tube of the demonstrations a policy
+/// was trained on in its file (for files trained before the tube existed).
+/// Refuses demonstrations other than the policy's own (by content hash).
+pub fn tube(a: &TubeArgs) -> Result<()> {
+    let mut policy = TrainedPolicy::load(a.policy)?;
+    let mut set = load_set(a.data, "demos")?;
+    // A policy trained with `--demos N` recorded the hash of the first N.
+    if set.content_hash() != policy.meta.data_hash && policy.meta.n_demos < set.episodes.len() {
+        set.episodes.truncate(policy.meta.n_demos);
+    }
+    if set.content_hash() != policy.meta.data_hash {
+        bail!(
+            "{}: not the demonstrations {} was trained on (content hash {}…, the policy records {}…); pass the file it was trained on",
+            a.data.display(),
+            a.policy.display(),
+            &set.content_hash()[..12],
+            policy.meta.data_hash.get(..12).unwrap_or("?")
+        );
+    }
+    let tube = StateTube::from_demos(&set, a.margin_mm)?;
+    policy.meta.state_tube = Some(serde_json::to_string(&tube)?);
+    policy.save(a.policy)?;
+    println!(
+        "wrote {}: state tube of {} demos ({} poses), margin {} mm",
+        a.policy.display(),
+        set.episodes.len(),
+        tube.len(),
+        a.margin_mm
+    );
+    Ok(())
+}
+
+pub struct DistillArgs<'a> {
+    pub teacher: &'a Path,
+    pub data: &'a Path,
+    pub out2: &'a Path,
+    pub out1: &'a Path,
+    pub steps_per_round: Option<usize>,
+    pub batch: Option<usize>,
+    pub seed: u64,
+    pub tiny: bool,
+    pub engine: EngineArgs,
+}
+
+/// Progressive rounds from the teacher's DDIM sampler down to one step;
+/// writes the 2-step and the 1-step students.
+pub fn distill(a: &DistillArgs) -> Result<()> {
+    let teacher = TrainedPolicy::load(a.teacher)?;
+    let set = load_set(a.data, "demos")?;
+    let mut opts = if a.tiny {
+        DistillOptions::tiny()
+    } else {
+        DistillOptions::default()
+    };
+    opts.target_nfe = 1;
+    opts.optim.seed = a.seed;
+    if let Some(s) = a.steps_per_round {
+        opts.optim.length = TrainLength::Steps(s);
+        // The first round re-parameterises the ε-teacher as a v-student on
+        // the teacher's own timesteps; it has the most to learn, so twice
+        // a halving round's steps.
+        opts.reparam_length = TrainLength::Steps(2 * s);
+    }
+    if let Some(b) = a.batch {
+        opts.optim.batch_size = b;
+    }
+    if a.engine.checkpoint.is_some() {
+        bail!("--checkpoint: distillation rounds do not checkpoint yet");
+    }
+    let run = a.engine.run()?;
+    let mut rounds = distill_rounds_on(&teacher, &opts, &set, true, run.as_ref())?;
+    let region = teacher.meta.support_region.clone();
+    let tube = teacher.meta.state_tube.clone();
+    let mut wrote = 0;
+    for student in rounds.iter_mut() {
+        student.meta.support_region = region.clone();
+        student.meta.state_tube = tube.clone();
+        let out = match student.meta.sampler.nfe() {
+            2 => a.out2,
+            1 => a.out1,
+            _ => continue,
+        };
+        student
+            .save(out)
+            .with_context(|| format!("cannot write {}", out.display()))?;
+        wrote += 1;
+        println!(
+            "wrote {}: {}-step student {:?}",
+            out.display(),
+            student.meta.sampler.nfe(),
+            student.meta.sampler.timesteps
+        );
+    }
+    if wrote != 2 {
+        bail!("distillation did not produce both a 2-step and a 1-step student");
+    }
+    Ok(())
+}
+
+pub struct DynamicsArgs<'a> {
+    pub data: &'a Path,
+    pub held_out: Option<&'a Path>,
+    pub out: &'a Path,
+    pub steps: Option<usize>,
+    pub batch: Option<usize>,
+    pub hidden: Option<Vec<usize>>,
+    pub seed: u64,
+    pub tiny: bool,
+}
+
+/// The dynamics MLP on random interactions; reports the 1- and 10-step
+/// open-loop errors on held-out episodes next to zero motion.
+pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
+    use ndap_models::dynamics::eval::evaluate;
+    use ndap_models::dynamics::train::{TrainOptions as DynOptions, train_dynamics};
+    let set = load_set(a.data, "interactions")?;
+    let mut opts = DynOptions::default();
+    if a.tiny {
+        opts.hidden = vec![32, 32];
+        opts.steps = 60;
+        opts.batch = 32;
+        opts.warmup_steps = 5;
+    }
+    if let Some(s) = a.steps {
+        opts.steps = s;
+    }
+    if let Some(b) = a.batch {
+        opts.batch = b;
+    }
+    if let Some(h) = &a.hidden {
+        opts.hidden = h.clone();
+    }
+    opts.seed = a.seed;
+    println!(
+        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}",
+        set.episodes.len(),
+        set.total_actions(),
+        opts.hidden,
+        opts.steps,
+        opts.batch
+    );
+    let (model, summary) = train_dynamics(&opts, &set, true)?;
+    model.save(a.out)?;
+    println!(
+        "wrote {}: final train loss {:.4}, validation rollout loss {:.4} (zero motion {:.4}), {:.0} s",
+        a.out.display(),
+        summary.final_train_loss,
+        summary.val_loss,
+        summary.val_baseline_loss,
+        summary.seconds
+    );
+    if let Some(h) = a.held_out {
+        let held = load_set(h, "interactions")?;
+        println!("held-out episodes: {}", h.display());
+        evaluate(&model, &held).print_table();
+    }
+    Ok(())
+}

@@ -219,7 +219,7 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         "--data",
         &s(&demos),
         "--demos",
-        "1,3",
+        "3",
         "--tiny",
         "--steps",
         "10",
@@ -236,9 +236,9 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         serde_json::from_str(&std::fs::read_to_string(eff.join("efficiency.json")).unwrap())
             .unwrap_or_else(|e| panic!("{e}\n{out}"));
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 2);
-    assert_eq!(rows[0]["demos"], 1);
-    assert_eq!(rows[1]["ndap"]["method"], "ndap");
+    assert_eq!(rows.len(), 1);
+    assert_eq!(rows[0]["demos"], 3);
+    assert_eq!(rows[0]["ndap"]["method"], "ndap");
     assert!(eff.join("dp_3demos.safetensors").exists());
     assert!(
         std::fs::read_to_string(eff.join("data_efficiency.svg"))
@@ -250,12 +250,26 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         "--data",
         &s(&demos),
         "--demos",
-        "1,5",
+        "3,5",
         "--out",
         &s(&eff),
     ]);
     assert!(
         !success && out.contains("holds 3 demonstrations") && out.contains("ndap collect demos"),
+        "{out}"
+    );
+    // One demonstration leaves R without an inside for MPPI to plan into.
+    let (success, out) = ndap(&[
+        "efficiency",
+        "--data",
+        &s(&demos),
+        "--demos",
+        "1,3",
+        "--out",
+        &s(&eff),
+    ]);
+    assert!(
+        !success && out.contains("--demos 1") && out.contains("at least 3"),
         "{out}"
     );
 

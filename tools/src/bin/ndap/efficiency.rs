@@ -21,7 +21,7 @@ pub struct EfficiencyArgs {
     #[arg(long)]
     pub data: PathBuf,
     /// Numbers of demonstrations.
-    #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,30")]
+    #[arg(long, value_delimiter = ',', default_value = "3,5,10,30")]
     pub demos: Vec<usize>,
     #[arg(long, default_value = "push-t")]
     pub task: String,
@@ -88,7 +88,15 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
         bail!("--episodes and --steps must be ≥ 1");
     }
     if o.demos.is_empty() || o.demos.contains(&0) {
-        bail!("--demos: give counts ≥ 1, e.g. 1,3,5,10,30");
+        bail!("--demos: give counts ≥ 3, e.g. 3,5,10,30");
+    }
+    if let Some(&n) = o.demos.iter().find(|&&n| n < 3) {
+        // NDAP plans into R, the hull of the demos' starts in (x, y, θ):
+        // fewer than 3 starts leave it without an inside (docs/planner.md).
+        bail!(
+            "--demos {n}: NDAP plans into R, the hull of the demonstrations' starts, \
+             which needs at least 3 of them (x, y, θ); give counts ≥ 3, e.g. 3,5,10,30"
+        );
     }
     let available = train::load_set(&o.data, "demos")?.episodes.len();
     if let Some(&n) = o.demos.iter().find(|&&n| n > available) {

@@ -37,6 +37,10 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     ndap_rt::signals::install_termination_handlers();
     ndap_rt::signals::install_reload_handler();
 
+    // The allocator before anything allocates much: the models' buffers
+    // then come from the one heap that is never trimmed.
+    let mut report = RtReport::default();
+    rt_setup::configure_malloc(&mut report);
     // The planner first: a missing or mismatched model stops start-up
     // here, before any port or thread exists.
     let planner = crate::planning::load_planner(&config).context("cannot load the planner")?;
@@ -59,7 +63,6 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         thread_driver = Some(driver);
     }
 
-    let mut report = RtReport::default();
     rt_setup::lock_memory(&mut report);
 
     let shared: &'static Shared = Shared::leak_new();

@@ -1,49 +1,72 @@
 #!/usr/bin/env python3
 """An example robot driver for ndapd, written in Python with the `iceoryx2`
-package from PyPI.
+package from PyPI, from ``docs/wire.md`` and ``docs/frames.md`` alone.
 
 It plays the robot for the **gantry2** profile: a 2-axis XY stage whose two
-prismatic joints *are* the pusher's table-frame x and y, in metres. Each tick
-(1 kHz by default) it
+prismatic joints *are* the pusher's table-frame x and y, in metres, next to
+an object tracker that reports the T-block's pose. Each tick (1 kHz by
+default) it
 
 1. takes the newest ``JointCommand`` from ``ndap/<instance>/command``,
    validates it (ABI version, joint count, finite values, joint limits, a
-   sequence that does not go backwards) and applies its ``q`` -- this
+   sequence that does not go backwards; the daemon's ``seq`` counts control
+   periods, so it may jump by more than one) and applies its ``q`` -- this
    "robot" is a perfect servo, so its position becomes the commanded one;
 2. publishes a ``RobotState`` on ``ndap/<instance>/state`` (ABI version 1,
    ``n_joints`` 2, a ``seq`` that increases by one per state, a
-   CLOCK_MONOTONIC ``stamp_ns``, the joints, ``ee_xy = q``, and the ``seq``
-   of the last command applied);
+   CLOCK_MONOTONIC ``stamp_ns``, the joints, ``ee_xy = q``, the object's
+   pose with ``object_valid = 1``, the ``episode`` and the ``seq`` of the
+   last command applied);
 3. notifies ``ndap/<instance>/state-event``, which wakes a daemon that runs
    with ``loop.trigger = "state"``.
 
+The object: this stage has no physics and no camera, so the T-block stays
+where ``--object X Y THETA`` puts it (the T's body origin in the table
+frame, m and rad; docs/frames.md), reported as a tracker would report it.
+ndapd's planner runs only on a valid object pose: with ``object_valid = 0``
+``ndapctl start`` is refused.
+
+Resets: with ``--reset-every S`` the driver puts the stage back at
+``--start`` every S seconds, as a person resetting the scene would, and
+bumps ``episode`` in the same state: a changed ``episode`` is what tells
+ndapd to restart its trajectory from the measured joints instead of
+commanding a jump back.
+
 When it stops (``--seconds`` elapsed, SIGINT or SIGTERM) it prints one JSON
-line on stdout: ticks, commands applied and rejected, and the final ``q``.
+line on stdout: ticks, commands applied and rejected, episodes and the
+final ``q``.
 
 Run it next to a daemon::
 
     pip install iceoryx2==0.10.0        # the same version as the Rust crate
     python3 daemon/examples/python_driver.py --instance default --start 0.1 0.1
+    ndapctl check-driver --config config/gantry2.toml   # what ndapd would make of it
     ndapd --config config/gantry2.toml &
     ndapctl goto 300 200                # mm, table frame
+    ndapctl start push-t                # the planner pushes the (tracked) T
 
-The wire ABI is documented in ``docs/wire.md``. The ctypes structures below
-mirror its tables field by field, and ``check_layout`` compares them with the
-tables parsed from that document at start-up (and with ``--self-check``), so
-a change to the ABI that is not mirrored here stops the driver instead of
-corrupting messages.
+The ctypes structures below mirror the tables of ``docs/wire.md`` field by
+field, and ``check_layout`` compares them with the tables parsed from that
+document at start-up (and with ``--self-check``), so a change to the ABI
+that is not mirrored here stops the driver instead of corrupting messages.
 
-Rules a client must keep, or iceoryx2 refuses it (or, worse, accepts it with
-weaker guarantees):
+Rules a client must keep (docs/wire.md, "Services"), or iceoryx2 refuses it
+(or, worse, accepts it with weaker guarantees):
 
 - The payload type names (``ndap::RobotState``, ``ndap::JointCommand``),
   sizes and alignments must be exactly those of the Rust types.
 - Whoever opens a service first *creates* it, so every peer opens with the
-  very settings ``rt-core/src/ipc.rs`` uses (see ``open_ports``). A weaker
-  setting would fail the daemon's open; a command service created with more
-  than one publisher would let a second commander in.
-- The Python package and the Rust crate must be the same iceoryx2 release:
-  the shared-memory layout of iceoryx2 itself is not stable across releases.
+  same settings (see ``open_ports``): both ``state`` and ``command`` allow
+  one publisher. A weaker setting would fail the daemon's open; a command
+  service created with more than one publisher would let a second
+  commander in.
+- The Python package and the Rust crate must be the same iceoryx2 release
+  (0.10.0): the shared-memory layout of iceoryx2 itself is not stable
+  across releases.
+- Scheduling (docs/operations.md, "Scheduling"): ndapd stops the robot when
+  no fresh state comes for ``safety.stale_cycles`` cycles (50 ms by
+  default). Run the driver at SCHED_FIFO where you can (``chrt -f 80``);
+  at SCHED_OTHER it must not share its core with other busy real-time work.
 """
 
 from __future__ import annotations
@@ -218,6 +241,8 @@ N_JOINTS = 2
 Q_MIN = (-0.010, -0.010)  # m
 Q_MAX = (0.522, 0.522)  # m
 DQ_MAX = (1.0, 1.0)  # m/s
+# docs/frames.md: the table is [0, 0.512]^2 m.
+TABLE_M = 0.512
 
 
 def validate_command(c: JointCommand) -> str | None:
@@ -325,9 +350,13 @@ class Ports:
 
 
 class Gantry:
-    """A perfect-servo XY stage: its position is the last valid command."""
+    """A perfect-servo XY stage (its position is the last valid command)
+    and the tracked pose of the T-block next to it."""
 
-    def __init__(self, start: tuple[float, float]):
+    def __init__(self, start: tuple[float, float], object_pose: tuple[float, float, float]):
+        self.start = list(start)
+        self.object_pose = list(object_pose)
+        self.episode = 0
         self.q = list(start)
         self.dq = [0.0, 0.0]
         self.applied = 0
@@ -376,6 +405,14 @@ class Gantry:
         self.missed += 1
         self.total_missed += 1
 
+    def reset(self) -> None:
+        """Puts the stage back at its start, as a person resetting the scene
+        would, and starts a new episode: the ``episode`` change in the next
+        state tells ndapd to continue from the measured joints."""
+        self.q = list(self.start)
+        self.dq = [0.0, 0.0]
+        self.episode += 1
+
     def fill(self, s: RobotState, seq: int, applied_now: bool) -> None:
         """Writes this tick's state into ``s`` (every field the driver owns;
         the rest stay 0 from construction)."""
@@ -386,7 +423,12 @@ class Gantry:
             s.q[i] = self.q[i]
             s.dq[i] = self.dq[i]
             s.ee_xy[i] = self.q[i]  # gantry2: forward kinematics is the identity
-        s.object_valid = 0  # no object tracking on this robot
+        # The T's body origin (not its centre of gravity) in the table
+        # frame, m and rad, and a flag saying it is a measurement.
+        for i in range(3):
+            s.object_pose[i] = self.object_pose[i]
+        s.object_valid = 1
+        s.episode = self.episode
         s.last_command_seq = self.last_command_seq
         s.rejected_commands = min(self.rejected, 0xFFFFFFFF)
         s.missed_commands = min(self.missed, 0xFFFFFFFF)
@@ -397,13 +439,16 @@ class Gantry:
         s.stamp_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
-def run(args: argparse.Namespace) -> dict:
+def run(args: argparse.Namespace, tamper=None) -> dict:
+    """Runs the driver until ``--seconds`` or a signal. ``tamper(state,
+    robot, tick)``, if given, may change each state right before it is
+    published (tests/drivers/faulty_driver.py breaks the rules with it)."""
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
 
     ports = Ports(args.instance)
-    robot = Gantry((args.start[0], args.start[1]))
+    robot = Gantry((args.start[0], args.start[1]), tuple(args.object))
     state = RobotState()  # zero-initialised, reused every tick
     print(
         f"python_driver: gantry2 robot on instance '{args.instance}' at "
@@ -416,13 +461,21 @@ def run(args: argparse.Namespace) -> dict:
     period_ns = round(1e9 / args.rate)
     start_ns = clock()
     end_ns = start_ns + round(args.seconds * 1e9) if args.seconds > 0 else None
+    reset_ns = round(args.reset_every * 1e9) if args.reset_every > 0 else None
+    next_reset = start_ns + reset_ns if reset_ns else None
     deadline = start_ns
     ticks = late_ticks = 0
     try:
         while not stop and (end_ns is None or deadline < end_ns):
             applied_now = robot.apply(ports.newest_command())
+            if next_reset is not None and deadline >= next_reset:
+                robot.reset()
+                applied_now = False
+                next_reset += reset_ns
             ticks += 1
             robot.fill(state, ticks, applied_now)
+            if tamper is not None:
+                tamper(state, robot, ticks)
             ports.publish(state)
 
             # Absolute deadlines; when late, skip the missed ticks (never
@@ -445,13 +498,16 @@ def run(args: argparse.Namespace) -> dict:
         "last_reject_reason": robot.last_reject_reason,
         "total_missed_commands": robot.total_missed,
         "late_ticks": late_ticks,
+        "episodes": robot.episode + 1,
         "last_command_seq": robot.last_command_seq,
         "seconds": round((clock() - start_ns) * 1e-9, 3),
         "final_q": robot.q,
     }
 
 
-def main() -> int:
+def main(argv: list[str] | None = None, tamper=None) -> int:
+    """The command line (``argv``, default ``sys.argv[1:]``); ``tamper`` is
+    passed to ``run``."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--instance", default="default", help="ndap instance (config ipc.instance)")
     p.add_argument("--seconds", type=float, default=0.0, help="run time; 0: until SIGINT/SIGTERM")
@@ -464,15 +520,37 @@ def main() -> int:
         metavar=("X", "Y"),
         help="start position, m (table frame; default: the table centre)",
     )
+    p.add_argument(
+        "--object",
+        nargs=3,
+        type=float,
+        default=(0.3, 0.2, 1.0),
+        metavar=("X", "Y", "THETA"),
+        help="the T-block's pose the tracker reports: body origin x, y (m) and angle (rad), table frame",
+    )
+    p.add_argument(
+        "--reset-every",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="put the stage back at --start and bump `episode` every S seconds (0: never)",
+    )
     p.add_argument("--wire-doc", type=Path, default=WIRE_DOC, help="docs/wire.md to check the layouts against")
     p.add_argument("--self-check", action="store_true", help="check the layouts against --wire-doc and exit")
-    args = p.parse_args()
+    args = p.parse_args(argv)
 
     if not 1.0 <= args.rate <= 10000.0:
         p.error(f"--rate {args.rate}: must be in 1..=10000 Hz")
     for i, v in enumerate(args.start):
         if not (math.isfinite(v) and Q_MIN[i] <= v <= Q_MAX[i]):
             p.error(f"--start: axis {i} = {v} m is outside {Q_MIN[i]}..{Q_MAX[i]}")
+    for name, v in zip(("X", "Y"), args.object[:2]):
+        if not (math.isfinite(v) and 0.0 <= v <= TABLE_M):
+            p.error(f"--object {name} = {v} m: must be on the table, 0..{TABLE_M} m")
+    if not math.isfinite(args.object[2]):
+        p.error(f"--object THETA = {args.object[2]}: must be a finite angle in rad")
+    if not (args.reset_every == 0.0 or 0.1 <= args.reset_every <= 3600.0):
+        p.error(f"--reset-every {args.reset_every}: must be 0 (never) or 0.1..=3600 s")
 
     if args.wire_doc.is_file():
         problems = check_layout(args.wire_doc)
@@ -491,9 +569,10 @@ def main() -> int:
     else:
         print(f"python_driver: warning: {args.wire_doc} not found; layouts not checked", file=sys.stderr)
 
-    summary = run(args)
+    summary = run(args, tamper)
     print(json.dumps(summary), flush=True)
     return 0
+
 
 
 if __name__ == "__main__":

@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""The example driver (daemon/examples/python_driver.py) with one rule of
+docs/wire.md broken on purpose, for the tests of `ndapctl check-driver`
+(tests/tests/check_driver.rs).
+
+    faulty_driver.py --fault NAME [python_driver.py options]
+
+Each fault is named after the check that must catch it (FAULTS below).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import sys
+import time
+from pathlib import Path
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "daemon" / "examples" / "python_driver.py"
+
+
+def load_example():
+    spec = importlib.util.spec_from_file_location("python_driver", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def object_invalid(s, robot, tick):
+    # What the example sent before issue 22: no object pose.
+    s.object_valid = 0
+
+
+def nan_tau(s, robot, tick):
+    s.tau[1] = math.nan
+
+
+def bad_abi(s, robot, tick):
+    s.abi_version = 2
+
+
+def seq_backwards(s, robot, tick):
+    # Every 500th state repeats an older sequence number.
+    if tick % 500 == 0:
+        s.seq = tick - 100
+
+
+def realtime_stamp(s, robot, tick):
+    s.stamp_ns = time.time_ns()  # CLOCK_REALTIME, not CLOCK_MONOTONIC
+
+
+def y_flip(s, robot, tick):
+    # The gym-pusht pixel frame taken as image rows: y flipped. The table
+    # frame has no flip (docs/frames.md).
+    s.ee_xy[1] = 0.512 - s.q[1]
+
+
+def object_mm(s, robot, tick):
+    for i in range(2):
+        s.object_pose[i] *= 1000.0  # mm instead of m
+
+
+def silent_reset(s, robot, tick):
+    # Every 0.5 s the stage is put elsewhere without a new `episode`.
+    if tick % 500 == 0:
+        robot.q = [robot.start[0] + 0.1 * ((tick // 500) % 2), robot.start[1]]
+        for i in range(2):
+            s.q[i] = s.ee_xy[i] = robot.q[i]
+
+
+def stall(s, robot, tick):
+    # A 120 ms hiccup every second: longer than ndapd's 50 ms stale window.
+    if tick % 1000 == 500:
+        time.sleep(0.12)
+
+
+FAULTS = {
+    "object_never_valid": object_invalid,
+    "not_finite": nan_tau,
+    "abi_version": bad_abi,
+    "seq_regressed": seq_backwards,
+    "stamp_not_monotonic_clock": realtime_stamp,
+    "ee_xy_not_fk": y_flip,
+    "object_outside_table": object_mm,
+    "teleport_without_episode": silent_reset,
+    "stale_gap": stall,
+}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], add_help=False)
+    p.add_argument("--fault", required=True, choices=sorted(FAULTS))
+    ours, rest = p.parse_known_args()
+    return load_example().main(rest, FAULTS[ours.fault])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

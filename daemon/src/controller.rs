@@ -55,6 +55,22 @@ pub struct Counters {
     pub source_changes: u64,
 }
 
+/// What the accepted states said about RUN's preconditions (status only).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StreamCounters {
+    /// Accepted states with `object_valid = 0`.
+    pub object_invalid_states: u64,
+    /// Changes of the robot's `episode` (each one resynchronised the
+    /// trajectory to the measured joints).
+    pub episode_changes: u64,
+}
+
+/// Why `start` is refused while the newest state carries no object pose:
+/// RUN would be accepted and then hold still, since the planner only runs
+/// on a valid pose (`Controller::task_state`).
+pub const START_NEEDS_OBJECT_POSE: &str = "no valid object pose (RobotState.object_valid = 0): \
+     the planner cannot run; send the object's pose (docs/wire.md)";
+
 /// Something worth a log line, recorded as plain data for the event ring.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
@@ -188,6 +204,9 @@ pub struct Controller {
     ik_q: [f64; MAX_DOF],
     command: JointCommand,
     counters: Counters,
+    /// What the status shows about the state stream. Not in the checkpoint:
+    /// no command depends on it.
+    stream: StreamCounters,
     /// Facts learned while computing the previous command, fed to the next
     /// supervisor step (the supervisor steps before the command is made).
     smoothing_failed: bool,
@@ -253,6 +272,7 @@ impl Controller {
                 ..JointCommand::zeroed()
             },
             counters: Counters::default(),
+            stream: StreamCounters::default(),
             smoothing_failed: false,
             stopped: false,
             goal_reached: false,
@@ -582,6 +602,32 @@ impl Controller {
         Ok(())
     }
 
+    /// What the accepted states said about RUN's preconditions.
+    pub fn stream_counters(&self) -> &StreamCounters {
+        &self.stream
+    }
+
+    /// The newest accepted state's `episode` and `object_valid`.
+    pub fn episode_and_object_valid(&self) -> (u32, u32) {
+        (self.episode, self.state.object_valid)
+    }
+
+    /// Why RUN's pusher is not moving right now, as
+    /// [`ndap_rt::wire::run_blocker`] bits (0: nothing is missing).
+    pub fn run_blockers(&self) -> u32 {
+        use ndap_rt::wire::run_blocker;
+        let mut bits = 0;
+        if !self.have_state {
+            bits |= run_blocker::NO_STATE;
+        } else if self.state.object_valid == 0 {
+            bits |= run_blocker::NO_OBJECT_POSE;
+        }
+        if self.supervisor.state() == SupervisorState::Run && self.chunk.is_none() {
+            bits |= run_blocker::NO_CHUNK;
+        }
+        bits
+    }
+
     /// Entries into RUN so far (the current RUN's number while in RUN).
     pub fn run_id(&self) -> u64 {
         self.run_id
@@ -683,6 +729,13 @@ impl Controller {
         events: &mut impl FnMut(Event),
     ) -> Result<(), &'static str> {
         let cycle = self.counters.cycles;
+        if matches!(request, Request::Start) && self.have_state && self.state.object_valid == 0 {
+            events(Event::Refused {
+                reason: START_NEEDS_OBJECT_POSE,
+                cycle,
+            });
+            return Err(START_NEEDS_OBJECT_POSE);
+        }
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
                 match request {
@@ -977,6 +1030,12 @@ impl Controller {
 
     fn accept(&mut self, s: &RobotState) {
         let new_episode = self.have_state && s.episode != self.episode;
+        if new_episode {
+            self.stream.episode_changes += 1;
+        }
+        if s.object_valid == 0 {
+            self.stream.object_invalid_states += 1;
+        }
         self.state = *s;
         self.have_state = true;
         self.episode = s.episode;
@@ -1019,6 +1078,9 @@ mod tests {
             state.n_joints = 2;
             state.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
             state.ee_xy = [state.q[0], state.q[1]];
+            // A tracked object, as RUN needs (`START_NEEDS_OBJECT_POSE`).
+            state.object_valid = 1;
+            state.object_pose = [0.3, 0.3, 0.5];
             Self {
                 controller: Controller::new(&config),
                 config,
@@ -1346,6 +1408,57 @@ mod tests {
             (first.cycle, first.field.as_str()),
             (150, "command.state_seq")
         );
+    }
+
+    #[test]
+    fn start_is_refused_without_an_object_pose_and_the_blockers_say_why() {
+        use ndap_rt::wire::run_blocker;
+        let mut rig = Rig::new();
+        assert_eq!(rig.controller.run_blockers(), run_blocker::NO_STATE);
+        rig.state.object_valid = 0;
+        rig.cycle(None);
+        assert_eq!(rig.controller.run_blockers(), run_blocker::NO_OBJECT_POSE);
+        assert_eq!(rig.request(Request::Start), Err(START_NEEDS_OBJECT_POSE));
+        assert!(rig.events.contains(&Event::Refused {
+            reason: START_NEEDS_OBJECT_POSE,
+            cycle: 1
+        }));
+        rig.cycle(None);
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
+        assert_eq!(rig.controller.stream_counters().object_invalid_states, 2);
+        // With a pose, RUN is entered and waits only for its first chunk.
+        rig.state.object_valid = 1;
+        rig.cycle(None);
+        assert_eq!(rig.controller.run_blockers(), 0);
+        rig.request(Request::Start).unwrap();
+        rig.cycle(None);
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Run);
+        assert_eq!(rig.controller.run_blockers(), run_blocker::NO_CHUNK);
+        let chunk = ActionChunk {
+            len: 1,
+            ..ActionChunk::default()
+        };
+        rig.controller.set_chunk(&chunk).unwrap();
+        rig.cycle(None);
+        assert_eq!(rig.controller.run_blockers(), 0);
+        // The pose lost mid-RUN: RUN stays, and the status says why it waits.
+        rig.state.object_valid = 0;
+        rig.cycle(None);
+        assert_eq!(rig.controller.supervisor().state(), SupervisorState::Run);
+        assert_eq!(rig.controller.run_blockers(), run_blocker::NO_OBJECT_POSE);
+        assert_eq!(rig.controller.task_state(), None);
+    }
+
+    #[test]
+    fn an_episode_change_is_counted_and_shown() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        assert_eq!(rig.controller.episode_and_object_valid(), (0, 1));
+        rig.state.episode = 7;
+        rig.cycle(None);
+        rig.cycle(None);
+        assert_eq!(rig.controller.episode_and_object_valid(), (7, 1));
+        assert_eq!(rig.controller.stream_counters().episode_changes, 1);
     }
 
     #[test]

@@ -159,13 +159,18 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                     .stack_size(PLANNER_STACK * 2)
                     .spawn(move || {
                         let c = planner_config;
-                        // Soft real-time: below the servo loop, above
-                        // everything else.
+                        // Soft real-time, but in the normal class: a replan
+                        // can take longer than its period (250 ms per
+                        // 100 ms period was measured for `ndap` on a 2-core
+                        // machine), and at a real-time priority it would
+                        // hold a core that long, starving a robot driver
+                        // at SCHED_OTHER into a stale FAULT. In the normal
+                        // class the kernel shares the core; the servo loop
+                        // (SCHED_FIFO) still preempts it, and a late chunk
+                        // only means the servo keeps executing the current
+                        // one (docs/operations.md, "Scheduling").
+                        rt_setup::set_normal_scheduling();
                         let mut rt = RtReport::default();
-                        rt_setup::set_fifo(
-                            c.servo_loop.priority.saturating_sub(10).max(1),
-                            &mut rt,
-                        );
                         if let Some(cpu) = c.planner.cpu {
                             rt_setup::set_affinity(cpu, &mut rt);
                         }

@@ -10,11 +10,14 @@
 //! - [`daemon`]: start-up and shutdown of the whole daemon.
 //! - [`status_text`]: how ndapctl prints a status.
 //! - [`recording`]: flight-recorder dumps and their bit-for-bit replay.
+//! - [`driver_check`]: `ndapctl check-driver`, a robot driver's state stream
+//!   judged as ndapd would take it.
 
 pub mod client;
 pub mod control;
 pub mod controller;
 pub mod daemon;
+pub mod driver_check;
 pub mod handoff;
 pub mod notify;
 pub mod planner_task;

@@ -308,6 +308,11 @@ pub fn snapshot(
     if let Some(robot) = controller.last_state() {
         s.robot_fault_code = robot.fault_code;
     }
+    s.run_blockers = controller.run_blockers();
+    (s.episode, s.object_valid) = controller.episode_and_object_valid();
+    let stream = controller.stream_counters();
+    s.object_invalid_states = stream.object_invalid_states;
+    s.episode_changes = stream.episode_changes;
     s
 }
 

@@ -1,7 +1,7 @@
 //! How ndapctl shows a status snapshot: a human-readable page and JSON.
 
 use crate::control::state_name;
-use ndap_rt::wire::{LatencySummary, StatusSnapshot, fault};
+use ndap_rt::wire::{LatencySummary, StatusSnapshot, fault, run_blocker};
 use serde_json::{Value, json};
 
 fn us(ns: u64) -> f64 {
@@ -43,6 +43,12 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "ee_mm": [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3],
         "target_mm": if s.target_xy[0].is_finite() { json!([s.target_xy[0] * 1e3, s.target_xy[1] * 1e3]) } else { Value::Null },
         "mode_switches": s.mode_switches,
+        "run_blockers": run_blocker::describe(s.run_blockers).collect::<Vec<_>>(),
+        "run_blocker_bits": s.run_blockers,
+        "object_valid": s.object_valid != 0,
+        "object_invalid_states": s.object_invalid_states,
+        "episode": s.episode,
+        "episode_changes": s.episode_changes,
     })
 }
 
@@ -166,6 +172,58 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
             }
         ),
         format!("commands sent    {}", s.commands_published),
+        format!(
+            "robot stream     episode {} ({} changes), object pose {} ({} states without one)",
+            s.episode,
+            s.episode_changes,
+            if s.object_valid != 0 {
+                "valid"
+            } else {
+                "missing"
+            },
+            s.object_invalid_states
+        ),
+        waiting_line(s),
     ]
     .join("\n")
+}
+
+/// What RUN lacks ("waiting: …"), or "ready" when nothing is missing.
+fn waiting_line(s: &StatusSnapshot) -> String {
+    let missing: Vec<&str> = run_blocker::describe(s.run_blockers).collect();
+    if missing.is_empty() {
+        "run              ready".to_string()
+    } else {
+        format!("run              waiting: {}", missing.join("; "))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_names_what_run_waits_for() {
+        let mut s = StatusSnapshot::default();
+        assert!(to_text("t", &s).ends_with("run              ready"));
+        assert_eq!(to_json(&s)["run_blockers"], json!([]));
+        s.run_blockers = run_blocker::NO_OBJECT_POSE | run_blocker::NO_CHUNK;
+        s.object_invalid_states = 12;
+        let text = to_text("t", &s);
+        assert!(
+            text.ends_with(
+                "run              waiting: no valid object pose (RobotState.object_valid = 0): \
+                 the planner does not run; no action chunk from the planner yet for this RUN"
+            ),
+            "{text}"
+        );
+        assert!(
+            text.contains("object pose missing (12 states without one)"),
+            "{text}"
+        );
+        let j = to_json(&s);
+        assert_eq!(j["run_blockers"].as_array().unwrap().len(), 2);
+        assert_eq!(j["object_valid"], false);
+        assert_eq!(j["run_blocker_bits"], 3);
+    }
 }

@@ -99,7 +99,13 @@ fn code_layouts() -> Vec<Layout> {
             ee_xy,
             target_xy,
             mode_switches,
-            last_fault_reason
+            last_fault_reason,
+            run_blockers,
+            object_valid,
+            episode,
+            reserved,
+            object_invalid_states,
+            episode_changes
         }),
         layout!(ControlResponse {
             abi_version,

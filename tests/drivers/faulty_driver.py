@@ -41,9 +41,10 @@ def bad_abi(s, robot, tick):
 
 
 def seq_backwards(s, robot, tick):
-    # Every 500th state repeats an older sequence number.
-    if tick % 500 == 0:
-        s.seq = tick - 100
+    # Every 500 ticks, 20 states in a row carry an older sequence number
+    # (more than one, so a reader that keeps only the newest sample sees one).
+    if tick % 500 < 20:
+        s.seq = max(tick - 100, 1)
 
 
 def realtime_stamp(s, robot, tick):
@@ -62,9 +63,10 @@ def object_mm(s, robot, tick):
 
 
 def silent_reset(s, robot, tick):
-    # Every 0.5 s the stage is put elsewhere without a new `episode`.
+    # Every 500 ticks the stage is put 250 mm elsewhere (or back) without a
+    # new `episode`.
     if tick % 500 == 0:
-        robot.q = [robot.start[0] + 0.1 * ((tick // 500) % 2), robot.start[1]]
+        robot.q = [robot.start[0] + 0.25 * ((tick // 500) % 2), robot.start[1]]
         for i in range(2):
             s.q[i] = s.ee_xy[i] = robot.q[i]
 

@@ -16,113 +16,12 @@
 
 mod common;
 
+use common::python::*;
 use common::{Bus, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
 use iceoryx2::prelude::MessagingPattern;
 use ndap_rt::wire::{self, JointCommand, RobotState, mode};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::ExitStatus;
 use std::time::Duration;
-
-/// The example driver, relative to the workspace root.
-const DRIVER: &str = "daemon/examples/python_driver.py";
-
-/// Bound for a short helper command (python -c, ndapctl).
-const SHORT: Duration = Duration::from_secs(20);
-
-/// The Python interpreter: `NDAP_PYTHON` if set (e.g. a venv), else `python3`.
-fn python() -> String {
-    std::env::var("NDAP_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
-
-fn driver_path() -> PathBuf {
-    common::workspace_file(DRIVER)
-}
-
-// ------------------------------------------------------------- processes
-
-/// Starts a program that is not a workspace binary (python), with
-/// `common::Proc`'s guards.
-fn start_program(program: &str, args: &[String]) -> Proc {
-    Proc::spawn_program(Path::new(program), program, args, &[])
-}
-
-/// Stops `p` (SIGTERM, SIGKILL after `grace`); returns (status, stdout, stderr).
-fn stop(p: &mut Proc, grace: Duration) -> (ExitStatus, String, String) {
-    let status = p.terminate(grace);
-    (status, p.stdout(), p.stderr())
-}
-
-/// Panics with the output so far if the process is no longer running.
-fn assert_running(p: &mut Proc) {
-    if let Some(status) = p.try_status() {
-        panic!(
-            "`{}` exited early ({})\nstdout:\n{}\nstderr:\n{}",
-            p.name(),
-            common::describe(status),
-            p.stdout(),
-            p.stderr()
-        );
-    }
-}
-
-/// Runs `program args` to completion, killed after `timeout`.
-fn run(program: &str, args: &[String], timeout: Duration) -> (ExitStatus, String, String) {
-    let mut p = start_program(program, args);
-    if p.wait_exit(timeout).is_none() {
-        let (_, out, err) = stop(&mut p, Duration::ZERO);
-        panic!(
-            "`{}` did not finish within {timeout:?}\nstdout:\n{out}\nstderr:\n{err}",
-            p.name()
-        );
-    }
-    stop(&mut p, Duration::ZERO)
-}
-
-fn strings(args: &[&str]) -> Vec<String> {
-    args.iter().map(|s| s.to_string()).collect()
-}
-
-// ---------------------------------------------------------- prerequisites
-
-/// The iceoryx2 version in Cargo.lock (the Rust side's).
-fn rust_iceoryx2_version() -> String {
-    let lock = std::fs::read_to_string(common::workspace_file("Cargo.lock")).expect("Cargo.lock");
-    let mut lines = lock.lines();
-    while let Some(line) = lines.next() {
-        if line.trim() == r#"name = "iceoryx2""# {
-            let version = lines.next().unwrap_or_default().trim();
-            if let Some(v) = version.strip_prefix("version = \"") {
-                return v.trim_end_matches('"').to_string();
-            }
-        }
-    }
-    panic!("Cargo.lock lists no iceoryx2 package");
-}
-
-/// Fails the test (never skips) unless `python3` can import iceoryx2 of the
-/// same release as the Rust crate: the shared-memory layout of iceoryx2
-/// itself is not stable across releases.
-fn require_python_iceoryx2() {
-    let rust = rust_iceoryx2_version();
-    let probe = "import importlib.metadata as m, iceoryx2; print(m.version('iceoryx2'))";
-    let (status, out, err) = run(&python(), &strings(&["-c", probe]), SHORT);
-    assert!(
-        status.success(),
-        "the Python client test needs the iceoryx2 Python package: \
-         run `pip install iceoryx2=={rust}` (the Rust crate's version; CI installs it)\n\
-         `{} -c \"import iceoryx2\"` failed: {err}",
-        python()
-    );
-    let python_version = out.trim();
-    let release = |v: &str| v.split('.').take(2).collect::<Vec<_>>().join(".");
-    assert_eq!(
-        release(python_version),
-        release(&rust),
-        "the iceoryx2 Python package is {python_version} but the Rust crate is {rust}; \
-         the two must be the same release: run `pip install iceoryx2=={rust}`"
-    );
-}
 
 /// The driver's own check of its ctypes layouts against docs/wire.md.
 fn driver_self_check() {
@@ -159,18 +58,6 @@ fn wait_for_service(driver: &mut Proc, instance: &str, leaf: &str, pattern: Mess
             common::service_exists(instance, leaf, pattern).then_some(())
         },
     );
-}
-
-/// The driver's JSON summary: the last line of its stdout.
-fn summary(stdout: &str, stderr: &str) -> Value {
-    let line = stdout
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .unwrap_or_else(|| {
-            panic!("the driver printed no JSON summary\nstdout:\n{stdout}\nstderr:\n{stderr}")
-        });
-    serde_json::from_str(line).unwrap_or_else(|e| panic!("bad summary {line:?}: {e}"))
 }
 
 fn final_q(summary: &Value) -> [f64; 2] {
@@ -228,7 +115,11 @@ fn python_driver_speaks_the_wire_abi() {
     assert_eq!(first.n_joints, 2);
     assert_eq!(&first.q[..2], &start);
     assert_eq!(first.ee_xy, start, "gantry2: ee_xy = q");
-    assert_eq!(first.object_valid, 0);
+    // The tracked object (the driver's default `--object`), as a valid
+    // measurement in the table frame, and the first episode.
+    assert_eq!(first.object_valid, 1);
+    assert_eq!(first.object_pose, [0.3, 0.2, 1.0]);
+    assert_eq!(first.episode, 0);
     assert_eq!((first.last_command_seq, first.rejected_commands), (0, 0));
     assert!(first.q[2..].iter().chain(&first.dq[2..]).all(|v| *v == 0.0));
     assert_eq!(first.reserved, 0);

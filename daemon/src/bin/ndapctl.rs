@@ -1,7 +1,8 @@
 //! `ndapctl`: control and inspect a running ndapd.
 //!
 //! Exit codes: 0 ok, 2 invalid argument, 3 no daemon running, 4 timeout,
-//! 5 refused by the daemon, 1 anything else.
+//! 5 refused by the daemon, 6 `check-driver` found a problem, 1 anything
+//! else.
 
 use clap::{Parser, Subcommand};
 use ndap_daemon::client::{ClientError, ControlClient};
@@ -16,9 +17,10 @@ use std::time::Duration;
     about = "Control and inspect a running ndapd"
 )]
 struct Args {
-    /// ndapd instance to talk to.
-    #[arg(long, default_value = "default", global = true)]
-    instance: String,
+    /// ndapd instance to talk to [default: `default`; for `check-driver`,
+    /// the config's `ipc.instance`].
+    #[arg(long, global = true)]
+    instance: Option<String>,
     /// How long to wait for the daemon's answer, ms.
     #[arg(long, default_value_t = 2000, global = true)]
     timeout_ms: u64,
@@ -52,12 +54,28 @@ enum Command {
     /// a file in the daemon's `recorder.dump_dir`; prints its path and
     /// whether `ndap replay` can check it.
     Dump,
+    /// Listen to a robot driver's state stream and report what ndapd
+    /// would reject or ignore (rate, jitter, sequence, clock, ABI, finite
+    /// fields, object pose, episodes, frames). Needs no running ndapd.
+    CheckDriver {
+        /// The config ndapd will run with (robot profile, loop rate, stale
+        /// window, instance).
+        #[arg(long)]
+        config: std::path::PathBuf,
+        /// How long to listen, s.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 const EXIT_INVALID: i32 = 2;
 const EXIT_NO_DAEMON: i32 = 3;
 const EXIT_TIMEOUT: i32 = 4;
 const EXIT_REFUSED: i32 = 5;
+const EXIT_CHECK_FAILED: i32 = 6;
 
 fn fail(code: i32, message: &str) -> ! {
     eprintln!("ndapctl: {message}");
@@ -73,6 +91,15 @@ fn main() {
             std::process::exit(code);
         }
     };
+    if let Command::CheckDriver {
+        config,
+        seconds,
+        json,
+    } = &args.command
+    {
+        check_driver(args.instance.as_deref(), config, *seconds, *json);
+    }
+    let instance = args.instance.as_deref().unwrap_or("default");
     let mut request = ControlRequest::new(match &args.command {
         Command::Status { .. } => control_op::STATUS,
         Command::Stats { .. } => control_op::STATS,
@@ -82,6 +109,7 @@ fn main() {
         Command::Stop => control_op::STOP,
         Command::Reset => control_op::RESET,
         Command::Dump => control_op::DUMP,
+        Command::CheckDriver { .. } => unreachable!("handled above"),
     });
     match &args.command {
         Command::Goto { x_mm, y_mm } => {
@@ -99,11 +127,7 @@ fn main() {
         Command::Start { task } => request.text.set(task),
         _ => {}
     }
-    let response = call(
-        &args.instance,
-        &request,
-        Duration::from_millis(args.timeout_ms),
-    );
+    let response = call(instance, &request, Duration::from_millis(args.timeout_ms));
     match response.result {
         control_result::OK => {}
         control_result::INVALID_ARGUMENT => fail(EXIT_INVALID, response.message.as_str()),
@@ -116,14 +140,11 @@ fn main() {
     match &args.command {
         Command::Status { json: true } => println!("{}", status_text::to_json(&response.status)),
         Command::Status { json: false } => {
-            println!("{}", status_text::to_text(&args.instance, &response.status))
+            println!("{}", status_text::to_text(instance, &response.status))
         }
         Command::Stats { json: true } => println!("{}", status_text::stats_json(&response.status)),
         Command::Stats { json: false } => {
-            println!(
-                "{}",
-                status_text::stats_text(&args.instance, &response.status)
-            )
+            println!("{}", status_text::stats_text(instance, &response.status))
         }
         Command::Dump => println!("dumped: {}", response.message.as_str()),
         _ => println!(
@@ -141,5 +162,76 @@ fn call(instance: &str, request: &ControlRequest, timeout: Duration) -> ControlR
         Err(e @ ClientError::Timeout { .. }) => fail(EXIT_TIMEOUT, &e.to_string()),
         Err(e @ ClientError::BadInstance(_)) => fail(EXIT_INVALID, &e.to_string()),
         Err(e) => fail(1, &e.to_string()),
+    }
+}
+
+/// `ndapctl check-driver`: listens for `seconds`, prints the report, exits
+/// 0 (pass), 6 (a problem) or 2 (bad arguments).
+fn check_driver(
+    instance: Option<&str>,
+    config_path: &std::path::Path,
+    seconds: f64,
+    json: bool,
+) -> ! {
+    use ndap_daemon::driver_check::{CheckSettings, DriverCheck};
+    if !(seconds.is_finite() && (0.1..=3600.0).contains(&seconds)) {
+        fail(
+            EXIT_INVALID,
+            &format!("--seconds {seconds}: must be in 0.1..=3600"),
+        );
+    }
+    let mut config = match ndap_config::Config::load(config_path) {
+        Ok(c) => c,
+        Err(e) => fail(EXIT_INVALID, &format!("--config: {e}")),
+    };
+    if let Some(i) = instance {
+        config.ipc.instance = i.to_string();
+    }
+    let instance = config.ipc.instance.clone();
+    let mut check = DriverCheck::new(CheckSettings::from_config(&config), &config);
+    if let Err(e) = listen(&instance, seconds, &mut check) {
+        fail(1, &e);
+    }
+    let report = check.report(seconds);
+    if json {
+        println!("{}", report.to_json());
+    } else {
+        println!("{}", report.to_text(&instance));
+    }
+    std::process::exit(if report.has_problems() {
+        EXIT_CHECK_FAILED
+    } else {
+        0
+    });
+}
+
+/// Feeds every state that arrives on `instance` within `seconds` to `check`.
+/// Polls every 100 µs: the service keeps only the newest sample, so a
+/// slower reader would see gaps the driver did not make.
+fn listen(
+    instance: &str,
+    seconds: f64,
+    check: &mut ndap_daemon::driver_check::DriverCheck,
+) -> Result<(), String> {
+    use ndap_rt::ipc::{self, NewestReader};
+    use ndap_rt::wire::monotonic_ns;
+    let node = ipc::node("ndapctl-check-driver").map_err(|e| e.to_string())?;
+    let service = ipc::state_service(&node, instance).map_err(|e| e.to_string())?;
+    let subscriber = service
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .map_err(|e| format!("cannot subscribe to ndap/{instance}/state: {e:?}"))?;
+    let mut states = NewestReader::new(subscriber);
+    let end = monotonic_ns() + (seconds * 1e9) as u64;
+    loop {
+        let now = monotonic_ns();
+        if now >= end {
+            return Ok(());
+        }
+        match states.take() {
+            Some(n) => check.observe(now, &n.value, n.new_source),
+            None => std::thread::sleep(Duration::from_micros(100)),
+        }
     }
 }

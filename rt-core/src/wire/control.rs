@@ -101,6 +101,55 @@ pub struct StatusSnapshot {
     pub target_xy: [f64; 2],
     pub mode_switches: u64,
     pub last_fault_reason: FixedText<64>,
+    /// Why RUN's pusher is not moving right now, as [`run_blocker`] bits
+    /// (0: nothing is missing). Set outside RUN too, so `start` can be
+    /// judged before it is asked.
+    pub run_blockers: u32,
+    /// `object_valid` of the newest accepted state (0 before the first).
+    pub object_valid: u32,
+    /// `episode` of the newest accepted state.
+    pub episode: u32,
+    pub reserved: u32,
+    /// Accepted states with `object_valid = 0`.
+    pub object_invalid_states: u64,
+    /// Changes of the robot's `episode` seen (each resynchronised the
+    /// trajectory to the measured joints).
+    pub episode_changes: u64,
+}
+
+/// Bits of [`StatusSnapshot::run_blockers`]: a precondition of RUN that the
+/// robot's state stream or the planner does not meet right now.
+pub mod run_blocker {
+    /// The newest accepted state has `object_valid = 0`: the planner gets
+    /// no task state, so it does not run, and RUN holds still.
+    pub const NO_OBJECT_POSE: u32 = 1 << 0;
+    /// In RUN, and the planner has not delivered a chunk for this RUN yet
+    /// (its first replan is still running, or every step failed).
+    pub const NO_CHUNK: u32 = 1 << 1;
+    /// No state has been accepted yet (the robot driver is silent, or every
+    /// state was rejected).
+    pub const NO_STATE: u32 = 1 << 2;
+
+    /// One line per set bit, for `ndapctl status` and refusals.
+    pub fn describe(bits: u32) -> impl Iterator<Item = &'static str> {
+        [
+            (
+                NO_STATE,
+                "no robot state accepted yet (see `rejected states`)",
+            ),
+            (
+                NO_OBJECT_POSE,
+                "no valid object pose (RobotState.object_valid = 0): the planner does not run",
+            ),
+            (
+                NO_CHUNK,
+                "no action chunk from the planner yet for this RUN",
+            ),
+        ]
+        .into_iter()
+        .filter(move |(bit, _)| bits & bit != 0)
+        .map(|(_, text)| text)
+    }
 }
 
 /// daemon → ndapctl.

@@ -19,6 +19,8 @@
 // Each test crate (tests/tests/*.rs) includes this module and uses a subset.
 #![allow(dead_code)]
 
+pub mod python;
+
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;

@@ -120,8 +120,9 @@ pub struct DriverCheck {
     object_valid_states: u64,
     episode_changes: u64,
     source_changes: u64,
-    first_arrival_ns: Option<u64>,
-    last_arrival_ns: u64,
+    /// `seq` and `stamp_ns` of the first fresh state since the publisher
+    /// last changed (for the driver's rate).
+    first_fresh: Option<(u64, u64)>,
     previous: Option<Previous>,
     /// Stamp intervals between consecutive fresh states, ns.
     intervals_ns: Vec<u64>,
@@ -141,8 +142,7 @@ impl DriverCheck {
             object_valid_states: 0,
             episode_changes: 0,
             source_changes: 0,
-            first_arrival_ns: None,
-            last_arrival_ns: 0,
+            first_fresh: None,
             previous: None,
             intervals_ns: Vec::new(),
             delays_ns: Vec::new(),
@@ -174,11 +174,10 @@ impl DriverCheck {
     /// it took the sample; `new_source`: another publisher than the last.
     pub fn observe(&mut self, arrival_ns: u64, s: &RobotState, new_source: bool) {
         self.states += 1;
-        self.first_arrival_ns.get_or_insert(arrival_ns);
-        self.last_arrival_ns = arrival_ns;
         if new_source {
             self.source_changes += 1;
             self.previous = None;
+            self.first_fresh = None;
             self.note(
                 "publisher_changed",
                 Severity::Warning,
@@ -236,6 +235,7 @@ impl DriverCheck {
         }
         let Some(prev) = self.previous else {
             self.fresh += 1;
+            self.first_fresh = Some((s.seq, s.stamp_ns));
             self.previous = Some(previous_of(s));
             return;
         };
@@ -446,11 +446,11 @@ impl DriverCheck {
                 format!("no RobotState in {seconds:.1} s"),
                 "ndapd stays in INIT; is the driver publishing on this instance?",
             );
-        } else if self.object_valid_states == 0 {
+        } else if self.fresh > 0 && self.object_valid_states == 0 {
             add(
                 "object_never_valid",
                 Severity::Problem,
-                format!("object_valid = 0 in all {} valid states", self.states),
+                format!("object_valid = 0 in all {} accepted states", self.fresh),
                 "the planner never runs and `ndapctl start` is refused: send the object's pose with object_valid = 1",
             );
         } else if self.object_valid_states < self.fresh {
@@ -480,18 +480,21 @@ impl DriverCheck {
                 "ndapd brakes and goes to FAULT: run the driver at a real-time priority (docs/operations.md)",
             );
         }
-        let span_ns = self.last_arrival_ns - self.first_arrival_ns.unwrap_or(self.last_arrival_ns);
-        let rate_hz = if span_ns > 0 && self.fresh > 1 {
-            (self.fresh - 1) as f64 * 1e9 / span_ns as f64
-        } else {
-            0.0
+        // The driver's own rate, from its sequence numbers and stamps: a
+        // reader that keeps only the newest sample may miss some states
+        // when it is descheduled, but the numbers tell how many there were.
+        let rate_hz = match (self.first_fresh, self.previous) {
+            (Some((seq0, stamp0)), Some(last)) if last.stamp_ns > stamp0 && last.seq > seq0 => {
+                (last.seq - seq0) as f64 * 1e9 / (last.stamp_ns - stamp0) as f64
+            }
+            _ => 0.0,
         };
-        if self.fresh > 1 && rate_hz < 0.9 * f64::from(self.settings.rate_hz) {
+        if rate_hz > 0.0 && rate_hz < 0.9 * f64::from(self.settings.rate_hz) {
             add(
                 "rate_low",
                 Severity::Warning,
                 format!(
-                    "{rate_hz:.1} fresh states per second; loop.rate_hz is {}",
+                    "{rate_hz:.1} states per second (from seq and stamp_ns); loop.rate_hz is {}",
                     self.settings.rate_hz
                 ),
                 "ndapd runs on its own clock and reuses the newest state; slower states mean staler feedback",

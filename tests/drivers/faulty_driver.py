@@ -62,18 +62,40 @@ def object_mm(s, robot, tick):
         s.object_pose[i] *= 1000.0  # mm instead of m
 
 
+def every(seconds):
+    """True once per `seconds` of CLOCK_MONOTONIC (wall time, not ticks:
+    a driver on a loaded machine runs fewer ticks than its rate)."""
+    state = {"next": time.monotonic() + seconds}
+
+    def due():
+        now = time.monotonic()
+        if now < state["next"]:
+            return False
+        state["next"] = now + seconds
+        return True
+
+    return due
+
+
+_move_now = every(0.5)
+
+
 def silent_reset(s, robot, tick):
-    # Every 500 ticks the stage is put 250 mm elsewhere (or back) without a
-    # new `episode`.
-    if tick % 500 == 0:
-        robot.q = [robot.start[0] + 0.25 * ((tick // 500) % 2), robot.start[1]]
-        for i in range(2):
-            s.q[i] = s.ee_xy[i] = robot.q[i]
+    # Every 0.5 s the stage is put 250 mm elsewhere (or back) without a new
+    # `episode`.
+    if _move_now():
+        away = robot.q[0] == robot.start[0]
+        robot.q = [robot.start[0] + (0.25 if away else 0.0), robot.start[1]]
+    for i in range(2):
+        s.q[i] = s.ee_xy[i] = robot.q[i]
+
+
+_stall_now = every(1.0)
 
 
 def stall(s, robot, tick):
     # A 120 ms hiccup every second: longer than ndapd's 50 ms stale window.
-    if tick % 1000 == 500:
+    if _stall_now():
         time.sleep(0.12)
 
 
@@ -94,6 +116,9 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], add_help=False)
     p.add_argument("--fault", required=True, choices=sorted(FAULTS))
     ours, rest = p.parse_known_args()
+    if "--start" not in rest:
+        # Off the table's centre, where a flipped y would go unseen.
+        rest += ["--start", "0.1", "0.15"]
     return load_example().main(rest, FAULTS[ours.fault])
 
 

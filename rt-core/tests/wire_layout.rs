@@ -101,7 +101,13 @@ fn code_layouts() -> Vec<Layout> {
             mode_switches,
             handoffs,
             fallbacks,
-            last_fault_reason
+            last_fault_reason,
+            run_blockers,
+            object_valid,
+            episode,
+            reserved,
+            object_invalid_states,
+            episode_changes
         }),
         layout!(ControlResponse {
             abi_version,

@@ -4,9 +4,12 @@
 #
 #   scripts/robustness.sh                 # 20 episodes per setting, seeds 1000..
 #   EPISODES=100 OUT=/tmp/rob scripts/robustness.sh
+#   METHODS=dp EPISODES=50 scripts/robustness.sh   # the policy alone
 #
 # Each setting is one `ndap eval --method dp,ndap` on the same seeds, so the
 # initial states are the same in every row; only the physics differs. The
+# policy is the few-shot DART teacher (the one that succeeds at all, see
+# docs/results.md), from starts drawn in its own support region R. The
 # knobs whose default is 0 (friction) get an absolute range instead of ±10 %
 # of zero; the centre of mass moves ±4.5 mm along the stem (10 % of its 45 mm
 # distance from the block's origin).
@@ -14,6 +17,10 @@ set -eu
 EPISODES=${EPISODES:-20}
 SEED=${SEED:-1000}
 THREADS=${THREADS:-2}
+METHODS=${METHODS:-dp,ndap}
+SECONDS_PER_EPISODE=${SECONDS_PER_EPISODE:-30}
+POLICY=${POLICY:-models/weights/pusht_fewshot_dart_teacher.safetensors}
+REGION=${REGION:-support}
 OUT=${OUT:-robustness}
 NDAP=${NDAP:-${CARGO_TARGET_DIR:-target}/release/ndap}
 mkdir -p "$OUT"
@@ -22,7 +29,8 @@ run() {
     name=$1
     shift
     echo "== $name $*"
-    "$NDAP" eval --method dp,ndap --episodes "$EPISODES" --seed "$SEED" \
+    "$NDAP" eval --method "$METHODS" --episodes "$EPISODES" --seed "$SEED" \
+        --policy "$POLICY" --region "$REGION" --seconds "$SECONDS_PER_EPISODE" \
         --threads "$THREADS" --label "$name" --json "$OUT/$name.json" "$@" \
         >"$OUT/$name.txt" 2>"$OUT/$name.log"
     # The summary table and the per-bucket rows.

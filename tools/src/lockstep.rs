@@ -12,6 +12,7 @@
 //! continued.
 
 use ndap_config::Config;
+use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_models::data::Trajectory;
 use ndap_models::obs::{TaskState, action_from_m};
 use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
@@ -66,6 +67,9 @@ pub struct EpisodeResult {
     /// inside it, and whether it was inside at the end.
     pub entered_region_s: Option<f64>,
     pub inside_region_at_end: Option<bool>,
+    /// With `--perturb`: the physics values this episode drew.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<Perturbation>,
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
 }
@@ -91,6 +95,13 @@ impl LockstepRig {
 
     pub fn config(&self) -> &Config {
         &self.config
+    }
+
+    /// The arm's servo bandwidth and the object physics of the episodes
+    /// from the next one on (a perturbed world; see
+    /// `ndap_sim::Simulator::set_physics`).
+    pub fn set_physics(&mut self, sim: &ndap_config::SimConfig) -> Result<(), LockstepError> {
+        Ok(self.sim.set_physics(sim)?)
     }
 
     /// The controller, e.g. to attach a flight recorder before the first
@@ -252,6 +263,7 @@ impl LockstepRig {
             completed_in_run: self.controller.supervisor().state() == SupervisorState::Run,
             entered_region_s: entered_region,
             inside_region_at_end: region.map(|r| r.contains(&final_state.block, 0.0)),
+            physics: None,
             trajectory: traj,
         })
     }
@@ -288,6 +300,8 @@ pub struct EpisodeBatch<'a> {
     pub record: bool,
     /// Watch when the block enters this region.
     pub region: Option<&'a SupportRegion>,
+    /// Draw each episode's physics from these ranges with its seed.
+    pub perturb: Option<&'a PerturbSpec>,
 }
 
 /// Runs the batch on `threads` rigs in parallel (each with its own planner
@@ -310,6 +324,7 @@ where
         threads,
         record,
         region,
+        perturb,
     } = *batch;
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -335,8 +350,18 @@ where
                     let Some(&(seed, init)) = episodes.get(i) else {
                         return;
                     };
+                    let drawn = perturb.map(|spec| spec.draw(seed));
+                    if let Some(d) = &drawn {
+                        let mut sim = config.sim.clone();
+                        d.apply(&mut sim);
+                        if let Err(e) = rig.set_physics(&sim) {
+                            first_error.lock().unwrap().get_or_insert(e);
+                            return;
+                        }
+                    }
                     match rig.run_episode(seed, init, planner.as_mut(), record, region) {
-                        Ok(r) => {
+                        Ok(mut r) => {
+                            r.physics = drawn;
                             on_done(i, &r);
                             results.lock().unwrap()[i] = Some(r);
                         }

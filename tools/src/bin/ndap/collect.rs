@@ -3,6 +3,7 @@
 //! `TrajectorySet`.
 
 use anyhow::{Context, Result, bail};
+use ndap_config::perturb::PerturbSpec;
 use ndap_config::{Config, RegionConfig, ResetDistribution, TaskConfig};
 use ndap_models::data::{SetMeta, TrajectorySet};
 use ndap_sim::episode::{InitialState, sample_initial_state};
@@ -97,10 +98,15 @@ pub struct DemoOptions<'a> {
     pub threads: usize,
     pub out: &'a Path,
     pub command: String,
+    /// Domain randomisation: each demonstration's physics drawn from these.
+    pub perturb: Option<&'a PerturbSpec>,
 }
 
 /// Attempts expert episodes until `n` succeed; keeps the successful ones.
 pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
+    if let Some(p) = o.perturb {
+        p.check(o.config)?;
+    }
     let task = parse_region(o.region, o.config)?;
     let mut config = o.config.clone();
     config.task = task.clone();
@@ -122,6 +128,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
                 threads: o.threads,
                 record: true,
                 region: None,
+                perturb: o.perturb,
             },
             || {
                 Box::new(
@@ -201,7 +208,11 @@ pub fn interactions(
     threads: usize,
     out: &Path,
     command: String,
+    perturb: Option<&PerturbSpec>,
 ) -> Result<TrajectorySet> {
+    if let Some(p) = perturb {
+        p.check(config)?;
+    }
     let mut config = config.clone();
     config.task.reset = ResetDistribution::Reference;
     config.task.max_seconds = seconds;
@@ -218,6 +229,7 @@ pub fn interactions(
             threads,
             record: true,
             region: None,
+            perturb,
         },
         || crate::planners::random_pusher(seed),
         &|i, _r: &EpisodeResult| {

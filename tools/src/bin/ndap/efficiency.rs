@@ -138,6 +138,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
             watch_region: true,
             seconds: o.seconds,
             plot_dir: None,
+            perturb: None,
         })?;
         let [dp, ndap]: [MethodRun; 2] = runs
             .try_into()

@@ -4,6 +4,7 @@
 //! still written.
 
 use anyhow::{Context, Result, bail};
+use ndap_config::perturb::{BucketRow, EpisodeOutcome, PerturbSpec};
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
@@ -30,6 +31,8 @@ pub struct EvalOptions<'a> {
     pub seconds: Option<f64>,
     /// Write the figures (success by method, initial-pose maps) here.
     pub plot_dir: Option<&'a Path>,
+    /// Draw each episode's physics from these ranges (robustness).
+    pub perturb: Option<PerturbSpec>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -57,6 +60,12 @@ pub struct EvalSummary {
     /// With `--region support`: the rejection sampler's counts.
     #[serde(default)]
     pub support_draws: Option<SupportDraws>,
+    /// The `--perturb` spec, if any, and success by bucket of each of its
+    /// ranged knobs (each episode's drawn values are in its `physics`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturb: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub buckets: Vec<BucketRow>,
 }
 
 /// Starts drawn from the policy's support region by rejection from its
@@ -216,6 +225,9 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     } else {
         None
     };
+    if let Some(p) = &o.perturb {
+        p.check(&config)?;
+    }
     // Load once up front: a bad file fails before any episode runs.
     let sampler = o.sampler.as_ref();
     load_planner_with(&config, sampler).context("cannot load the planner")?;
@@ -249,6 +261,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
             threads: o.threads,
             record: false,
             region: region.as_ref(),
+            perturb: o.perturb.as_ref(),
         },
         || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, r: &EpisodeResult| {
@@ -320,11 +333,30 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         },
         seconds_per_episode: config.task.max_seconds,
         interrupted: INTERRUPTED.load(Ordering::SeqCst),
+        perturb: o.perturb.as_ref().map(|p| p.to_string()),
+        buckets: o
+            .perturb
+            .as_ref()
+            .map(|p| p.bucket_table(&outcomes(&done)))
+            .unwrap_or_default(),
     };
     Ok(MethodRun {
         summary,
         episodes: done.into_iter().cloned().collect(),
     })
+}
+
+/// The drawn physics and results of the perturbed episodes of `done`.
+fn outcomes<'a>(done: &[&'a EpisodeResult]) -> Vec<EpisodeOutcome<'a>> {
+    done.iter()
+        .filter_map(|r| {
+            Some(EpisodeOutcome {
+                physics: r.physics.as_ref()?,
+                success: r.success,
+                max_coverage: r.max_coverage,
+            })
+        })
+        .collect()
 }
 
 /// `ndap plot`: the figures of `ndap eval --plot` from saved JSON files.
@@ -378,6 +410,19 @@ pub fn print_summary(rows: &[EvalSummary]) {
             s.reset,
             if s.interrupted { " (interrupted)" } else { "" }
         );
+        if let Some(spec) = &s.perturb {
+            println!("{:<24} perturbed: {spec}", "");
+            println!(
+                "{:<24} {:>10} {:<14} {:>8} {:>9} {:>13}",
+                "", "knob", "bucket", "episodes", "success", "mean max cov"
+            );
+        }
+        for b in &s.buckets {
+            println!(
+                "{:<24} {:>10} {:<14} {:>8} {:>9.3} {:>13.3}",
+                "", b.key, b.bucket, b.episodes, b.success_rate, b.mean_max_coverage
+            );
+        }
         if let Some(entered) = s.entered_region_rate {
             println!(
                 "{:<24} reach R within {:.0} s: {:.3} (inside at the end {:.3}, mean time {})",

@@ -113,6 +113,7 @@ pub fn run(o: &FitOptions) -> Result<FitReport> {
             threads: o.threads,
             record: true,
             region: None,
+            perturb: None,
         },
         || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, _: &EpisodeResult| {},

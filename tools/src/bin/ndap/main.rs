@@ -23,6 +23,7 @@ mod train;
 use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use ndap_config::Config;
+use ndap_config::perturb::PerturbSpec;
 use std::path::{Path, PathBuf};
 
 // The same allocator as ndapd, so `ndap bench loop` measures the servo loop
@@ -67,6 +68,11 @@ enum CollectCmd {
         dart_noise_mm: f64,
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Physics drawn per episode from the episode seed, e.g.
+        /// `friction=0.1,com_mm=0:5,inertia=0.9:1.1,radius_mm=14:16`
+        /// (key=value fixed, key=lo:hi uniform; docs/configuration.md).
+        #[arg(long, value_parser = PerturbSpec::parse)]
+        perturb: Option<PerturbSpec>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -85,6 +91,11 @@ enum CollectCmd {
         out: PathBuf,
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Physics drawn per episode from the episode seed, e.g.
+        /// `friction=0.1,com_mm=0:5,inertia=0.9:1.1,radius_mm=14:16`
+        /// (key=value fixed, key=lo:hi uniform; docs/configuration.md).
+        #[arg(long, value_parser = PerturbSpec::parse)]
+        perturb: Option<PerturbSpec>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -220,6 +231,11 @@ enum Cmd {
         /// Run the policy's network with another sampler: ddpm or ddimN.
         #[arg(long)]
         sampler: Option<ndap_daemon::planning::SamplerChoice>,
+        /// Physics drawn per episode from the episode seed, e.g.
+        /// `friction=0.1,com_mm=0:5,inertia=0.9:1.1,radius_mm=14:16`
+        /// (key=value fixed, key=lo:hi uniform; docs/configuration.md).
+        #[arg(long, value_parser = PerturbSpec::parse)]
+        perturb: Option<PerturbSpec>,
         #[arg(long)]
         json: Option<PathBuf>,
         /// Write SVG figures here: success by method, initial-pose maps.
@@ -376,6 +392,7 @@ fn main() {
             watch_region,
             seconds,
             mppi_target,
+            perturb,
             json,
             plot,
             config,
@@ -415,6 +432,7 @@ fn main() {
                 watch_region,
                 seconds,
                 plot_dir: plot.as_deref(),
+                perturb,
             })
             .map(|_| ())
         })(),
@@ -475,6 +493,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             max_attempts,
             dart_noise_mm,
             threads,
+            perturb,
             config,
         } => {
             let mut config = load_config(config.as_deref())?;
@@ -494,6 +513,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 threads,
                 out: &out,
                 command: command_line(),
+                perturb: perturb.as_ref(),
             })?;
             Ok(())
         }
@@ -504,6 +524,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             seed,
             out,
             threads,
+            perturb,
             config,
         } => {
             let mut config = load_config(config.as_deref())?;
@@ -519,6 +540,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 threads,
                 &out,
                 command_line(),
+                perturb.as_ref(),
             )?;
             Ok(())
         }
@@ -533,4 +555,91 @@ fn parse_method(m: &str) -> Result<ndap_config::PlannerMethod> {
         "ndap" => Ndap,
         other => bail!("--method {other:?}: valid methods are dp, mppi, ndap"),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse_error(args: &[&str]) -> String {
+        Args::try_parse_from(args.iter().copied())
+            .expect_err("the command line should be refused")
+            .to_string()
+    }
+
+    #[test]
+    fn perturb_is_parsed_on_eval_and_both_collect_commands() {
+        let spec = "friction=0:0.1,radius_mm=14:16";
+        let parsed = |args: &[&str]| match Args::try_parse_from(args.iter().copied()) {
+            Ok(Args {
+                command:
+                    Cmd::Eval { perturb, .. }
+                    | Cmd::Collect(CollectCmd::Demos { perturb, .. })
+                    | Cmd::Collect(CollectCmd::Interactions { perturb, .. }),
+            }) => perturb.map(|p| p.to_string()),
+            other => panic!("{args:?}: {other:?}"),
+        };
+        let spec_arg = ["--perturb", spec];
+        let eval = [&["ndap", "eval", "--method", "dp"][..], &spec_arg].concat();
+        let demos = [
+            &["ndap", "collect", "demos", "--n", "1", "--out", "d"][..],
+            &spec_arg,
+        ]
+        .concat();
+        let inter = [
+            &[
+                "ndap",
+                "collect",
+                "interactions",
+                "--episodes",
+                "1",
+                "--out",
+                "i",
+            ][..],
+            &spec_arg,
+        ]
+        .concat();
+        for args in [&eval, &demos, &inter] {
+            assert_eq!(parsed(args).as_deref(), Some(spec), "{args:?}");
+        }
+        assert_eq!(parsed(&eval[..4]), None);
+    }
+
+    #[test]
+    fn an_out_of_range_perturbation_is_refused_with_its_field_named() {
+        for args in [
+            &[
+                "ndap",
+                "eval",
+                "--method",
+                "dp",
+                "--perturb",
+                "radius_mm=12:25",
+            ][..],
+            &[
+                "ndap",
+                "collect",
+                "demos",
+                "--n",
+                "1",
+                "--out",
+                "d",
+                "--perturb",
+                "radius_mm=25",
+            ],
+        ] {
+            let e = parse_error(args);
+            assert!(
+                e.contains("radius_mm = 25")
+                    && e.contains("5..=20")
+                    && e.contains("sim.physics.pusher_radius_mm"),
+                "{e}"
+            );
+        }
+        let e = parse_error(&["ndap", "eval", "--method", "dp", "--perturb", "mass=2"]);
+        assert!(
+            e.contains("unknown key `mass`") && e.contains("friction"),
+            "{e}"
+        );
+    }
 }

@@ -20,13 +20,15 @@ pub struct ExpertPlanner {
 
 impl ExpertPlanner {
     pub fn new(config: &Config, seed: u64) -> Self {
+        // The configured world: with `--perturb` the expert keeps planning
+        // on it while each demonstration runs on its drawn one.
         let physics = PhysicsParams {
             tick_dt: 1.0 / f64::from(config.sim.rate_hz),
-            reference_quirks: config.sim.reference_quirks,
             // Insert-T: the expert's lookahead rolls out the fixture too.
             slot_fixture: config.task.name == ndap_config::TaskName::InsertT,
             ..PhysicsParams::default()
-        };
+        }
+        .with_sim_config(&config.sim);
         Self {
             expert: Expert::new(ExpertParams::default(), &physics, seed),
             dart: None,

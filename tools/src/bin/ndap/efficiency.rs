@@ -149,6 +149,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
             plot_dir: None,
             oracle: false,
             stop_in_region: false,
+            perturb: None,
         })?;
         let [dp, ndap]: [MethodRun; 2] = runs
             .try_into()

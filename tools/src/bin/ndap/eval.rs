@@ -4,6 +4,7 @@
 //! still written.
 
 use anyhow::{Context, Result, bail};
+use ndap_config::perturb::{BucketRow, EpisodeOutcome, PerturbSpec};
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use ndap_models::planner::Planner;
@@ -35,6 +36,8 @@ pub struct EvalOptions<'a> {
     pub oracle: bool,
     /// End each episode when the block enters R (reach-R runs).
     pub stop_in_region: bool,
+    /// Draw each episode's physics from these ranges (robustness).
+    pub perturb: Option<PerturbSpec>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -62,6 +65,12 @@ pub struct EvalSummary {
     /// With `--region support`: the rejection sampler's counts.
     #[serde(default)]
     pub support_draws: Option<SupportDraws>,
+    /// The `--perturb` spec, if any, and success by bucket of each of its
+    /// ranged knobs (each episode's drawn values are in its `physics`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturb: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub buckets: Vec<BucketRow>,
 }
 
 /// Starts drawn from the policy's support region by rejection from its
@@ -229,6 +238,9 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     if o.stop_in_region && region.is_none() {
         bail!("--stop-in-region needs --watch-region (the region to stop in)");
     }
+    if let Some(p) = &o.perturb {
+        p.check(&config)?;
+    }
     // Load once up front: a bad file fails before any episode runs.
     let sampler = o.sampler.as_ref();
     let make = || -> Result<Box<dyn Planner>> {
@@ -273,6 +285,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
             record: false,
             region: region.as_ref(),
             stop_in_region: o.stop_in_region,
+            perturb: o.perturb.as_ref(),
         },
         || make().expect("loaded once already"),
         &|_, r: &EpisodeResult| {
@@ -345,6 +358,12 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         },
         seconds_per_episode: config.task.max_seconds,
         interrupted: INTERRUPTED.load(Ordering::SeqCst),
+        perturb: o.perturb.as_ref().map(|p| p.to_string()),
+        buckets: o
+            .perturb
+            .as_ref()
+            .map(|p| p.bucket_table(&outcomes(&done)))
+            .unwrap_or_default(),
     };
     Ok(MethodRun {
         summary,
@@ -371,6 +390,19 @@ fn report_mppi_budget(config: &Config) {
   (lockstep evaluation is not timed, so it runs anyway; ndapd refuses this setting)"
         ),
     }
+}
+
+/// The drawn physics and results of the perturbed episodes of `done`.
+fn outcomes<'a>(done: &[&'a EpisodeResult]) -> Vec<EpisodeOutcome<'a>> {
+    done.iter()
+        .filter_map(|r| {
+            Some(EpisodeOutcome {
+                physics: r.physics.as_ref()?,
+                success: r.success,
+                max_coverage: r.max_coverage,
+            })
+        })
+        .collect()
 }
 
 /// `ndap plot`: the figures of `ndap eval --plot` from saved JSON files.
@@ -424,6 +456,19 @@ pub fn print_summary(rows: &[EvalSummary]) {
             s.reset,
             if s.interrupted { " (interrupted)" } else { "" }
         );
+        if let Some(spec) = &s.perturb {
+            println!("{:<24} perturbed: {spec}", "");
+            println!(
+                "{:<24} {:>10} {:<14} {:>8} {:>9} {:>13}",
+                "", "knob", "bucket", "episodes", "success", "mean max cov"
+            );
+        }
+        for b in &s.buckets {
+            println!(
+                "{:<24} {:>10} {:<14} {:>8} {:>9.3} {:>13.3}",
+                "", b.key, b.bucket, b.episodes, b.success_rate, b.mean_max_coverage
+            );
+        }
         if let Some(entered) = s.entered_region_rate {
             println!(
                 "{:<24} reach R within {:.0} s: {:.3} (inside at the end {:.3}, mean time {})",

@@ -114,6 +114,7 @@ pub fn run(o: &FitOptions) -> Result<FitReport> {
             record: true,
             region: None,
             stop_in_region: false,
+            perturb: None,
         },
         || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, _: &EpisodeResult| {},

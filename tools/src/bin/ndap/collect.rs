@@ -199,17 +199,30 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
     Ok(set)
 }
 
+pub struct InteractionOptions<'a> {
+    pub config: &'a Config,
+    pub episodes: usize,
+    pub seconds: f64,
+    pub seed: u64,
+    pub threads: usize,
+    pub out: &'a Path,
+    pub command: String,
+    /// Domain randomisation: each episode's physics drawn from these.
+    pub perturb: Option<&'a PerturbSpec>,
+}
+
 /// Random-push episodes from the full reset distribution, every one kept.
-pub fn interactions(
-    config: &Config,
-    episodes: usize,
-    seconds: f64,
-    seed: u64,
-    threads: usize,
-    out: &Path,
-    command: String,
-    perturb: Option<&PerturbSpec>,
-) -> Result<TrajectorySet> {
+pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
+    let InteractionOptions {
+        config,
+        episodes,
+        seconds,
+        seed,
+        threads,
+        out,
+        command,
+        perturb,
+    } = o;
     if let Some(p) = perturb {
         p.check(config)?;
     }

@@ -532,16 +532,16 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             if episodes == 0 || !(1.0..=600.0).contains(&seconds) {
                 bail!("--episodes must be ≥ 1 and --seconds in 1..=600");
             }
-            collect::interactions(
-                &config,
+            collect::interactions(collect::InteractionOptions {
+                config: &config,
                 episodes,
                 seconds,
                 seed,
                 threads,
-                &out,
-                command_line(),
-                perturb.as_ref(),
-            )?;
+                out: &out,
+                command: command_line(),
+                perturb: perturb.as_ref(),
+            })?;
             Ok(())
         }
     }

@@ -11,13 +11,13 @@
 use ndap_config::Config;
 use ndap_rt::kinematics::{Kinematics, PUSHER_RADIUS_M};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
+// The table's side, m (docs/frames.md: the workspace is [0, 0.512]²).
+use ndap_rt::task::pusht::TABLE_SIZE as TABLE_M;
 use ndap_rt::wire::{
     ABI_VERSION, JointBounds, MAX_JOINTS, RobotState, WireError, status, validate_state,
 };
 use serde_json::{Value, json};
 
-/// The table's side, m (docs/frames.md: the workspace is [0, 0.512]²).
-const TABLE_M: f64 = 0.512;
 /// `ee_xy` may differ from the forward kinematics of `q` by this much (a
 /// driver may compute it from its own model of the arm).
 const FK_TOLERANCE_M: f64 = 0.002;

@@ -87,7 +87,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
     if o.episodes == 0 || o.steps == 0 {
         bail!("--episodes and --steps must be ≥ 1");
     }
-    if o.demos.is_empty() || o.demos.contains(&0) {
+    if o.demos.is_empty() {
         bail!("--demos: give counts ≥ 3, e.g. 3,5,10,30");
     }
     if let Some(&n) = o.demos.iter().find(|&&n| n < 3) {

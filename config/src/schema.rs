@@ -392,6 +392,10 @@ pub struct PlannerConfig {
     /// CPU the planner thread is pinned to; `None` leaves placement to the kernel.
     pub cpu: Option<u32>,
     pub mppi_target: MppiTarget,
+    /// The diffusion policy samples a new chunk every this many planner
+    /// ticks; 0 means the policy's own `n_action_steps` (DP's default, 8).
+    /// Fewer closes the loop sooner at the cost of more network runs.
+    pub policy_replan_steps: u32,
 }
 
 impl Default for PlannerConfig {
@@ -403,6 +407,7 @@ impl Default for PlannerConfig {
             dynamics_weights: "models/weights/pusht_dynamics.safetensors".into(),
             cpu: None,
             mppi_target: MppiTarget::Goal,
+            policy_replan_steps: 0,
         }
     }
 }
@@ -441,6 +446,11 @@ pub struct MppiConfig {
     /// Shift the previous plan into the next replan (off: every replan
     /// starts from the pusher at rest; for measuring the warm start).
     pub warm_start: bool,
+    /// Push primitives among the K samples of each replan's first
+    /// iteration (0 = off): contacts on the T's faces reached around the
+    /// block, then pushed (models/src/mppi/primitives.rs). The best one
+    /// replaces the plan only when it beats every perturbed plan.
+    pub primitives: u32,
     /// Seed of the sampling noise (each episode mixes in its own seed).
     pub seed: u64,
 }
@@ -461,6 +471,7 @@ impl Default for MppiConfig {
             weight_center: 0.1,
             weight_behind: 1.0,
             warm_start: true,
+            primitives: 0,
             seed: 0,
         }
     }

@@ -143,6 +143,9 @@ impl Config {
         if let Some(cpu) = p.cpu {
             c.range("planner.cpu", cpu, 0..=1023);
         }
+        // The policy file's own n_action_steps bounds it further; the
+        // loader checks that once the file is read.
+        c.range("planner.policy_replan_steps", p.policy_replan_steps, 0..=64);
 
         let m = &self.mppi;
         c.range("mppi.samples", m.samples, 8..=8192);
@@ -157,6 +160,16 @@ impl Config {
         c.range("mppi.weight_smooth", m.weight_smooth, 0.0..=1000.0);
         c.range("mppi.weight_center", m.weight_center, 0.0..=10.0);
         c.range("mppi.weight_behind", m.weight_behind, 0.0..=1000.0);
+        if m.primitives != 0 && m.primitives >= m.samples {
+            c.problem(
+                "mppi.primitives",
+                m.primitives,
+                format!(
+                    "must be below mppi.samples ({}): sample 0 is the current plan",
+                    m.samples
+                ),
+            );
+        }
 
         let r = &self.recorder;
         c.range("recorder.seconds", r.seconds, 0.0..=60.0);

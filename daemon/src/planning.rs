@@ -115,15 +115,10 @@ pub fn load_planner_with(
 ) -> Result<Box<dyn Planner>, PlannerLoadError> {
     let p = &config.planner;
     match p.method {
-        PlannerMethod::Dp => Ok(Box::new(load_policy(
-            &p.policy_weights,
-            config.task.name.name(),
-            0,
-            sampler,
-        )?)),
+        PlannerMethod::Dp => Ok(Box::new(configured_policy(config, sampler)?)),
         PlannerMethod::Mppi => Ok(Box::new(mppi_planner(config, load_mppi(config)?)?)),
         PlannerMethod::Ndap => {
-            let policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
+            let policy = configured_policy(config, sampler)?;
             let premise = load_premise(&p.policy_weights)?;
             let mppi = region_mppi(config, load_mppi(config)?, premise.region.clone())?;
             Ok(Box::new(NdapPlanner::new(
@@ -134,6 +129,25 @@ pub fn load_planner_with(
             )))
         }
     }
+}
+
+/// The configured policy (`planner.policy_weights`), sampling every
+/// `planner.policy_replan_steps` ticks.
+fn configured_policy(
+    config: &Config,
+    sampler: Option<&SamplerChoice>,
+) -> Result<DiffusionPlanner, PlannerLoadError> {
+    let p = &config.planner;
+    let mut policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
+    if p.policy_replan_steps != 0 {
+        policy
+            .set_replan_steps(p.policy_replan_steps as usize)
+            .map_err(|detail| PlannerLoadError::Policy {
+                path: resolve_weights(&p.policy_weights).display().to_string(),
+                detail: format!("planner.policy_replan_steps: {detail}"),
+            })?;
+    }
+    Ok(policy)
 }
 
 /// `method = "mppi"` over `mppi`: toward the goal or into R, as

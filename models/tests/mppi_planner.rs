@@ -315,8 +315,17 @@ fn a_replan_on_the_learned_runtime_never_allocates_on_every_path() {
 }
 
 fn replan_never_allocates(isa: Isa) {
+    for primitives in [0, 32] {
+        replan_never_allocates_with(isa, primitives);
+    }
+}
+
+fn replan_never_allocates_with(isa: Isa, primitives: u32) {
     let w = DynamicsWeights::random_init(&[256, 256], Normaliser::identity(), 4);
-    let c = cfg();
+    let c = MppiConfig {
+        primitives,
+        ..cfg()
+    };
     let m = Mppi::new(&c, DynamicsRuntime::with_isa(&w, c.samples as usize, isa)).unwrap();
     let mut planner = MppiPlanner::towards_goal(m, 4).unwrap();
     let mut chunk = ActionChunk::default();
@@ -337,7 +346,7 @@ fn replan_never_allocates(isa: Isa) {
     assert_eq!(
         thread_allocations() - before,
         0,
-        "{isa}: allocations in 10 replans"
+        "{isa}, {primitives} primitives: allocations in 10 replans"
     );
     assert_eq!(chunk.len, 4);
     assert!(chunk.is_valid(0.512, 0.0));
@@ -394,4 +403,76 @@ fn mppi_pushes_a_point_block_into_the_support_region() {
         "never entered R in 100 ticks: {d:.1} scaled mm from the hull at {s:?}"
     );
     assert_eq!(m.stats().non_finite, 0);
+}
+
+/// R for the point-push cases: a ±10 mm, ±10° box around (x, y mm, 45°)
+/// with a 5 mm margin.
+fn point_region(x0: f64, y0: f64) -> ndap_models::mppi::RegionGoal {
+    use ndap_models::mppi::RegionGoal;
+    use ndap_models::region::SupportRegion;
+    let mut corners = Vec::new();
+    for x in [x0 - 10.0, x0 + 10.0] {
+        for y in [y0 - 10.0, y0 + 10.0] {
+            for t in [35.0f64, 55.0] {
+                corners.push(Pose2::new(x * 1e-3, y * 1e-3, t.to_radians()));
+            }
+        }
+    }
+    RegionGoal::new(SupportRegion::from_poses(&corners, 5.0).unwrap()).unwrap()
+}
+
+/// Ticks until the block enters `goal` (None: not within `ticks`).
+fn ticks_into_region(
+    m: &mut Mppi<PointPush>,
+    goal: &ndap_models::mppi::RegionGoal,
+    mut s: [f32; 5],
+    ticks: usize,
+) -> Option<usize> {
+    (0..ticks).find(|_| {
+        let a = m.replan_into(&s, goal).unwrap()[0];
+        s = point_push(&s, &a);
+        goal.region().contains(&TaskState::from_row(&s).block, 0.0)
+    })
+}
+
+#[test]
+fn push_primitives_take_the_pusher_around_the_block_to_the_far_side() {
+    // R lies right of the block and the pusher starts right of it too, on
+    // the wrong side: the block can only get there after the pusher has
+    // gone around it.
+    let goal = point_region(330.0, 200.0);
+    let start = [200.0, 200.0, std::f32::consts::FRAC_PI_4, 330.0, 260.0];
+    let mut with = mppi(&MppiConfig {
+        primitives: 32,
+        ..cfg()
+    });
+    let entered = ticks_into_region(&mut with, &goal, start, 60);
+    assert!(
+        with.stats().primitive_wins > 0,
+        "no primitive was ever adopted"
+    );
+    let entered = entered.expect("with primitives the block enters R within 60 ticks");
+    let mut without = mppi(&cfg());
+    let plain = ticks_into_region(&mut without, &goal, start, 60);
+    assert!(
+        plain.is_none_or(|t| t > entered),
+        "primitives should get there first: {entered} ticks against {plain:?}"
+    );
+}
+
+#[test]
+fn too_many_primitives_are_refused_by_field() {
+    let m = PointPush {
+        capacity: 256,
+        poison_right_of: None,
+    };
+    let c = MppiConfig {
+        primitives: 256,
+        ..cfg()
+    };
+    let err = Mppi::new(&c, m).err().unwrap().to_string();
+    assert!(
+        err.contains("mppi.primitives") && err.contains("256"),
+        "{err}"
+    );
 }

@@ -153,6 +153,29 @@ fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
 }
 
 #[test]
+fn a_shorter_replan_period_samples_sooner_and_keeps_full_chunks() {
+    let p = policy();
+    let mut planner = DiffusionPlanner::new(&p, 5).unwrap();
+    assert!(planner.set_replan_steps(0).is_err());
+    let err = planner.set_replan_steps(9).unwrap_err();
+    assert!(err.contains("1..=8"), "{err}");
+    assert_eq!(planner.replan_steps(), 8, "a refused value changes nothing");
+    planner.set_replan_steps(3).unwrap();
+    let mut chunk = ActionChunk::default();
+    let mut replans = Vec::new();
+    for tick in 0..10u64 {
+        let o = planner
+            .step(&input(tick, [0.1 + 0.001 * tick as f64, 0.3]), &mut chunk)
+            .unwrap();
+        if o == PlanOutcome::NewChunk {
+            replans.push(tick);
+            assert_eq!(chunk.len, 8, "a chunk still covers n_action_steps");
+        }
+    }
+    assert_eq!(replans, [0, 3, 6, 9]);
+}
+
+#[test]
 fn bad_input_and_non_finite_output_are_errors() {
     let p = policy();
     let mut planner = DiffusionPlanner::new(&p, 0).unwrap();

@@ -85,6 +85,7 @@ fn apply(p: &mut ExpertParams, name: &str, v: &str) {
         "success_coverage" => p.success_coverage = f,
         "rollout_step" => p.rollout_step = f,
         "jitter" => p.jitter = f,
+        "replan_every_decision" => p.replan_every_decision = f != 0.0,
         _ => panic!("unknown expert parameter {name:?}"),
     }
 }

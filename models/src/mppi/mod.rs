@@ -7,6 +7,8 @@
 //!   pusher-placement costs.
 //! - [`planner`]: [`Mppi`] (warm start, temperature-weighted update, bounds,
 //!   NaN handling) and [`MppiPlanner`], its [`crate::planner::Planner`].
+//! - [`primitives`]: push primitives (a contact, reached around the block,
+//!   then pushed) as proposals among the first iteration's samples.
 //! - [`budget`]: the start-up check that a replan fits the planner period.
 //! - [`bench`]: replan latency, rollout throughput against the measured
 //!   single-core roof, and the same rollout in candle.
@@ -16,6 +18,7 @@ pub mod budget;
 pub mod cost;
 pub mod noise;
 pub mod planner;
+pub mod primitives;
 
 pub use bench::{MppiBenchReport, bench_mppi};
 pub use cost::RegionGoal;

@@ -31,6 +31,7 @@ use ndap_rt::task::pusht::GOAL_POSE;
 
 use super::cost::{CostModel, CostTarget, CostWeights, RegionGoal};
 use super::noise::{Gaussian, fill_ar1};
+use super::primitives;
 use super::{ACTION_MAX_MM, ACTION_MIN_MM, MppiError};
 use crate::dynamics::{BatchDynamics, DynamicsRuntime};
 use crate::obs::{ACTION_DIM, STATE_DIM, TaskState, action_to_m};
@@ -58,6 +59,8 @@ pub struct MppiStats {
     /// Replans that started cold (no plan to shift, a stale one, or warm
     /// start off).
     pub cold_starts: u64,
+    /// Replans whose plan was replaced by a push primitive.
+    pub primitive_wins: u64,
 }
 
 pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
@@ -72,6 +75,10 @@ pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
     max_step: f32,
     weights: CostWeights,
     warm_start: bool,
+    /// Push primitives in the first iteration's samples 1..=primitives.
+    primitives: usize,
+    /// One primitive's H targets, before the step bound.
+    primitive_buf: Vec<[f32; ACTION_DIM]>,
     /// The plan: H pusher targets, mm.
     u: Vec<[f32; ACTION_DIM]>,
     u_saved: Vec<[f32; ACTION_DIM]>,
@@ -107,6 +114,15 @@ fn check_cfg(cfg: &MppiConfig, capacity: usize) -> Result<(), MppiError> {
     }
     if cfg.iterations == 0 {
         return bad("mppi.iterations", "must be at least 1".into());
+    }
+    if cfg.primitives != 0 && cfg.primitives >= cfg.samples {
+        return bad(
+            "mppi.primitives",
+            format!(
+                "{} must be below mppi.samples ({}): sample 0 is the current plan",
+                cfg.primitives, cfg.samples
+            ),
+        );
     }
     let positive = [
         ("mppi.temperature", cfg.temperature),
@@ -178,6 +194,8 @@ impl<D: BatchDynamics> Mppi<D> {
                 behind: cfg.weight_behind as f32,
             },
             warm_start: cfg.warm_start,
+            primitives: cfg.primitives as usize,
+            primitive_buf: vec![[0.0; ACTION_DIM]; h],
             u: vec![[0.0; ACTION_DIM]; h],
             u_saved: vec![[0.0; ACTION_DIM]; h],
             prev_action: None,
@@ -320,8 +338,8 @@ impl<D: BatchDynamics> Mppi<D> {
             prev = *a;
         }
         let cost = CostModel::new(target, self.weights);
-        for _ in 0..self.iterations {
-            if let Err(e) = self.iterate(state, anchor, &cost) {
+        for i in 0..self.iterations {
+            if let Err(e) = self.iterate(state, anchor, &cost, i == 0) {
                 self.u.copy_from_slice(&self.u_saved);
                 self.prev_action = self.prev_saved;
                 self.stats.non_finite += 1;
@@ -338,14 +356,31 @@ impl<D: BatchDynamics> Mppi<D> {
         state: &[f32; STATE_DIM],
         anchor: [f32; 2],
         cost: &CostModel,
+        first: bool,
     ) -> Result<(), MppiError> {
         let (k, h) = (self.k, self.h);
         fill_ar1(&mut self.gauss, self.sigma, self.rho, h, k, &mut self.noise);
         for t in 0..h {
             self.noise[t * k] = [0.0; 2];
         }
+        // Samples 1..=n are push primitives in the first iteration.
+        let n_prim = if first { self.primitives } else { 0 };
+        if n_prim > 0 {
+            let block = [state[0], state[1], state[2]];
+            let offset = 0.5 + 0.5 * self.gauss.sample().clamp(-1.0, 1.0);
+            for j in 1..=n_prim {
+                let p = primitives::draw(block, j - 1, n_prim, offset, &mut self.gauss);
+                p.targets(block, anchor, self.max_step, &mut self.primitive_buf);
+                let mut prev = anchor;
+                for t in 0..h {
+                    let a = bound(self.primitive_buf[t], prev, self.max_step);
+                    self.samples[t * k + j] = a;
+                    prev = a;
+                }
+            }
+        }
         for t in 0..h {
-            for j in 0..k {
+            for j in (0..k).filter(|&j| j == 0 || j > n_prim) {
                 let prev = if t == 0 {
                     anchor
                 } else {
@@ -385,15 +420,39 @@ impl<D: BatchDynamics> Mppi<D> {
             min = min.min(self.cost[j]);
             max = max.max(self.cost[j]);
         }
+        // A primitive is adopted whole (averaging pushes from different
+        // faces would mean nothing), and only when it beats every
+        // perturbation of the current plan; the next iterations refine it.
+        if n_prim > 0 {
+            let best = (0..k)
+                .min_by(|&a, &b| self.cost[a].total_cmp(&self.cost[b]))
+                .expect("k ≥ 2");
+            if (1..=n_prim).contains(&best) {
+                for t in 0..h {
+                    self.u[t] = self.samples[t * k + best];
+                }
+                self.stats.primitive_wins += 1;
+                self.stats.last_min_cost = min;
+                self.stats.last_mean_cost = self.cost[best];
+                self.stats.last_ess = 1.0;
+                return Ok(());
+            }
+        }
         // All costs equal (spread 0): every sample weighs the same.
         let inv_temp = 1.0 / (self.lambda * (max - min)).max(f32::MIN_POSITIVE);
         let mut sum = 0.0;
         for j in 0..k {
-            let w = (-(self.cost[j] - min) * inv_temp).exp();
+            // Primitives that lost take no part in the average.
+            let w = if (1..=n_prim).contains(&j) {
+                0.0
+            } else {
+                (-(self.cost[j] - min) * inv_temp).exp()
+            };
             self.weight[j] = w;
             sum += w;
         }
-        // sum ≥ 1: the best sample has weight exp(0).
+        // sum ≥ 1: the best sample (not a primitive, or it would have been
+        // adopted above) has weight exp(0).
         let (mut ess_den, mut mean) = (0.0, 0.0);
         for j in 0..k {
             self.weight[j] /= sum;

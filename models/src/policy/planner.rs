@@ -1,7 +1,7 @@
 //! [`DiffusionPlanner`]: the diffusion policy behind the planner interface.
 //!
 //! Each 10 Hz tick it records the observation; every `n_action_steps`
-//! ticks (and on tick 0, or when the tick count jumps backwards: a new
+//! ticks (or fewer, [`DiffusionPlanner::set_replan_steps`]; and on tick 0, or when the tick count jumps backwards: a new
 //! episode) it samples an action sequence and hands over the executed
 //! slice, steps `n_obs − 1 .. n_obs − 1 + n_action` of the sequence (DP's
 //! convention: step `n_obs − 1` is the action for the newest observation).
@@ -34,6 +34,8 @@ pub struct DiffusionPlanner {
     actions: Vec<f32>,
     /// Tick of the newest chunk.
     planned_at: Option<u64>,
+    /// Ticks between samples, 1..=n_action_steps.
+    replan_every: u64,
 }
 
 impl DiffusionPlanner {
@@ -75,7 +77,30 @@ impl DiffusionPlanner {
             seed,
             rng: GaussianRng::new(seed),
             planned_at: None,
+            replan_every: h.n_action_steps as u64,
         }
+    }
+
+    /// Samples a new chunk every `steps` ticks instead of every
+    /// `n_action_steps` (the chunk still holds `n_action_steps` targets, so
+    /// a late sample never leaves the servo loop without one). Receding the
+    /// horizon sooner lets the policy correct the arm's tracking lag and
+    /// the block's response within a chunk. Refuses 0 and values above
+    /// `n_action_steps`, naming the valid range.
+    pub fn set_replan_steps(&mut self, steps: usize) -> Result<(), String> {
+        let n = self.horizons.n_action_steps;
+        if steps == 0 || steps > n {
+            return Err(format!(
+                "replan steps {steps} must be in 1..={n} (the policy's n_action_steps)"
+            ));
+        }
+        self.replan_every = steps as u64;
+        Ok(())
+    }
+
+    /// Ticks between samples (see [`Self::set_replan_steps`]).
+    pub fn replan_steps(&self) -> usize {
+        self.replan_every as usize
     }
 
     pub fn sampler(&self) -> &RuntimeSampler {
@@ -134,7 +159,7 @@ impl Planner for DiffusionPlanner {
         self.push_observation(&obs, restart);
         let due = match self.planned_at {
             None => true,
-            Some(p) => restart || tick - p >= self.horizons.n_action_steps as u64,
+            Some(p) => restart || tick - p >= self.replan_every,
         };
         if !due {
             return Ok(PlanOutcome::Keep);

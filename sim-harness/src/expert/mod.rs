@@ -140,6 +140,12 @@ pub struct ExpertParams {
     /// plan, m; a turn counts as the arc it sweeps 60 mm from the origin
     /// (the T's size).
     pub replan_shift: f64,
+    /// Plan from scratch at every decision, with the same candidate jitter
+    /// each time, instead of carrying a push plan between decisions. The
+    /// target is then a function of the measured state (and the seed), not
+    /// of a hidden plan: what a policy that sees only observations can
+    /// imitate. Costs one planning (10-30 ms) per decision.
+    pub replan_every_decision: bool,
 }
 
 impl Default for ExpertParams {
@@ -165,6 +171,7 @@ impl Default for ExpertParams {
             arrive_tolerance: 0.004,
             done_tolerance: 0.001,
             replan_shift: 0.001,
+            replan_every_decision: false,
         }
     }
 }
@@ -496,6 +503,10 @@ impl Expert {
     }
 
     fn decide(&mut self, block: &Pose2, p: [f64; 2], goal: &Pose2) -> [f64; 2] {
+        if self.params.replan_every_decision {
+            self.mode = Mode::Idle;
+            self.rng = ChaCha8Rng::seed_from_u64(self.seed);
+        }
         let mut planned = false;
         loop {
             match self.mode {

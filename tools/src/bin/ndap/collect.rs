@@ -95,6 +95,8 @@ pub struct DemoOptions<'a> {
     pub max_attempts: usize,
     /// DART noise on the expert's executed targets, mm (0: none).
     pub dart_noise_mm: f64,
+    /// The expert plans afresh every decision (no hidden push plan).
+    pub expert_replan: bool,
     pub threads: usize,
     pub out: &'a Path,
     pub command: String,
@@ -133,7 +135,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
             },
             || {
                 Box::new(
-                    ExpertPlanner::with_dart(&config, o.dart_noise_mm)
+                    ExpertPlanner::with_dart(&config, o.dart_noise_mm, o.expert_replan)
                         .expect("noise level validated by the caller"),
                 )
             },

@@ -66,6 +66,11 @@ enum CollectCmd {
         /// the demonstrations hold recovery states. 0 = the plain expert.
         #[arg(long, default_value_t = 0.0)]
         dart_noise_mm: f64,
+        /// The expert plans afresh at every decision instead of carrying a
+        /// push plan, so its target is a function of what the policy
+        /// observes (slower to collect: one planning per decision).
+        #[arg(long)]
+        expert_replan: bool,
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Physics drawn per episode from the episode seed, e.g.
@@ -527,6 +532,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             out,
             max_attempts,
             dart_noise_mm,
+            expert_replan,
             threads,
             perturb,
             config,
@@ -545,6 +551,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 seed,
                 max_attempts: max_attempts.unwrap_or(3 * n),
                 dart_noise_mm,
+                expert_replan,
                 threads,
                 out: &out,
                 command: command_line(),

@@ -19,7 +19,7 @@ pub struct ExpertPlanner {
 }
 
 impl ExpertPlanner {
-    pub fn new(config: &Config, seed: u64) -> Self {
+    fn with_params(config: &Config, seed: u64, params: ExpertParams) -> Self {
         // The configured world: with `--perturb` the expert keeps planning
         // on it while each demonstration runs on its drawn one.
         let physics = PhysicsParams {
@@ -30,16 +30,25 @@ impl ExpertPlanner {
         }
         .with_sim_config(&config.sim);
         Self {
-            expert: Expert::new(ExpertParams::default(), &physics, seed),
+            expert: Expert::new(params, &physics, seed),
             dart: None,
             intended_m: None,
         }
     }
 
-    /// The same expert under DART noise of `noise_mm` per axis (0: none).
-    pub fn with_dart(config: &Config, noise_mm: f64) -> Result<Self, DartError> {
+    /// The same expert under DART noise of `noise_mm` per axis (0: none);
+    /// `replan_every_decision`: see [`ExpertParams::replan_every_decision`].
+    pub fn with_dart(
+        config: &Config,
+        noise_mm: f64,
+        replan_every_decision: bool,
+    ) -> Result<Self, DartError> {
         ndap_models::dart::validate_noise_mm(noise_mm)?;
-        let mut p = Self::new(config, 0);
+        let params = ExpertParams {
+            replan_every_decision,
+            ..ExpertParams::default()
+        };
+        let mut p = Self::with_params(config, 0, params);
         if noise_mm > 0.0 {
             p.dart = Some(DartNoise::new(noise_mm, DART_RHO, 0)?);
         }

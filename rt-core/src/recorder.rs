@@ -622,13 +622,14 @@ fn encode_header(
 pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     if bytes.len() < HEADER_FIXED_BYTES {
         return Err(format!(
-            "truncated header: {} bytes, a flight-recorder dump starts with a {HEADER_FIXED_BYTES}-byte header",
+            "truncated header: {} bytes (the file ends at byte {}), a flight-recorder dump starts with a {HEADER_FIXED_BYTES}-byte header",
+            bytes.len(),
             bytes.len()
         ));
     }
     if bytes[..8] != MAGIC {
         return Err(format!(
-            "not a flight-recorder dump: magic {:?}, expected {:?}",
+            "not a flight-recorder dump: magic {:?} at byte 0, expected {:?}",
             String::from_utf8_lossy(&bytes[..8]),
             String::from_utf8_lossy(&MAGIC)
         ));
@@ -637,14 +638,14 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     let version = d.u32();
     if !(1..=FORMAT_VERSION).contains(&version) {
         return Err(format!(
-            "format version {version}; this build reads versions 1 to {FORMAT_VERSION}"
+            "format version {version} (byte 8); this build reads versions 1 to {FORMAT_VERSION}"
         ));
     }
     let header_len = d.u32() as usize;
     let record_size = d.u32() as usize;
     if record_size != record_bytes(version) {
         return Err(format!(
-            "record size {record_size} bytes; version {version} records are {} bytes",
+            "record size {record_size} bytes (byte 16); version {version} records are {} bytes",
             record_bytes(version)
         ));
     }
@@ -664,7 +665,7 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
         .and_then(|n| std::str::from_utf8(&profile_raw[..n]).ok())
         .ok_or_else(|| {
             format!(
-                "the profile field {:02x?} is not NUL-terminated UTF-8 text of at most 15 bytes",
+                "the profile field {:02x?} (bytes 64..80) is not NUL-terminated UTF-8 text of at most 15 bytes",
                 profile_raw
             )
         })?
@@ -677,39 +678,48 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     let checkpoint_count = u64::from(d.u32());
     if header_len != HEADER_FIXED_BYTES + config_len {
         return Err(format!(
-            "header length {header_len} does not match {HEADER_FIXED_BYTES} + config length {config_len}"
+            "header length {header_len} (byte 12) does not match {HEADER_FIXED_BYTES} + config length {config_len} (byte 96)"
         ));
     }
     let expected = (header_len as u64)
         .saturating_add(count.saturating_mul(record_size as u64))
         .saturating_add(checkpoint_count * CHECKPOINT_SLOT_BYTES as u64);
     if bytes.len() as u64 != expected {
+        let len = bytes.len() as u64;
         return Err(format!(
-            "{} bytes, but the header promises {count} records of {record_size} bytes and {checkpoint_count} checkpoints of {CHECKPOINT_SLOT_BYTES} bytes after a {header_len}-byte header ({expected} bytes){}",
-            bytes.len(),
-            if (bytes.len() as u64) < expected {
-                ": the file is truncated"
+            "{len} bytes, but the header promises {count} records of {record_size} bytes and {checkpoint_count} checkpoints of {CHECKPOINT_SLOT_BYTES} bytes after a {header_len}-byte header ({expected} bytes): {}",
+            if len < expected {
+                format!(
+                    "the file is truncated at byte {len}, {}",
+                    where_in_dump(len, header_len as u64, record_size as u64, count)
+                )
             } else {
-                ": trailing bytes"
+                format!("trailing bytes from byte {expected} on")
             }
         ));
     }
     let config_toml = std::str::from_utf8(d.take(config_len))
-        .map_err(|e| format!("the embedded config is not UTF-8: {e}"))?
+        .map_err(|e| {
+            format!(
+                "the embedded config is not UTF-8 at byte {}: {e}",
+                HEADER_FIXED_BYTES + e.valid_up_to()
+            )
+        })?
         .to_string();
     if config_hash(&config_toml) != hash {
         return Err(format!(
-            "config hash {hash:016x} does not match the embedded config ({:016x}): the header is corrupt",
+            "config hash {hash:016x} (byte 88) does not match the embedded config at bytes {HEADER_FIXED_BYTES}..{header_len} ({:016x}): the header or the config is corrupt",
             config_hash(&config_toml)
         ));
     }
     let mut records = Vec::with_capacity(count as usize);
     for k in 0..count {
+        let at = d.position();
         let r = decode_record(&mut d, version);
         let want = first_cycle + k;
         if r.cycle != want {
             return Err(format!(
-                "record {k} is cycle {}, expected {want}: records must be consecutive cycles",
+                "record {k} is cycle {}, expected {want} (the record at byte {at}): records must be consecutive cycles",
                 r.cycle
             ));
         }
@@ -718,10 +728,12 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
     let last_cycle = (first_cycle + count).saturating_sub(1);
     let mut checkpoints: Vec<Checkpoint> = Vec::with_capacity(checkpoint_count as usize);
     for k in 0..checkpoint_count {
-        let c = decode_checkpoint(&mut d).map_err(|e| format!("checkpoint {k}: {e}"))?;
+        let at = d.position();
+        let c = decode_checkpoint(&mut d)
+            .map_err(|e| format!("checkpoint {k}: {e} (the checkpoint at byte {at})"))?;
         if count == 0 || !(first_cycle..=last_cycle).contains(&c.cycle) {
             return Err(format!(
-                "checkpoint {k} is of cycle {}, outside the records' window {first_cycle}..={last_cycle}",
+                "checkpoint {k} is of cycle {}, outside the records' window {first_cycle}..={last_cycle} (the checkpoint at byte {at})",
                 c.cycle
             ));
         }
@@ -729,7 +741,7 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
             && c.cycle <= prev.cycle
         {
             return Err(format!(
-                "checkpoint {k} is of cycle {} after one of cycle {}: checkpoints must be in cycle order",
+                "checkpoint {k} is of cycle {} after one of cycle {}: checkpoints must be in cycle order (the checkpoint at byte {at})",
                 c.cycle, prev.cycle
             ));
         }
@@ -750,6 +762,31 @@ pub fn parse_dump(bytes: &[u8]) -> Result<Dump, String> {
         records,
         checkpoints,
     })
+}
+
+/// Which part of a dump byte `at` falls in (for a truncated file: where it
+/// was cut), e.g. "inside record 12 (bytes 11_200..12_088)".
+fn where_in_dump(at: u64, header_len: u64, record_size: u64, count: u64) -> String {
+    if at < HEADER_FIXED_BYTES as u64 {
+        format!("inside the fixed header (bytes 0..{HEADER_FIXED_BYTES})")
+    } else if at < header_len {
+        format!("inside the config text (bytes {HEADER_FIXED_BYTES}..{header_len})")
+    } else if at < header_len + count * record_size {
+        let k = (at - header_len) / record_size;
+        let start = header_len + k * record_size;
+        format!(
+            "inside record {k} of {count} (bytes {start}..{})",
+            start + record_size
+        )
+    } else {
+        let records_end = header_len + count * record_size;
+        let k = (at - records_end) / CHECKPOINT_SLOT_BYTES as u64;
+        let start = records_end + k * CHECKPOINT_SLOT_BYTES as u64;
+        format!(
+            "inside checkpoint {k} (bytes {start}..{})",
+            start + CHECKPOINT_SLOT_BYTES as u64
+        )
+    }
 }
 
 fn encode_checkpoint(out: &mut Vec<u8>, c: &Checkpoint) {
@@ -1204,8 +1241,24 @@ mod tests {
             assert!(e.contains(&path.display().to_string()), "{e}");
             assert!(e.contains(want), "{e:?} lacks {want:?}");
         };
-        check(&good[..good.len() - 100], "truncated");
-        check(&good[..50], "truncated header");
+        // A cut file names the byte it ends at and the part it cuts short.
+        let header_len = HEADER_FIXED_BYTES + header().config_toml.len();
+        let cut = good.len() - 100;
+        check(
+            &good[..cut],
+            &format!(
+                "truncated at byte {cut}, inside record 2 of 3 (bytes {}..{})",
+                header_len + 2 * RECORD_BYTES,
+                header_len + 3 * RECORD_BYTES
+            ),
+        );
+        check(
+            &good[..50],
+            "truncated header: 50 bytes (the file ends at byte 50)",
+        );
+        let mut b = good.clone();
+        b.extend_from_slice(&[0; 3]);
+        check(&b, &format!("trailing bytes from byte {} on", good.len()));
         let mut b = good.clone();
         b[0] = b'X';
         check(&b, "not a flight-recorder dump");
@@ -1223,7 +1276,10 @@ mod tests {
         let mut b = good.clone();
         let second = HEADER_FIXED_BYTES + header().config_toml.len() + RECORD_BYTES;
         b[second] = 7;
-        check(&b, "record 1 is cycle 7, expected 1");
+        check(
+            &b,
+            &format!("record 1 is cycle 7, expected 1 (the record at byte {second})"),
+        );
         std::fs::remove_file(&path).unwrap();
         let missing = read_dump(Path::new("/nonexistent/x.ndaprec")).unwrap_err();
         assert!(missing.to_string().contains("/nonexistent/x.ndaprec"));

@@ -3,6 +3,8 @@
 //!
 //! - [`lockstep`]: in-process episodes, the simulator core and the servo
 //!   cycle's controller stepped together (collection, evaluation, tests).
+//! - [`mcap_export`]: flight-recorder dumps and lockstep episodes as MCAP
+//!   (`ndap export`, `ndap eval --record-mcap`).
 //! - [`bench`]: `ndap bench latency`, the servo loop's timing measured
 //!   side by side with cyclictest.
 //! - [`child_process`]: how the tools start the simulator, the daemon and
@@ -13,4 +15,5 @@
 pub mod bench;
 pub mod child_process;
 pub mod lockstep;
+pub mod mcap_export;
 pub mod oracle;

@@ -11,18 +11,22 @@
 //! episode with a reflex stop is reported as such, never silently
 //! continued.
 
+use crate::mcap_export::{EpisodeExtras, PlannerStep, StepOutcome};
 use ndap_config::Config;
 use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_models::data::Trajectory;
 use ndap_models::obs::{TaskState, action_from_m};
 use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
 use ndap_models::region::SupportRegion;
+use ndap_rt::recorder::{CycleRecord, Dump, FlightRecorder};
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
 use ndap_rt::wire::status;
 use ndap_sim::Simulator;
 use ndap_sim::episode::InitialState;
 use serde::Serialize;
+use std::path::Path;
+use std::sync::Arc;
 
 use ndap_daemon::controller::{Controller, Event};
 
@@ -38,6 +42,8 @@ pub enum LockstepError {
     Sim(#[from] ndap_sim::simulator::SimError),
     #[error("the controller did not enter RUN after a reset (state {0})")]
     NotRunning(&'static str),
+    #[error("cannot record the episode as MCAP: {0}")]
+    Export(String),
 }
 
 /// One finished episode.
@@ -70,9 +76,30 @@ pub struct EpisodeResult {
     /// With `--perturb`: the physics values this episode drew.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub physics: Option<Perturbation>,
+    /// With `--record-mcap`: the episode's MCAP file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mcap: Option<String>,
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
+    /// With [`LockstepRig::record_episodes`]: every servo cycle of the
+    /// episode and every planner step.
+    #[serde(skip)]
+    pub recording: Option<EpisodeRecording>,
 }
+
+/// One episode's servo cycles (from the simulator's reset to the end) and
+/// planner steps, for an MCAP recording.
+#[derive(Debug, Clone)]
+pub struct EpisodeRecording {
+    pub records: Vec<CycleRecord>,
+    pub planner_steps: Vec<PlannerStep>,
+    /// The ring the records were kept in (records).
+    pub capacity: usize,
+}
+
+/// Cycles of slack in an episode's ring beyond its time limit (the start-up
+/// cycles before RUN and the episode's last cycle).
+const RECORDING_SLACK_CYCLES: usize = START_CYCLES as usize + 100;
 
 /// A simulator and a controller that run episodes back to back, as the two
 /// processes would across `ndap-sim` resets.
@@ -84,6 +111,8 @@ pub struct LockstepRig {
     /// End an episode the moment the block is inside the watched region
     /// (reach-R measurements: what happens after is not measured).
     stop_in_region: bool,
+    /// With [`Self::record_episodes`]: the controller's flight recorder.
+    recorder: Option<Arc<FlightRecorder>>,
 }
 
 impl LockstepRig {
@@ -94,7 +123,22 @@ impl LockstepRig {
             controller: Controller::new(config),
             cycles_per_step: config.servo_loop.rate_hz / config.planner.rate_hz.max(1),
             stop_in_region: false,
+            recorder: None,
         })
+    }
+
+    /// Keeps every episode's servo cycles and planner steps from now on (in
+    /// [`EpisodeResult::recording`]). The controller gets a flight recorder
+    /// sized to one episode: `task.max_seconds` of cycles plus the start-up
+    /// (an episode cannot be longer), which bounds a recording's size.
+    pub fn record_episodes(&mut self) {
+        let rate = f64::from(self.config.servo_loop.rate_hz);
+        let capacity =
+            (self.config.task.max_seconds * rate).ceil() as usize + RECORDING_SLACK_CYCLES;
+        let rec = FlightRecorder::new(capacity);
+        self.controller
+            .attach_recorder(rec.writer().expect("a new recorder's writer"));
+        self.recorder = Some(rec);
     }
 
     /// End each episode when the block enters the watched region.
@@ -146,6 +190,10 @@ impl LockstepRig {
             self.cycle_until_idle(STOP_CYCLES, &mut on_event);
         }
         self.sim.reset(init, self.sim.episode().index + 1)?;
+        // A recording starts with the reset (the previous episode's braking
+        // belongs to that one).
+        let first_cycle = self.controller.counters().cycles;
+        let mut steps = self.recorder.as_ref().map(|_| Vec::new());
         planner.begin_episode(seed);
         let started = self.cycle_until_idle(START_CYCLES, &mut on_event)
             && self
@@ -193,21 +241,38 @@ impl LockstepRig {
                     entered_region = Some((self.sim.episode().ticks - start_tick) as f64 * dt);
                 }
                 let input = PlanInput { state, tick };
-                match planner.step(&input, &mut chunk) {
+                let outcome = match planner.step(&input, &mut chunk) {
                     Ok(PlanOutcome::NewChunk) => match self.controller.set_chunk(&chunk) {
                         Ok(()) => {
                             current = Some(chunk);
                             chunk_step = 0;
+                            StepOutcome::NewChunk
                         }
-                        Err(_) => planner_errors += 1,
+                        Err(_) => {
+                            planner_errors += 1;
+                            StepOutcome::Refused
+                        }
                     },
-                    Ok(PlanOutcome::Keep) => chunk_step += 1,
+                    Ok(PlanOutcome::Keep) => {
+                        chunk_step += 1;
+                        StepOutcome::Keep
+                    }
                     Err(_) => {
                         planner_errors += 1;
                         chunk_step += 1;
+                        StepOutcome::Error
                     }
-                }
+                };
                 let mode = planner.mode();
+                if let Some(steps) = steps.as_mut() {
+                    steps.push(PlannerStep {
+                        // The cycle about to run: the one the chunk goes with.
+                        cycle: self.controller.counters().cycles,
+                        tick,
+                        mode,
+                        outcome,
+                    });
+                }
                 if last_mode.is_some_and(|m| m != mode) {
                     mode_switches += 1;
                 }
@@ -252,6 +317,18 @@ impl LockstepRig {
             t.success = ep.success;
             t.max_coverage = ep.max_coverage as f32;
         }
+        let recording = match (&self.recorder, steps) {
+            (Some(rec), Some(planner_steps)) => {
+                let mut records = rec.snapshot().values;
+                records.retain(|r| r.cycle >= first_cycle);
+                Some(EpisodeRecording {
+                    records,
+                    planner_steps,
+                    capacity: rec.capacity(),
+                })
+            }
+            _ => None,
+        };
         Ok(EpisodeResult {
             seed,
             initial_block: [
@@ -273,7 +350,9 @@ impl LockstepRig {
             entered_region_s: entered_region,
             inside_region_at_end: region.map(|r| r.contains(&final_state.block, 0.0)),
             physics: None,
+            mcap: None,
             trajectory: traj,
+            recording,
         })
     }
 }
@@ -313,6 +392,58 @@ pub struct EpisodeBatch<'a> {
     pub stop_in_region: bool,
     /// Draw each episode's physics from these ranges with its seed.
     pub perturb: Option<&'a PerturbSpec>,
+    /// Write each episode as an MCAP file (see [`McapEpisodes`]).
+    pub mcap: Option<McapEpisodes<'a>>,
+}
+
+/// Where [`run_parallel`] writes one MCAP per episode:
+/// `<dir>/<prefix>seed<seed>.mcap`.
+#[derive(Debug, Clone, Copy)]
+pub struct McapEpisodes<'a> {
+    pub dir: &'a Path,
+    pub prefix: &'a str,
+}
+
+impl McapEpisodes<'_> {
+    pub fn path(&self, seed: u64) -> std::path::PathBuf {
+        self.dir.join(format!("{}seed{seed}.mcap", self.prefix))
+    }
+}
+
+/// Writes `r`'s recording (taken out of it) as an MCAP file, off the
+/// episode: the dump's topics plus the planner steps, the episode's result
+/// as metadata.
+pub fn write_episode_mcap(
+    config: &Config,
+    r: &mut EpisodeResult,
+    path: &Path,
+) -> Result<u64, LockstepError> {
+    let rec = r.recording.take().ok_or_else(|| {
+        LockstepError::Export("the episode was not recorded (LockstepRig::record_episodes)".into())
+    })?;
+    let dump = Dump {
+        header: ndap_daemon::recording::header_for(
+            config,
+            rec.capacity,
+            ndap_rt::recorder::reason::TEST,
+        ),
+        records: rec.records,
+        checkpoints: Vec::new(),
+    };
+    r.mcap = Some(path.display().to_string());
+    let result = serde_json::to_value(&*r).map_err(|e| LockstepError::Export(e.to_string()))?;
+    crate::mcap_export::write_mcap_file(
+        path,
+        &dump,
+        Some(&EpisodeExtras {
+            planner_steps: &rec.planner_steps,
+            result: &result,
+        }),
+    )
+    .map_err(|e| LockstepError::Export(e.to_string()))?;
+    std::fs::metadata(path)
+        .map(|m| m.len())
+        .map_err(|e| LockstepError::Export(format!("{}: {e}", path.display())))
 }
 
 /// Runs the batch on `threads` rigs in parallel (each with its own planner
@@ -337,6 +468,7 @@ where
         region,
         stop_in_region,
         perturb,
+        mcap,
     } = *batch;
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -354,6 +486,9 @@ where
                     }
                 };
                 rig.set_stop_in_region(stop_in_region);
+                if mcap.is_some() {
+                    rig.record_episodes();
+                }
                 let mut planner = make_planner();
                 loop {
                     if stop.load(Ordering::Relaxed) {
@@ -375,6 +510,12 @@ where
                     match rig.run_episode(seed, init, planner.as_mut(), record, region) {
                         Ok(mut r) => {
                             r.physics = drawn;
+                            if let Some(m) = &mcap
+                                && let Err(e) = write_episode_mcap(config, &mut r, &m.path(seed))
+                            {
+                                first_error.lock().unwrap().get_or_insert(e);
+                                return;
+                            }
                             on_done(i, &r);
                             results.lock().unwrap()[i] = Some(r);
                         }

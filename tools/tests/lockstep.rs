@@ -124,6 +124,7 @@ fn perturbed_batch(
         region: None,
         stop_in_region: false,
         perturb: spec,
+        mcap: None,
     };
     run_parallel(
         &batch,

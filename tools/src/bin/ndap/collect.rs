@@ -130,6 +130,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
                 region: None,
                 stop_in_region: false,
                 perturb: o.perturb,
+                mcap: None,
             },
             || {
                 Box::new(
@@ -245,6 +246,7 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
             region: None,
             stop_in_region: false,
             perturb,
+            mcap: None,
         },
         || crate::planners::random_pusher(seed),
         &|i, _r: &EpisodeResult| {

@@ -150,6 +150,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
             oracle: false,
             stop_in_region: false,
             perturb: None,
+            record_mcap: None,
         })?;
         let [dp, ndap]: [MethodRun; 2] = runs
             .try_into()

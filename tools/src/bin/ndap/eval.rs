@@ -8,7 +8,7 @@ use ndap_config::perturb::{BucketRow, EpisodeOutcome, PerturbSpec};
 use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::planning::{SamplerChoice, load_planner_with};
 use ndap_models::planner::Planner;
-use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
+use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -38,6 +38,8 @@ pub struct EvalOptions<'a> {
     pub stop_in_region: bool,
     /// Draw each episode's physics from these ranges (robustness).
     pub perturb: Option<PerturbSpec>,
+    /// Write one MCAP per episode here (`<label>-seed<seed>.mcap`).
+    pub record_mcap: Option<&'a Path>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -188,13 +190,7 @@ pub fn write_figures(
     )?;
     println!("wrote {}", path.display());
     for r in runs {
-        let slug: String = r
-            .summary
-            .label
-            .chars()
-            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
-            .collect();
-        let path = dir.join(format!("initial_poses_{slug}.svg"));
+        let path = dir.join(format!("initial_poses_{}.svg", slug(&r.summary.label)));
         let s = &r.summary;
         crate::plots::initial_pose_map(
             &r.episodes,
@@ -208,6 +204,14 @@ pub fn write_figures(
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// A label as a file-name part: ASCII letters and digits, the rest `_`.
+fn slug(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect()
 }
 
 fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
@@ -275,6 +279,20 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     } else {
         (initial_states(&config.task, o.seed, o.episodes), None)
     };
+    let label = match &o.label {
+        Some(l) if o.methods.len() > 1 => format!("{l} {}", method.name()),
+        Some(l) => l.clone(),
+        None => method.name().into(),
+    };
+    let prefix = format!("{}-", slug(&label));
+    if let Some(dir) = o.record_mcap {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--record-mcap: cannot create {}", dir.display()))?;
+    }
+    let mcap = o.record_mcap.map(|dir| McapEpisodes {
+        dir,
+        prefix: &prefix,
+    });
     // SAFETY: the handler only stores to an atomic.
     unsafe { libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t) };
     let results = run_parallel(
@@ -286,11 +304,12 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
             region: region.as_ref(),
             stop_in_region: o.stop_in_region,
             perturb: o.perturb.as_ref(),
+            mcap,
         },
         || make().expect("loaded once already"),
         &|_, r: &EpisodeResult| {
             eprintln!(
-                "  seed {:>5}: {} max coverage {:.3}{}{}",
+                "  seed {:>5}: {} max coverage {:.3}{}{}{}",
                 r.seed,
                 if r.success { "success" } else { "failure" },
                 r.max_coverage,
@@ -301,7 +320,11 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
                     Some(t) => format!(", entered R at {t:.1} s"),
                     None if r.inside_region_at_end.is_some() => ", never in R".into(),
                     None => String::new(),
-                }
+                },
+                r.mcap
+                    .as_ref()
+                    .map(|p| format!(", recorded in {p}"))
+                    .unwrap_or_default()
             )
         },
         &INTERRUPTED,
@@ -309,6 +332,20 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     let done: Vec<&EpisodeResult> = results.iter().flatten().collect();
     if done.is_empty() {
         bail!("no episode finished");
+    }
+    if let Some(dir) = o.record_mcap {
+        let sizes: Vec<u64> = done
+            .iter()
+            .filter_map(|r| std::fs::metadata(r.mcap.as_ref()?).ok())
+            .map(|m| m.len())
+            .collect();
+        eprintln!(
+            "  --record-mcap: {} MCAP files in {}, {:.1} MB in all, the largest {:.1} MB",
+            sizes.len(),
+            dir.display(),
+            sizes.iter().sum::<u64>() as f64 / 1e6,
+            sizes.iter().max().copied().unwrap_or(0) as f64 / 1e6
+        );
     }
     let n = done.len() as f64;
     let successes: Vec<f64> = done.iter().filter_map(|r| r.time_to_success_s).collect();
@@ -322,11 +359,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         ),
     };
     let summary = EvalSummary {
-        label: match &o.label {
-            Some(l) if o.methods.len() > 1 => format!("{l} {}", method.name()),
-            Some(l) => l.clone(),
-            None => method.name().into(),
-        },
+        label,
         method: method.name().into(),
         task: config.task.name.name().into(),
         weights,

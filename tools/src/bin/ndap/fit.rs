@@ -115,6 +115,7 @@ pub fn run(o: &FitOptions) -> Result<FitReport> {
             region: None,
             stop_in_region: false,
             perturb: None,
+            mcap: None,
         },
         || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, _: &EpisodeResult| {},

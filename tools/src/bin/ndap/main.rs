@@ -8,6 +8,7 @@ mod collect;
 mod demo;
 mod efficiency;
 mod eval;
+mod export;
 mod fit;
 mod live;
 mod planners;
@@ -261,6 +262,11 @@ enum Cmd {
         /// Write SVG figures here: success by method, initial-pose maps.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Write one MCAP recording per episode into this directory
+        /// (`<label>-seed<seed>.mcap`: every servo cycle from the reset on,
+        /// the planner's steps; open in Foxglove, docs/flight-recorder.md).
+        #[arg(long)]
+        record_mcap: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -306,6 +312,9 @@ enum Cmd {
     Bench(bench_cli::BenchCmd),
     /// Re-run the controller on a flight-recorder dump and check every command.
     Replay(replay::ReplayArgs),
+    /// Convert a flight-recorder dump into a file other tools open (MCAP
+    /// with Foxglove schemas).
+    Export(export::ExportArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
     /// The longest stretches a thread spent off its CPU in a scheduler trace
@@ -426,6 +435,7 @@ fn main() {
             perturb,
             json,
             plot,
+            record_mcap,
             config,
             stop_in_region,
         } => (|| {
@@ -468,6 +478,7 @@ fn main() {
                 oracle,
                 stop_in_region,
                 perturb,
+                record_mcap: record_mcap.as_deref(),
             })
             .map(|_| ())
         })(),
@@ -496,6 +507,7 @@ fn main() {
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Replay(r) => replay::run(r),
+        Cmd::Export(e) => export::run(e),
         Cmd::Soak(s) => soak::run(s),
         Cmd::TraceGaps(t) => trace_gaps::run(t),
     };

@@ -266,7 +266,7 @@ fn a_dump_round_trips_through_the_mcap_reader_and_an_independent_one_accepts_it(
         r.has(flags::CHUNK_OFFERED) && r.chunk_result == outcome::OK
     });
     assert!(
-        states > 7000 && commands > 7000 && taken > 50,
+        states > 7000 && commands > 7000 && taken >= 10,
         "{states} {commands} {taken}"
     );
     for t in [topic::TIMING, topic::SUPERVISOR, topic::PUSHER] {

@@ -481,6 +481,7 @@ fn a_10_s_1_khz_dump_exports_in_under_a_second_at_most_twice_its_size() {
         path.to_str().unwrap(),
     ]);
     assert!(ok, "{text}");
+    println!("{text}");
     assert!(
         text.contains("exported in ") && text.contains("× the dump)"),
         "{text}"
@@ -512,6 +513,7 @@ fn a_truncated_or_corrupt_dump_is_refused_with_the_byte_offset_named() {
             bad.to_str().unwrap(),
         ]);
         assert!(!ok, "exported a bad dump: {text}");
+        println!("{text}");
         assert!(text.contains(bad.to_str().unwrap()), "{text}");
         assert!(text.contains(want), "{text:?} lacks {want:?}");
         assert!(!out.exists(), "no MCAP is left behind for a bad dump");

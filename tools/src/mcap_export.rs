@@ -21,7 +21,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use ndap_config::{Config, TaskName};
 use ndap_models::planner::PlanMode;
-use ndap_rt::recorder::{self, CycleRecord, Dump, HEADER_FIXED_BYTES, flags, outcome};
+use ndap_rt::recorder::{self, CycleRecord, Dump, flags, outcome};
 use ndap_rt::supervisor::SupervisorState;
 use ndap_rt::task::{Pose2, insertt, pusht};
 use ndap_rt::wire::{MAX_JOINTS, control_op, mode, status};
@@ -287,7 +287,6 @@ pub fn check_fields(bytes: &[u8], dump: &Dump) -> Result<(), String> {
             return bad(base + 880, &field("periods"), "0".into(), "at least 1");
         }
     }
-    debug_assert!(header_len >= HEADER_FIXED_BYTES);
     Ok(())
 }
 
@@ -718,7 +717,12 @@ fn chunk_path(t: Time, targets: &[[f64; 2]]) -> SceneUpdate {
 
 // ---------------------------------------------------------------------------
 // Schemas: JSON Schema text for each message above (what Foxglove's
-// Plot and Raw Messages panels list as fields).
+// Plot and Raw Messages panels list as fields). Foxglove's JSON Schema
+// reader takes a subset: every `type` one string (boolean, string,
+// number, integer, object, array), every object with `properties`, every
+// array with typed `items`; a field that may be null (a NaN, a missing
+// target) is declared with its non-null type. tools/tests/mcap_export.rs
+// checks the written schemas against that subset.
 
 fn num() -> Value {
     json!({"type": "number"})
@@ -730,10 +734,10 @@ fn time_schema() -> Value {
     json!({"type": "object", "properties": {"sec": int(), "nsec": int()}, "required": ["sec", "nsec"]})
 }
 fn xy_schema() -> Value {
-    json!({"type": ["object", "null"], "properties": {"x": num(), "y": num()}})
+    json!({"type": "object", "properties": {"x": num(), "y": num()}})
 }
 fn numbers() -> Value {
-    json!({"type": "array", "items": {"type": ["number", "null"]}})
+    json!({"type": "array", "items": num()})
 }
 fn vec3_schema() -> Value {
     json!({"type": "object", "properties": {"x": num(), "y": num(), "z": num()}})
@@ -746,6 +750,10 @@ fn pose_schema() -> Value {
 }
 fn color_schema() -> Value {
     json!({"type": "object", "properties": {"r": num(), "g": num(), "b": num(), "a": num()}})
+}
+/// An object schema for a field this exporter always writes empty.
+fn unused() -> Value {
+    json!({"type": "object", "properties": {}})
 }
 fn object(title: &str, description: &str, properties: Value) -> Value {
     json!({"title": title, "description": description, "type": "object", "properties": properties})
@@ -761,11 +769,12 @@ fn scene_schema() -> Value {
             "id": {"type": "string"},
             "lifetime": time_schema(),
             "frame_locked": {"type": "boolean"},
-            "metadata": array(json!({"type": "object"})),
-            "arrows": array(json!({"type": "object"})),
+            "metadata": array(json!({"type": "object", "properties": {
+                "key": {"type": "string"}, "value": {"type": "string"}}})),
+            "arrows": array(unused()),
             "cubes": array(json!({"type": "object", "properties": {
                 "pose": pose_schema(), "size": vec3_schema(), "color": color_schema()}})),
-            "spheres": array(json!({"type": "object"})),
+            "spheres": array(unused()),
             "cylinders": array(json!({"type": "object", "properties": {
                 "pose": pose_schema(), "size": vec3_schema(), "bottom_scale": num(),
                 "top_scale": num(), "color": color_schema()}})),
@@ -774,15 +783,17 @@ fn scene_schema() -> Value {
                 "scale_invariant": {"type": "boolean"}, "points": array(vec3_schema()),
                 "color": color_schema(), "colors": array(color_schema()),
                 "indices": array(int())}})),
-            "triangles": array(json!({"type": "object"})),
-            "texts": array(json!({"type": "object"})),
-            "models": array(json!({"type": "object"})),
+            "triangles": array(unused()),
+            "texts": array(unused()),
+            "models": array(unused()),
         }
     });
     object(
         "foxglove.SceneUpdate",
         "An update to the entities displayed in a 3D scene",
-        json!({"deletions": array(json!({"type": "object"})), "entities": array(entity)}),
+        json!({"deletions": array(json!({"type": "object", "properties": {
+            "timestamp": time_schema(), "type": int(), "id": {"type": "string"}}})),
+            "entities": array(entity)}),
     )
 }
 
@@ -830,7 +841,7 @@ fn channels(planner: bool) -> Vec<(&'static str, &'static str, Value)> {
                 "Pusher in the table frame, m: measured, commanded target, smoothed (the command's forward kinematics)",
                 json!({"timestamp": time_schema(), "cycle": int(), "measured": xy_schema(),
                     "commanded": xy_schema(),
-                    "commanded_source": {"type": ["string", "null"], "enum": ["chunk", "goto", null]},
+                    "commanded_source": {"type": "string", "description": "chunk, goto, or null without a target"},
                     "smoothed": xy_schema()}),
             ),
         ),
@@ -842,7 +853,7 @@ fn channels(planner: bool) -> Vec<(&'static str, &'static str, Value)> {
                 "Block pose (table frame, m and rad), goal coverage and episode flags from the state",
                 json!({"timestamp": time_schema(), "cycle": int(), "episode": int(),
                     "sim_time_ns": int(), "object_valid": {"type": "boolean"},
-                    "block": {"type": ["object", "null"], "properties": {"x": num(), "y": num(), "theta": num()}},
+                    "block": {"type": "object", "properties": {"x": num(), "y": num(), "theta": num()}},
                     "coverage": num(), "success": {"type": "boolean"},
                     "episode_done": {"type": "boolean"}}),
             ),

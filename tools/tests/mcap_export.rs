@@ -162,6 +162,46 @@ fn read_mcap(path: &Path) -> BTreeMap<String, Vec<Msg>> {
     by_topic
 }
 
+/// Each channel's schema (name, JSON Schema), from the file's summary.
+fn schemas_of(path: &Path) -> BTreeMap<String, (String, Value)> {
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary");
+    summary
+        .channels
+        .values()
+        .map(|c| {
+            let s = c.schema.as_ref().expect("a schema");
+            (
+                c.topic.clone(),
+                (s.name.clone(), serde_json::from_slice(&s.data).unwrap()),
+            )
+        })
+        .collect()
+}
+
+/// The JSON Schema subset Foxglove's reader takes (`parseJsonSchema` in
+/// its mcap-support package): each `type` one of six strings, objects with
+/// `properties`, arrays with typed `items`. A schema outside it makes
+/// Foxglove refuse the whole channel.
+fn foxglove_subset(schema: &Value, path: &str) -> Result<(), String> {
+    let ty = schema["type"]
+        .as_str()
+        .ok_or_else(|| format!("{path}: type {} is not one string", schema["type"]))?;
+    match ty {
+        "boolean" | "string" | "number" | "integer" => Ok(()),
+        "object" => {
+            let props = schema["properties"]
+                .as_object()
+                .ok_or_else(|| format!("{path}: an object without properties"))?;
+            props
+                .iter()
+                .try_for_each(|(k, v)| foxglove_subset(v, &format!("{path}.{k}")))
+        }
+        "array" => foxglove_subset(&schema["items"], &format!("{path}[]")),
+        other => Err(format!("{path}: type {other:?}")),
+    }
+}
+
 /// The numbers of the array `"key":[…]` in a message's text, parsed with
 /// Rust's exact float parser (serde_json's default one may be 1 ULP off),
 /// so values are compared bit for bit.
@@ -255,6 +295,13 @@ fn a_dump_round_trips_through_the_mcap_reader_and_an_independent_one_accepts_it(
     let mut want: Vec<&str> = topic::DUMP.to_vec();
     want.sort();
     assert_eq!(topics, want, "one channel per topic");
+    for (t, (name, schema)) in schemas_of(&out) {
+        assert_eq!(schema["title"], name.as_str(), "{t}");
+        foxglove_subset(&schema, &name).unwrap_or_else(|e| panic!("{t}: {e}"));
+    }
+    // The subset check itself refuses what Foxglove would.
+    assert!(foxglove_subset(&serde_json::json!({"type": ["number", "null"]}), "x").is_err());
+    assert!(foxglove_subset(&serde_json::json!({"type": "object"}), "x").is_err());
 
     // Counts: one message per record, per received state, per command,
     // per offered chunk, as the dump has them.
@@ -632,6 +679,11 @@ fn eval_episodes_are_recorded_one_bounded_mcap_each_with_the_planner_steps() {
         let path = dir.join(format!("square-seed{}.mcap", r.seed));
         assert_eq!(r.mcap.as_deref(), Some(path.to_str().unwrap()));
         let msgs = read_mcap(&path);
+        let schemas = schemas_of(&path);
+        assert_eq!(schemas[topic::PLANNER].0, "ndap.PlannerStep");
+        for (t, (name, schema)) in &schemas {
+            foxglove_subset(schema, name).unwrap_or_else(|e| panic!("{t}: {e}"));
+        }
         // Every planner step (10 Hz over the episode), with its mode.
         let steps = &msgs[topic::PLANNER];
         assert!(

@@ -484,6 +484,49 @@ fn a_dump_round_trips_through_the_mcap_reader_and_an_independent_one_accepts_it(
 }
 
 #[test]
+fn a_gantry2_dump_exports_its_two_axes_and_their_forward_kinematics() {
+    let mut config = config(2.0);
+    config.robot.profile = RobotProfile::Gantry2;
+    let dump = record_dump(&config, &[7], 4_000);
+    assert_eq!(dump.header.n_joints, 2);
+    let dir = tmp_dir("gantry2");
+    let path = dir.join("gantry2.ndaprec");
+    write(&dump, &path);
+    let out = dir.join("gantry2.mcap");
+    mcap_export::export_dump_file(&path, &out).unwrap();
+    let msgs = read_mcap(&out);
+    let kin = ndap_rt::profile::kinematics_for(&config.robot);
+    let with_state: Vec<&CycleRecord> = dump
+        .records
+        .iter()
+        .filter(|r| r.has(flags::STATE_RECEIVED))
+        .collect();
+    assert_eq!(msgs[topic::JOINT_STATES].len(), with_state.len());
+    for (r, m) in with_state.iter().zip(&msgs[topic::JOINT_STATES]) {
+        assert_eq!(m.json["name"], serde_json::json!(["x", "y"]));
+        assert_eq!(
+            bits(&exact_array(&m.text, "position")),
+            bits(&r.state.q[..2])
+        );
+    }
+    let mut smoothed = 0;
+    for (r, m) in dump.records.iter().zip(&msgs[topic::PUSHER]) {
+        if r.has(flags::COMMAND) {
+            let [x, y] = kin.ee_xy_table(&r.command.q);
+            assert!(close(&m.json["smoothed"]["x"], x) && close(&m.json["smoothed"]["y"], y));
+            smoothed += 1;
+        } else {
+            assert!(m.json["smoothed"].is_null());
+        }
+    }
+    assert!(smoothed > 1500, "{smoothed}");
+    let report = &python_check(std::slice::from_ref(&out))[0];
+    assert_eq!(report["problem"], Value::Null, "{report}");
+    assert_eq!(report["metadata"]["ndap.recording"]["profile"], "gantry2");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn a_10_s_1_khz_dump_exports_in_under_a_second_at_most_twice_its_size() {
     // recorder.seconds = 10 at 1 kHz: a ring of 10 000 cycles, full (the
     // episode runs longer), as ndapd dumps it.

@@ -132,6 +132,7 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
                 region: None,
                 stop_in_region: false,
                 perturb: o.perturb,
+                mcap: None,
             },
             || {
                 Box::new(
@@ -247,6 +248,7 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
             region: None,
             stop_in_region: false,
             perturb,
+            mcap: None,
         },
         || crate::planners::random_pusher(seed),
         &|i, _r: &EpisodeResult| {

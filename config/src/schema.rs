@@ -403,11 +403,11 @@ impl Default for PlannerConfig {
         Self {
             method: PlannerMethod::Dp,
             rate_hz: 10,
-            policy_weights: "models/weights/pusht_fewshot.safetensors".into(),
+            policy_weights: "models/weights/pusht_fewshot_dart_long_2step.safetensors".into(),
             dynamics_weights: "models/weights/pusht_dynamics.safetensors".into(),
             cpu: None,
             mppi_target: MppiTarget::Goal,
-            policy_replan_steps: 0,
+            policy_replan_steps: 4,
         }
     }
 }
@@ -471,7 +471,7 @@ impl Default for MppiConfig {
             weight_center: 0.1,
             weight_behind: 1.0,
             warm_start: true,
-            primitives: 0,
+            primitives: 32,
             seed: 0,
         }
     }

@@ -156,6 +156,7 @@ fn small() -> UnetConfig {
         kernel_size: 3,
         n_groups: 4,
         step_embed_dim: 8,
+        ..UnetConfig::default()
     }
 }
 
@@ -197,6 +198,7 @@ fn gradients_match_central_finite_differences_on_a_tiny_network() {
         kernel_size: 3,
         n_groups: 2,
         step_embed_dim: 4,
+        ..UnetConfig::default()
     };
     let flat = weights(&cfg, 3);
     let b = batch(&cfg, 2, 9);

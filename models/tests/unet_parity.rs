@@ -145,6 +145,7 @@ fn small_config_matches_candle() {
         kernel_size: 5,
         n_groups: 8,
         step_embed_dim: 32,
+        ..UnetConfig::default()
     };
     for isa in isas() {
         let e = parity(&cfg, 2, isa);
@@ -164,6 +165,7 @@ fn odd_config_matches_candle() {
         kernel_size: 3,
         n_groups: 4,
         step_embed_dim: 16,
+        ..UnetConfig::default()
     };
     for isa in isas() {
         let e = parity(&cfg, 3, isa);
@@ -179,6 +181,7 @@ fn odd_config_matches_candle() {
         kernel_size: 5,
         n_groups: 4,
         step_embed_dim: 8,
+        ..UnetConfig::default()
     };
     for isa in isas() {
         let e = parity(&cfg, 4, isa);

@@ -233,6 +233,17 @@ impl Net {
     /// The op list for `cfg` (validated).
     pub fn new(cfg: &UnetConfig) -> Result<Self, EngineError> {
         cfg.validate().map_err(|e| EngineError::shape("unet", e))?;
+        if cfg.upsample != crate::nn::unet::UpsampleKind::NearestConv {
+            // The engine has no transposed-convolution backward pass; such
+            // networks come from elsewhere (`ndap import lerobot`) and only run.
+            return Err(EngineError::shape(
+                "unet.upsample",
+                format!(
+                    "{:?} cannot be trained here (only nearest_conv)",
+                    cfg.upsample
+                ),
+            ));
+        }
         let layout = ParamLayout::new(cfg);
         let mut b = Builder {
             cfg,

@@ -21,7 +21,9 @@
 //! As in DP, the skip of the first down level is pushed but never popped (the
 //! up path has `L-1` levels), and the horizon must divide by `2^(L-1)`.
 //! DP's ConvTranspose1d upsampler is replaced by nearest ×2 + conv k3 because
-//! candle's ConvTranspose1d has no backward pass.
+//! candle's ConvTranspose1d has no backward pass. Networks trained elsewhere
+//! (LeRobot, DP) keep theirs: [`UpsampleKind::ConvTranspose`] selects
+//! `ConvTranspose1d(c, c, 4, stride 2, pad 1)`, for inference only.
 //!
 //! # Variable names
 //!
@@ -38,7 +40,8 @@
 //! | `down_modules.{i}.2.conv.{weight,bias}` | `[c, c, 3]`, `[c]` (not on the last level) |
 //! | `mid_modules.{0,1}.<res>` | |
 //! | `up_modules.{j}.{0,1}.<res>` | |
-//! | `up_modules.{j}.2.conv.{weight,bias}` | `[c, c, 3]`, `[c]` |
+//! | `up_modules.{j}.2.conv.{weight,bias}` | `[c, c, 3]`, `[c]` (nearest ×2 + conv) |
+//! | `up_modules.{j}.2.conv_transpose.{weight,bias}` | `[c, c, 4]` (PyTorch's `[in, out, k]`), `[c]` (ConvTranspose1d) |
 //! | `final_conv.0.block.0.{weight,bias}` | `[C0, C0, k]`, `[C0]` |
 //! | `final_conv.0.block.1.{weight,bias}` | GroupNorm `[C0]`, `[C0]` |
 //! | `final_conv.1.{weight,bias}` | `[action_dim, C0, 1]`, `[action_dim]` |
@@ -80,7 +83,27 @@ pub struct UnetConfig {
     /// Sinusoidal timestep embedding width `d` (even, ≥ 4); the step MLP
     /// is `d → 4d → d`.
     pub step_embed_dim: usize,
+    /// How the up path doubles the time axis. Files written before the
+    /// field existed are ndap-trained, hence the default.
+    #[serde(default)]
+    pub upsample: UpsampleKind,
 }
+
+/// The up path's ×2 upsampler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UpsampleKind {
+    /// Nearest ×2 then a k3 convolution: what ndap trains (candle's
+    /// ConvTranspose1d has no backward pass).
+    #[default]
+    NearestConv,
+    /// `ConvTranspose1d(c, c, 4, stride 2, padding 1)`, as Diffusion Policy
+    /// and LeRobot build it; inference only (imported networks).
+    ConvTranspose,
+}
+
+/// Kernel, stride and padding of [`UpsampleKind::ConvTranspose`].
+pub const CONV_TRANSPOSE_GEOMETRY: (usize, usize, usize) = (4, 2, 1);
 
 impl Default for UnetConfig {
     fn default() -> Self {
@@ -92,6 +115,7 @@ impl Default for UnetConfig {
             kernel_size: 5,
             n_groups: 8,
             step_embed_dim: 64,
+            upsample: UpsampleKind::NearestConv,
         }
     }
 }
@@ -202,7 +226,20 @@ impl UnetConfig {
         for (j, &(a, b)) in levels[1..].iter().rev().enumerate() {
             res(&format!("up_modules.{j}.0"), 2 * b, a, &mut out);
             res(&format!("up_modules.{j}.1"), a, a, &mut out);
-            conv(&format!("up_modules.{j}.2.conv"), a, a, 3, &mut out);
+            match self.upsample {
+                UpsampleKind::NearestConv => {
+                    conv(&format!("up_modules.{j}.2.conv"), a, a, 3, &mut out);
+                }
+                // PyTorch stores a transposed convolution as [in, out, k];
+                // in == out here, so the same helper writes the shape.
+                UpsampleKind::ConvTranspose => conv(
+                    &format!("up_modules.{j}.2.conv_transpose"),
+                    a,
+                    a,
+                    CONV_TRANSPOSE_GEOMETRY.0,
+                    &mut out,
+                ),
+            }
         }
         let c0 = self.down_dims[0];
         conv("final_conv.0.block.0", c0, c0, k, &mut out);
@@ -303,10 +340,16 @@ struct DownLevel {
 }
 
 #[derive(Debug, Clone)]
+enum Upsampler {
+    NearestConv(Conv1d),
+    ConvTranspose(candle_nn::ConvTranspose1d),
+}
+
+#[derive(Debug, Clone)]
 struct UpLevel {
     res0: ResBlock,
     res1: ResBlock,
-    upsample_conv: Conv1d,
+    upsample: Upsampler,
 }
 
 /// The conditional 1-D U-Net (see the module docs for the structure and the
@@ -385,7 +428,30 @@ impl ConditionalUnet1d {
             up.push(UpLevel {
                 res0: res(format!("up_modules.{j}.0"), 2 * b, a)?,
                 res1: res(format!("up_modules.{j}.1"), a, a)?,
-                upsample_conv: conv1d(a, a, 3, same3, vb.pp(format!("up_modules.{j}.2.conv")))?,
+                upsample: match cfg.upsample {
+                    UpsampleKind::NearestConv => Upsampler::NearestConv(conv1d(
+                        a,
+                        a,
+                        3,
+                        same3,
+                        vb.pp(format!("up_modules.{j}.2.conv")),
+                    )?),
+                    UpsampleKind::ConvTranspose => {
+                        let (k, stride, padding) = CONV_TRANSPOSE_GEOMETRY;
+                        let tc = candle_nn::ConvTranspose1dConfig {
+                            padding,
+                            stride,
+                            ..Default::default()
+                        };
+                        Upsampler::ConvTranspose(candle_nn::conv_transpose1d(
+                            a,
+                            a,
+                            k,
+                            tc,
+                            vb.pp(format!("up_modules.{j}.2.conv_transpose")),
+                        )?)
+                    }
+                },
             });
         }
         let c0 = cfg.down_dims[0];
@@ -477,8 +543,13 @@ impl ConditionalUnet1d {
             x = Tensor::cat(&[&x, &skip], 1)?;
             x = lvl.res0.forward(&x, &cond_act)?;
             x = lvl.res1.forward(&x, &cond_act)?;
-            let len = x.dim(2)?;
-            x = lvl.upsample_conv.forward(&x.upsample_nearest1d(2 * len)?)?;
+            x = match &lvl.upsample {
+                Upsampler::NearestConv(conv) => {
+                    let len = x.dim(2)?;
+                    conv.forward(&x.upsample_nearest1d(2 * len)?)?
+                }
+                Upsampler::ConvTranspose(ct) => ct.forward(&x)?,
+            };
         }
         let x = self.final_conv.forward(&self.final_block.forward(&x)?)?;
         x.transpose(1, 2)?.contiguous()
@@ -506,6 +577,7 @@ mod tests {
             kernel_size: 3,
             n_groups: 4,
             step_embed_dim: 8,
+            upsample: UpsampleKind::NearestConv,
         }
     }
 

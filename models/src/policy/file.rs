@@ -62,6 +62,11 @@ pub struct PolicyMeta {
     /// existed have none.
     #[serde(default)]
     pub state_tube: Option<String>,
+    /// Set on networks trained elsewhere and converted (`ndap import
+    /// lerobot`): where they came from. Their `training` and
+    /// `training_summary` then describe no ndap run (zero steps).
+    #[serde(default)]
+    pub imported: Option<super::lerobot::ImportRecord>,
 }
 
 impl PolicyMeta {

@@ -26,6 +26,7 @@ pub mod ema;
 pub mod file;
 pub mod fit;
 pub mod init;
+pub mod lerobot;
 pub mod lr;
 pub mod noise;
 pub mod normalizer;

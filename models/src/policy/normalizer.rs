@@ -7,11 +7,31 @@ use serde::{Deserialize, Serialize};
 /// Below this range a dimension counts as constant (DP's `range_eps`).
 pub const RANGE_EPS: f32 = 1e-4;
 
+/// LeRobot's stand-in for a zero range (its normaliser's `eps`).
+pub const LEROBOT_EPS: f32 = 1e-8;
+
+/// What a constant dimension maps to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConstantRule {
+    /// Diffusion Policy's: a range below [`RANGE_EPS`] is treated as
+    /// constant, with scale 1 and the constant at 0.
+    #[default]
+    Dp,
+    /// LeRobot's: `y = 2(x − min)/d − 1` with `d = max − min`, or
+    /// [`LEROBOT_EPS`] where that is exactly 0 (the constant maps to −1);
+    /// evaluated in that order, as LeRobot does, for parity.
+    Lerobot,
+}
+
 /// Per-dimension limits; stored in the policy file's metadata.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MinMaxNormalizer {
     pub min: Vec<f32>,
     pub max: Vec<f32>,
+    /// Files written before the field existed use DP's rule.
+    #[serde(default)]
+    pub rule: ConstantRule,
 }
 
 impl MinMaxNormalizer {
@@ -36,9 +56,14 @@ impl MinMaxNormalizer {
             return Self {
                 min: vec![-1.0; dim],
                 max: vec![1.0; dim],
+                rule: ConstantRule::Dp,
             };
         }
-        Self { min, max }
+        Self {
+            min,
+            max,
+            rule: ConstantRule::Dp,
+        }
     }
 
     pub fn dim(&self) -> usize {
@@ -59,13 +84,30 @@ impl MinMaxNormalizer {
         }
     }
 
+    /// LeRobot's denominator of dimension `i`.
+    #[inline]
+    fn lerobot_denom(&self, i: usize) -> f32 {
+        let d = self.max[i] - self.min[i];
+        if d == 0.0 { LEROBOT_EPS } else { d }
+    }
+
     /// In place; `x` is laid out `[.., dim]` (any number of rows).
     #[inline]
     pub fn normalize(&self, x: &mut [f32]) {
         let d = self.dim();
-        for (k, v) in x.iter_mut().enumerate() {
-            let (s, o) = self.affine(k % d);
-            *v = *v * s + o;
+        match self.rule {
+            ConstantRule::Dp => {
+                for (k, v) in x.iter_mut().enumerate() {
+                    let (s, o) = self.affine(k % d);
+                    *v = *v * s + o;
+                }
+            }
+            ConstantRule::Lerobot => {
+                for (k, v) in x.iter_mut().enumerate() {
+                    let i = k % d;
+                    *v = 2.0 * (*v - self.min[i]) / self.lerobot_denom(i) - 1.0;
+                }
+            }
         }
     }
 
@@ -73,9 +115,19 @@ impl MinMaxNormalizer {
     #[inline]
     pub fn unnormalize(&self, x: &mut [f32]) {
         let d = self.dim();
-        for (k, v) in x.iter_mut().enumerate() {
-            let (s, o) = self.affine(k % d);
-            *v = (*v - o) / s;
+        match self.rule {
+            ConstantRule::Dp => {
+                for (k, v) in x.iter_mut().enumerate() {
+                    let (s, o) = self.affine(k % d);
+                    *v = (*v - o) / s;
+                }
+            }
+            ConstantRule::Lerobot => {
+                for (k, v) in x.iter_mut().enumerate() {
+                    let i = k % d;
+                    *v = (*v + 1.0) / 2.0 * self.lerobot_denom(i) + self.min[i];
+                }
+            }
         }
     }
 
@@ -138,5 +190,33 @@ mod tests {
         let mut bad = n.clone();
         bad.max[1] = f32::NAN;
         assert!(bad.check(3).unwrap_err().contains("dimension 1"));
+    }
+
+    #[test]
+    fn lerobot_rule_sends_a_constant_to_minus_one_and_back() {
+        let n = MinMaxNormalizer {
+            min: vec![0.0, 5.0, 1.0],
+            max: vec![4.0, 5.0, 1.00005],
+            rule: ConstantRule::Lerobot,
+        };
+        let mut x = vec![4.0, 5.0, 1.00005, 2.0, 5.0, 1.0];
+        let orig = x.clone();
+        n.normalize(&mut x);
+        // Dimension 2's range is below RANGE_EPS but not zero: LeRobot
+        // scales it like any other; only an exactly zero range is special.
+        assert_eq!(x[..3], [1.0, -1.0, 1.0]);
+        assert_eq!(x[3..], [0.0, -1.0, -1.0]);
+        n.unnormalize(&mut x);
+        for (a, b) in x.iter().zip(&orig) {
+            assert!((a - b).abs() < 1e-4, "{x:?} vs {orig:?}");
+        }
+        // DP's rule on the same limits puts both near-constants at 0.
+        let dp = MinMaxNormalizer {
+            rule: ConstantRule::Dp,
+            ..n
+        };
+        let mut y = vec![0.0, 5.0, 1.0];
+        dp.normalize(&mut y);
+        assert_eq!(y[1..], [0.0, 0.0]);
     }
 }

@@ -468,6 +468,7 @@ pub(crate) fn dp_policy(
         n_demos: data.episodes.len(),
         support_region: None,
         state_tube: None,
+        imported: None,
     };
     TrainedPolicy {
         meta,

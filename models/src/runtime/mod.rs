@@ -8,12 +8,14 @@
 //!   [`crate::kernels::PackedMatrix`]); [`Isa`] picks AVX-512, AVX2+FMA or
 //!   portable kernels at construction.
 //! - [`act`], [`conv1d`], [`linear`], [`group_norm`], [`mish`], [`film`],
-//!   [`upsample`], [`embedding`]: the U-Net's layers on `[T][C]` buffers.
+//!   [`upsample`], [`conv_transpose1d`], [`embedding`]: the U-Net's layers
+//!   on `[T][C]` buffers.
 //! - [`unet`]: [`UnetRuntime`], the conditional 1-D U-Net of
 //!   [`crate::nn::unet`] on those kernels, loaded by candle variable name.
 
 pub mod act;
 pub mod conv1d;
+pub mod conv_transpose1d;
 pub mod embedding;
 pub mod error;
 pub mod film;

@@ -15,6 +15,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use super::act::Act;
+use super::conv_transpose1d::ConvTranspose1d;
 use super::conv1d::Conv1d;
 use super::embedding::SinusoidalEmbedding;
 use super::error::RuntimeError;
@@ -23,7 +24,7 @@ use super::linear::Linear;
 use super::mish::mish_in_place;
 use super::upsample::upsample_nearest2x;
 use crate::kernels::{Isa, edge_tile_note};
-use crate::nn::unet::{GROUP_NORM_EPS, UnetConfig};
+use crate::nn::unet::{GROUP_NORM_EPS, UnetConfig, UpsampleKind};
 
 /// Weights looked up by name, checked against the config's expected shapes.
 struct Weights<'a, F: Fn(&str) -> Option<(Vec<usize>, Vec<f32>)>> {
@@ -159,11 +160,27 @@ struct DownRt {
     downsample: Option<Conv1d>,
 }
 
+/// The up path's ×2 upsampler (see [`UpsampleKind`]).
+#[derive(Debug)]
+enum UpsampleRt {
+    NearestConv(Conv1d),
+    ConvTranspose(ConvTranspose1d),
+}
+
+impl UpsampleRt {
+    fn macs(&self) -> u64 {
+        match self {
+            Self::NearestConv(c) => c.macs(),
+            Self::ConvTranspose(c) => c.macs(),
+        }
+    }
+}
+
 #[derive(Debug)]
 struct UpRt {
     res0: ResRt,
     res1: ResRt,
-    upsample_conv: Conv1d,
+    upsample: UpsampleRt,
 }
 
 /// The U-Net on owned buffers. Build once; [`UnetRuntime::forward`] never
@@ -314,12 +331,28 @@ impl UnetRuntime {
         for (j, &(a, b)) in levels[1..].iter().rev().enumerate() {
             let res0 = res(format!("up_modules.{j}.0"), t, 2 * b, a)?;
             let res1 = res(format!("up_modules.{j}.1"), t, a, a)?;
+            let upsample = match cfg.upsample {
+                UpsampleKind::NearestConv => UpsampleRt::NearestConv(w.conv(
+                    &format!("up_modules.{j}.2.conv"),
+                    a,
+                    a,
+                    3,
+                    1,
+                    1,
+                    2 * t,
+                )?),
+                UpsampleKind::ConvTranspose => {
+                    let p = format!("up_modules.{j}.2.conv_transpose");
+                    let wt = w.take(&format!("{p}.weight"))?;
+                    let b = w.take(&format!("{p}.bias"))?;
+                    UpsampleRt::ConvTranspose(ConvTranspose1d::new(isa, a, a, t, &wt, &b))
+                }
+            };
             t *= 2;
-            let upsample_conv = w.conv(&format!("up_modules.{j}.2.conv"), a, a, 3, 1, 1, t)?;
             up.push(UpRt {
                 res0,
                 res1,
-                upsample_conv,
+                upsample,
             });
         }
         debug_assert_eq!(t, cfg.horizon);
@@ -467,7 +500,7 @@ impl UnetRuntime {
         }
         macs += self.mid.iter().map(res).sum::<u64>();
         for u in &self.up {
-            macs += res(&u.res0) + res(&u.res1) + u.upsample_conv.macs();
+            macs += res(&u.res0) + res(&u.res1) + u.upsample.macs();
         }
         macs += self.final_block.conv.macs() + self.final_conv.macs();
         2 * macs
@@ -541,9 +574,19 @@ impl UnetRuntime {
             lvl.res1.forward(isa, nxt, cur, &mut s);
             let c = cur.c();
             ups.set_shape(2 * t, c);
-            upsample_nearest2x(cur.interior(), c, ups.interior_mut());
-            cur.set_shape(2 * t, c);
-            lvl.upsample_conv.forward(ups, cur.interior_mut());
+            match &lvl.upsample {
+                UpsampleRt::NearestConv(conv) => {
+                    upsample_nearest2x(cur.interior(), c, ups.interior_mut());
+                    cur.set_shape(2 * t, c);
+                    conv.forward(ups, cur.interior_mut());
+                }
+                UpsampleRt::ConvTranspose(ct) => {
+                    ct.forward(cur, ups.interior_mut());
+                    // Both buffers have the same capacity and padding:
+                    // swapping them moves no data and allocates nothing.
+                    std::mem::swap(cur, ups);
+                }
+            }
         }
 
         let h = &mut *s.h;

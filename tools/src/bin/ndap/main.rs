@@ -9,6 +9,7 @@ mod demo;
 mod efficiency;
 mod eval;
 mod fit;
+mod lerobot;
 mod live;
 mod planners;
 mod plots;
@@ -35,7 +36,7 @@ static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPool
 #[command(
     name = "ndap",
     version,
-    about = "ndap tool: demo, collect, train, eval, bench"
+    about = "ndap tool: demo, collect, train, eval, bench, import, export"
 )]
 struct Args {
     #[command(subcommand)]
@@ -304,6 +305,12 @@ enum Cmd {
     /// Benchmarks that print distributions and ratios.
     #[command(subcommand)]
     Bench(bench_cli::BenchCmd),
+    /// Convert a policy trained elsewhere into an ndap policy file.
+    #[command(subcommand)]
+    Import(lerobot::ImportCmd),
+    /// Write ndap data in another framework's format.
+    #[command(subcommand)]
+    Export(lerobot::ExportCmd),
     /// Re-run the controller on a flight-recorder dump and check every command.
     Replay(replay::ReplayArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
@@ -495,6 +502,8 @@ fn main() {
         })(),
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
+        Cmd::Import(c) => lerobot::run_import(c),
+        Cmd::Export(c) => lerobot::run_export(c),
         Cmd::Replay(r) => replay::run(r),
         Cmd::Soak(s) => soak::run(s),
         Cmd::TraceGaps(t) => trace_gaps::run(t),

@@ -44,7 +44,9 @@ fn exported_demos_read_back_frame_for_frame() {
     let tmp = std::env::temp_dir().join(format!("ndap-export-rt-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).unwrap();
-    let set = synthetic_demos(3, 12, 7);
+    let mut set = synthetic_demos(3, 12, 7);
+    // The exporter words each task as LeRobot's datasets do.
+    set.meta.task = "push-t".into();
     let demos = tmp.join("demos.safetensors");
     set.save(&demos).unwrap();
     let out = tmp.join("ds");

@@ -232,7 +232,7 @@ fn load_premise_parts(
     };
     let policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
     let json = policy.meta.support_region.as_deref().ok_or_else(|| {
-        err("holds no support region (field `support_region`); train the policy with `ndap train dp`, which stores it".into())
+        err("holds no support region (field `support_region`); train the policy with `ndap train dp`, which stores it (an imported one: `ndap import lerobot CKPT --data DEMOS`)".into())
     })?;
     let region =
         SupportRegion::from_json(json).map_err(|e| err(format!("field `support_region`: {e}")))?;

@@ -327,3 +327,73 @@ fn bad_checkpoints_are_refused_with_file_and_field() {
         "{m}"
     );
 }
+
+/// Rewrites the copy's `model.safetensors` through `edit` (name → tensor).
+fn rewrite_model(
+    dir: &Path,
+    edit: impl FnOnce(&mut std::collections::BTreeMap<String, (Vec<usize>, Vec<u8>)>),
+) {
+    let path = dir.join("model.safetensors");
+    let bytes = std::fs::read(&path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut all: std::collections::BTreeMap<String, (Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, (v.shape().to_vec(), v.data().to_vec())))
+        .collect();
+    edit(&mut all);
+    let views: Vec<(String, safetensors::tensor::TensorView)> = all
+        .iter()
+        .map(|(n, (s, b))| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                    .unwrap(),
+            )
+        })
+        .collect();
+    safetensors::serialize_to_file(views, None, &path).unwrap();
+}
+
+#[test]
+fn bad_tensors_are_refused_by_lerobot_name() {
+    // A missing tensor is named as LeRobot names it.
+    let d = broken("missing-tensor", |_, _| {});
+    rewrite_model(&d, |m| {
+        m.remove("diffusion.unet.up_modules.0.2.weight").unwrap();
+    });
+    let msg = refusal(&d);
+    assert!(
+        msg.contains("model.safetensors")
+            && msg.contains("`diffusion.unet.up_modules.0.2.weight`")
+            && msg.contains("missing"),
+        "{msg}"
+    );
+
+    // An image encoder's tensors: not a state-only policy.
+    let d = broken("encoder", |_, _| {});
+    rewrite_model(&d, |m| {
+        m.insert(
+            "diffusion.rgb_encoder.backbone.0.weight".into(),
+            (vec![1], vec![0; 4]),
+        );
+    });
+    let msg = refusal(&d);
+    assert!(
+        msg.contains("diffusion.rgb_encoder.backbone.0.weight"),
+        "{msg}"
+    );
+
+    // A shape that does not fit config.json's U-Net.
+    let d = broken("shape", |_, _| {});
+    rewrite_model(&d, |m| {
+        let t = m.get_mut("diffusion.unet.final_conv.1.bias").unwrap();
+        t.0 = vec![1];
+        t.1.truncate(4);
+    });
+    let msg = refusal(&d);
+    assert!(
+        msg.contains("`diffusion.unet.final_conv.1.bias`") && msg.contains("shape [1]"),
+        "{msg}"
+    );
+}

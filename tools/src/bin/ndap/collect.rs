@@ -95,6 +95,8 @@ pub struct DemoOptions<'a> {
     pub max_attempts: usize,
     /// DART noise on the expert's executed targets, mm (0: none).
     pub dart_noise_mm: f64,
+    /// The expert plans afresh every decision (no hidden push plan).
+    pub expert_replan: bool,
     pub threads: usize,
     pub out: &'a Path,
     pub command: String,
@@ -130,10 +132,11 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
                 region: None,
                 stop_in_region: false,
                 perturb: o.perturb,
+                mcap: None,
             },
             || {
                 Box::new(
-                    ExpertPlanner::with_dart(&config, o.dart_noise_mm)
+                    ExpertPlanner::with_dart(&config, o.dart_noise_mm, o.expert_replan)
                         .expect("noise level validated by the caller"),
                 )
             },
@@ -245,6 +248,7 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
             region: None,
             stop_in_region: false,
             perturb,
+            mcap: None,
         },
         || crate::planners::random_pusher(seed),
         &|i, _r: &EpisodeResult| {

@@ -8,6 +8,7 @@ mod collect;
 mod demo;
 mod efficiency;
 mod eval;
+mod export;
 mod fit;
 mod lerobot;
 mod live;
@@ -67,6 +68,11 @@ enum CollectCmd {
         /// the demonstrations hold recovery states. 0 = the plain expert.
         #[arg(long, default_value_t = 0.0)]
         dart_noise_mm: f64,
+        /// The expert plans afresh at every decision instead of carrying a
+        /// push plan, so its target is a function of what the policy
+        /// observes (slower to collect: one planning per decision).
+        #[arg(long)]
+        expert_replan: bool,
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Physics drawn per episode from the episode seed, e.g.
@@ -262,6 +268,11 @@ enum Cmd {
         /// Write SVG figures here: success by method, initial-pose maps.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Write one MCAP recording per episode into this directory
+        /// (`<label>-seed<seed>.mcap`: every servo cycle from the reset on,
+        /// the planner's steps; open in Foxglove, docs/flight-recorder.md).
+        #[arg(long)]
+        record_mcap: Option<PathBuf>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -313,6 +324,9 @@ enum Cmd {
     Export(lerobot::ExportCmd),
     /// Re-run the controller on a flight-recorder dump and check every command.
     Replay(replay::ReplayArgs),
+    /// Convert a flight-recorder dump into a file other tools open (MCAP
+    /// with Foxglove schemas).
+    Export(export::ExportArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
     /// The longest stretches a thread spent off its CPU in a scheduler trace
@@ -433,6 +447,7 @@ fn main() {
             perturb,
             json,
             plot,
+            record_mcap,
             config,
             stop_in_region,
         } => (|| {
@@ -475,6 +490,7 @@ fn main() {
                 oracle,
                 stop_in_region,
                 perturb,
+                record_mcap: record_mcap.as_deref(),
             })
             .map(|_| ())
         })(),
@@ -505,6 +521,7 @@ fn main() {
         Cmd::Import(c) => lerobot::run_import(c),
         Cmd::Export(c) => lerobot::run_export(c),
         Cmd::Replay(r) => replay::run(r),
+        Cmd::Export(e) => export::run(e),
         Cmd::Soak(s) => soak::run(s),
         Cmd::TraceGaps(t) => trace_gaps::run(t),
     };
@@ -536,6 +553,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             out,
             max_attempts,
             dart_noise_mm,
+            expert_replan,
             threads,
             perturb,
             config,
@@ -554,6 +572,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 seed,
                 max_attempts: max_attempts.unwrap_or(3 * n),
                 dart_noise_mm,
+                expert_replan,
                 threads,
                 out: &out,
                 command: command_line(),

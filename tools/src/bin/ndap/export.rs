@@ -3,6 +3,10 @@
 //! wrote, the time it took and the sizes, so the targets (a 10 s, 1 kHz
 //! dump in at most 1 s, at most twice the dump's size) can be checked on
 //! any dump.
+//!
+//! `ndap export lerobot --data DEMOS --out DIR` (a subcommand, so the two
+//! forms do not mix): demonstrations as a LeRobot dataset (`crate::lerobot`,
+//! docs/lerobot.md).
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -10,15 +14,28 @@ use ndap_tools::mcap_export;
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct ExportArgs {
+    /// Another target than MCAP.
+    #[command(subcommand)]
+    pub format: Option<crate::lerobot::ExportCmd>,
     /// Write the MCAP file here.
     #[arg(long, value_name = "OUT.mcap")]
     pub mcap: Option<PathBuf>,
     /// A dump written by ndapd (on FAULT or `ndapctl dump`), `*.ndaprec`.
-    pub dump: PathBuf,
+    pub dump: Option<PathBuf>,
 }
 
 pub fn run(args: ExportArgs) -> Result<()> {
+    if let Some(format) = args.format {
+        return crate::lerobot::run_export(format);
+    }
+    let Some(dump) = &args.dump else {
+        bail!(
+            "ndap export: name the dump to convert (ndap export --mcap OUT.mcap DUMP), \
+             or `ndap export lerobot --data DEMOS --out DIR`"
+        );
+    };
     let Some(out) = &args.mcap else {
         bail!("ndap export: name the output format and file: --mcap OUT.mcap");
     };
@@ -28,7 +45,7 @@ pub fn run(args: ExportArgs) -> Result<()> {
             out.display()
         );
     }
-    let r = mcap_export::export_dump_file(&args.dump, out)?;
+    let r = mcap_export::export_dump_file(dump, out)?;
     let messages: u64 = r.messages.values().sum();
     println!(
         "{}: {} cycles from cycle {}, {messages} messages on {} topics",

@@ -319,13 +319,11 @@ enum Cmd {
     /// Convert a policy trained elsewhere into an ndap policy file.
     #[command(subcommand)]
     Import(lerobot::ImportCmd),
-    /// Write ndap data in another framework's format.
-    #[command(subcommand)]
-    Export(lerobot::ExportCmd),
     /// Re-run the controller on a flight-recorder dump and check every command.
     Replay(replay::ReplayArgs),
     /// Convert a flight-recorder dump into a file other tools open (MCAP
-    /// with Foxglove schemas).
+    /// with Foxglove schemas), or demonstrations into a LeRobot dataset
+    /// (`ndap export lerobot`).
     Export(export::ExportArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
@@ -519,7 +517,6 @@ fn main() {
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
         Cmd::Import(c) => lerobot::run_import(c),
-        Cmd::Export(c) => lerobot::run_export(c),
         Cmd::Replay(r) => replay::run(r),
         Cmd::Export(e) => export::run(e),
         Cmd::Soak(s) => soak::run(s),

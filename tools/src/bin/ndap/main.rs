@@ -628,6 +628,37 @@ mod tests {
     }
 
     #[test]
+    fn export_takes_a_dump_or_the_lerobot_subcommand() {
+        let mcap =
+            Args::try_parse_from(["ndap", "export", "--mcap", "o.mcap", "d.ndaprec"]).unwrap();
+        assert!(matches!(
+            mcap.command,
+            Cmd::Export(export::ExportArgs {
+                format: None,
+                dump: Some(_),
+                ..
+            })
+        ));
+        let lr = Args::try_parse_from(["ndap", "export", "lerobot", "--data", "d", "--out", "o"])
+            .unwrap();
+        assert!(matches!(
+            lr.command,
+            Cmd::Export(export::ExportArgs {
+                format: Some(lerobot::ExportCmd::Lerobot { .. }),
+                dump: None,
+                mcap: None,
+            })
+        ));
+        // The two forms do not mix.
+        assert!(
+            Args::try_parse_from([
+                "ndap", "export", "--mcap", "o.mcap", "lerobot", "--data", "d"
+            ])
+            .is_err()
+        );
+    }
+
+    #[test]
     fn perturb_is_parsed_on_eval_and_both_collect_commands() {
         let spec = "friction=0:0.1,radius_mm=14:16";
         let parsed = |args: &[&str]| match Args::try_parse_from(args.iter().copied()) {

@@ -10,6 +10,7 @@ mod efficiency;
 mod eval;
 mod export;
 mod fit;
+mod lerobot;
 mod live;
 mod planners;
 mod plots;
@@ -36,7 +37,7 @@ static ALLOCATOR: ndap_rt::rt_alloc::RtPoolAllocator = ndap_rt::rt_alloc::RtPool
 #[command(
     name = "ndap",
     version,
-    about = "ndap tool: demo, collect, train, eval, bench"
+    about = "ndap tool: demo, collect, train, eval, bench, import, export"
 )]
 struct Args {
     #[command(subcommand)]
@@ -315,10 +316,14 @@ enum Cmd {
     /// Benchmarks that print distributions and ratios.
     #[command(subcommand)]
     Bench(bench_cli::BenchCmd),
+    /// Convert a policy trained elsewhere into an ndap policy file.
+    #[command(subcommand)]
+    Import(lerobot::ImportCmd),
     /// Re-run the controller on a flight-recorder dump and check every command.
     Replay(replay::ReplayArgs),
     /// Convert a flight-recorder dump into a file other tools open (MCAP
-    /// with Foxglove schemas).
+    /// with Foxglove schemas), or demonstrations into a LeRobot dataset
+    /// (`ndap export lerobot`).
     Export(export::ExportArgs),
     /// Run the simulator, the daemon and NDAP episodes continuously.
     Soak(soak::SoakArgs),
@@ -511,6 +516,7 @@ fn main() {
         })(),
         Cmd::Plot { json, out, policy } => eval::plot_files(&json, policy.as_deref(), &out),
         Cmd::Bench(b) => bench_cli::run(b),
+        Cmd::Import(c) => lerobot::run_import(c),
         Cmd::Replay(r) => replay::run(r),
         Cmd::Export(e) => export::run(e),
         Cmd::Soak(s) => soak::run(s),
@@ -619,6 +625,37 @@ mod tests {
         Args::try_parse_from(args.iter().copied())
             .expect_err("the command line should be refused")
             .to_string()
+    }
+
+    #[test]
+    fn export_takes_a_dump_or_the_lerobot_subcommand() {
+        let mcap =
+            Args::try_parse_from(["ndap", "export", "--mcap", "o.mcap", "d.ndaprec"]).unwrap();
+        assert!(matches!(
+            mcap.command,
+            Cmd::Export(export::ExportArgs {
+                format: None,
+                dump: Some(_),
+                ..
+            })
+        ));
+        let lr = Args::try_parse_from(["ndap", "export", "lerobot", "--data", "d", "--out", "o"])
+            .unwrap();
+        assert!(matches!(
+            lr.command,
+            Cmd::Export(export::ExportArgs {
+                format: Some(lerobot::ExportCmd::Lerobot { .. }),
+                dump: None,
+                mcap: None,
+            })
+        ));
+        // The two forms do not mix.
+        assert!(
+            Args::try_parse_from([
+                "ndap", "export", "--mcap", "o.mcap", "lerobot", "--data", "d"
+            ])
+            .is_err()
+        );
     }
 
     #[test]

@@ -15,6 +15,8 @@ fn the_bench_report_adds_up() {
         samples: 32,
         horizon_steps: 4,
         iterations: 3,
+        // Below the 32 samples (the default 32 would be refused).
+        primitives: 8,
         ..MppiConfig::default()
     };
     let w = DynamicsWeights::random_init(&[48, 32], Normaliser::identity(), 1);

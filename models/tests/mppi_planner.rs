@@ -86,10 +86,12 @@ impl BatchDynamics for PointPush {
 
 /// The defaults, with the approach weight these analytic cases were
 /// written for (the shipped 3.0 is tuned for the simulator, where the
-/// pusher starts far from the block; here it starts next to it).
+/// pusher starts far from the block; here it starts next to it), and plain
+/// MPPI: the cases that test push primitives turn them on themselves.
 fn cfg() -> MppiConfig {
     MppiConfig {
         weight_approach: 0.2,
+        primitives: 0,
         ..MppiConfig::default()
     }
 }
@@ -305,6 +307,20 @@ fn bad_configs_are_refused_by_field() {
     };
     let err = Mppi::new(&c, m).err().unwrap().to_string();
     assert!(err.contains("mppi.temperature"), "{err}");
+    // Sample 0 is the current plan: at most K − 1 primitives.
+    let m = PointPush {
+        capacity: 256,
+        poison_right_of: None,
+    };
+    let c = MppiConfig {
+        primitives: 256,
+        ..cfg()
+    };
+    let err = Mppi::new(&c, m).err().unwrap().to_string();
+    assert!(
+        err.contains("mppi.primitives") && err.contains("256"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -457,22 +473,5 @@ fn push_primitives_take_the_pusher_around_the_block_to_the_far_side() {
     assert!(
         plain.is_none_or(|t| t > entered),
         "primitives should get there first: {entered} ticks against {plain:?}"
-    );
-}
-
-#[test]
-fn too_many_primitives_are_refused_by_field() {
-    let m = PointPush {
-        capacity: 256,
-        poison_right_of: None,
-    };
-    let c = MppiConfig {
-        primitives: 256,
-        ..cfg()
-    };
-    let err = Mppi::new(&c, m).err().unwrap().to_string();
-    assert!(
-        err.contains("mppi.primitives") && err.contains("256"),
-        "{err}"
     );
 }

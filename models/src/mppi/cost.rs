@@ -38,7 +38,7 @@ const REGION_ITERATIONS: usize = 12;
 
 /// Body-frame point the "behind the block" test aims through: the T's
 /// centre of gravity (0, 45) mm.
-const BLOCK_CENTRE_MM: [f32; 2] = [0.0, 45.0];
+pub(super) const BLOCK_CENTRE_MM: [f32; 2] = [0.0, 45.0];
 
 /// Distances to R below this (mm) fade the placement term out: near R
 /// there is no direction left to push in.

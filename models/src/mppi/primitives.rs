@@ -32,12 +32,16 @@ pub const MAX_PUSH_ANGLE_DEG: f32 = 30.0;
 /// Gap between the pusher's disk and the face at the push's start, mm.
 const STANDOFF_GAP_MM: f32 = 6.0;
 
-/// The detour circle's radius around the T's centre of gravity, mm: the
-/// farthest vertex (76.5 mm), the pusher's radius and a 10 mm margin.
-const DETOUR_RADIUS_MM: f32 = 76.5 + 15.0 + 10.0;
+/// The pusher disk's radius, mm.
+const PUSHER_RADIUS_MM: f32 = PUSHER_RADIUS as f32 * 1e3;
 
-/// The T's centre of gravity in its body frame, mm.
-const CENTRE_MM: [f32; 2] = [0.0, 45.0];
+/// The detour circle's radius around the T's centre of gravity, mm: the
+/// farthest vertex (the stem's end corners, 76.5 mm away), the pusher's
+/// radius and a 10 mm margin.
+const DETOUR_RADIUS_MM: f32 = 76.5 + PUSHER_RADIUS_MM + 10.0;
+
+/// The circle's centre: the point the cost's "behind" test aims through.
+const CENTRE_MM: [f32; 2] = super::cost::BLOCK_CENTRE_MM;
 
 /// A straight travel is taken when every point of it keeps this gap
 /// between the pusher's disk and the block, mm.
@@ -117,10 +121,7 @@ impl Primitive {
         let l = len(sub(b, a));
         let t = (along / l).clamp(0.0, 1.0);
         let contact = add(a, scale(sub(b, a), t));
-        let start_body = add(
-            contact,
-            scale(n, PUSHER_RADIUS as f32 * 1e3 + STANDOFF_GAP_MM),
-        );
+        let start_body = add(contact, scale(n, PUSHER_RADIUS_MM + STANDOFF_GAP_MM));
         let (ca, sa) = (angle.cos(), angle.sin());
         let dir_body = rot([-n[0], -n[1]], ca, sa);
         let (c, s) = (block[2].cos(), block[2].sin());

@@ -396,6 +396,10 @@ pub struct PlannerConfig {
     /// ticks; 0 means the policy's own `n_action_steps` (DP's default, 8).
     /// Fewer closes the loop sooner at the cost of more network runs.
     pub policy_replan_steps: u32,
+    /// Chunks the policy samples per replan; with more than 1, each is
+    /// rolled out on the dynamics model (`dynamics_weights`) and the one
+    /// ending nearest the goal is executed. 1 runs the policy alone.
+    pub policy_candidates: u32,
 }
 
 impl Default for PlannerConfig {
@@ -408,6 +412,7 @@ impl Default for PlannerConfig {
             cpu: None,
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,
+            policy_candidates: 1,
         }
     }
 }

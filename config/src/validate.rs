@@ -146,6 +146,7 @@ impl Config {
         // The policy file's own n_action_steps bounds it further; the
         // loader checks that once the file is read.
         c.range("planner.policy_replan_steps", p.policy_replan_steps, 0..=64);
+        c.range("planner.policy_candidates", p.policy_candidates, 1..=64);
 
         let m = &self.mppi;
         c.range("mppi.samples", m.samples, 8..=8192);

@@ -35,6 +35,8 @@ fn empty_file_takes_the_defaults() {
 fn out_of_range_names_field_value_and_range() {
     let msgs = invalid("[loop]\nrate_hz = 0\n");
     assert_eq!(msgs, vec!["loop.rate_hz = 0: must be in 10..=10000"]);
+    let msgs = invalid("[planner]\npolicy_candidates = 0\n");
+    assert_eq!(msgs, vec!["planner.policy_candidates = 0: must be in 1..=64"]);
 }
 
 #[test]

@@ -16,6 +16,7 @@ use ndap_models::planner::Planner;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
 use ndap_models::policy::schedule::SamplerSpec;
+use ndap_models::policy::select::ChunkSelector;
 use ndap_models::region::SupportRegion;
 use ndap_models::tube::StateTube;
 use ndap_rt::task::pusht::GOAL_POSE;
@@ -113,12 +114,27 @@ pub fn load_planner_with(
     config: &Config,
     sampler: Option<&SamplerChoice>,
 ) -> Result<Box<dyn Planner>, PlannerLoadError> {
+    load_planner_on(config, sampler, None)
+}
+
+/// Builds the dynamics a chunk selector rolls out on, for a batch of the
+/// given size (the oracle, in `ndap eval --dynamics oracle`).
+pub type SelectDynamics<'a> = &'a dyn Fn(usize) -> Box<dyn BatchDynamics>;
+
+/// As [`load_planner_with`], with the policy's chunk selector
+/// (`planner.policy_candidates` > 1) rolling out on `select_on` instead of
+/// the learned model of `planner.dynamics_weights`.
+pub fn load_planner_on(
+    config: &Config,
+    sampler: Option<&SamplerChoice>,
+    select_on: Option<SelectDynamics>,
+) -> Result<Box<dyn Planner>, PlannerLoadError> {
     let p = &config.planner;
     match p.method {
-        PlannerMethod::Dp => Ok(Box::new(configured_policy(config, sampler)?)),
+        PlannerMethod::Dp => Ok(Box::new(configured_policy(config, sampler, select_on)?)),
         PlannerMethod::Mppi => Ok(Box::new(mppi_planner(config, load_mppi(config)?)?)),
         PlannerMethod::Ndap => {
-            let policy = configured_policy(config, sampler)?;
+            let policy = configured_policy(config, sampler, select_on)?;
             let premise = load_premise(&p.policy_weights)?;
             let mppi = region_mppi(config, load_mppi(config)?, premise.region.clone())?;
             Ok(Box::new(NdapPlanner::new(
@@ -132,10 +148,12 @@ pub fn load_planner_with(
 }
 
 /// The configured policy (`planner.policy_weights`), sampling every
-/// `planner.policy_replan_steps` ticks.
+/// `planner.policy_replan_steps` ticks, `planner.policy_candidates` chunks
+/// at a time.
 fn configured_policy(
     config: &Config,
     sampler: Option<&SamplerChoice>,
+    select_on: Option<SelectDynamics>,
 ) -> Result<DiffusionPlanner, PlannerLoadError> {
     let p = &config.planner;
     let mut policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
@@ -146,6 +164,19 @@ fn configured_policy(
                 path: resolve_weights(&p.policy_weights).display().to_string(),
                 detail: format!("planner.policy_replan_steps: {detail}"),
             })?;
+    }
+    let n = p.policy_candidates as usize;
+    if n > 1 {
+        let dynamics = match select_on {
+            Some(make) => make(n),
+            None => Box::new(load_dynamics(config, n)?),
+        };
+        let selector =
+            ChunkSelector::new(dynamics, n).map_err(|detail| PlannerLoadError::Policy {
+                path: resolve_weights(&p.policy_weights).display().to_string(),
+                detail: format!("planner.policy_candidates: {detail}"),
+            })?;
+        policy.set_selector(selector);
     }
     Ok(policy)
 }
@@ -210,15 +241,25 @@ fn method_err(method: PlannerMethod, detail: String) -> PlannerLoadError {
 
 /// MPPI over the dynamics model of `planner.dynamics_weights`, sized by `[mppi]`.
 pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
+    let runtime = load_dynamics(config, config.mppi.samples as usize)?;
+    Mppi::new(&config.mppi, runtime).map_err(|e| dynamics_err(config, e.to_string()))
+}
+
+/// The dynamics model of `planner.dynamics_weights` for batches of `batch`.
+fn load_dynamics(config: &Config, batch: usize) -> Result<DynamicsRuntime, PlannerLoadError> {
     let resolved = resolve_weights(&config.planner.dynamics_weights);
-    let err = |detail: String| PlannerLoadError::Dynamics {
-        path: resolved.display().to_string(),
-        detail,
-    };
     let weights = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
-        .map_err(|e| err(e.to_string()))?;
-    let runtime = DynamicsRuntime::new(&weights, config.mppi.samples as usize);
-    Mppi::new(&config.mppi, runtime).map_err(|e| err(e.to_string()))
+        .map_err(|e| dynamics_err(config, e.to_string()))?;
+    Ok(DynamicsRuntime::new(&weights, batch))
+}
+
+fn dynamics_err(config: &Config, detail: String) -> PlannerLoadError {
+    PlannerLoadError::Dynamics {
+        path: resolve_weights(&config.planner.dynamics_weights)
+            .display()
+            .to_string(),
+        detail,
+    }
 }
 
 /// The support region stored with the policy at `path`.

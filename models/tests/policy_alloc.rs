@@ -80,3 +80,47 @@ fn planner_steps_allocate_nothing_for_every_sampler() {
         assert_eq!(allocs, 0, "{isa} {:?}", spec.timesteps);
     }
 }
+
+#[test]
+fn a_planner_choosing_among_samples_on_the_learned_model_allocates_nothing() {
+    use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
+    use ndap_models::dynamics::runtime::DynamicsRuntime;
+    use ndap_models::policy::select::ChunkSelector;
+
+    let mut o = TrainOptions::tiny();
+    o.optim.length = TrainLength::Steps(3);
+    o.optim.batch_size = 8;
+    let p = train_dp(&o, &synthetic_demos(2, 12, 4), false).unwrap();
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/weights/pusht_dynamics.safetensors"
+    );
+    let weights = DynamicsWeights::load(std::path::Path::new(path), &DynamicsSpec::current())
+        .expect("the shipped dynamics model loads");
+    let selector = ChunkSelector::new(Box::new(DynamicsRuntime::new(&weights, 4)), 4).unwrap();
+    let mut planner = DiffusionPlanner::new(&p, 1).unwrap();
+    planner.set_selector(selector);
+    let mut chunk = ActionChunk::default();
+    let before = thread_allocations();
+    for tick in 0..40u64 {
+        let input = PlanInput {
+            state: TaskState {
+                block: Pose2::new(0.25, 0.25, 0.1 * tick as f64),
+                pusher_xy: [0.1 + 0.002 * tick as f64, 0.3],
+            },
+            tick,
+        };
+        planner.step(&input, &mut chunk).unwrap();
+        assert!(
+            chunk.targets_m[..chunk.len]
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite())
+        );
+    }
+    let allocs = thread_allocations() - before;
+    let stats = planner.select_stats().unwrap();
+    println!("40 steps choosing among 4 samples: {stats:?}, {allocs} allocations");
+    assert_eq!(stats.choices, 5, "one choice per new chunk");
+    assert_eq!(allocs, 0);
+}

@@ -19,6 +19,8 @@
 //! - [`synthetic`]: a demonstration set with a known answer, for tests and CI.
 //! - [`sampler`]: the allocation-free sampler on [`crate::runtime::UnetRuntime`].
 //! - [`planner`]: [`DiffusionPlanner`], the [`crate::planner::Planner`] behind `dp`.
+//! - [`select`]: [`select::ChunkSelector`], choosing among N sampled chunks by
+//!   rolling them through a dynamics model (`planner.policy_candidates`).
 
 pub mod dataset;
 pub mod distill;
@@ -34,6 +36,7 @@ pub mod planner;
 pub mod reference;
 pub mod sampler;
 pub mod schedule;
+pub mod select;
 pub mod synthetic;
 pub mod train;
 

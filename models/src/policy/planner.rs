@@ -5,6 +5,9 @@
 //! episode) it samples an action sequence and hands over the executed
 //! slice, steps `n_obs − 1 .. n_obs − 1 + n_action` of the sequence (DP's
 //! convention: step `n_obs − 1` is the action for the newest observation).
+//! With a [`ChunkSelector`] ([`DiffusionPlanner::set_selector`]) each
+//! replan samples N sequences and executes the one the dynamics model
+//! rolls out nearest the goal (`super::select`).
 //! After construction `step` never allocates: the history, conditioning and
 //! action buffers are owned, the sampler's too, and the noise comes from a
 //! stack RNG.
@@ -17,6 +20,7 @@ use super::file::TrainedPolicy;
 use super::noise::GaussianRng;
 use super::normalizer::PolicyNormalizer;
 use super::sampler::RuntimeSampler;
+use super::select::{ChunkSelector, SelectStats};
 use crate::obs::{ACTION_DIM, OBS_DIM, action_to_m, observation};
 use crate::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 
@@ -36,6 +40,10 @@ pub struct DiffusionPlanner {
     planned_at: Option<u64>,
     /// Ticks between samples, 1..=n_action_steps.
     replan_every: u64,
+    /// Chooses among `candidates` samples per replan, when set.
+    selector: Option<ChunkSelector>,
+    /// `[candidates][sample_len]`, raw mm (empty without a selector).
+    candidates: Vec<f32>,
 }
 
 impl DiffusionPlanner {
@@ -78,7 +86,22 @@ impl DiffusionPlanner {
             rng: GaussianRng::new(seed),
             planned_at: None,
             replan_every: h.n_action_steps as u64,
+            selector: None,
+            candidates: Vec::new(),
         }
+    }
+
+    /// Samples `selector.candidates()` sequences per replan and executes
+    /// the one `selector` picks (module docs). The first candidate uses
+    /// the noise the plain policy would have used.
+    pub fn set_selector(&mut self, selector: ChunkSelector) {
+        self.candidates = vec![0.0; selector.candidates() * self.actions.len()];
+        self.selector = Some(selector);
+    }
+
+    /// The selector's counters (`None` without one).
+    pub fn select_stats(&self) -> Option<SelectStats> {
+        self.selector.as_ref().map(ChunkSelector::stats)
     }
 
     /// Samples a new chunk every `steps` ticks instead of every
@@ -166,15 +189,30 @@ impl Planner for DiffusionPlanner {
         }
         self.cond.copy_from_slice(&self.history);
         self.normalizer.obs.normalize(&mut self.cond);
-        self.sampler
-            .sample(&self.cond, &mut self.rng, &mut self.actions);
-        if self.actions.iter().any(|v| !v.is_finite()) {
-            // Leave `planned_at` alone: the next tick tries again while the
-            // servo loop keeps executing the previous chunk.
-            return Err(PlanError::NonFinite);
-        }
-        self.normalizer.action.unnormalize(&mut self.actions);
         let first = self.horizons.n_obs_steps - 1;
+        if let Some(selector) = &mut self.selector {
+            let len = self.actions.len();
+            for seq in self.candidates.chunks_exact_mut(len) {
+                self.sampler.sample(&self.cond, &mut self.rng, seq);
+                if seq.iter().any(|v| !v.is_finite()) {
+                    return Err(PlanError::NonFinite);
+                }
+                self.normalizer.action.unnormalize(seq);
+            }
+            let row = input.state.to_row();
+            let k = selector.choose(&row, &self.candidates, len / ACTION_DIM, first);
+            self.actions
+                .copy_from_slice(&self.candidates[k * len..(k + 1) * len]);
+        } else {
+            self.sampler
+                .sample(&self.cond, &mut self.rng, &mut self.actions);
+            if self.actions.iter().any(|v| !v.is_finite()) {
+                // Leave `planned_at` alone: the next tick tries again while the
+                // servo loop keeps executing the previous chunk.
+                return Err(PlanError::NonFinite);
+            }
+            self.normalizer.action.unnormalize(&mut self.actions);
+        }
         let n = self.horizons.n_action_steps;
         for (i, a) in self.actions[first * ACTION_DIM..(first + n) * ACTION_DIM]
             .chunks_exact(ACTION_DIM)

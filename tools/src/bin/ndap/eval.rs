@@ -6,7 +6,8 @@
 use anyhow::{Context, Result, bail};
 use ndap_config::perturb::{BucketRow, EpisodeOutcome, PerturbSpec};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::planning::{SamplerChoice, load_planner_with};
+use ndap_daemon::planning::{SamplerChoice, load_planner_on};
+use ndap_models::dynamics::BatchDynamics;
 use ndap_models::planner::Planner;
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
 use serde::{Deserialize, Serialize};
@@ -234,9 +235,13 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     } else {
         None
     };
-    if o.oracle && method != PlannerMethod::Mppi {
+    // The oracle replaces MPPI's model (method mppi) or the model the
+    // policy's chunk selector rolls out on (`planner.policy_candidates` >
+    // 1); NDAP's MPPI keeps the learned model.
+    let oracle_selects = o.oracle && method != PlannerMethod::Mppi;
+    if oracle_selects && config.planner.policy_candidates < 2 {
         bail!(
-            "--dynamics oracle: only with --method mppi (NDAP's MPPI plans on the learned model)"
+            "--dynamics oracle: with --method mppi, or with planner.policy_candidates > 1 (the policy's chunk selector); NDAP's MPPI plans on the learned model"
         );
     }
     if o.stop_in_region && region.is_none() {
@@ -247,15 +252,23 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
     }
     // Load once up front: a bad file fails before any episode runs.
     let sampler = o.sampler.as_ref();
+    let physics = ndap_tools::oracle::oracle_physics(&config);
+    let oracle_select = |n: usize| -> Box<dyn BatchDynamics> {
+        Box::new(ndap_tools::oracle::OracleDynamics::new(&physics, n))
+    };
     let make = || -> Result<Box<dyn Planner>> {
-        Ok(if o.oracle {
+        Ok(if o.oracle && !oracle_selects {
             Box::new(ndap_tools::oracle::oracle_mppi(&config)?)
         } else {
-            load_planner_with(&config, sampler)?
+            load_planner_on(
+                &config,
+                sampler,
+                oracle_selects.then_some(&oracle_select as _),
+            )?
         })
     };
     make().context("cannot load the planner")?;
-    if !o.oracle {
+    if !o.oracle || oracle_selects {
         report_mppi_budget(&config);
     }
     let (episodes, support_draws) = if support {

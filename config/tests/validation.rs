@@ -36,7 +36,10 @@ fn out_of_range_names_field_value_and_range() {
     let msgs = invalid("[loop]\nrate_hz = 0\n");
     assert_eq!(msgs, vec!["loop.rate_hz = 0: must be in 10..=10000"]);
     let msgs = invalid("[planner]\npolicy_candidates = 0\n");
-    assert_eq!(msgs, vec!["planner.policy_candidates = 0: must be in 1..=64"]);
+    assert_eq!(
+        msgs,
+        vec!["planner.policy_candidates = 0: must be in 1..=64"]
+    );
 }
 
 #[test]

@@ -21,6 +21,17 @@ use ndap_rt::task::Pose2;
 #[global_allocator]
 static ALLOC: CountingAllocator = CountingAllocator;
 
+/// Tick `tick` of a scripted episode: the block turning, the pusher moving.
+fn moving(tick: u64) -> PlanInput {
+    PlanInput {
+        state: TaskState {
+            block: Pose2::new(0.25, 0.25, 0.1 * tick as f64),
+            pusher_xy: [0.1 + 0.002 * tick as f64, 0.3],
+        },
+        tick,
+    }
+}
+
 #[test]
 fn planner_steps_allocate_nothing_for_every_sampler() {
     // The counter sees this thread's allocations (so a zero below means something).
@@ -59,14 +70,7 @@ fn planner_steps_allocate_nothing_for_every_sampler() {
         let before = thread_allocations();
         let mut new_chunks = 0;
         for tick in 0..40u64 {
-            let input = PlanInput {
-                state: TaskState {
-                    block: Pose2::new(0.25, 0.25, 0.1 * tick as f64),
-                    pusher_xy: [0.1 + 0.002 * tick as f64, 0.3],
-                },
-                tick,
-            };
-            if planner.step(&input, &mut chunk).unwrap() == PlanOutcome::NewChunk {
+            if planner.step(&moving(tick), &mut chunk).unwrap() == PlanOutcome::NewChunk {
                 new_chunks += 1;
             }
         }
@@ -103,14 +107,7 @@ fn a_planner_choosing_among_samples_on_the_learned_model_allocates_nothing() {
     let mut chunk = ActionChunk::default();
     let before = thread_allocations();
     for tick in 0..40u64 {
-        let input = PlanInput {
-            state: TaskState {
-                block: Pose2::new(0.25, 0.25, 0.1 * tick as f64),
-                pusher_xy: [0.1 + 0.002 * tick as f64, 0.3],
-            },
-            tick,
-        };
-        planner.step(&input, &mut chunk).unwrap();
+        planner.step(&moving(tick), &mut chunk).unwrap();
         assert!(
             chunk.targets_m[..chunk.len]
                 .iter()

@@ -9,6 +9,7 @@ use ndap_config::{Config, PlannerMethod};
 use ndap_daemon::planning::{SamplerChoice, load_planner_on};
 use ndap_models::dynamics::BatchDynamics;
 use ndap_models::planner::Planner;
+use ndap_rt::task::pusht::SUCCESS_COVERAGE;
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -55,6 +56,10 @@ pub struct EvalSummary {
     pub episodes: usize,
     pub success_rate: f64,
     pub mean_max_coverage: f64,
+    /// Diffusion Policy's Push-T score: the mean over episodes of
+    /// min(1, max coverage / 0.95). Files written before it have 0.
+    #[serde(default)]
+    pub dp_score: f64,
     pub mean_time_to_success_s: Option<f64>,
     pub planner_errors: u64,
     pub reflex_stops: usize,
@@ -385,6 +390,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         episodes: done.len(),
         success_rate: done.iter().filter(|r| r.success).count() as f64 / n,
         mean_max_coverage: done.iter().map(|r| r.max_coverage).sum::<f64>() / n,
+        dp_score: dp_score(done.iter().map(|r| r.max_coverage)),
         mean_time_to_success_s: (!successes.is_empty())
             .then(|| successes.iter().sum::<f64>() / successes.len() as f64),
         planner_errors: done.iter().map(|r| r.planner_errors).sum(),
@@ -483,19 +489,31 @@ pub fn plot_files(files: &[std::path::PathBuf], policy: Option<&str>, dir: &Path
     write_figures(&runs, region.as_ref(), &task, dir)
 }
 
+/// Diffusion Policy's Push-T score of episodes with these max coverages:
+/// the mean of min(1, coverage / 0.95) (0 for no episodes).
+pub fn dp_score(max_coverages: impl Iterator<Item = f64>) -> f64 {
+    let (mut sum, mut n) = (0.0, 0);
+    for c in max_coverages {
+        sum += (c / SUCCESS_COVERAGE).min(1.0);
+        n += 1;
+    }
+    if n == 0 { 0.0 } else { sum / f64::from(n) }
+}
+
 pub fn print_summary(rows: &[EvalSummary]) {
     println!(
-        "\n{:<24} {:<6} {:>8} {:>9} {:>13} {:>10}  reset",
-        "label", "method", "episodes", "success", "mean max cov", "t success"
+        "\n{:<24} {:<6} {:>8} {:>9} {:>13} {:>9} {:>10}  reset",
+        "label", "method", "episodes", "success", "mean max cov", "DP score", "t success"
     );
     for s in rows {
         println!(
-            "{:<24} {:<6} {:>8} {:>9.3} {:>13.3} {:>10}  {}{}",
+            "{:<24} {:<6} {:>8} {:>9.3} {:>13.3} {:>9.3} {:>10}  {}{}",
             s.label,
             s.method,
             s.episodes,
             s.success_rate,
             s.mean_max_coverage,
+            s.dp_score,
             s.mean_time_to_success_s
                 .map(|t| format!("{t:.1} s"))
                 .unwrap_or_else(|| "-".into()),
@@ -526,5 +544,18 @@ pub fn print_summary(rows: &[EvalSummary]) {
                     .map_or("-".into(), |t| format!("{t:.1} s"))
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dp_score;
+
+    #[test]
+    fn the_dp_score_caps_each_episode_at_the_success_coverage() {
+        // 0.95 and above count 1; 0.475 counts a half; the mean of the three.
+        let s = dp_score([0.99, 0.95, 0.475].into_iter());
+        assert!((s - 2.5 / 3.0).abs() < 1e-12, "{s}");
+        assert_eq!(dp_score(std::iter::empty()), 0.0);
     }
 }

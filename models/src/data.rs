@@ -19,7 +19,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::obs::{ACTION_DIM, STATE_DIM};
+use crate::obs::{ACTION_DIM, PLANNER_RATE_HZ, STATE_DIM};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
@@ -56,6 +56,24 @@ pub struct SetMeta {
     /// ([`crate::dart`]). 0 for sets without noise and for older files.
     #[serde(default)]
     pub dart_noise_mm: f64,
+}
+
+impl SetMeta {
+    /// The set's planner rate, when it is the one every trainer assumes
+    /// ([`PLANNER_RATE_HZ`]: observation history, horizons and the
+    /// dynamics' one-tick step are all counted in its ticks). A model
+    /// records the rate it returns, so the daemon can refuse a config that
+    /// would run it at another.
+    pub fn trainable_rate(&self) -> Result<u32, String> {
+        if self.planner_rate_hz == PLANNER_RATE_HZ {
+            Ok(self.planner_rate_hz)
+        } else {
+            Err(format!(
+                "the {} were collected at planner_rate_hz = {}, but the trainers build {PLANNER_RATE_HZ} Hz models; collect them with planner.rate_hz = {PLANNER_RATE_HZ}",
+                self.kind, self.planner_rate_hz
+            ))
+        }
+    }
 }
 
 /// One episode: `states.len() == actions.len() + 1`.

@@ -11,6 +11,12 @@ use ndap_rt::task::pusht::keypoints9;
 /// as in the reference environment (10 physics substeps per action there).
 pub const PLANNER_RATE_HZ: u32 = 10;
 
+/// The rate of model files that predate their `planner_rate_hz` field:
+/// every one of them was trained on 10 Hz data.
+pub fn legacy_planner_rate_hz() -> u32 {
+    10
+}
+
 /// State stored per step: block x, y (mm), θ (rad), pusher x, y (mm).
 pub const STATE_DIM: usize = 5;
 /// Diffusion-policy observation: the 9 block keypoints (mm) and the pusher (mm).

@@ -272,6 +272,7 @@ pub fn train_dynamics(
     progress: bool,
 ) -> Result<(DynamicsWeights, TrainSummary), DynamicsError> {
     check_options(opts)?;
+    let rate = data.meta.trainable_rate().map_err(DynamicsError::Data)?;
     let started = Instant::now();
     let dev = Device::Cpu;
     let l = opts.rollout_steps;
@@ -341,6 +342,7 @@ pub fn train_dynamics(
 
     let (val_loss, val_base) = validation(&model, &metric, data, val_eps, l, &dev)?;
     let meta = model.meta_mut();
+    meta.planner_rate_hz = rate;
     meta.training = TrainingMeta {
         data_hash: data.content_hash(),
         data_kind: data.meta.kind.clone(),

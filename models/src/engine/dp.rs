@@ -96,6 +96,7 @@ pub fn train_dp_engine(
     progress: bool,
 ) -> Result<TrainedPolicy, PolicyError> {
     opts.validate()?;
+    data.meta.trainable_rate().map_err(PolicyError::Data)?;
     let started = Instant::now();
     let normalizer = fit_normalizer(data);
     let batches = Batches::new(data, opts.horizons, &normalizer)?;

@@ -149,6 +149,13 @@ pub fn distill_rounds_on(
     engine: Option<&crate::engine::EngineRun>,
 ) -> Result<Vec<TrainedPolicy>, PolicyError> {
     opts.optim.validate()?;
+    let rate = data.meta.trainable_rate().map_err(PolicyError::Data)?;
+    if rate != teacher.meta.planner_rate_hz {
+        return Err(PolicyError::Data(format!(
+            "the teacher was trained at planner_rate_hz = {}, the demonstrations were collected at {rate}",
+            teacher.meta.planner_rate_hz
+        )));
+    }
     let start = teacher_sampler(teacher, opts);
     let n = start.nfe();
     if opts.target_nfe == 0

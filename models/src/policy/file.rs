@@ -42,6 +42,11 @@ pub struct PolicyMeta {
     pub horizons: Horizons,
     pub obs_dim: usize,
     pub action_dim: usize,
+    /// The planner rate of the training data (one observation and one
+    /// action step per tick): the daemon refuses a `planner.rate_hz` other
+    /// than this. Files written before it was recorded are all 10 Hz.
+    #[serde(default = "crate::obs::legacy_planner_rate_hz")]
+    pub planner_rate_hz: u32,
     pub normalizer: PolicyNormalizer,
     pub schedule: ScheduleSpec,
     /// How to sample this network (its timesteps and parameterisation).

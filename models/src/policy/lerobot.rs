@@ -792,6 +792,8 @@ pub fn import_lerobot(dir: &Path) -> Result<TrainedPolicy, ImportError> {
         horizons: parsed.horizons,
         obs_dim: OBS_DIM,
         action_dim: ACTION_DIM,
+        // `ndap export lerobot` writes datasets at this fps.
+        planner_rate_hz: crate::obs::PLANNER_RATE_HZ,
         normalizer,
         schedule: parsed.schedule,
         sampler: parsed.sampler,

@@ -406,6 +406,7 @@ pub fn train_dp(
     progress: bool,
 ) -> Result<TrainedPolicy, PolicyError> {
     opts.validate()?;
+    data.meta.trainable_rate().map_err(PolicyError::Data)?;
     let started = Instant::now();
     let normalizer = fit_normalizer(data);
     let mut batches = Batches::new(data, opts.horizons, &normalizer)?;
@@ -458,6 +459,8 @@ pub(crate) fn dp_policy(
         horizons: opts.horizons,
         obs_dim: OBS_DIM,
         action_dim: ACTION_DIM,
+        // Checked by both trainers before they start.
+        planner_rate_hz: data.meta.planner_rate_hz,
         normalizer,
         schedule: opts.schedule.clone(),
         sampler: SamplerSpec::ddim(opts.schedule.train_steps, opts.ddim_steps),

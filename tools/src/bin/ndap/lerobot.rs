@@ -200,7 +200,7 @@ pub fn run_export(c: ExportCmd) -> Result<()> {
     }
     let doc = ExportDoc {
         repo_id: &repo_id,
-        fps: ndap_models::obs::PLANNER_RATE_HZ,
+        fps: set.meta.planner_rate_hz,
         source: format!("{} (sha256 {})", data.display(), set.content_hash()),
         features,
         episodes,

@@ -7,29 +7,36 @@
 //! daemon.
 
 mod error;
+mod paths;
 pub mod perturb;
 pub mod physics;
 mod schema;
 mod validate;
 
 pub use error::{ConfigError, FieldProblem};
+pub use paths::cli_path;
 pub use physics::PhysicsConfig;
 pub use schema::*;
 
 use std::path::Path;
 
 impl Config {
-    /// Reads, parses and validates a config file.
+    /// Reads, parses and validates a config file; its relative weights
+    /// paths are relative to the file's directory (`paths.rs`).
     pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             file: path.display().to_string(),
             source,
         })?;
-        Config::from_toml_str(&text, &path.display().to_string())
+        let mut config = Config::from_toml_str(&text, &path.display().to_string())?;
+        config.base_dir = Config::dir_of(path);
+        Ok(config)
     }
 
     /// Parses and validates TOML text; `origin` names the source in errors.
+    /// Text read from no file has its relative paths relative to the
+    /// working directory.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
         let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
             file: origin.to_string(),
@@ -43,10 +50,14 @@ impl Config {
     }
 
     /// The shipped default config (`config/ndap.toml`), compiled in so tools
-    /// and tests always have a known-good starting point.
+    /// and tests always have a known-good starting point. It stands for
+    /// `config/ndap.toml` under the working directory, so from the
+    /// repository's root its weights paths name `models/weights/`.
     pub fn shipped_default() -> Config {
-        Config::from_toml_str(SHIPPED_NDAP_TOML, "config/ndap.toml")
-            .expect("the shipped config/ndap.toml is valid (tested)")
+        let mut config = Config::from_toml_str(SHIPPED_NDAP_TOML, "config/ndap.toml")
+            .expect("the shipped config/ndap.toml is valid (tested)");
+        config.base_dir = Config::dir_of(Path::new("config/ndap.toml"));
+        config
     }
 
     /// Serialises back to TOML (used to write derived configs for tests).

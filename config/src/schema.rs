@@ -27,6 +27,10 @@ pub struct Config {
     pub mppi: MppiConfig,
     #[serde(default)]
     pub recorder: RecorderConfig,
+    /// The directory relative weights paths are resolved against: the
+    /// config file's own (`Config::load`), not a field of the file.
+    #[serde(skip)]
+    pub base_dir: std::path::PathBuf,
 }
 
 /// What wakes the servo loop.
@@ -213,6 +217,16 @@ impl TaskName {
         }
     }
 
+    /// The file name of the task's shipped diffusion policy (in
+    /// `models/weights/`; docs/results.md, "Shipped weights"). The
+    /// dynamics model is the same for both tasks.
+    pub fn shipped_policy(self) -> &'static str {
+        match self {
+            TaskName::PushT => "pusht_fewshot_dart_long_2step.safetensors",
+            TaskName::InsertT => "insertt_fewshot_dart_2step.safetensors",
+        }
+    }
+
     /// The task called `name`, or an error that lists the valid names.
     pub fn parse(name: &str) -> Result<TaskName, String> {
         Self::ALL
@@ -385,7 +399,7 @@ pub struct PlannerConfig {
     /// Planner rate, 1..=50 Hz (the models are trained at 10 Hz).
     pub rate_hz: u32,
     /// Diffusion-policy weights (safetensors with metadata); relative paths
-    /// are taken from the workspace root.
+    /// are relative to the config file's directory (`paths.rs`).
     pub policy_weights: String,
     /// Dynamics-model weights for MPPI.
     pub dynamics_weights: String,
@@ -407,8 +421,9 @@ impl Default for PlannerConfig {
         Self {
             method: PlannerMethod::Dp,
             rate_hz: 10,
-            policy_weights: "models/weights/pusht_fewshot_dart_long_2step.safetensors".into(),
-            dynamics_weights: "models/weights/pusht_dynamics.safetensors".into(),
+            // The shipped weights, seen from a config file in config/.
+            policy_weights: format!("../models/weights/{}", TaskName::PushT.shipped_policy()),
+            dynamics_weights: "../models/weights/pusht_dynamics.safetensors".into(),
             cpu: None,
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,

@@ -20,7 +20,8 @@ fn shipped_configs_are_valid() {
     let g = Config::from_toml_str(SHIPPED_GANTRY2_TOML, "gantry2.toml").unwrap();
     assert_eq!(g.robot.profile, RobotProfile::Gantry2);
     // The files on disk are the ones compiled in.
-    let on_disk = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/ndap.toml")).unwrap();
+    let mut on_disk = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/ndap.toml")).unwrap();
+    on_disk.base_dir = c.base_dir.clone();
     assert_eq!(on_disk, c);
 }
 

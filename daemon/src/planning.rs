@@ -1,7 +1,10 @@
 //! Loading the configured planner at start-up: the daemon and `ndap eval`
-//! build it the same way, and a missing or mismatched model stops start-up
-//! with an error that names the file and what is wrong, before any thread
-//! runs (the daemon never starts half-configured).
+//! build it the same way, and a missing or mismatched model (another task,
+//! another planner rate than `planner.rate_hz`) stops start-up with an
+//! error that names the config field, the path as written, the file it
+//! resolved to and what is wrong, before any thread runs (the daemon never
+//! starts half-configured). Relative paths are relative to the config
+//! file's directory (`ndap_config`'s `paths.rs`).
 
 use std::path::{Path, PathBuf};
 
@@ -24,13 +27,10 @@ use ndap_rt::task::pusht::GOAL_POSE;
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerLoadError {
     #[error(
-        "planner.policy_weights = {path:?}: {detail}\n  (train one with `ndap train dp`, or use the shipped models/weights/)"
+        "{file}: {detail}\n  (train one with `{}`, or use the shipped models/weights/)",
+        file.model.train_command()
     )]
-    Policy { path: String, detail: String },
-    #[error(
-        "planner.dynamics_weights = {path:?}: {detail}\n  (train one with `ndap train dynamics`, or use the shipped models/weights/)"
-    )]
-    Dynamics { path: String, detail: String },
+    Weights { file: WeightsFile, detail: String },
     #[error("planner.method = \"{method}\": {detail}")]
     Method {
         method: &'static str,
@@ -38,48 +38,151 @@ pub enum PlannerLoadError {
     },
 }
 
-/// A relative weights path is looked up from the working directory first,
-/// then from the workspace this binary was built in (so `cargo run` and the
-/// tests find the shipped weights from anywhere).
-pub fn resolve_weights(path: &str) -> PathBuf {
-    let p = Path::new(path);
-    if p.is_absolute() || p.exists() {
-        return p.to_path_buf();
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p);
-    if root.exists() { root } else { p.to_path_buf() }
+/// A weights file as the config (or the command line) names it: the field,
+/// the path as written, and the file it resolves to, all three in every
+/// error about it, so the operator sees which line to fix and which file
+/// was looked at.
+#[derive(Debug, Clone)]
+pub struct WeightsFile {
+    pub model: Model,
+    pub field: &'static str,
+    pub written: String,
+    pub resolved: PathBuf,
 }
 
-/// The diffusion policy at `path` (error names the config field), run by
-/// the sampler its file names, or by `sampler` (a teacher's file can be
-/// run by DDPM or by DDIM with any step count).
-pub fn load_policy(
-    path: &str,
-    task: &str,
+/// Which model a weights file holds (what makes one, in error messages).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Model {
+    Policy,
+    Dynamics,
+}
+
+impl Model {
+    fn train_command(self) -> &'static str {
+        match self {
+            Model::Policy => "ndap train dp",
+            Model::Dynamics => "ndap train dynamics",
+        }
+    }
+}
+
+impl std::fmt::Display for WeightsFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} = {:?} ({})",
+            self.field,
+            self.written,
+            self.resolved.display()
+        )
+    }
+}
+
+impl WeightsFile {
+    /// `planner.policy_weights`, resolved against the config's directory.
+    pub fn policy(config: &Config) -> Self {
+        Self::of(
+            config,
+            Model::Policy,
+            "planner.policy_weights",
+            &config.planner.policy_weights,
+        )
+    }
+
+    /// `planner.dynamics_weights`, resolved against the config's directory.
+    pub fn dynamics(config: &Config) -> Self {
+        Self::of(
+            config,
+            Model::Dynamics,
+            "planner.dynamics_weights",
+            &config.planner.dynamics_weights,
+        )
+    }
+
+    /// A path given on the command line as `option` (relative to the
+    /// working directory, as a shell user expects).
+    pub fn cli(model: Model, option: &'static str, written: &str) -> Self {
+        Self {
+            model,
+            field: option,
+            written: written.into(),
+            resolved: ndap_config::cli_path(written).into(),
+        }
+    }
+
+    fn of(config: &Config, model: Model, field: &'static str, written: &str) -> Self {
+        Self {
+            model,
+            field,
+            written: written.into(),
+            resolved: config.resolve_path(written),
+        }
+    }
+
+    fn err(&self, detail: impl Into<String>) -> PlannerLoadError {
+        PlannerLoadError::Weights {
+            file: self.clone(),
+            detail: detail.into(),
+        }
+    }
+
+    /// The resolved path, once it is known to be a file: a missing file is
+    /// its own error, before any loader's I/O message.
+    fn existing(&self) -> Result<&Path, PlannerLoadError> {
+        if self.resolved.is_file() {
+            Ok(&self.resolved)
+        } else if Path::new(&self.written).is_relative() {
+            Err(self.err(
+                "no such file (a relative path is relative to the directory of the config file that names it; ndap's built-in default config stands for ./config/ndap.toml)",
+            ))
+        } else {
+            Err(self.err("no such file"))
+        }
+    }
+
+    /// Refuses a model trained at another planner rate than the config's:
+    /// its observation history, horizons and steps are counted in the
+    /// training data's ticks, so at another rate it would run silently wrong.
+    fn check_rate(&self, model_hz: u32, config: &Config) -> Result<(), PlannerLoadError> {
+        let config_hz = config.planner.rate_hz;
+        if model_hz == config_hz {
+            return Ok(());
+        }
+        Err(self.err(format!(
+            "the model was trained for a {model_hz} Hz planner, but planner.rate_hz = {config_hz}; set planner.rate_hz = {model_hz}"
+        )))
+    }
+}
+
+/// The diffusion policy of `file`, checked against the config's task and
+/// planner rate, run by the sampler its file names, or by `sampler` (a
+/// teacher's file can be run by DDPM or by DDIM with any step count).
+fn load_policy(
+    file: &WeightsFile,
+    config: &Config,
     seed: u64,
     sampler: Option<&SamplerChoice>,
 ) -> Result<DiffusionPlanner, PlannerLoadError> {
-    let resolved = resolve_weights(path);
-    let err = |detail: String| PlannerLoadError::Policy {
-        path: resolved.display().to_string(),
-        detail,
-    };
-    let mut policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
+    let mut policy = TrainedPolicy::load(file.existing()?).map_err(|e| file.err(e.to_string()))?;
+    let task = config.task.name.name();
     if policy.meta.task != task {
-        return Err(err(format!(
+        return Err(file.err(format!(
             "trained for task {:?}, but task.name is {task:?}; train one with `ndap collect demos --task {task}` and `ndap train dp`",
             policy.meta.task
         )));
     }
+    file.check_rate(policy.meta.planner_rate_hz, config)?;
     if let Some(choice) = sampler {
         let steps = policy.meta.schedule.train_steps;
         let spec = match *choice {
             SamplerChoice::Ddpm => SamplerSpec::ddpm(steps),
             SamplerChoice::Ddim(n) => SamplerSpec::ddim(steps, n),
         };
-        policy = policy.with_sampler(spec).map_err(|e| err(e.to_string()))?;
+        policy = policy
+            .with_sampler(spec)
+            .map_err(|e| file.err(e.to_string()))?;
     }
-    DiffusionPlanner::new(&policy, seed).map_err(|e| err(e.to_string()))
+    DiffusionPlanner::new(&policy, seed).map_err(|e| file.err(e.to_string()))
 }
 
 /// Another sampler for a teacher's network.
@@ -135,7 +238,7 @@ pub fn load_planner_on(
         PlannerMethod::Mppi => Ok(Box::new(mppi_planner(config, load_mppi(config)?)?)),
         PlannerMethod::Ndap => {
             let policy = configured_policy(config, sampler, select_on)?;
-            let premise = load_premise(&p.policy_weights)?;
+            let premise = load_premise(&WeightsFile::policy(config))?;
             let mppi = region_mppi(config, load_mppi(config)?, premise.region.clone())?;
             Ok(Box::new(NdapPlanner::new(
                 policy,
@@ -156,14 +259,12 @@ fn configured_policy(
     select_on: Option<SelectDynamics>,
 ) -> Result<DiffusionPlanner, PlannerLoadError> {
     let p = &config.planner;
-    let mut policy = load_policy(&p.policy_weights, config.task.name.name(), 0, sampler)?;
+    let file = WeightsFile::policy(config);
+    let mut policy = load_policy(&file, config, 0, sampler)?;
     if p.policy_replan_steps != 0 {
         policy
             .set_replan_steps(p.policy_replan_steps as usize)
-            .map_err(|detail| PlannerLoadError::Policy {
-                path: resolve_weights(&p.policy_weights).display().to_string(),
-                detail: format!("planner.policy_replan_steps: {detail}"),
-            })?;
+            .map_err(|detail| file.err(format!("planner.policy_replan_steps: {detail}")))?;
     }
     let n = p.policy_candidates as usize;
     if n > 1 {
@@ -171,11 +272,8 @@ fn configured_policy(
             Some(make) => make(n),
             None => Box::new(load_dynamics(config, n)?),
         };
-        let selector =
-            ChunkSelector::new(dynamics, n).map_err(|detail| PlannerLoadError::Policy {
-                path: resolve_weights(&p.policy_weights).display().to_string(),
-                detail: format!("planner.policy_candidates: {detail}"),
-            })?;
+        let selector = ChunkSelector::new(dynamics, n)
+            .map_err(|detail| file.err(format!("planner.policy_candidates: {detail}")))?;
         policy.set_selector(selector);
     }
     Ok(policy)
@@ -191,7 +289,7 @@ pub fn mppi_planner<D: BatchDynamics>(
     match p.mppi_target {
         MppiTarget::Goal => MppiPlanner::new(mppi, GOAL_POSE, MPPI_CHUNK_STEPS)
             .map_err(|e| method_err(p.method, e.to_string())),
-        MppiTarget::Region => region_mppi(config, mppi, load_region(&p.policy_weights)?),
+        MppiTarget::Region => region_mppi(config, mppi, load_region(&WeightsFile::policy(config))?),
     }
 }
 
@@ -202,16 +300,10 @@ fn region_mppi<D: BatchDynamics>(
     mppi: Mppi<D>,
     region: SupportRegion,
 ) -> Result<MppiPlanner<D>, PlannerLoadError> {
-    let p = &config.planner;
-    let goal = RegionGoal::new(region).map_err(|e| {
-        let resolved = resolve_weights(&p.policy_weights);
-        PlannerLoadError::Policy {
-            path: resolved.display().to_string(),
-            detail: format!("field `support_region`: {e}"),
-        }
-    })?;
+    let goal = RegionGoal::new(region)
+        .map_err(|e| WeightsFile::policy(config).err(format!("field `support_region`: {e}")))?;
     MppiPlanner::into_region(mppi, goal, MPPI_CHUNK_STEPS)
-        .map_err(|e| method_err(p.method, e.to_string()))
+        .map_err(|e| method_err(config.planner.method, e.to_string()))
 }
 
 /// Times a few replans of the configured MPPI and refuses a setting whose
@@ -242,34 +334,27 @@ fn method_err(method: PlannerMethod, detail: String) -> PlannerLoadError {
 /// MPPI over the dynamics model of `planner.dynamics_weights`, sized by `[mppi]`.
 pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
     let runtime = load_dynamics(config, config.mppi.samples as usize)?;
-    Mppi::new(&config.mppi, runtime).map_err(|e| dynamics_err(config, e.to_string()))
+    Mppi::new(&config.mppi, runtime).map_err(|e| WeightsFile::dynamics(config).err(e.to_string()))
 }
 
-/// The dynamics model of `planner.dynamics_weights` for batches of `batch`.
+/// The dynamics model of `planner.dynamics_weights` for batches of
+/// `batch`, checked against `planner.rate_hz`.
 fn load_dynamics(config: &Config, batch: usize) -> Result<DynamicsRuntime, PlannerLoadError> {
-    let resolved = resolve_weights(&config.planner.dynamics_weights);
-    let weights = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
-        .map_err(|e| dynamics_err(config, e.to_string()))?;
+    let file = WeightsFile::dynamics(config);
+    let weights = DynamicsWeights::load(file.existing()?, &DynamicsSpec::current())
+        .map_err(|e| file.err(e.to_string()))?;
+    file.check_rate(weights.meta.planner_rate_hz, config)?;
     Ok(DynamicsRuntime::new(&weights, batch))
 }
 
-fn dynamics_err(config: &Config, detail: String) -> PlannerLoadError {
-    PlannerLoadError::Dynamics {
-        path: resolve_weights(&config.planner.dynamics_weights)
-            .display()
-            .to_string(),
-        detail,
-    }
+/// The support region stored with the policy in `file`.
+pub fn load_region(file: &WeightsFile) -> Result<SupportRegion, PlannerLoadError> {
+    Ok(load_premise_parts(file, false)?.0)
 }
 
-/// The support region stored with the policy at `path`.
-pub fn load_region(path: &str) -> Result<SupportRegion, PlannerLoadError> {
-    Ok(load_premise_parts(path, false)?.0)
-}
-
-/// R and the demonstrations' state tube stored with the policy at `path`.
-pub fn load_premise(path: &str) -> Result<Premise, PlannerLoadError> {
-    let (region, tube) = load_premise_parts(path, true)?;
+/// R and the demonstrations' state tube stored with the policy in `file`.
+pub fn load_premise(file: &WeightsFile) -> Result<Premise, PlannerLoadError> {
+    let (region, tube) = load_premise_parts(file, true)?;
     Ok(Premise {
         region,
         tube: tube.expect("asked for"),
@@ -277,15 +362,11 @@ pub fn load_premise(path: &str) -> Result<Premise, PlannerLoadError> {
 }
 
 fn load_premise_parts(
-    path: &str,
+    file: &WeightsFile,
     with_tube: bool,
 ) -> Result<(SupportRegion, Option<StateTube>), PlannerLoadError> {
-    let resolved = resolve_weights(path);
-    let err = |detail: String| PlannerLoadError::Policy {
-        path: resolved.display().to_string(),
-        detail,
-    };
-    let policy = TrainedPolicy::load(&resolved).map_err(|e| err(e.to_string()))?;
+    let err = |detail: String| file.err(detail);
+    let policy = TrainedPolicy::load(file.existing()?).map_err(|e| err(e.to_string()))?;
     let json = policy.meta.support_region.as_deref().ok_or_else(|| {
         err("holds no support region (field `support_region`); train the policy with `ndap train dp`, which stores it (an imported one: `ndap import lerobot CKPT --data DEMOS`)".into())
     })?;
@@ -296,7 +377,8 @@ fn load_premise_parts(
     }
     let json = policy.meta.state_tube.as_deref().ok_or_else(|| {
         err(format!(
-            "holds no state tube (field `state_tube`, NDAP's fallback test); add it with `ndap train tube --policy {path} --data DEMOS` (the demonstrations it was trained on), or retrain with `ndap train dp`"
+            "holds no state tube (field `state_tube`, NDAP's fallback test); add it with `ndap train tube --policy {} --data DEMOS` (the demonstrations it was trained on), or retrain with `ndap train dp`",
+            file.resolved.display()
         ))
     })?;
     let tube = StateTube::from_json(json).map_err(|e| err(format!("field `state_tube`: {e}")))?;

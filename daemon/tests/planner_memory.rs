@@ -35,7 +35,9 @@ fn ndap_steps_fault_and_map_nothing_after_start_up() {
         "freeing 8 MiB unmapped memory"
     );
 
-    let mut config = Config::shipped_default();
+    // The file, so its relative weights paths resolve from config/.
+    let mut config = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/ndap.toml"))
+        .expect("the shipped config");
     config.planner.method = PlannerMethod::Ndap;
     let mut planner = load_planner(&config).expect("the shipped NDAP planner loads");
     rt_setup::prefault_stack(256 * 1024);
@@ -63,9 +65,10 @@ fn ndap_steps_fault_and_map_nothing_after_start_up() {
     for tick in 0..5 {
         step(&mut planner, tick, &far);
     }
-    let region_centre = ndap_daemon::planning::load_region(&config.planner.policy_weights)
-        .unwrap()
-        .center();
+    let region_centre =
+        ndap_daemon::planning::load_region(&ndap_daemon::planning::WeightsFile::policy(&config))
+            .unwrap()
+            .center();
     let inside = TaskState {
         block: region_centre,
         pusher_xy: [region_centre.x - 0.06, region_centre.y],

@@ -22,7 +22,7 @@ use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
 use ndap_rt::wire::{self, RobotState, fault, status};
 use serde_json::Value;
 use std::os::unix::net::UnixDatagram;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -1189,30 +1189,45 @@ fn start_runs_the_shipped_policy_and_stop_brakes() {
     assert_eq!(u64_field(&s, "stale_events"), 0, "{s}");
 }
 
-/// A policy file that is missing, or not a policy, stops start-up with a
-/// message naming the config field and the file; nothing is left behind.
+/// A policy file that is missing, or not a policy, or a model trained at
+/// another planner rate than `planner.rate_hz`, stops start-up with a
+/// message naming the config field and the file (and both rates); nothing
+/// is left behind.
 #[test]
 fn a_bad_policy_file_names_field_and_file_and_starts_nothing() {
     let instance = common::unique_instance();
     let dir = TempDir::new();
     let garbage = dir.write("garbage.safetensors", "not a safetensors file");
-    for (weights, needle) in [
+    let missing = dir.path().join("missing.safetensors");
+    type Edit = Box<dyn Fn(&mut Config)>;
+    let weights = |p: &Path| -> Edit {
+        let p = p.display().to_string();
+        Box::new(move |c| c.planner.policy_weights = p.clone())
+    };
+    let cases: [(Edit, &[&str]); 3] = [
+        (weights(&missing), &["missing.safetensors", "no such file"]),
+        (weights(&garbage), &["garbage.safetensors"]),
         (
-            dir.path().join("missing.safetensors"),
-            "missing.safetensors",
+            // The shipped 10 Hz policy under a valid 20 Hz config.
+            Box::new(|c| c.planner.rate_hz = 20),
+            &[
+                "pusht_fewshot_dart_long_2step.safetensors",
+                "trained for a 10 Hz planner",
+                "planner.rate_hz = 20",
+            ],
         ),
-        (garbage, "garbage.safetensors"),
-    ] {
+    ];
+    for (edit, needles) in cases {
         let config = common::write_config(&dir, "bad-policy.toml", SHIPPED_NDAP_TOML, |c| {
             c.ipc.instance = instance.clone();
-            c.planner.policy_weights = weights.display().to_string();
+            edit(c);
         });
         let config = config.display().to_string();
         let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
         let exit = daemon.expect_exit(WAIT);
         let err = plain(&daemon.stderr());
-        assert!(!exit.success(), "ndapd started with {needle}:\n{err}");
-        for n in ["planner.policy_weights", needle] {
+        assert!(!exit.success(), "ndapd started with {needles:?}:\n{err}");
+        for n in ["planner.policy_weights"].iter().chain(needles) {
             assert!(err.contains(n), "stderr lacks {n:?}:\n{err}");
         }
     }

@@ -18,7 +18,9 @@ use ndap_tools::lockstep::LockstepRig;
 use std::sync::Arc;
 
 fn ndap_config() -> Config {
-    let mut c = Config::shipped_default();
+    // The file, so its relative weights paths resolve from config/.
+    let mut c = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/ndap.toml"))
+        .expect("the shipped config");
     c.planner.method = PlannerMethod::Ndap;
     c.task.max_seconds = 6.0;
     c

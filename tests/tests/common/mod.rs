@@ -736,7 +736,9 @@ impl SimClient {
 }
 
 /// A derived config file: the shipped `base` TOML text, edited by `edit`,
-/// written to `dir/name`.
+/// written to `dir/name`. Its weights paths are pinned to the shipped files
+/// first (the base's relative paths are relative to `config/`, the copy
+/// lives elsewhere); a path `edit` sets is written as given.
 pub fn write_config(
     dir: &TempDir,
     name: &str,
@@ -744,6 +746,8 @@ pub fn write_config(
     edit: impl FnOnce(&mut ndap_config::Config),
 ) -> PathBuf {
     let mut config = ndap_config::Config::from_toml_str(base, name).expect("a shipped config");
+    config.base_dir = workspace_file("config");
+    config.pin_weights_paths();
     // Flight-recorder dumps (on FAULT) stay in the test's temp dir.
     config.recorder.dump_dir = dir.path().join("dumps").display().to_string();
     edit(&mut config);

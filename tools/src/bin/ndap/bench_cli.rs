@@ -112,7 +112,10 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
             plot,
             config,
         } => load_config(config.as_deref()).and_then(|c| {
-            let path = dynamics.unwrap_or_else(|| c.planner.dynamics_weights.clone());
+            let path = match dynamics {
+                Some(d) => ndap_config::cli_path(d).into(),
+                None => c.resolve_path(&c.planner.dynamics_weights),
+            };
             bench_models::mppi(&c, &path, iters.max(10), json.as_deref(), plot.as_deref())
         }),
         BenchCmd::Inference {
@@ -122,12 +125,11 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
             plot,
             config,
         } => load_config(config.as_deref()).and_then(|c| {
-            bench_models::inference(
-                policy.as_deref().unwrap_or(&c.planner.policy_weights),
-                iters.max(10),
-                json.as_deref(),
-                plot.as_deref(),
-            )
+            let path = match policy {
+                Some(p) => ndap_config::cli_path(p).into(),
+                None => c.resolve_path(&c.planner.policy_weights),
+            };
+            bench_models::inference(&path, iters.max(10), json.as_deref(), plot.as_deref())
         }),
         BenchCmd::Train {
             down_dims,

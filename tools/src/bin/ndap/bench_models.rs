@@ -4,7 +4,6 @@
 //! `--json PATH`, `--plot PATH.svg` for the latency histogram).
 
 use anyhow::{Context, Result};
-use ndap_daemon::planning::resolve_weights;
 use ndap_models::bench_inference::bench_unet;
 use ndap_models::obs::TaskState;
 use ndap_models::planner::{ActionChunk, PlanInput, Planner};
@@ -76,15 +75,14 @@ struct InferenceJson<'a> {
 }
 
 pub fn inference(
-    policy_path: &str,
+    path: &Path,
     iters: usize,
     json: Option<&Path>,
     plot: Option<&Path>,
 ) -> Result<()> {
     check_plot_path(plot)?;
     let cpu = pin_to_one_core();
-    let path = resolve_weights(policy_path);
-    let policy = TrainedPolicy::load(&path)
+    let policy = TrainedPolicy::load(path)
         .with_context(|| format!("cannot load the policy {}", path.display()))?;
     let nfe = policy.meta.sampler.nfe();
     println!(
@@ -146,7 +144,7 @@ pub fn inference(
 /// MPPI replans with the config's `[mppi]` on the dynamics model at `path`.
 pub fn mppi(
     config: &ndap_config::Config,
-    path: &str,
+    path: &Path,
     iters: usize,
     json: Option<&Path>,
     plot: Option<&Path>,
@@ -154,16 +152,15 @@ pub fn mppi(
     use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
     check_plot_path(plot)?;
     let cpu = pin_to_one_core();
-    let resolved = resolve_weights(path);
-    let model = DynamicsWeights::load(&resolved, &DynamicsSpec::current())
-        .with_context(|| format!("cannot load the dynamics model {}", resolved.display()))?;
+    let model = DynamicsWeights::load(path, &DynamicsSpec::current())
+        .with_context(|| format!("cannot load the dynamics model {}", path.display()))?;
     let m = &config.mppi;
     println!(
         "ndap bench mppi: {} samples × {} steps × {} iterations on {}, CPU {}",
         m.samples,
         m.horizon_steps,
         m.iterations,
-        resolved.display(),
+        path.display(),
         cpu.map_or("?".into(), |c| c.to_string())
     );
     let report = ndap_models::mppi::bench_mppi(m, &model, iters)?;

@@ -81,7 +81,7 @@ struct EfficiencyJson<'a> {
 pub fn run(o: EfficiencyArgs) -> Result<()> {
     let mut config = crate::load_config(o.config.as_deref())?;
     if let Some(d) = &o.dynamics {
-        config.planner.dynamics_weights = d.clone();
+        config.planner.dynamics_weights = ndap_config::cli_path(d);
     }
     crate::collect::select_task(&o.task, &mut config)?;
     if o.episodes == 0 || o.steps == 0 {
@@ -133,7 +133,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
             .with_context(|| format!("training on {n} demonstrations"))?;
         }
         let mut with_policy = config.clone();
-        with_policy.planner.policy_weights = policy.to_string_lossy().into_owned();
+        with_policy.planner.policy_weights = ndap_config::cli_path(&policy);
         let runs = crate::eval::eval(EvalOptions {
             config: with_policy,
             methods: vec![PlannerMethod::Dp, PlannerMethod::Ndap],

@@ -6,7 +6,7 @@
 use anyhow::{Context, Result, bail};
 use ndap_config::perturb::{BucketRow, EpisodeOutcome, PerturbSpec};
 use ndap_config::{Config, PlannerMethod};
-use ndap_daemon::planning::{SamplerChoice, load_planner_on};
+use ndap_daemon::planning::{Model, SamplerChoice, WeightsFile, load_planner_on, load_region};
 use ndap_models::dynamics::BatchDynamics;
 use ndap_models::planner::Planner;
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
@@ -167,7 +167,7 @@ pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
         println!("wrote {}", path.display());
     }
     if let Some(dir) = o.plot_dir {
-        let region = ndap_daemon::planning::load_region(&o.config.planner.policy_weights).ok();
+        let region = load_region(&WeightsFile::policy(&o.config)).ok();
         write_figures(&runs, region.as_ref(), o.config.task.name.name(), dir)?;
     }
     Ok(runs)
@@ -229,9 +229,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         config.task.max_seconds = t;
     }
     let region = if o.watch_region {
-        Some(ndap_daemon::planning::load_region(
-            &config.planner.policy_weights,
-        )?)
+        Some(load_region(&WeightsFile::policy(&config))?)
     } else {
         None
     };
@@ -272,7 +270,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
         report_mppi_budget(&config);
     }
     let (episodes, support_draws) = if support {
-        let r = ndap_daemon::planning::load_region(&config.planner.policy_weights)
+        let r = load_region(&WeightsFile::policy(&config))
             .context("--region support draws from the policy's support region")?;
         let (e, rejected) = support_initial_states(&config.task, &r, o.seed, o.episodes)?;
         eprintln!(
@@ -472,7 +470,7 @@ pub fn plot_files(files: &[std::path::PathBuf], policy: Option<&str>, dir: &Path
         }
     }
     let region = policy
-        .map(ndap_daemon::planning::load_region)
+        .map(|p| load_region(&WeightsFile::cli(Model::Policy, "--policy", p)))
         .transpose()
         .context("--policy")?;
     let task = runs

@@ -97,7 +97,7 @@ pub fn run(o: &FitOptions) -> Result<FitReport> {
         .select_task(&policy.meta.task)
         .map_err(|e| anyhow::anyhow!("policy task {:?}: {e}", policy.meta.task))?;
     config.planner.method = PlannerMethod::Dp;
-    config.planner.policy_weights = o.policy.display().to_string();
+    config.planner.policy_weights = ndap_config::cli_path(o.policy);
     let starts: Vec<(u64, InitialState)> = data
         .episodes
         .iter()

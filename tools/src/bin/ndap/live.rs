@@ -654,25 +654,16 @@ pub fn configure(config: &mut Config, choice: &PlannerChoice) -> Result<()> {
     config.planner.method = crate::parse_method(&choice.method)?;
     crate::collect::select_task(&choice.task, config)?;
     if let Some(p) = &choice.policy {
-        config.planner.policy_weights = p.clone();
+        config.planner.policy_weights = ndap_config::cli_path(p);
     }
     if let Some(d) = &choice.dynamics {
-        config.planner.dynamics_weights = d.clone();
+        config.planner.dynamics_weights = ndap_config::cli_path(d);
     }
     if let Some(s) = choice.seconds {
         config.task.max_seconds = s;
     }
-    // The daemon runs from the same directory, but an absolute path does not
-    // depend on that.
-    for w in [
-        &mut config.planner.policy_weights,
-        &mut config.planner.dynamics_weights,
-    ] {
-        let resolved = ndap_daemon::planning::resolve_weights(w);
-        if let Ok(abs) = std::fs::canonicalize(&resolved) {
-            *w = abs.display().to_string();
-        }
-    }
+    // The daemon reads this config from a file in another directory.
+    config.pin_weights_paths();
     config
         .validate()
         .map_err(|problems| ndap_config::ConfigError::Invalid {

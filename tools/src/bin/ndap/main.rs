@@ -456,11 +456,11 @@ fn main() {
                 .map(|m| parse_method(m))
                 .collect::<Result<Vec<_>>>()?;
             if let Some(p) = policy {
-                config.planner.policy_weights = p;
+                config.planner.policy_weights = ndap_config::cli_path(p);
             }
             let oracle = dynamics.as_deref() == Some("oracle");
             if let Some(d) = dynamics.filter(|_| !oracle) {
-                config.planner.dynamics_weights = d;
+                config.planner.dynamics_weights = ndap_config::cli_path(d);
             }
             if let Some(t) = mppi_target {
                 config.planner.mppi_target = match t.as_str() {

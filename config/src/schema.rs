@@ -288,12 +288,21 @@ pub struct TaskConfig {
 impl Config {
     /// Points the config at the task called `name`: a task other than the
     /// config's gets that task's shipped settings ([`TaskConfig::defaults_for`],
-    /// e.g. insert-t's region, which push-t's would overlap the fixture of);
-    /// the same task keeps the config's own `[task]`.
+    /// e.g. insert-t's region, which push-t's would overlap the fixture of)
+    /// and its shipped policy ([`TaskName::shipped_policy`]), in the
+    /// directory of the configured `planner.policy_weights` (where the
+    /// config keeps the shipped weights: `../models/weights/` in the
+    /// repository, the install prefix's when installed); the same task
+    /// keeps the config's own `[task]` and policy.
     pub fn select_task(&mut self, name: &str) -> Result<(), String> {
         let task = TaskName::parse(name)?;
         if task != self.task.name {
             self.task = TaskConfig::defaults_for(task);
+            let policy = std::path::Path::new(&self.planner.policy_weights);
+            self.planner.policy_weights = policy
+                .with_file_name(task.shipped_policy())
+                .display()
+                .to_string();
         }
         Ok(())
     }

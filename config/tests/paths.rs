@@ -1,7 +1,8 @@
 //! Where a config's weights paths point: relative to the config file's
-//! directory, whichever directory the program runs in.
+//! directory, whichever directory the program runs in; and `--task`
+//! switching to that task's shipped policy.
 
-use ndap_config::Config;
+use ndap_config::{Config, TaskName};
 use std::path::{Path, PathBuf};
 
 fn repo() -> PathBuf {
@@ -70,6 +71,37 @@ fn the_shipped_configs_name_the_shipped_weights() {
         shipped.base_dir,
         std::env::current_dir().unwrap().join("config")
     );
+}
+
+#[test]
+fn selecting_another_task_selects_its_shipped_policy_next_to_the_configured_one() {
+    let mut c = Config::load(repo().join("config/ndap.toml")).unwrap();
+    c.select_task("insert-t").unwrap();
+    assert_eq!(c.task.name, TaskName::InsertT);
+    let insert_t = c.resolve_path(&c.planner.policy_weights);
+    assert_eq!(
+        std::fs::canonicalize(&insert_t).unwrap(),
+        repo().join("models/weights/insertt_fewshot_dart_2step.safetensors")
+    );
+    // The dynamics model is both tasks'.
+    assert!(
+        c.planner
+            .dynamics_weights
+            .ends_with("pusht_dynamics.safetensors")
+    );
+    // And back.
+    c.select_task("push-t").unwrap();
+    assert!(
+        c.planner
+            .policy_weights
+            .ends_with(TaskName::PushT.shipped_policy()),
+        "{}",
+        c.planner.policy_weights
+    );
+    // The config's own task keeps the config's own policy.
+    c.planner.policy_weights = "mine.safetensors".into();
+    c.select_task("push-t").unwrap();
+    assert_eq!(c.planner.policy_weights, "mine.safetensors");
 }
 
 #[test]

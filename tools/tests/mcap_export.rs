@@ -259,6 +259,9 @@ fn python_check(files: &[PathBuf]) -> Vec<Value> {
 fn ndap(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_ndap"))
         .args(args)
+        // From the repository's root, as a user runs it: the built-in
+        // config's weights paths resolve from ./config/.
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
         .env("RAYON_NUM_THREADS", "1")
         .output()
         .unwrap();

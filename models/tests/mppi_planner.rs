@@ -297,30 +297,34 @@ fn bad_configs_are_refused_by_field() {
     };
     let err = Mppi::new(&cfg(), m).err().unwrap().to_string();
     assert!(err.contains("mppi.samples") && err.contains("64"), "{err}");
-    let m = PointPush {
-        capacity: 256,
-        poison_right_of: None,
-    };
-    let c = MppiConfig {
-        temperature: 0.0,
-        ..cfg()
-    };
-    let err = Mppi::new(&c, m).err().unwrap().to_string();
-    assert!(err.contains("mppi.temperature"), "{err}");
-    // Sample 0 is the current plan: at most K − 1 primitives.
-    let m = PointPush {
-        capacity: 256,
-        poison_right_of: None,
-    };
-    let c = MppiConfig {
-        primitives: 256,
-        ..cfg()
-    };
-    let err = Mppi::new(&c, m).err().unwrap().to_string();
-    assert!(
-        err.contains("mppi.primitives") && err.contains("256"),
-        "{err}"
-    );
+    // (a bad setting, the field its error names, a value it quotes)
+    let cases = [
+        (
+            MppiConfig {
+                temperature: 0.0,
+                ..cfg()
+            },
+            "mppi.temperature",
+            "0",
+        ),
+        // Sample 0 is the current plan: at most K − 1 primitives.
+        (
+            MppiConfig {
+                primitives: 256,
+                ..cfg()
+            },
+            "mppi.primitives",
+            "256",
+        ),
+    ];
+    for (c, field, value) in cases {
+        let m = PointPush {
+            capacity: 256,
+            poison_right_of: None,
+        };
+        let err = Mppi::new(&c, m).err().unwrap().to_string();
+        assert!(err.contains(field) && err.contains(value), "{err}");
+    }
 }
 
 #[test]

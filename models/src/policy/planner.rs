@@ -190,28 +190,35 @@ impl Planner for DiffusionPlanner {
         self.cond.copy_from_slice(&self.history);
         self.normalizer.obs.normalize(&mut self.cond);
         let first = self.horizons.n_obs_steps - 1;
-        if let Some(selector) = &mut self.selector {
-            let len = self.actions.len();
-            for seq in self.candidates.chunks_exact_mut(len) {
-                self.sampler.sample(&self.cond, &mut self.rng, seq);
-                if seq.iter().any(|v| !v.is_finite()) {
-                    return Err(PlanError::NonFinite);
-                }
-                self.normalizer.action.unnormalize(seq);
-            }
-            let row = input.state.to_row();
-            let k = selector.choose(&row, &self.candidates, len / ACTION_DIM, first);
-            self.actions
-                .copy_from_slice(&self.candidates[k * len..(k + 1) * len]);
-        } else {
-            self.sampler
-                .sample(&self.cond, &mut self.rng, &mut self.actions);
-            if self.actions.iter().any(|v| !v.is_finite()) {
-                // Leave `planned_at` alone: the next tick tries again while the
-                // servo loop keeps executing the previous chunk.
+        // One draw: sample, refuse NaN, back to mm. On an error `planned_at`
+        // is left alone: the next tick tries again while the servo loop
+        // keeps executing the previous chunk.
+        let (sampler, rng, normalizer, cond) = (
+            &mut self.sampler,
+            &mut self.rng,
+            &self.normalizer,
+            &self.cond,
+        );
+        let mut draw = |seq: &mut [f32]| {
+            sampler.sample(cond, rng, seq);
+            if seq.iter().any(|v| !v.is_finite()) {
                 return Err(PlanError::NonFinite);
             }
-            self.normalizer.action.unnormalize(&mut self.actions);
+            normalizer.action.unnormalize(seq);
+            Ok(())
+        };
+        match &mut self.selector {
+            None => draw(&mut self.actions)?,
+            Some(selector) => {
+                let len = self.actions.len();
+                for seq in self.candidates.chunks_exact_mut(len) {
+                    draw(seq)?;
+                }
+                let row = input.state.to_row();
+                let k = selector.choose(&row, &self.candidates, len / ACTION_DIM, first);
+                self.actions
+                    .copy_from_slice(&self.candidates[k * len..(k + 1) * len]);
+            }
         }
         let n = self.horizons.n_action_steps;
         for (i, a) in self.actions[first * ACTION_DIM..(first + n) * ACTION_DIM]

@@ -15,6 +15,7 @@
 //!
 //! It sits in the dependency order config ← rt-core ← models ← daemon.
 
+pub mod augment;
 pub mod bench_gemm;
 pub mod bench_inference;
 pub mod dart;

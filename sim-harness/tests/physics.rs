@@ -375,3 +375,35 @@ fn invalid_parameters_are_rejected_with_the_field_name() {
     assert!(p.set("no_such_knob", "1").is_err());
     assert!(p.set("reference_quirks", "maybe").is_err());
 }
+
+#[test]
+fn a_push_and_its_mirror_image_end_in_mirrored_poses() {
+    // The policy's mirror augmentation (models/src/augment.rs) assumes the
+    // physics is symmetric across the goal's stem axis
+    // (rt-core/src/task/mirror.rs). An off-centre push that turns the block
+    // and its reflection must end in reflected poses.
+    use ndap_rt::task::mirror::{mirror_point, mirror_pose};
+    // Block at θ = 0 (bar's outer edge on y = 0.200, x ∈ [0.196, 0.316]);
+    // the pusher pushes up 30 mm left of the symmetry axis, then sideways.
+    let start = Pose2::new(0.256, 0.200, 0.0);
+    let pusher = [0.226, 0.200 - PUSHER_RADIUS - 0.005];
+    let path = [[0.226, 0.240], [0.236, 0.260]];
+    let mut a = world_at(start, pusher);
+    let mut b = world_at(mirror_pose(&start), mirror_point(pusher));
+    for to in path {
+        push_line(&mut a, to, 0.1, 0.1);
+        push_line(&mut b, mirror_point(to), 0.1, 0.1);
+    }
+    let (ea, eb) = (a.block_pose(), b.block_pose());
+    assert!(
+        (ea.x - start.x).hypot(ea.y - start.y) > 20.0 * MM && (ea.theta - start.theta).abs() > 0.1,
+        "the push must move and turn the block: {start:?} -> {ea:?}"
+    );
+    let want = mirror_pose(&ea);
+    let d_mm = (eb.x - want.x).hypot(eb.y - want.y) / MM;
+    let d_deg = (eb.theta - want.theta).to_degrees().abs();
+    assert!(
+        d_mm < 0.05 && d_deg < 0.05,
+        "mirror image ended {d_mm:.3} mm / {d_deg:.3}° from the mirrored pose ({eb:?} vs {want:?})"
+    );
+}

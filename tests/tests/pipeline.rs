@@ -320,3 +320,81 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
     let (success, out) = ndap(&["train", "dp", "--data", &s(&teacher), "--out", &s(&one)]);
     assert!(!success && out.contains("dp.safetensors"), "{out}");
 }
+
+#[test]
+fn a_mirror_augmented_policy_distils_and_rebuilds_its_tube_from_the_expert_file() {
+    // `--augment mirror` trains on the demonstrations and their
+    // reflections; the file records it, so the distiller and `train tube`
+    // rebuild the same training set from the expert's file alone.
+    let dir = TempDir::new();
+    let demos = dir.path().join("demos.safetensors");
+    let teacher = dir.path().join("dp.safetensors");
+    ok(&[
+        "collect",
+        "demos",
+        "--n",
+        "2",
+        "--region",
+        "config",
+        "--seed",
+        "5",
+        "--out",
+        &s(&demos),
+    ]);
+    let out = ok(&[
+        "train",
+        "dp",
+        "--data",
+        &s(&demos),
+        "--out",
+        &s(&teacher),
+        "--tiny",
+        "--augment",
+        "mirror",
+    ]);
+    assert!(out.contains("2 demos (+ mirror: 4 episodes)"), "{out}");
+    // R is the expert's: 2 starts, not 4.
+    assert!(out.contains("support region of 2 demos"), "{out}");
+    let out = ok(&[
+        "train",
+        "distill",
+        "--teacher",
+        &s(&teacher),
+        "--data",
+        &s(&demos),
+        "--out2",
+        &s(&dir.path().join("dp2.safetensors")),
+        "--out1",
+        &s(&dir.path().join("dp1.safetensors")),
+        "--tiny",
+    ]);
+    assert!(out.contains("wrote"), "{out}");
+    let out = ok(&[
+        "train",
+        "tube",
+        "--policy",
+        &s(&teacher),
+        "--data",
+        &s(&demos),
+    ]);
+    assert!(
+        out.contains("state tube of 2 demos (+ mirror: 4 episodes)"),
+        "{out}"
+    );
+
+    let (success, out) = ndap(&[
+        "train",
+        "dp",
+        "--data",
+        &s(&demos),
+        "--out",
+        &s(&teacher),
+        "--tiny",
+        "--augment",
+        "flip",
+    ]);
+    assert!(
+        !success && out.contains("flip") && out.contains("mirror"),
+        "{out}"
+    );
+}

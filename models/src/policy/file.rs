@@ -58,7 +58,12 @@ pub struct PolicyMeta {
     pub distillation: Option<DistillRecord>,
     /// `TrajectorySet::content_hash` of the training demonstrations.
     pub data_hash: String,
+    /// Expert episodes in the training set (before augmentation).
     pub n_demos: usize,
+    /// How the training set was augmented from those episodes (applied in
+    /// order; `data_hash` is the augmented set's). Older files: none.
+    #[serde(default)]
+    pub augmentation: Vec<crate::augment::Augmentation>,
     /// The support region R of the demonstrations (opaque JSON, set by the
     /// tool that computes it).
     pub support_region: Option<String>,

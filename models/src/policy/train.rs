@@ -470,6 +470,7 @@ pub(crate) fn dp_policy(
         data_hash: data.content_hash(),
         n_demos: data.episodes.len(),
         support_region: None,
+        augmentation: Vec::new(),
         state_tube: None,
         imported: None,
     };

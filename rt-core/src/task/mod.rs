@@ -1,5 +1,6 @@
 //! Task geometry: planar poses, the Push-T task (T-block shape, goal,
-//! walls, keypoints, exact goal coverage) and Insert-T's slot fixture.
+//! walls, keypoints, exact goal coverage), Insert-T's slot fixture, and the
+//! scene's mirror symmetry.
 //!
 //! Everything here is plain `f64` arithmetic on fixed-size arrays, so the
 //! servo loop and the planner may call it without allocating.
@@ -10,6 +11,7 @@
 //! reference pose `(x_px, y_px, θ)` is `Pose2::new(x_px * 1e-3, y_px * 1e-3, θ)`.
 
 pub mod insertt;
+pub mod mirror;
 pub mod polygon;
 pub mod pose;
 pub mod pusht;

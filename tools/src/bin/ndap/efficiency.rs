@@ -128,6 +128,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 region_margin_mm: 5.0,
                 tube_margin_mm: train::DEFAULT_TUBE_MARGIN_MM,
                 demos: Some(n),
+                augment: Vec::new(),
                 engine: train::EngineArgs::default(),
             })
             .with_context(|| format!("training on {n} demonstrations"))?;

@@ -26,6 +26,7 @@ use anyhow::{Result, bail};
 use clap::{Parser, Subcommand};
 use ndap_config::Config;
 use ndap_config::perturb::PerturbSpec;
+use ndap_models::augment::Augmentation;
 use std::path::{Path, PathBuf};
 
 // The same allocator as ndapd, so `ndap bench loop` measures the servo loop
@@ -143,6 +144,11 @@ enum TrainCmd {
         /// Use only the first N demonstrations.
         #[arg(long)]
         demos: Option<usize>,
+        /// Augment the demonstrations: `mirror` adds each one reflected
+        /// across the goal's stem axis (the task's symmetry;
+        /// rt-core/src/task/mirror.rs). The region R stays the expert's.
+        #[arg(long, value_delimiter = ',', value_parser = parse_augmentation)]
+        augment: Vec<Augmentation>,
         #[command(flatten)]
         engine: train::EngineArgs,
     },
@@ -362,6 +368,7 @@ fn main() {
             region_margin_mm,
             tube_margin_mm,
             demos,
+            augment,
             engine,
         }) => train::dp(&train::DpArgs {
             data: &data,
@@ -376,6 +383,7 @@ fn main() {
             region_margin_mm,
             tube_margin_mm,
             demos,
+            augment,
             engine,
         })
         .map(|_| ()),
@@ -605,6 +613,11 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `--augment` values, by name (clap's error then lists the valid ones).
+fn parse_augmentation(name: &str) -> Result<Augmentation, String> {
+    Augmentation::parse(name)
 }
 
 fn parse_method(m: &str) -> Result<ndap_config::PlannerMethod> {

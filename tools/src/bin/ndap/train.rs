@@ -1,6 +1,7 @@
 //! `ndap train dp|distill|dynamics`: candle training, safetensors out.
 
 use anyhow::{Context, Result, bail};
+use ndap_models::augment::{Augmentation, augmented};
 use ndap_models::data::TrajectorySet;
 use ndap_models::engine::{EngineRun, train_dp_engine};
 use ndap_models::obs::TaskState;
@@ -114,6 +115,8 @@ pub struct DpArgs<'a> {
     /// Width of the demonstrations' state tube (scaled mm).
     pub tube_margin_mm: f64,
     pub demos: Option<usize>,
+    /// Applied to the (possibly truncated) demonstrations before training.
+    pub augment: Vec<Augmentation>,
     pub engine: EngineArgs,
 }
 
@@ -152,10 +155,16 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
         opts.unet.down_dims = d.clone();
     }
     opts.optim.seed = a.seed;
+    // R stays the hull of the expert's own starts: the region the policy is
+    // evaluated in does not grow with the augmentation. The tube (NDAP's
+    // fallback test) covers every state trained on.
     let region = support_region(&set, a.region_margin_mm)?;
+    let n_expert = set.episodes.len();
+    let set = augmented(&set, &a.augment).map_err(|e| anyhow::anyhow!("--augment: {e}"))?;
     println!(
-        "train dp: {} demos, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
-        set.episodes.len(),
+        "train dp: {} demos{}, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
+        n_expert,
+        augment_note(&a.augment, set.episodes.len()),
         set.total_actions(),
         opts.unet.down_dims,
         opts.unet.n_params(),
@@ -173,6 +182,8 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
         }
         None => train_dp(&opts, &set, true)?,
     };
+    policy.meta.n_demos = n_expert;
+    policy.meta.augmentation = a.augment.clone();
     policy.meta.support_region = Some(serde_json::to_string(&region)?);
     policy.meta.state_tube = Some(state_tube_json(&set, a.tube_margin_mm)?);
     policy.save(a.out)?;
@@ -190,6 +201,43 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
         region.center().theta.to_degrees()
     );
     Ok(policy)
+}
+
+/// ` (+ mirror: 20 episodes)` when the set was augmented, else nothing.
+fn augment_note(augs: &[Augmentation], episodes: usize) -> String {
+    if augs.is_empty() {
+        return String::new();
+    }
+    let names: Vec<_> = augs.iter().map(|a| a.name()).collect();
+    format!(" (+ {}: {episodes} episodes)", names.join(", "))
+}
+
+/// The set a policy was trained on, rebuilt from its demonstrations file:
+/// the first `n_demos` episodes (a `--demos N` run), augmented as the
+/// policy records. Refuses any other file, by content hash.
+pub fn policy_training_set(
+    policy: &TrainedPolicy,
+    policy_path: &Path,
+    data_path: &Path,
+) -> Result<TrajectorySet> {
+    let mut set = load_set(data_path, "demos")?;
+    let m = &policy.meta;
+    if m.n_demos < set.episodes.len() {
+        set.episodes.truncate(m.n_demos);
+    }
+    let set = augmented(&set, &m.augmentation)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", policy_path.display()))?;
+    if set.content_hash() != m.data_hash {
+        bail!(
+            "{}: not the demonstrations {} was trained on (content hash {}…{}, the policy records {}…); pass the file it was trained on",
+            data_path.display(),
+            policy_path.display(),
+            &set.content_hash()[..12],
+            augment_note(&m.augmentation, set.episodes.len()),
+            m.data_hash.get(..12).unwrap_or("?")
+        );
+    }
+    Ok(set)
 }
 
 /// Default width of the demonstrations' state tube (scaled mm): NDAP's
@@ -214,27 +262,15 @@ pub struct TubeArgs<'a> {
 /// Refuses demonstrations other than the policy's own (by content hash).
 pub fn tube(a: &TubeArgs) -> Result<()> {
     let mut policy = TrainedPolicy::load(a.policy)?;
-    let mut set = load_set(a.data, "demos")?;
-    // A policy trained with `--demos N` recorded the hash of the first N.
-    if set.content_hash() != policy.meta.data_hash && policy.meta.n_demos < set.episodes.len() {
-        set.episodes.truncate(policy.meta.n_demos);
-    }
-    if set.content_hash() != policy.meta.data_hash {
-        bail!(
-            "{}: not the demonstrations {} was trained on (content hash {}…, the policy records {}…); pass the file it was trained on",
-            a.data.display(),
-            a.policy.display(),
-            &set.content_hash()[..12],
-            policy.meta.data_hash.get(..12).unwrap_or("?")
-        );
-    }
+    let set = policy_training_set(&policy, a.policy, a.data)?;
     let tube = StateTube::from_demos(&set, a.margin_mm)?;
     policy.meta.state_tube = Some(serde_json::to_string(&tube)?);
     policy.save(a.policy)?;
     println!(
-        "wrote {}: state tube of {} demos ({} poses), margin {} mm",
+        "wrote {}: state tube of {} demos{} ({} poses), margin {} mm",
         a.policy.display(),
-        set.episodes.len(),
+        policy.meta.n_demos,
+        augment_note(&policy.meta.augmentation, set.episodes.len()),
         tube.len(),
         a.margin_mm
     );
@@ -257,7 +293,9 @@ pub struct DistillArgs<'a> {
 /// writes the 2-step and the 1-step students.
 pub fn distill(a: &DistillArgs) -> Result<()> {
     let teacher = TrainedPolicy::load(a.teacher)?;
-    let set = load_set(a.data, "demos")?;
+    // The teacher's own training set (its augmentation included), so the
+    // students learn on the states the teacher was fitted to.
+    let set = policy_training_set(&teacher, a.teacher, a.data)?;
     let mut opts = if a.tiny {
         DistillOptions::tiny()
     } else {

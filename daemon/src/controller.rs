@@ -19,15 +19,14 @@
 //! in the record (`ORDER_VIOLATED`) rather than replayed wrongly.
 
 use ndap_config::Config;
-use ndap_models::obs::TaskState;
-use ndap_models::planner::{ActionChunk, MAX_CHUNK};
 use ndap_rt::codec::{Decoder, FixedSink, RestoreError, Sink, restore_bool};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{CommandReport, JointSmoother, TrackError};
+use ndap_rt::plan::{ActionChunk, MAX_CHUNK, TaskState};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
 use ndap_rt::recorder::{
-    Checkpoint, CycleRecord, MAX_CHUNK_STEPS, MAX_REQUESTS, RecordWriter, RecordedRequest,
-    decode_command, decode_state, encode_command, encode_state, flags as rec_flags, outcome,
+    Checkpoint, CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, decode_command,
+    decode_state, encode_command, encode_state, flags as rec_flags, outcome,
 };
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
@@ -244,11 +243,6 @@ pub struct Controller {
 /// Version of the controller checkpoint's encoding (its first u32).
 /// Version 2 adds the period clock; version 1 (period = cycle) is read.
 pub const CHECKPOINT_VERSION: u32 = 2;
-
-const _: () = assert!(
-    MAX_CHUNK == MAX_CHUNK_STEPS,
-    "a chunk fills a record's chunk"
-);
 
 impl Controller {
     pub fn new(config: &Config) -> Self {

@@ -11,41 +11,9 @@
 
 use crate::obs::TaskState;
 
-/// The longest chunk (the diffusion policy's prediction horizon).
-pub const MAX_CHUNK: usize = 16;
-
-/// Pusher targets in the table frame, metres, one per 100 ms slot.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ActionChunk {
-    pub targets_m: [[f64; 2]; MAX_CHUNK],
-    pub len: usize,
-}
-
-impl Default for ActionChunk {
-    fn default() -> Self {
-        Self {
-            targets_m: [[0.0; 2]; MAX_CHUNK],
-            len: 0,
-        }
-    }
-}
-
-impl ActionChunk {
-    pub fn targets(&self) -> &[[f64; 2]] {
-        &self.targets_m[..self.len]
-    }
-
-    /// Every target finite and on the table (with `margin_m` slack).
-    pub fn is_valid(&self, table_m: f64, margin_m: f64) -> bool {
-        self.len > 0
-            && self.len <= MAX_CHUNK
-            && self
-                .targets()
-                .iter()
-                .flatten()
-                .all(|v| v.is_finite() && (-margin_m..=table_m + margin_m).contains(v))
-    }
-}
+/// The chunk and its size are the planner contract of `ndap_rt::plan`,
+/// re-exported here so the models' callers name them with the planner.
+pub use ndap_rt::plan::{ActionChunk, MAX_CHUNK};
 
 /// One 10 Hz tick's input.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -2,6 +2,7 @@
 //! network.
 //!
 //! - [`wire`]: the `#[repr(C)]` messages exchanged over iceoryx2 and their validation.
+//! - [`plan`]: the planner contract (task state, action chunk, their sizes).
 //! - [`task`]: task geometry (the Push-T block, keypoints, exact coverage).
 //! - [`kinematics`]: forward/inverse kinematics for the robot profiles.
 //! - [`smoothing`]: allocation-free jerk-limited smoothing over ruckig's C++ core.
@@ -14,6 +15,7 @@ pub mod codec;
 pub mod ipc;
 pub mod kinematics;
 pub mod limits;
+pub mod plan;
 pub mod profile;
 pub mod recorder;
 pub mod rt_alloc;

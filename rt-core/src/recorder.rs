@@ -20,6 +20,7 @@
 //!   from its first checkpoint on.
 
 use crate::codec::{Decoder, Sink};
+use crate::plan::MAX_CHUNK;
 use crate::wire::{JointCommand, MAX_JOINTS, RobotState};
 use core::cell::UnsafeCell;
 use std::io::{Read, Write};
@@ -30,8 +31,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering, fence};
 /// Operator requests kept per cycle (between two cycles; more are counted
 /// in `requests_dropped`, and such a record cannot be replayed).
 pub const MAX_REQUESTS: usize = 4;
-/// Steps of a recorded action chunk (the planner's `MAX_CHUNK`).
-pub const MAX_CHUNK_STEPS: usize = 16;
 
 /// Bits of [`CycleRecord::flags`].
 pub mod flags {
@@ -93,7 +92,7 @@ pub struct CycleRecord {
     pub chunk_len: u32,
     /// Requests applied since the previous cycle, oldest first.
     pub requests: [RecordedRequest; MAX_REQUESTS],
-    pub chunk_targets_m: [[f64; 2]; MAX_CHUNK_STEPS],
+    pub chunk_targets_m: [[f64; 2]; MAX_CHUNK],
     pub state: RobotState,
     pub command: JointCommand,
     /// Control periods since the previous cycle (1 on time; more when the
@@ -122,7 +121,7 @@ impl CycleRecord {
                 x: 0.0,
                 y: 0.0,
             }; MAX_REQUESTS],
-            chunk_targets_m: [[0.0; 2]; MAX_CHUNK_STEPS],
+            chunk_targets_m: [[0.0; 2]; MAX_CHUNK],
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
             periods: 1,

@@ -21,6 +21,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use ndap_config::{Config, TaskName};
 use ndap_models::planner::PlanMode;
+use ndap_rt::plan::MAX_CHUNK;
 use ndap_rt::recorder::{self, CycleRecord, Dump, flags, outcome};
 use ndap_rt::supervisor::SupervisorState;
 use ndap_rt::task::{Pose2, insertt, pusht};
@@ -263,9 +264,7 @@ pub fn check_fields(bytes: &[u8], dump: &Dump) -> Result<(), String> {
                     "0 taken, 2 not in RUN, 3 invalid",
                 );
             }
-            if r.chunk_result == outcome::OK
-                && !(1..=recorder::MAX_CHUNK_STEPS as u32).contains(&r.chunk_len)
-            {
+            if r.chunk_result == outcome::OK && !(1..=MAX_CHUNK as u32).contains(&r.chunk_len) {
                 return bad(
                     base + 52,
                     &field("chunk_len"),
@@ -1133,7 +1132,7 @@ pub fn write_mcap<W: Write + Seek>(
     // step (periods since it was taken / periods per planner step) in RUN,
     // the last accepted GOTO target in GOTO. A window that starts mid-run
     // has none until its first chunk or GOTO.
-    let mut chunk: Option<([[f64; 2]; recorder::MAX_CHUNK_STEPS], usize, u64)> = None;
+    let mut chunk: Option<([[f64; 2]; MAX_CHUNK], usize, u64)> = None;
     let mut goto: Option<[f64; 2]> = None;
     let mut period: u64 = first;
     let mut prev_state: Option<u32> = None;
@@ -1226,7 +1225,7 @@ pub fn write_mcap<W: Write + Seek>(
             )?;
         }
         if r.has(flags::CHUNK_OFFERED) {
-            let len = (r.chunk_len as usize).min(recorder::MAX_CHUNK_STEPS);
+            let len = (r.chunk_len as usize).min(MAX_CHUNK);
             let (result, lvl) = match r.chunk_result {
                 outcome::OK => ("taken", level::DEBUG),
                 outcome::CHUNK_NOT_RUNNING => ("not in RUN", level::WARNING),

@@ -19,6 +19,7 @@ mod replay;
 mod sched_trace;
 mod sim_client;
 mod soak;
+mod summary;
 mod trace_gaps;
 mod train;
 

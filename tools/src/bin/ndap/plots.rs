@@ -9,7 +9,7 @@ use ndap_tools::lockstep::EpisodeResult;
 use plotters::prelude::*;
 use std::path::Path;
 
-use crate::eval::EvalSummary;
+use crate::summary::EvalSummary;
 
 const SUCCESS: RGBColor = RGBColor(0x2c, 0xa0, 0x2c);
 const ENTERED_R: RGBColor = RGBColor(0xff, 0x9f, 0x1c);

@@ -3,9 +3,9 @@
 //! handles SIGTERM and SIGHUP.
 
 use crate::controller::Event;
+use crate::handoff::{ControlChannels, Shared, Tagged};
 use crate::notify::Notifier;
 use crate::recording::Dumper;
-use crate::servo::{ControlChannels, Shared, Tagged};
 use iceoryx2::port::server::Server;
 use ndap_config::Config;
 use ndap_rt::ipc::{self, Ipc};

@@ -649,6 +649,22 @@ impl Controller {
         }
     }
 
+    /// The chunk target the next cycle will track in RUN (None before the
+    /// first chunk of the RUN): what an episode recording labels the
+    /// planner period with.
+    pub fn next_chunk_target(&self) -> Option<[f64; 2]> {
+        let cursor = self.chunk.as_ref()?;
+        let next = self.period + u64::from(self.pending.periods.max(1));
+        // A chunk taken since the last cycle starts with the next one.
+        let started = if self.chunk_taken {
+            next
+        } else {
+            cursor.started_period
+        };
+        let step = (next.saturating_sub(started) / self.cycles_per_step) as usize;
+        Some(cursor.chunk.targets_m[step.min(cursor.chunk.len - 1)])
+    }
+
     /// RUN's current set-point: the chunk step for this planner period,
     /// the last step once the chunk ran out, None before the first chunk.
     fn run_target(&mut self, events: &mut impl FnMut(Event)) -> Option<[f64; 2]> {

@@ -3,9 +3,10 @@
 
 use crate::control::ControlThread;
 use crate::controller::Controller;
-use crate::planner_task::{self, PlannerDriver};
+use crate::handoff::{self, Handoff};
+use crate::planner_task::{self, PlanClock, PlannerDriver, PlannerEnd};
 use crate::rt_setup::{self, RtReport};
-use crate::servo::{self, LoopStats, ServoPorts, Shared};
+use crate::servo::{self, LoopStats, ServoPorts};
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, Trigger};
 use std::path::PathBuf;
@@ -52,26 +53,35 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         config.planner.rate_hz,
         config.planner.method.name()
     );
-    // Lockstep runs the planner inline on the servo thread, every planner
-    // period of cycles, so a lockstep run stays deterministic.
-    let lockstep = config.servo_loop.trigger == Trigger::Lockstep;
-    let mut inline_driver = None;
-    let mut thread_driver = None;
-    if lockstep {
-        inline_driver = Some(driver);
-    } else {
-        thread_driver = Some(driver);
-    }
 
     rt_setup::lock_memory(&mut report);
 
-    let shared: &'static Shared = Shared::leak_new();
+    let Handoff {
+        shared,
+        servo: mut servo_channels,
+        control: control_channels,
+        chunk,
+    } = handoff::leak_new();
+    // The planner's end (its driver and the chunk's one writer) goes to
+    // the thread that steps it. Lockstep runs the planner inline on the
+    // servo thread, every planner period of cycles from the start of each
+    // RUN, so a lockstep run stays deterministic.
+    let planner_end = PlannerEnd {
+        driver,
+        chunk,
+        clock: PlanClock::new(config.servo_loop.rate_hz, config.planner.rate_hz),
+    };
+    let lockstep = config.servo_loop.trigger == Trigger::Lockstep;
+    let (mut inline_planner, thread_planner) = if lockstep {
+        (Some(planner_end), None)
+    } else {
+        (None, Some(planner_end))
+    };
     // The flight recorder's ring: allocated and touched here (mlockall
     // above keeps it resident), written by the servo thread only.
     let capacity = config.recorder.capacity(config.servo_loop.rate_hz);
     let recorder = (capacity > 0).then(|| ndap_rt::recorder::FlightRecorder::new(capacity));
     let record_writer = recorder.as_ref().and_then(|r| r.writer());
-    let (mut servo_channels, control_channels) = servo::channels();
     let (ready_tx, ready_rx) = mpsc::channel::<Result<RtReport, String>>();
     let done = Arc::new(AtomicBool::new(false));
 
@@ -113,7 +123,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                 &mut servo_channels,
                 &mut stats,
                 max_cycles,
-                inline_driver.as_mut(),
+                inline_planner.as_mut(),
             );
             ndap_rt::rt_alloc::leave_rt_pool();
             servo_done.store(true, Ordering::SeqCst);
@@ -153,8 +163,8 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         config.servo_loop.trigger
     );
 
-    let planner_thread = match thread_driver {
-        Some(mut driver) => {
+    let planner_thread = match thread_planner {
+        Some(mut end) => {
             let planner_config = config.clone();
             Some(
                 std::thread::Builder::new()
@@ -181,7 +191,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                             tracing::warn!("planner thread: {p}");
                         }
                         rt_setup::prefault_stack(PLANNER_STACK);
-                        planner_task::run_thread(&mut driver, shared, c.planner.rate_hz);
+                        planner_task::run_thread(&mut end, shared, c.planner.rate_hz);
                     })
                     .context("cannot spawn the planner thread")?,
             )

@@ -4,7 +4,10 @@
 //! - [`controller`]: the servo cycle's logic, free of I/O.
 //! - [`servo`]: the real-time thread around it (ports, clock, statistics).
 //! - [`control`]: the non-real-time thread (ndapctl service, logging, systemd).
-//! - [`handoff`]: lock-free hand-offs between the two.
+//! - [`handoff`]: every type that crosses a thread, and the lock-free
+//!   hand-offs (seqlocks with one writer each, SPSC queues) that carry them.
+//! - [`planner_task`]: the planner period ([`planner_task::PlannerDriver`]),
+//!   on its own thread or inline in lockstep.
 //! - [`rt_setup`]: mlockall, SCHED_FIFO, affinity, prefaulting.
 //! - [`notify`]: the systemd notification protocol (READY, WATCHDOG).
 //! - [`daemon`]: start-up and shutdown of the whole daemon.

@@ -1,40 +1,30 @@
 //! The planner task: steps the loaded [`Planner`] once per planner period
 //! with the newest task state, and hands its chunks to the servo loop.
 //!
+//! [`PlannerDriver`] is the one implementation of a planner period: the
+//! per-RUN bookkeeping (reset on a new RUN, the tick count, mode switches,
+//! chunk numbering with `seq` and the RUN's id). ndapd's planner thread,
+//! ndapd's servo thread in lockstep, and the offline lockstep rig
+//! (`ndap_tools::lockstep`, what `ndap eval` and `ndap collect` run) all
+//! step it.
+//!
 //! With the clock or state trigger it runs on its own thread at
 //! `planner.rate_hz`, soft real-time: it reads the servo loop's newest
 //! [`PlannerInput`] and writes a [`ChunkMsg`], both through seqlocks, so
 //! neither side ever waits for the other. If a step runs late, the servo
 //! loop simply keeps executing the chunk it has. With the lockstep trigger
-//! the servo thread steps the same [`PlannerDriver`] inline every planner
-//! period of servo cycles, which keeps lockstep runs deterministic.
+//! the servo thread steps the same driver inline, on the [`PlanClock`]'s
+//! periods of servo cycles, which keeps lockstep runs deterministic.
 
+use std::ops::DerefMut;
 use std::sync::atomic::Ordering;
 
-use ndap_models::obs::TaskState;
-use ndap_models::planner::{ActionChunk, PlanInput, PlanMode, PlanOutcome, Planner};
+use ndap_models::planner::{PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 use ndap_rt::clock::PeriodicClock;
+use ndap_rt::plan::{ActionChunk, TaskState};
 use ndap_rt::wire::monotonic_ns;
 
-use crate::servo::Shared;
-
-/// What the servo loop offers the planner, every cycle.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct PlannerInput {
-    /// The supervisor is in RUN.
-    pub running: bool,
-    /// Counts entries into RUN: a new value means "start from scratch".
-    pub run_id: u64,
-    pub state: Option<TaskState>,
-}
-
-/// A chunk for RUN number `run_id`; `seq` increases with every chunk.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct ChunkMsg {
-    pub seq: u64,
-    pub run_id: u64,
-    pub chunk: ActionChunk,
-}
+use crate::handoff::{ChunkMsg, PlannerInput, SeqWriter, Shared};
 
 /// Counters the status shows.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -47,10 +37,33 @@ pub struct PlannerCounters {
     pub mode_switches: u64,
 }
 
-/// One planner and its per-RUN bookkeeping.
-pub struct PlannerDriver {
-    planner: Box<dyn Planner>,
+/// What one planner step did.
+#[derive(Debug, Clone, Copy)]
+pub struct Step {
+    /// The step's tick in its RUN (0: the RUN's first step).
+    pub tick: u64,
+    /// The planner's mode after the step.
+    pub mode: PlanMode,
+    /// A new chunk to hand over, `None` to keep the current one, or an
+    /// error (the output is discarded and counted).
+    pub result: Result<Option<ChunkMsg>, PlanError>,
+}
+
+impl Step {
+    pub fn chunk(&self) -> Option<&ChunkMsg> {
+        self.result.as_ref().ok().and_then(Option::as_ref)
+    }
+}
+
+/// One planner and its per-RUN bookkeeping. `P` is the planner's owner: a
+/// `Box<dyn Planner>` in ndapd, a `&mut dyn Planner` lent for one episode
+/// in the lockstep rig.
+pub struct PlannerDriver<P = Box<dyn Planner>> {
+    planner: P,
     run_id: Option<u64>,
+    /// The seed each new RUN begins with (`Planner::begin_episode`);
+    /// `None`: a plain reset (ndapd).
+    episode_seed: Option<u64>,
     tick: u64,
     chunk: ActionChunk,
     seq: u64,
@@ -58,11 +71,16 @@ pub struct PlannerDriver {
     counters: PlannerCounters,
 }
 
-impl PlannerDriver {
-    pub fn new(planner: Box<dyn Planner>) -> Self {
+impl<P> PlannerDriver<P>
+where
+    P: DerefMut,
+    P::Target: Planner,
+{
+    pub fn new(planner: P) -> Self {
         Self {
             planner,
             run_id: None,
+            episode_seed: None,
             tick: 0,
             chunk: ActionChunk::default(),
             seq: 0,
@@ -71,8 +89,20 @@ impl PlannerDriver {
         }
     }
 
+    /// Every RUN from now on begins the planner's episode `seed`
+    /// (`Planner::begin_episode`) instead of a plain reset: seeded
+    /// evaluation episodes.
+    pub fn with_episode_seed(mut self, seed: u64) -> Self {
+        self.episode_seed = Some(seed);
+        self
+    }
+
     pub fn name(&self) -> &'static str {
         self.planner.name()
+    }
+
+    pub fn planner(&self) -> &P::Target {
+        &self.planner
     }
 
     pub fn counters(&self) -> &PlannerCounters {
@@ -98,46 +128,50 @@ impl PlannerDriver {
         self.planner.reset();
     }
 
-    /// One planner period. Returns a new chunk to hand over, if any.
-    pub fn on_period(&mut self, input: &PlannerInput) -> Option<ChunkMsg> {
+    /// One planner period: the step it made, if it made one (not in RUN,
+    /// or no task state: none).
+    pub fn on_period(&mut self, input: &PlannerInput) -> Option<Step> {
         if !input.running {
             self.run_id = None;
             return None;
         }
         if self.run_id != Some(input.run_id) {
-            self.planner.reset();
+            match self.episode_seed {
+                Some(seed) => self.planner.begin_episode(seed),
+                None => self.planner.reset(),
+            }
             self.run_id = Some(input.run_id);
             self.tick = 0;
         }
         let state = input.state?;
-        let step = PlanInput {
-            state,
-            tick: self.tick,
-        };
+        let tick = self.tick;
         self.tick += 1;
         self.counters.steps += 1;
-        let outcome = self.planner.step(&step, &mut self.chunk);
+        let outcome = self
+            .planner
+            .step(&PlanInput { state, tick }, &mut self.chunk);
         let mode = self.planner.mode();
         if self.mode.is_some_and(|m| m != mode) {
             self.counters.mode_switches += 1;
         }
         self.mode = Some(mode);
-        match outcome {
+        let result = match outcome {
             Ok(PlanOutcome::NewChunk) => {
                 self.seq += 1;
                 self.counters.chunks += 1;
-                Some(ChunkMsg {
+                Ok(Some(ChunkMsg {
                     seq: self.seq,
                     run_id: input.run_id,
                     chunk: self.chunk,
-                })
+                }))
             }
-            Ok(PlanOutcome::Keep) => None,
-            Err(_) => {
+            Ok(PlanOutcome::Keep) => Ok(None),
+            Err(e) => {
                 self.counters.errors += 1;
-                None
+                Err(e)
             }
-        }
+        };
+        Some(Step { tick, mode, result })
     }
 
     /// Publishes counters and the mode for the status snapshot.
@@ -160,22 +194,75 @@ impl PlannerDriver {
     }
 }
 
-/// The planner thread's loop, until `shared.exit`.
-pub fn run_thread(driver: &mut PlannerDriver, shared: &Shared, rate_hz: u32) {
-    let mut clock = PeriodicClock::from_rate_hz(rate_hz);
-    while !shared.exit.load(Ordering::Relaxed) {
-        clock.wait();
-        let input = shared.planner_input.read();
+/// When a planner stepped inline by the servo cycles runs: on the first
+/// cycle of each RUN, then every `cycles_per_plan` cycles (none outside
+/// RUN). ndapd's servo thread in lockstep and the lockstep rig both ask it.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanClock {
+    cycles_per_plan: u64,
+    run_id: Option<u64>,
+    cycle: u64,
+}
+
+impl PlanClock {
+    /// `servo_rate_hz / planner_rate_hz` cycles per planner period.
+    pub fn new(servo_rate_hz: u32, planner_rate_hz: u32) -> Self {
+        Self {
+            cycles_per_plan: u64::from(servo_rate_hz / planner_rate_hz.max(1)).max(1),
+            run_id: None,
+            cycle: 0,
+        }
+    }
+
+    /// Called once per servo cycle, before it: is a planner period due?
+    pub fn due(&mut self, input: &PlannerInput) -> bool {
+        if !input.running {
+            self.run_id = None;
+            return false;
+        }
+        if self.run_id != Some(input.run_id) {
+            self.run_id = Some(input.run_id);
+            self.cycle = 0;
+        }
+        let due = self.cycle.is_multiple_of(self.cycles_per_plan);
+        self.cycle += 1;
+        due
+    }
+}
+
+/// The planner's end of the hand-off: the driver and the one writer of
+/// [`Shared::chunk`]. The planner thread holds it, or, in lockstep, the
+/// servo thread (with the clock that says when a period is due).
+pub struct PlannerEnd {
+    pub driver: PlannerDriver,
+    pub chunk: SeqWriter<'static, ChunkMsg>,
+    pub clock: PlanClock,
+}
+
+impl PlannerEnd {
+    /// One planner period: step, hand over the chunk, time the step,
+    /// publish the counters.
+    pub fn period(&mut self, input: &PlannerInput, shared: &Shared) {
         let started = monotonic_ns();
-        let out = driver.on_period(&input);
-        if input.running && input.state.is_some() {
+        let step = self.driver.on_period(input);
+        if step.is_some() {
             shared
                 .planner_latency
                 .record(monotonic_ns().saturating_sub(started));
         }
-        if let Some(msg) = out {
-            shared.chunk.write(&msg);
+        if let Some(msg) = step.as_ref().and_then(Step::chunk) {
+            self.chunk.write(msg);
         }
-        driver.publish_counters(shared);
+        self.driver.publish_counters(shared);
+    }
+}
+
+/// The planner thread's loop, until `shared.exit`.
+pub fn run_thread(end: &mut PlannerEnd, shared: &Shared, rate_hz: u32) {
+    let mut clock = PeriodicClock::from_rate_hz(rate_hz);
+    while !shared.exit.load(Ordering::Relaxed) {
+        clock.wait();
+        let input = shared.planner_input.read();
+        end.period(&input, shared);
     }
 }

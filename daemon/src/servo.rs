@@ -6,9 +6,8 @@
 //! hand-offs in [`crate::handoff`] and fixed-size queues.
 
 use crate::controller::{Controller, Counters, Event};
-use crate::handoff::SeqLock;
-use crate::planner_task::{ChunkMsg, PlannerDriver, PlannerInput};
-use heapless::spsc::{Consumer, Producer, Queue};
+use crate::handoff::{ChunkInbox, PlannerInput, QUEUE, Reply, ServoChannels, Shared, Tagged};
+use crate::planner_task::PlannerEnd;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -16,125 +15,9 @@ use iceoryx2::prelude::*;
 use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::ipc::{self, Ipc, NewestReader};
-use ndap_rt::stats::SharedHistogram;
-use ndap_rt::supervisor::Request;
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
-
-pub const QUEUE: usize = 64;
-
-/// A request from the non-real-time thread, tagged so its reply can be matched.
-#[derive(Debug, Clone, Copy)]
-pub struct Tagged<T> {
-    pub id: u64,
-    pub value: T,
-}
-
-pub type Reply = Result<(), &'static str>;
-
-/// Everything the two threads share. Created once at start-up and leaked
-/// (it lives as long as the process), so the queues can be split into
-/// `'static` halves without locks.
-pub struct Shared {
-    /// The servo loop's status (percentiles are filled in by the reader from
-    /// the histograms below, off the real-time path).
-    pub status: SeqLock<StatusSnapshot>,
-    /// Wake-up latency and cycle time, recorded by the servo thread every
-    /// cycle, read by the control thread: no copy, no lock.
-    pub wakeup: SharedHistogram,
-    pub cycle: SharedHistogram,
-    pub exit: AtomicBool,
-    /// Set once the first cycle with an accepted state has run.
-    pub first_good_cycle: AtomicBool,
-    /// Events dropped because the ring was full.
-    pub events_dropped: AtomicU64,
-    /// CLOCK_MONOTONIC of the newest accepted state's arrival.
-    pub last_state_ns: AtomicU64,
-    /// Servo → planner: the newest task state and whether RUN is on.
-    pub planner_input: SeqLock<PlannerInput>,
-    /// Planner → servo: the newest action chunk.
-    pub chunk: SeqLock<ChunkMsg>,
-    /// Time per planner step (all network evaluations, or one MPPI replan).
-    pub planner_latency: SharedHistogram,
-    pub planner_mode: AtomicU32,
-    pub planner_switches: AtomicU64,
-    pub planner_handoffs: AtomicU64,
-    pub planner_fallbacks: AtomicU64,
-    pub planner_errors: AtomicU64,
-}
-
-impl Shared {
-    /// The latest status with its latency percentiles (reader side).
-    pub fn status_now(&self) -> StatusSnapshot {
-        let mut s = self.status.read();
-        // The snapshot is at most a cycle old; the histograms are read now,
-        // so their counts may run a cycle or two ahead of `cycles`.
-        s.wakeup_latency = self.wakeup.snapshot().summary();
-        s.cycle_time = self.cycle.snapshot().summary();
-        s.planner_latency = self.planner_latency.snapshot().summary();
-        s.mode = self.planner_mode.load(Ordering::Relaxed);
-        s.mode_switches = self.planner_switches.load(Ordering::Relaxed);
-        s.handoffs = self.planner_handoffs.load(Ordering::Relaxed);
-        s.fallbacks = self.planner_fallbacks.load(Ordering::Relaxed);
-        s
-    }
-
-    /// A fresh hand-off, leaked: it lives as long as the process, which is
-    /// what lets the servo thread hold `'static` references without locks.
-    pub fn leak_new() -> &'static Shared {
-        Box::leak(Box::new(Shared {
-            status: SeqLock::new(StatusSnapshot::default()),
-            wakeup: SharedHistogram::new(),
-            cycle: SharedHistogram::new(),
-            exit: AtomicBool::new(false),
-            first_good_cycle: AtomicBool::new(false),
-            events_dropped: AtomicU64::new(0),
-            last_state_ns: AtomicU64::new(0),
-            planner_input: SeqLock::new(PlannerInput::default()),
-            chunk: SeqLock::new(ChunkMsg::default()),
-            planner_latency: SharedHistogram::new(),
-            planner_mode: AtomicU32::new(0),
-            planner_switches: AtomicU64::new(0),
-            planner_handoffs: AtomicU64::new(0),
-            planner_fallbacks: AtomicU64::new(0),
-            planner_errors: AtomicU64::new(0),
-        }))
-    }
-}
-
-pub struct ServoChannels {
-    pub requests: Consumer<'static, Tagged<Request>>,
-    pub replies: Producer<'static, Tagged<Reply>>,
-    pub events: Producer<'static, Event>,
-}
-
-pub struct ControlChannels {
-    pub requests: Producer<'static, Tagged<Request>>,
-    pub replies: Consumer<'static, Tagged<Reply>>,
-    pub events: Consumer<'static, Event>,
-}
-
-pub fn channels() -> (ServoChannels, ControlChannels) {
-    let req: &'static mut Queue<Tagged<Request>, QUEUE> = Box::leak(Box::new(Queue::new()));
-    let rep: &'static mut Queue<Tagged<Reply>, QUEUE> = Box::leak(Box::new(Queue::new()));
-    let ev: &'static mut Queue<Event, 256> = Box::leak(Box::new(Queue::new()));
-    let (req_p, req_c) = req.split();
-    let (rep_p, rep_c) = rep.split();
-    let (ev_p, ev_c) = ev.split();
-    (
-        ServoChannels {
-            requests: req_c,
-            replies: rep_p,
-            events: ev_p,
-        },
-        ControlChannels {
-            requests: req_p,
-            replies: rep_c,
-            events: ev_c,
-        },
-    )
-}
 
 /// The servo thread's iceoryx2 ports.
 pub struct ServoPorts {
@@ -324,25 +207,24 @@ pub fn snapshot(
     s
 }
 
-fn write_status(
+/// The planner hand-off of one servo cycle, before the controller's cycle:
+/// with an inline planner (lockstep), step it if its period is due; then
+/// offer the planner's newest chunk, if it is new and for this RUN. Its
+/// verdict, if one was offered (a refusal only outside RUN or for an
+/// invalid chunk; the controller holds its current target then).
+pub fn hand_over_chunk(
+    controller: &mut Controller,
     shared: &Shared,
-    controller: &Controller,
-    stats: &LoopStats,
-    rate: f64,
-    last_state_ns: u64,
-    now_ns: u64,
-) {
-    shared
-        .status
-        .write(&snapshot(controller, stats, rate, last_state_ns, now_ns));
-}
-
-fn planner_input(controller: &Controller) -> PlannerInput {
-    PlannerInput {
-        running: controller.supervisor().state() == ndap_rt::supervisor::SupervisorState::Run,
-        run_id: controller.run_id(),
-        state: controller.task_state(),
+    inbox: &mut ChunkInbox,
+    inline_planner: Option<&mut PlannerEnd>,
+) -> Option<Result<(), crate::controller::ChunkRefused>> {
+    if let Some(end) = inline_planner {
+        let input = PlannerInput::of(controller);
+        if end.clock.due(&input) {
+            end.period(&input, shared);
+        }
     }
+    inbox.take(&shared.chunk.read(), controller)
 }
 
 /// Cycles the rest position is still published after an exit-braking stop.
@@ -361,11 +243,10 @@ pub fn run(
     channels: &mut ServoChannels,
     stats: &mut LoopStats,
     max_cycles: Option<u64>,
-    mut inline_planner: Option<&mut PlannerDriver>,
+    mut inline_planner: Option<&mut PlannerEnd>,
 ) {
     let rate = config.servo_loop.rate_hz;
-    let cycles_per_plan = u64::from(rate / config.planner.rate_hz.max(1)).max(1);
-    let mut last_chunk_seq = 0u64;
+    let mut inbox = ChunkInbox::default();
     let period = Duration::from_nanos(1_000_000_000 / u64::from(rate));
     let mut clock = PeriodicClock::from_rate_hz(rate);
     let mut exit_requested = false;
@@ -423,32 +304,14 @@ pub fn run(
             exit_requested = true;
             controller.request_exit();
         }
-        // The planner's newest chunk, if it is for this RUN. In lockstep the
-        // planner steps right here, every planner period of cycles.
-        if let Some(driver) = inline_planner.as_deref_mut()
-            && cycles.is_multiple_of(cycles_per_plan)
-        {
-            let started = monotonic_ns();
-            let input = planner_input(controller);
-            if let Some(msg) = driver.on_period(&input) {
-                shared.chunk.write(&msg);
-            }
-            if input.running && input.state.is_some() {
-                shared
-                    .planner_latency
-                    .record(monotonic_ns().saturating_sub(started));
-            }
-            driver.publish_counters(shared);
-        }
-        let msg = shared.chunk.read();
-        if msg.seq != last_chunk_seq {
-            last_chunk_seq = msg.seq;
-            if msg.run_id == controller.run_id() {
-                // Refused only outside RUN or for an invalid chunk; the
-                // controller holds its current target then.
-                let _ = controller.set_chunk(&msg.chunk);
-            }
-        }
+        // The planner's newest chunk, if it is for this RUN (in lockstep the
+        // planner steps right here first).
+        hand_over_chunk(
+            controller,
+            shared,
+            &mut inbox,
+            inline_planner.as_deref_mut(),
+        );
         // Update and write.
         controller.note_timing(wake_ns, latency, prev_compute);
         controller.note_periods(periods);
@@ -492,9 +355,11 @@ pub fn run(
         // The snapshot (counters only, ~320 bytes; the percentiles are the
         // reader's job) is handed over every cycle, so `ndapctl` is never
         // more than a cycle behind.
-        shared.planner_input.write(&planner_input(controller));
+        channels.planner_input.write(&PlannerInput::of(controller));
         let last = shared.last_state_ns.load(Ordering::Relaxed);
-        write_status(shared, controller, stats, f64::from(rate), last, done_ns);
+        channels
+            .status
+            .write(&snapshot(controller, stats, f64::from(rate), last, done_ns));
         for reply in replies {
             let _ = channels.replies.enqueue(reply);
         }

@@ -9,8 +9,9 @@
 
 use ndap_config::{Config, RobotProfile};
 use ndap_daemon::controller::Controller;
+use ndap_daemon::handoff::{self, Tagged};
 use ndap_daemon::rt_setup;
-use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
+use ndap_daemon::servo::{self, LoopStats, ServoPorts};
 use ndap_rt::ipc;
 use ndap_rt::profile::{kinematics_for, settle_ik};
 use ndap_rt::recorder::FlightRecorder;
@@ -80,8 +81,12 @@ fn run_case(profile: RobotProfile) {
     let stop = Arc::new(AtomicBool::new(false));
     let robot = fake_robot(instance.clone(), profile, stop.clone());
 
-    let shared: &'static Shared = Shared::leak_new();
-    let (mut servo_ch, mut control_ch) = servo::channels();
+    let handoff::Handoff {
+        shared,
+        servo: mut servo_ch,
+        control: mut control_ch,
+        ..
+    } = handoff::leak_new();
     let mut ports = ServoPorts::open(&instance).unwrap();
     let mut controller = Controller::new(&config);
     // The ring is allocated and touched here, at start-up, as in ndapd.

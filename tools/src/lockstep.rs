@@ -15,9 +15,10 @@ use crate::mcap_export::{EpisodeExtras, PlannerStep, StepOutcome};
 use ndap_config::Config;
 use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_models::data::Trajectory;
-use ndap_models::obs::{TaskState, action_from_m};
-use ndap_models::planner::{ActionChunk, PlanInput, PlanOutcome, Planner};
+use ndap_models::obs::action_from_m;
+use ndap_models::planner::Planner;
 use ndap_models::region::SupportRegion;
+use ndap_rt::plan::TaskState;
 use ndap_rt::recorder::{CycleRecord, Dump, FlightRecorder};
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
@@ -29,6 +30,8 @@ use std::path::Path;
 use std::sync::Arc;
 
 use ndap_daemon::controller::{Controller, Event};
+use ndap_daemon::handoff::{ChunkInbox, PlannerInput};
+use ndap_daemon::planner_task::{PlanClock, PlannerDriver};
 
 /// Servo cycles allowed for the daemon to accept its first state and start
 /// RUN after a reset.
@@ -107,7 +110,6 @@ pub struct LockstepRig {
     config: Config,
     sim: Simulator,
     controller: Controller,
-    cycles_per_step: u32,
     /// End an episode the moment the block is inside the watched region
     /// (reach-R measurements: what happens after is not measured).
     stop_in_region: bool,
@@ -121,7 +123,6 @@ impl LockstepRig {
             config: config.clone(),
             sim: Simulator::new(config)?,
             controller: Controller::new(config),
-            cycles_per_step: config.servo_loop.rate_hz / config.planner.rate_hz.max(1),
             stop_in_region: false,
             recorder: None,
         })
@@ -194,7 +195,6 @@ impl LockstepRig {
         // belongs to that one).
         let first_cycle = self.controller.counters().cycles;
         let mut steps = self.recorder.as_ref().map(|_| Vec::new());
-        planner.begin_episode(seed);
         let started = self.cycle_until_idle(START_CYCLES, &mut on_event)
             && self
                 .controller
@@ -216,21 +216,22 @@ impl LockstepRig {
             max_coverage: 0.0,
             seed,
         });
-        let mut chunk = ActionChunk::default();
-        let mut current: Option<ActionChunk> = None;
-        let mut chunk_step = 0usize;
-        let mut planner_errors = 0u64;
-        let mut mode_switches = 0u64;
-        let mut last_mode = None;
-        let mut tick = 0u64;
-        let mut cycle_in_step = 0u32;
+        // The daemon's planner hand-off, stepped inline as ndapd's servo
+        // thread steps it in lockstep: the same driver (RUN bookkeeping,
+        // ticks, mode switches, chunk numbers), the same clock, the same
+        // inbox (a chunk is taken once, and only for its RUN).
+        let mut driver = PlannerDriver::new(planner).with_episode_seed(seed);
+        let mut clock = PlanClock::new(self.config.servo_loop.rate_hz, self.config.planner.rate_hz);
+        let mut inbox = ChunkInbox::default();
+        let mut refused = 0u64;
         let mut reflex = false;
         let mut time_to_success = None;
         let mut entered_region = None;
         let dt = self.sim.tick_dt();
         loop {
-            if cycle_in_step == 0 {
-                let state = self.controller.task_state().unwrap_or(TaskState {
+            let input = PlannerInput::of(&self.controller);
+            if clock.due(&input) {
+                let state = input.state.unwrap_or(TaskState {
                     block: pose_of(self.sim.state().object_pose),
                     pusher_xy: self.sim.state().ee_xy,
                 });
@@ -240,53 +241,38 @@ impl LockstepRig {
                 {
                     entered_region = Some((self.sim.episode().ticks - start_tick) as f64 * dt);
                 }
-                let input = PlanInput { state, tick };
-                let outcome = match planner.step(&input, &mut chunk) {
-                    Ok(PlanOutcome::NewChunk) => match self.controller.set_chunk(&chunk) {
-                        Ok(()) => {
-                            current = Some(chunk);
-                            chunk_step = 0;
-                            StepOutcome::NewChunk
-                        }
-                        Err(_) => {
-                            planner_errors += 1;
-                            StepOutcome::Refused
-                        }
-                    },
-                    Ok(PlanOutcome::Keep) => {
-                        chunk_step += 1;
-                        StepOutcome::Keep
+                if let Some(step) = driver.on_period(&input) {
+                    let outcome = match &step.result {
+                        Ok(Some(msg)) => match inbox.take(msg, &mut self.controller) {
+                            Some(Ok(())) => StepOutcome::NewChunk,
+                            _ => {
+                                refused += 1;
+                                StepOutcome::Refused
+                            }
+                        },
+                        Ok(None) => StepOutcome::Keep,
+                        Err(_) => StepOutcome::Error,
+                    };
+                    if let Some(steps) = steps.as_mut() {
+                        steps.push(PlannerStep {
+                            // The cycle about to run: the one the chunk goes with.
+                            cycle: self.controller.counters().cycles,
+                            tick: step.tick,
+                            mode: step.mode,
+                            outcome,
+                        });
                     }
-                    Err(_) => {
-                        planner_errors += 1;
-                        chunk_step += 1;
-                        StepOutcome::Error
+                    if let (Some(t), Some(executed)) =
+                        (traj.as_mut(), self.controller.next_chunk_target())
+                    {
+                        t.states.push(state.to_row());
+                        // A DART demonstrator executes a perturbed target and
+                        // labels the step with the one it intended.
+                        t.actions.push(action_from_m(
+                            driver.planner().recorded_target_m().unwrap_or(executed),
+                        ));
                     }
-                };
-                let mode = planner.mode();
-                if let Some(steps) = steps.as_mut() {
-                    steps.push(PlannerStep {
-                        // The cycle about to run: the one the chunk goes with.
-                        cycle: self.controller.counters().cycles,
-                        tick,
-                        mode,
-                        outcome,
-                    });
                 }
-                if last_mode.is_some_and(|m| m != mode) {
-                    mode_switches += 1;
-                }
-                last_mode = Some(mode);
-                if let (Some(t), Some(c)) = (traj.as_mut(), current.as_ref()) {
-                    t.states.push(state.to_row());
-                    // A DART demonstrator executes a perturbed target and
-                    // labels the step with the one it intended.
-                    let executed = c.targets_m[chunk_step.min(c.len - 1)];
-                    t.actions.push(action_from_m(
-                        planner.recorded_target_m().unwrap_or(executed),
-                    ));
-                }
-                tick += 1;
             }
             let cmd = self
                 .controller
@@ -300,7 +286,6 @@ impl LockstepRig {
             if ep.success && time_to_success.is_none() {
                 time_to_success = Some((ep.ticks - start_tick) as f64 * dt);
             }
-            cycle_in_step = (cycle_in_step + 1) % self.cycles_per_step;
             if ep.done() || reflex || (self.stop_in_region && entered_region.is_some()) {
                 break;
             }
@@ -342,9 +327,9 @@ impl LockstepRig {
             final_coverage: ep.coverage,
             time_to_success_s: time_to_success,
             seconds: (ep.ticks - start_tick) as f64 * dt,
-            planner_errors,
+            planner_errors: driver.counters().errors + refused,
             chunks_exhausted: exhausted,
-            mode_switches,
+            mode_switches: driver.counters().mode_switches,
             reflex_stop: reflex,
             completed_in_run: self.controller.supervisor().state() == SupervisorState::Run,
             entered_region_s: entered_region,

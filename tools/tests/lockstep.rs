@@ -1,14 +1,25 @@
 //! The in-process lockstep rig: a planner's chunks go through the real
-//! controller (IK, ruckig, limits) into the real simulator core.
+//! controller (IK, ruckig, limits) into the real simulator core, handed
+//! over by the daemon's own planner hand-off (an NDAP episode on the rig
+//! and on ndapd's lockstep servo path gives the same commands).
 
 use ndap_config::perturb::{PerturbSpec, Perturbation};
-use ndap_config::{Config, RobotProfile};
-use ndap_models::obs::{TaskState, action_to_m};
-use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
+use ndap_config::{Config, PlannerMethod, RobotProfile};
+use ndap_daemon::controller::Controller;
+use ndap_daemon::handoff::{self, ChunkInbox, PlannerInput};
+use ndap_daemon::planner_task::{PlanClock, PlannerCounters, PlannerDriver, PlannerEnd};
+use ndap_daemon::planning::load_planner;
+use ndap_daemon::servo;
+use ndap_models::obs::action_to_m;
+use ndap_models::planner::{PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
+use ndap_rt::plan::{ActionChunk, TaskState};
+use ndap_rt::recorder::{CycleRecord, FlightRecorder, flags};
+use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
-use ndap_sim::episode::InitialState;
+use ndap_sim::Simulator;
+use ndap_sim::episode::{InitialState, sample_initial_state};
 use ndap_tools::lockstep::{EpisodeBatch, LockstepRig, run_parallel};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Sweeps the pusher along a square, 8 steps per chunk, replanning every
 /// 8 ticks like the diffusion policy.
@@ -167,4 +178,120 @@ fn a_perturbed_batch_repeats_from_its_seeds_on_any_thread_count() {
             (i + 1) % 3
         );
     }
+}
+
+/// One NDAP episode as the daemon runs it in lockstep: the simulator core
+/// and a controller stepped one tick each, with ndapd's servo-side
+/// hand-off ([`servo::hand_over_chunk`]: the inline planner's end with its
+/// clock, the chunk seqlock from [`handoff::leak_new`], the inbox), the
+/// requests handed over between two cycles as the servo loop applies them.
+/// Its every cycle's record (inputs and command), the driver's counters and
+/// the mode switches the status would show.
+fn daemon_path_episode(
+    config: &Config,
+    seed: u64,
+    init: InitialState,
+    planner: Box<dyn Planner>,
+) -> (Vec<CycleRecord>, PlannerCounters, u64) {
+    let mut sim = Simulator::new(config).unwrap();
+    let mut controller = Controller::new(config);
+    let rec = FlightRecorder::new(20_000);
+    controller.attach_recorder(rec.writer().unwrap());
+    let handoff::Handoff {
+        shared,
+        servo: mut channels,
+        chunk,
+        ..
+    } = handoff::leak_new();
+    let mut end = PlannerEnd {
+        driver: PlannerDriver::new(planner).with_episode_seed(seed),
+        chunk,
+        clock: PlanClock::new(config.servo_loop.rate_hz, config.planner.rate_hz),
+    };
+    let mut inbox = ChunkInbox::default();
+    // One servo cycle as `servo::run` has it: the hand-off, the cycle, the
+    // command to the simulator, the planner input for the next period.
+    let mut cycle = |controller: &mut Controller, sim: &mut Simulator| {
+        servo::hand_over_chunk(controller, shared, &mut inbox, Some(&mut end));
+        let command = controller.cycle(Some(sim.state()), &mut |_| {}).copied();
+        sim.tick(command.as_ref());
+        channels.planner_input.write(&PlannerInput::of(controller));
+    };
+    let idle = |c: &Controller| c.supervisor().state() == SupervisorState::Idle;
+    // The rig's episode frame, with requests handed over between cycles as
+    // the servo loop applies them: STOP and brake to IDLE, the
+    // simulator's reset, IDLE on the new state, START.
+    if controller.request(Request::Stop, &mut |_| {}).is_ok() {
+        cycle(&mut controller, &mut sim);
+        while !idle(&controller) {
+            cycle(&mut controller, &mut sim);
+        }
+    }
+    sim.reset(init, sim.episode().index + 1).unwrap();
+    cycle(&mut controller, &mut sim);
+    while !idle(&controller) {
+        cycle(&mut controller, &mut sim);
+    }
+    controller.request(Request::Start, &mut |_| {}).unwrap();
+    loop {
+        cycle(&mut controller, &mut sim);
+        if sim.episode().done() {
+            break;
+        }
+    }
+    let switches = shared.planner_switches.load(Ordering::Relaxed);
+    (rec.snapshot().values, *end.driver.counters(), switches)
+}
+
+#[test]
+fn the_rig_and_the_daemons_lockstep_hand_off_give_the_same_commands() {
+    let mut config = Config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/ndap.toml"))
+        .expect("the shipped config");
+    config.planner.method = PlannerMethod::Ndap;
+    config.task.max_seconds = 8.0;
+    // A start outside R: MPPI pushes, the policy takes over.
+    let (seed, init) = (1000, sample_initial_state(&config.task, 1000));
+
+    let mut rig = LockstepRig::new(&config).unwrap();
+    let rec = FlightRecorder::new(20_000);
+    rig.controller_mut().attach_recorder(rec.writer().unwrap());
+    let mut planner = load_planner(&config).expect("the shipped NDAP weights load");
+    let r = rig
+        .run_episode(seed, init, planner.as_mut(), false, None)
+        .unwrap();
+    assert!(!r.reflex_stop && r.completed_in_run && r.planner_errors == 0);
+    let rig_records = rec.snapshot().values;
+
+    let planner = load_planner(&config).unwrap();
+    let (daemon_records, counters, switches) = daemon_path_episode(&config, seed, init, planner);
+
+    // Every cycle from the first on: the same chunk offered in the same
+    // cycle, the same command.
+    assert_eq!(rig_records.len(), daemon_records.len(), "cycles");
+    let offered = |r: &CycleRecord| r.has(flags::CHUNK_OFFERED);
+    let mut chunks = 0;
+    for (a, b) in rig_records.iter().zip(&daemon_records) {
+        assert_eq!(
+            (a.flags, a.supervisor_state, a.chunk_result),
+            (b.flags, b.supervisor_state, b.chunk_result),
+            "cycle {}",
+            a.cycle
+        );
+        if offered(a) {
+            assert_eq!(a.chunk_targets_m, b.chunk_targets_m, "cycle {}", a.cycle);
+            chunks += 1;
+        }
+        assert_eq!(a.command, b.command, "cycle {}", a.cycle);
+    }
+    assert!(chunks >= 20, "{chunks} chunks");
+    // Modes counted and chunks numbered by the same driver.
+    assert_eq!(r.mode_switches, counters.mode_switches);
+    assert_eq!(switches, counters.mode_switches);
+    assert_eq!(counters.chunks, chunks);
+    assert_eq!(counters.errors, 0);
+    println!(
+        "{} cycles, {chunks} chunks, {} mode switches: identical",
+        rig_records.len(),
+        r.mode_switches
+    );
 }

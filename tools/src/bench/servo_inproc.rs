@@ -20,8 +20,9 @@ use super::summary_json;
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RobotProfile};
 use ndap_daemon::controller::Controller;
+use ndap_daemon::handoff::{self, Tagged};
 use ndap_daemon::rt_setup::{self, RtReport};
-use ndap_daemon::servo::{self, LoopStats, ServoPorts, Shared, Tagged};
+use ndap_daemon::servo::{self, LoopStats, ServoPorts};
 use ndap_rt::limits::JointSmoother;
 use ndap_rt::profile::{hardware_limits, kinematics_for, settle_ik};
 use ndap_rt::stats::Histogram;
@@ -271,8 +272,12 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         rt_setup::set_affinity(cpu, &mut rt);
     }
     rt_setup::prefault_stack(1 << 20);
-    let shared: &'static Shared = Shared::leak_new();
-    let (mut servo_ch, mut control_ch) = servo::channels();
+    let handoff::Handoff {
+        shared,
+        servo: mut servo_ch,
+        control: mut control_ch,
+        ..
+    } = handoff::leak_new();
     let mut ports = ServoPorts::open(&config.ipc.instance)?;
     let mut controller = Controller::new(config);
     let rate = u64::from(config.servo_loop.rate_hz);

@@ -19,15 +19,14 @@
 //! in the record (`ORDER_VIOLATED`) rather than replayed wrongly.
 
 use ndap_config::Config;
-use ndap_models::obs::TaskState;
-use ndap_models::planner::{ActionChunk, MAX_CHUNK};
 use ndap_rt::codec::{Decoder, FixedSink, RestoreError, Sink, restore_bool};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{CommandReport, JointSmoother, TrackError};
+use ndap_rt::plan::{ActionChunk, MAX_CHUNK, TaskState};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
 use ndap_rt::recorder::{
-    Checkpoint, CycleRecord, MAX_CHUNK_STEPS, MAX_REQUESTS, RecordWriter, RecordedRequest,
-    decode_command, decode_state, encode_command, encode_state, flags as rec_flags, outcome,
+    Checkpoint, CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, decode_command,
+    decode_state, encode_command, encode_state, flags as rec_flags, outcome,
 };
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
@@ -244,11 +243,6 @@ pub struct Controller {
 /// Version of the controller checkpoint's encoding (its first u32).
 /// Version 2 adds the period clock; version 1 (period = cycle) is read.
 pub const CHECKPOINT_VERSION: u32 = 2;
-
-const _: () = assert!(
-    MAX_CHUNK == MAX_CHUNK_STEPS,
-    "a chunk fills a record's chunk"
-);
 
 impl Controller {
     pub fn new(config: &Config) -> Self {
@@ -653,6 +647,22 @@ impl Controller {
         } else {
             self.supervisor.goto_target()
         }
+    }
+
+    /// The chunk target the next cycle will track in RUN (None before the
+    /// first chunk of the RUN): what an episode recording labels the
+    /// planner period with.
+    pub fn next_chunk_target(&self) -> Option<[f64; 2]> {
+        let cursor = self.chunk.as_ref()?;
+        let next = self.period + u64::from(self.pending.periods.max(1));
+        // A chunk taken since the last cycle starts with the next one.
+        let started = if self.chunk_taken {
+            next
+        } else {
+            cursor.started_period
+        };
+        let step = (next.saturating_sub(started) / self.cycles_per_step) as usize;
+        Some(cursor.chunk.targets_m[step.min(cursor.chunk.len - 1)])
     }
 
     /// RUN's current set-point: the chunk step for this planner period,

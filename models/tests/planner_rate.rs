@@ -25,7 +25,7 @@ fn demos_at(rate_hz: u32) -> TrajectorySet {
 
 #[test]
 fn policy_files_without_the_field_load_as_10_hz_and_the_field_round_trips() {
-    let path = shipped("pusht_fewshot_mirror_2step.safetensors");
+    let path = shipped("pusht_fewshot_dart_long_2step.safetensors");
     let bytes = std::fs::read(&path).unwrap();
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let json = &header.metadata().as_ref().unwrap()[ndap_models::policy::file::META_KEY];

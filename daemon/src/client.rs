@@ -3,7 +3,7 @@
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
 use ndap_rt::ipc::{self, Ipc};
-use ndap_rt::wire::{self, ControlRequest, ControlResponse};
+use ndap_rt::wire::{self, CONTROL_ABI_VERSION, ControlRequest, ControlResponse};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
@@ -14,6 +14,10 @@ pub enum ClientError {
     Timeout { instance: String, ms: u128 },
     #[error("--instance {0:?}: not a valid instance name")]
     BadInstance(String),
+    #[error(
+        "ndapd '{instance}' speaks control version {got}, this client {CONTROL_ABI_VERSION}: use the ndapctl of the same ndap build"
+    )]
+    Version { instance: String, got: u32 },
     #[error("iceoryx2: {0}")]
     Ipc(String),
 }
@@ -42,8 +46,18 @@ impl ControlClient {
             _ => return Err(ClientError::NoDaemon(instance.into())),
         }
         let node = ipc::node("ndapctl").map_err(|e| ClientError::Ipc(e.to_string()))?;
-        let service = ipc::control_service(&node, instance)
-            .map_err(|_| ClientError::NoDaemon(instance.into()))?;
+        // Message types that differ from this build's (iceoryx2 compares
+        // their names, sizes and alignments) mean an ndapd of another
+        // control version; any other failure, one that went away meanwhile.
+        let service = ipc::control_service(&node, instance).map_err(|e| {
+            if e.detail.contains("IncompatibleRequestOrResponseType") {
+                ClientError::Ipc(format!(
+                    "ndap/{instance}/control carries other message types than this build's (control version {CONTROL_ABI_VERSION}): use the ndapctl of the running ndapd's build"
+                ))
+            } else {
+                ClientError::NoDaemon(instance.into())
+            }
+        })?;
         let client = service
             .client_builder()
             .create()
@@ -71,7 +85,14 @@ impl ControlClient {
         let started = Instant::now();
         while started.elapsed() < timeout {
             if let Ok(Some(response)) = pending.receive() {
-                return Ok(*response.payload());
+                let response = *response.payload();
+                if response.abi_version != CONTROL_ABI_VERSION {
+                    return Err(ClientError::Version {
+                        instance: self.instance.clone(),
+                        got: response.abi_version,
+                    });
+                }
+                return Ok(response);
             }
             if pending.number_of_server_connections() == 0
                 && started.elapsed() > Duration::from_millis(200)

@@ -11,8 +11,8 @@ use ndap_config::Config;
 use ndap_rt::ipc::{self, Ipc};
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::wire::{
-    ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op, control_result,
-    monotonic_ns,
+    CONTROL_ABI_VERSION, ControlRequest, ControlResponse, StatusSnapshot, control_op,
+    control_result, monotonic_ns,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -224,9 +224,12 @@ impl ControlThread {
                         "the planner's chunk ran out: holding its last target"
                     )
                 }
-                Event::Refused { reason, cycle } => {
-                    tracing::info!(cycle, "request refused: {reason}")
-                }
+                Event::Refused { refusal, cycle } => tracing::info!(
+                    cycle,
+                    "request refused ({}, reason {}): {refusal}",
+                    refusal.name(),
+                    refusal.code()
+                ),
                 Event::StateRejected { error, cycle } => {
                     tracing::warn!(cycle, "state rejected: {error}")
                 }
@@ -263,14 +266,18 @@ impl ControlThread {
     fn answer(&mut self, req: &ControlRequest, shared: &Shared) -> ControlResponse {
         let status = current_status(shared);
         let reply = |result, message: &str| ControlResponse::new(req.seq, result, message, status);
-        if req.abi_version != ABI_VERSION {
+        if req.abi_version != CONTROL_ABI_VERSION {
             return reply(
                 control_result::UNSUPPORTED,
-                "abi_version mismatch: this ndapd speaks 1",
+                &format!(
+                    "abi_version {}: this ndapd speaks control version {CONTROL_ABI_VERSION}",
+                    req.abi_version
+                ),
             );
         }
         let request = match req.op {
             control_op::STATUS | control_op::STATS => return reply(control_result::OK, ""),
+            control_op::RESET_STATS => return reset_stats(req, shared),
             control_op::GOTO => Request::Goto([req.x, req.y]),
             control_op::HOLD => Request::Hold,
             control_op::START => Request::Start,
@@ -318,9 +325,15 @@ impl ControlThread {
                     let status = current_status(shared);
                     return match r.value {
                         Ok(()) => ControlResponse::new(req.seq, control_result::OK, "ok", status),
-                        Err(why) => {
-                            ControlResponse::new(req.seq, control_result::REFUSED, why, status)
-                        }
+                        Err(refusal) => ControlResponse {
+                            refusal: refusal.code(),
+                            ..ControlResponse::new(
+                                req.seq,
+                                control_result::REFUSED,
+                                refusal.reason(),
+                                status,
+                            )
+                        },
                     };
                 }
             }
@@ -333,7 +346,8 @@ impl ControlThread {
     }
 }
 
-/// The latest snapshot, with the state age brought up to now.
+/// The latest snapshot, with the state age brought up to now and the
+/// servo thread's page faults read.
 pub fn current_status(shared: &Shared) -> StatusSnapshot {
     let mut s = shared.status_now();
     let last = shared.last_state_ns.load(Ordering::Relaxed);
@@ -342,7 +356,35 @@ pub fn current_status(shared: &Shared) -> StatusSnapshot {
     } else {
         monotonic_ns().saturating_sub(last)
     };
+    shared.servo_memory.fill_status(&mut s);
     s
+}
+
+/// `RESET_STATS`: asks every histogram's writer to start over and waits
+/// for the servo thread's (the planner thread starts its own at its next
+/// period). Answers with the status of the window that ended.
+fn reset_stats(req: &ControlRequest, shared: &Shared) -> ControlResponse {
+    let ended = current_status(shared);
+    let wanted = shared.stats_reset_requests.fetch_add(1, Ordering::Relaxed) + 1;
+    let deadline = Instant::now() + Duration::from_millis(500);
+    while Instant::now() < deadline {
+        if shared.status.read().stats_resets >= wanted {
+            tracing::info!("timing statistics reset (ndapctl stats --reset)");
+            return ControlResponse::new(
+                req.seq,
+                control_result::OK,
+                "timing statistics reset",
+                ended,
+            );
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    ControlResponse::new(
+        req.seq,
+        control_result::REFUSED,
+        "the servo loop did not reset its statistics within 500 ms",
+        ended,
+    )
 }
 
 /// Name of a supervisor state code (for ndapctl).

@@ -31,13 +31,14 @@ use ndap_rt::recorder::{
 };
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
-    CommandMode, CycleFacts, Request, Supervisor, SupervisorConfig, SupervisorState, Transition,
+    CommandMode, CycleFacts, Refusal, Request, Supervisor, SupervisorConfig, SupervisorState,
+    Transition,
 };
 use ndap_rt::task::Pose2;
 use ndap_rt::task::pusht::TABLE_SIZE;
 use ndap_rt::wire::{
-    Freshness, JointBounds, JointCommand, RobotState, WireError, check_sequence, mode, status,
-    validate_state,
+    Freshness, JointBounds, JointCommand, RobotState, WIRE_ERROR_KINDS, WireError, check_sequence,
+    mode, status, validate_state,
 };
 
 /// Distance at which a GOTO counts as arrived, m.
@@ -55,7 +56,8 @@ pub struct Counters {
     pub source_changes: u64,
 }
 
-/// What the accepted states said about RUN's preconditions (status only).
+/// What the state stream looked like: RUN's preconditions and the
+/// rejected states by reason (status only).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StreamCounters {
     /// Accepted states with `object_valid = 0`.
@@ -63,13 +65,11 @@ pub struct StreamCounters {
     /// Changes of the robot's `episode` (each one resynchronised the
     /// trajectory to the measured joints).
     pub episode_changes: u64,
+    /// Rejected states by [`WireError::code`] (index `code - 1`). Their
+    /// sum is `Counters::rejected_states`, except on a controller restored
+    /// from a checkpoint, which starts these over.
+    pub rejected_by_reason: [u64; WIRE_ERROR_KINDS],
 }
-
-/// Why `start` is refused while the newest state carries no object pose:
-/// RUN would be accepted and then hold still, since the planner only runs
-/// on a valid pose (`Controller::task_state`).
-pub const START_NEEDS_OBJECT_POSE: &str = "no valid object pose (RobotState.object_valid = 0): \
-     the planner cannot run; send the object's pose (docs/wire.md)";
 
 /// Something worth a log line, recorded as plain data for the event ring.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,7 +79,7 @@ pub enum Event {
         cycle: u64,
     },
     Refused {
-        reason: &'static str,
+        refusal: Refusal,
         cycle: u64,
     },
     StateRejected {
@@ -702,18 +702,14 @@ impl Controller {
         &mut self,
         request: Request,
         events: &mut impl FnMut(Event),
-    ) -> Result<(), &'static str> {
+    ) -> Result<(), Refusal> {
         let result = self.apply_request(request, events);
         self.input_stage(InputStage::Requests);
         let p = &mut self.pending;
         let n = p.n_requests as usize;
         if n < MAX_REQUESTS {
             p.requests[n] = RecordedRequest {
-                result: if result.is_ok() {
-                    outcome::OK
-                } else {
-                    outcome::REFUSED
-                },
+                result: outcome::request_result(result),
                 ..request_op(&request)
             };
             p.n_requests += 1;
@@ -727,14 +723,14 @@ impl Controller {
         &mut self,
         request: Request,
         events: &mut impl FnMut(Event),
-    ) -> Result<(), &'static str> {
+    ) -> Result<(), Refusal> {
         let cycle = self.counters.cycles;
+        // RUN would be accepted and then hold still: the planner only runs
+        // on a valid pose (`Self::task_state`).
         if matches!(request, Request::Start) && self.have_state && self.state.object_valid == 0 {
-            events(Event::Refused {
-                reason: START_NEEDS_OBJECT_POSE,
-                cycle,
-            });
-            return Err(START_NEEDS_OBJECT_POSE);
+            let refusal = Refusal::NoObjectPose;
+            events(Event::Refused { refusal, cycle });
+            return Err(refusal);
         }
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
@@ -758,11 +754,8 @@ impl Controller {
                 Ok(())
             }
             Err(refusal) => {
-                events(Event::Refused {
-                    reason: refusal.reason(),
-                    cycle,
-                });
-                Err(refusal.reason())
+                events(Event::Refused { refusal, cycle });
+                Err(refusal)
             }
         }
     }
@@ -870,6 +863,14 @@ impl Controller {
                 Err(error) => {
                     rejected = true;
                     self.counters.rejected_states += 1;
+                    // `code` is 1..=WIRE_ERROR_KINDS: no bounds failure.
+                    if let Some(n) = self
+                        .stream
+                        .rejected_by_reason
+                        .get_mut(error.code() as usize - 1)
+                    {
+                        *n += 1;
+                    }
                     events(Event::StateRejected { error, cycle });
                 }
             }
@@ -1078,7 +1079,7 @@ mod tests {
             state.n_joints = 2;
             state.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
             state.ee_xy = [state.q[0], state.q[1]];
-            // A tracked object, as RUN needs (`START_NEEDS_OBJECT_POSE`).
+            // A tracked object, as RUN needs (`Refusal::NoObjectPose`).
             state.object_valid = 1;
             state.object_pose = [0.3, 0.3, 0.5];
             Self {
@@ -1116,7 +1117,7 @@ mod tests {
                 .copied()
         }
 
-        fn request(&mut self, r: Request) -> Result<(), &'static str> {
+        fn request(&mut self, r: Request) -> Result<(), Refusal> {
             let events = &mut self.events;
             self.controller.request(r, &mut |e| events.push(e))
         }
@@ -1296,6 +1297,12 @@ mod tests {
             assert!(c.q[..2].iter().all(|v| (-0.01..=0.522).contains(v)));
         }
         assert_eq!(rig.controller.counters().rejected_states, before + 5);
+        // By reason: abi_version, n_joints, not_finite, out_of_range, seq_regressed.
+        assert_eq!(before, 0);
+        assert_eq!(
+            rig.controller.stream_counters().rejected_by_reason,
+            [1, 1, 2, 1, 0]
+        );
         assert!(
             rig.events
                 .iter()
@@ -1307,6 +1314,10 @@ mod tests {
         rig.state.seq -= 10;
         let c = rig.cycle(None).unwrap();
         assert_eq!(c.state_seq, good_seq);
+        assert_eq!(
+            rig.controller.stream_counters().rejected_by_reason,
+            [1, 1, 2, 1, 1]
+        );
     }
 
     #[test]
@@ -1384,7 +1395,7 @@ mod tests {
         assert!(
             records
                 .iter()
-                .any(|r| r.requests[0].result == outcome::REFUSED)
+                .any(|r| r.requests[0].result == Refusal::InFault.code())
         );
 
         let mut config = Config::shipped_default();
@@ -1418,12 +1429,17 @@ mod tests {
         rig.state.object_valid = 0;
         rig.cycle(None);
         assert_eq!(rig.controller.run_blockers(), run_blocker::NO_OBJECT_POSE);
-        assert_eq!(rig.request(Request::Start), Err(START_NEEDS_OBJECT_POSE));
+        assert_eq!(rig.request(Request::Start), Err(Refusal::NoObjectPose));
         assert!(rig.events.contains(&Event::Refused {
-            reason: START_NEEDS_OBJECT_POSE,
+            refusal: Refusal::NoObjectPose,
             cycle: 1
         }));
         rig.cycle(None);
+        assert_eq!(
+            rig.controller.last_record().requests[0].result,
+            Refusal::NoObjectPose.code(),
+            "the flight record keeps the refusal's code"
+        );
         assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
         assert_eq!(rig.controller.stream_counters().object_invalid_states, 2);
         // With a pose, RUN is entered and waits only for its first chunk.

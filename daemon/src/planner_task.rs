@@ -163,11 +163,19 @@ impl PlannerDriver {
 /// The planner thread's loop, until `shared.exit`.
 pub fn run_thread(driver: &mut PlannerDriver, shared: &Shared, rate_hz: u32) {
     let mut clock = PeriodicClock::from_rate_hz(rate_hz);
+    let mut stats_resets = 0;
     while !shared.exit.load(Ordering::Relaxed) {
         clock.wait();
         let input = shared.planner_input.read();
         let started = monotonic_ns();
         let out = driver.on_period(&input);
+        // `ndapctl stats --reset`: this thread writes the planner's
+        // histogram, so it starts it over (at its next period).
+        let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
+        if resets != stats_resets {
+            stats_resets = resets;
+            shared.planner_latency.reset();
+        }
         if input.running && input.state.is_some() {
             shared
                 .planner_latency

@@ -194,6 +194,28 @@ pub fn thread_page_faults() -> (u64, u64) {
     }
 }
 
+/// The calling thread's kernel thread id.
+pub fn thread_id() -> u32 {
+    // SAFETY: gettid has no arguments and cannot fail.
+    unsafe { libc::gettid() as u32 }
+}
+
+/// Minor and major page faults of thread `tid` of process `pid` so far,
+/// from `/proc/PID/task/TID/stat` (a file read: not for the servo thread;
+/// None if the thread is gone or the file unreadable).
+pub fn thread_page_faults_of(pid: u32, tid: u32) -> Option<(u64, u64)> {
+    page_faults_in_stat(&std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")).ok()?)
+}
+
+/// Fields 10 (minflt) and 12 (majflt) of a `/proc/…/stat` line. The
+/// command name (field 2) is in parentheses and may hold spaces, so
+/// counting starts after its closing parenthesis, at field 3.
+pub fn page_faults_in_stat(stat: &str) -> Option<(u64, u64)> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some((f.get(7)?.parse().ok()?, f.get(9)?.parse().ok()?))
+}
+
 /// Back to SCHED_OTHER for the calling thread. systemd's
 /// `CPUSchedulingPolicy=fifo` makes every thread real-time; the
 /// non-real-time thread demotes itself so it cannot compete with the servo
@@ -207,6 +229,22 @@ pub fn set_normal_scheduling() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn another_threads_page_faults_read_from_proc_agree_with_its_own_count() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let t = std::thread::spawn(move || {
+            tx.send((thread_id(), thread_page_faults())).unwrap();
+            done_rx.recv().unwrap();
+        });
+        let (tid, own) = rx.recv().unwrap();
+        let read = thread_page_faults_of(std::process::id(), tid).expect("/proc readable");
+        assert!(read.0 >= own.0 && read.1 >= own.1, "{read:?} < {own:?}");
+        done_tx.send(()).unwrap();
+        t.join().unwrap();
+        assert_eq!(thread_page_faults_of(std::process::id(), u32::MAX), None);
+    }
 
     #[test]
     fn a_thread_kept_off_a_cpu_and_its_children_run_elsewhere() {

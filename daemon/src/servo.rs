@@ -17,7 +17,7 @@ use ndap_config::{Config, Trigger};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::ipc::{self, Ipc, NewestReader};
 use ndap_rt::stats::SharedHistogram;
-use ndap_rt::supervisor::Request;
+use ndap_rt::supervisor::{Refusal, Request};
 use ndap_rt::wire::{FixedText, JointCommand, RobotState, StatusSnapshot, monotonic_ns};
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
@@ -31,7 +31,7 @@ pub struct Tagged<T> {
     pub value: T,
 }
 
-pub type Reply = Result<(), &'static str>;
+pub type Reply = Result<(), Refusal>;
 
 /// Everything the two threads share. Created once at start-up and leaked
 /// (it lives as long as the process), so the queues can be split into
@@ -62,6 +62,75 @@ pub struct Shared {
     pub planner_handoffs: AtomicU64,
     pub planner_fallbacks: AtomicU64,
     pub planner_errors: AtomicU64,
+    /// The servo thread's allocation counters and page-fault baseline.
+    pub servo_memory: ServoMemory,
+    /// Timing-statistics resets asked for (`ndapctl stats --reset`): each
+    /// histogram's writer starts it over when this moves past the resets
+    /// it has done (a histogram has one writer).
+    pub stats_reset_requests: AtomicU64,
+}
+
+/// What the servo thread tells about its own memory, in fixed-size
+/// atomics: it stores its allocation counts every cycle (thread-local
+/// reads, no system call), and its thread id and page-fault counts once
+/// when its loop starts. The control thread reads the page faults since
+/// then from /proc, so the servo loop makes no system call for them.
+#[derive(Default)]
+pub struct ServoMemory {
+    /// The servo thread's kernel thread id (0: no loop has started).
+    pub tid: AtomicU32,
+    /// Minor and major page faults of the thread when its loop started.
+    pub minor_faults_at_start: AtomicU64,
+    pub major_faults_at_start: AtomicU64,
+    /// Allocations since the loop started: system allocator, real-time pool.
+    pub system_allocations: AtomicU64,
+    pub pool_allocations: AtomicU64,
+}
+
+impl ServoMemory {
+    /// The fields of a status snapshot this fills: allocations, and page
+    /// faults read from `/proc/self/task/TID/stat` (not on the servo
+    /// thread: this reads a file).
+    pub fn fill_status(&self, s: &mut StatusSnapshot) {
+        s.servo_system_allocations = self.system_allocations.load(Ordering::Relaxed);
+        s.servo_pool_allocations = self.pool_allocations.load(Ordering::Relaxed);
+        let tid = self.tid.load(Ordering::Acquire);
+        let now = (tid != 0)
+            .then(|| crate::rt_setup::thread_page_faults_of(std::process::id(), tid))
+            .flatten();
+        (s.servo_minor_faults, s.servo_major_faults) = match now {
+            Some((minor, major)) => (
+                minor.saturating_sub(self.minor_faults_at_start.load(Ordering::Relaxed)),
+                major.saturating_sub(self.major_faults_at_start.load(Ordering::Relaxed)),
+            ),
+            None => (u64::MAX, u64::MAX),
+        };
+    }
+
+    /// Servo thread, before its loop: the baseline of every counter.
+    fn start(&self) -> (u64, u64) {
+        let (minor, major) = crate::rt_setup::thread_page_faults();
+        self.minor_faults_at_start.store(minor, Ordering::Relaxed);
+        self.major_faults_at_start.store(major, Ordering::Relaxed);
+        self.tid
+            .store(crate::rt_setup::thread_id(), Ordering::Release);
+        (
+            ndap_rt::rt_alloc::thread_system_allocations(),
+            ndap_rt::rt_alloc::thread_pool_allocations(),
+        )
+    }
+
+    /// Servo thread, every cycle: the allocations since `base` (from
+    /// [`Self::start`]).
+    #[inline]
+    fn record(&self, base: (u64, u64)) {
+        let system = ndap_rt::rt_alloc::thread_system_allocations();
+        let pool = ndap_rt::rt_alloc::thread_pool_allocations();
+        self.system_allocations
+            .store(system.wrapping_sub(base.0), Ordering::Relaxed);
+        self.pool_allocations
+            .store(pool.wrapping_sub(base.1), Ordering::Relaxed);
+    }
 }
 
 impl Shared {
@@ -99,6 +168,8 @@ impl Shared {
             planner_handoffs: AtomicU64::new(0),
             planner_fallbacks: AtomicU64::new(0),
             planner_errors: AtomicU64::new(0),
+            servo_memory: ServoMemory::default(),
+            stats_reset_requests: AtomicU64::new(0),
         }))
     }
 }
@@ -238,6 +309,10 @@ impl ServoPorts {
 pub struct LoopStats {
     pub overruns: u64,
     pub missed_cycles: u64,
+    /// Resets of the timing statistics done, and when the last one was
+    /// (the start-up until then).
+    pub resets: u64,
+    window_ns: u64,
     started_ns: u64,
     window_start_ns: u64,
     window_cycles: u64,
@@ -250,11 +325,22 @@ impl LoopStats {
         Self {
             overruns: 0,
             missed_cycles: 0,
+            resets: 0,
+            window_ns: now,
             started_ns: now,
             window_start_ns: now,
             window_cycles: 0,
             achieved_rate_hz: 0.0,
         }
+    }
+
+    /// Starts the timing statistics over at `now` (the servo thread,
+    /// which writes them; the caller resets the histograms it writes).
+    fn reset(&mut self, resets: u64, now: u64) {
+        self.overruns = 0;
+        self.missed_cycles = 0;
+        self.resets = resets;
+        self.window_ns = now;
     }
 
     fn tick_rate(&mut self, now: u64) {
@@ -321,6 +407,12 @@ pub fn snapshot(
     let stream = controller.stream_counters();
     s.object_invalid_states = stream.object_invalid_states;
     s.episode_changes = stream.episode_changes;
+    s.rejected_by_reason = stream.rejected_by_reason;
+    s.stats_resets = stats.resets;
+    s.stats_window_ns = now_ns.saturating_sub(stats.window_ns);
+    // Filled in by the reader (`ServoMemory::fill_status`).
+    s.servo_minor_faults = u64::MAX;
+    s.servo_major_faults = u64::MAX;
     s
 }
 
@@ -373,6 +465,7 @@ pub fn run(
     let mut cycles = 0u64;
     // The previous cycle's compute time, for the flight recorder.
     let mut prev_compute = 0u64;
+    let alloc_base = shared.servo_memory.start();
     loop {
         // Wake up.
         // Periods since the last cycle: more than 1 only on the clock, when
@@ -485,8 +578,20 @@ pub fn run(
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
         prev_compute = compute;
+        let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
+        if resets != stats.resets {
+            // This thread writes these histograms (and, in lockstep, the
+            // planner's): it starts them over, between two records.
+            shared.wakeup.reset();
+            shared.cycle.reset();
+            if inline_planner.is_some() {
+                shared.planner_latency.reset();
+            }
+            stats.reset(resets, done_ns);
+        }
         shared.wakeup.record(latency);
         shared.cycle.record(compute);
+        shared.servo_memory.record(alloc_base);
         stats.tick_rate(done_ns);
         cycles += 1;
         // The snapshot (counters only, ~320 bytes; the percentiles are the

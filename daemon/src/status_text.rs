@@ -1,11 +1,37 @@
 //! How ndapctl shows a status snapshot: a human-readable page and JSON.
 
 use crate::control::state_name;
-use ndap_rt::wire::{LatencySummary, StatusSnapshot, fault, run_blocker};
+use ndap_rt::wire::{LatencySummary, StatusSnapshot, WIRE_ERROR_NAMES, fault, run_blocker};
 use serde_json::{Value, json};
 
 fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
+}
+
+/// A counter that may be unknown (u64::MAX), as JSON.
+fn known(v: u64) -> Value {
+    if v == u64::MAX { Value::Null } else { json!(v) }
+}
+
+/// The rejected states by reason, as JSON: every reason, zero or not.
+fn rejected_json(s: &StatusSnapshot) -> Value {
+    WIRE_ERROR_NAMES
+        .iter()
+        .zip(s.rejected_by_reason)
+        .map(|(name, n)| (name.to_string(), json!(n)))
+        .collect::<serde_json::Map<_, _>>()
+        .into()
+}
+
+/// The reasons that rejected a state, e.g. "not_finite 2, out_of_range 1".
+fn rejected_text(s: &StatusSnapshot) -> String {
+    WIRE_ERROR_NAMES
+        .iter()
+        .zip(s.rejected_by_reason)
+        .filter(|(_, n)| *n > 0)
+        .map(|(name, n)| format!("{name} {n}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn latency_json(l: &LatencySummary) -> Value {
@@ -34,6 +60,7 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "overruns": s.overruns,
         "missed_cycles": s.missed_cycles,
         "rejected_states": s.rejected_states,
+        "rejected_states_by_reason": rejected_json(s),
         "stale_events": s.stale_events,
         "state_age_ms": if s.state_age_ns == u64::MAX { Value::Null } else { json!(s.state_age_ns as f64 / 1e6) },
         "commands_published": s.commands_published,
@@ -51,7 +78,46 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "object_invalid_states": s.object_invalid_states,
         "episode": s.episode,
         "episode_changes": s.episode_changes,
+        "servo_thread": servo_thread_json(s),
+        "stats_resets": s.stats_resets,
+        "stats_window_s": s.stats_window_ns as f64 / 1e9,
     })
+}
+
+/// The servo thread's allocations and page faults since its loop started.
+fn servo_thread_json(s: &StatusSnapshot) -> Value {
+    json!({
+        "system_allocations": s.servo_system_allocations,
+        "pool_allocations": s.servo_pool_allocations,
+        "minor_page_faults": known(s.servo_minor_faults),
+        "major_page_faults": known(s.servo_major_faults),
+    })
+}
+
+fn servo_thread_text(s: &StatusSnapshot) -> String {
+    let faults = if s.servo_minor_faults == u64::MAX {
+        "page faults unknown".to_string()
+    } else {
+        format!(
+            "{} minor / {} major page faults",
+            s.servo_minor_faults, s.servo_major_faults
+        )
+    };
+    format!(
+        "servo thread     {} system / {} pool allocations, {faults} since its loop started",
+        s.servo_system_allocations, s.servo_pool_allocations
+    )
+}
+
+/// How long the timing statistics cover, e.g. "12.0 s" or "3.5 s since
+/// the last reset".
+fn window_text(s: &StatusSnapshot) -> String {
+    let secs = s.stats_window_ns as f64 / 1e9;
+    if s.stats_resets == 0 {
+        format!("{secs:.1} s")
+    } else {
+        format!("{secs:.1} s since the last reset")
+    }
 }
 
 fn latency_line(name: &str, l: &LatencySummary) -> String {
@@ -77,10 +143,7 @@ pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
         )
     };
     [
-        format!(
-            "ndapd '{instance}' timing (µs), over {:.1} s",
-            s.uptime_ns as f64 / 1e9
-        ),
+        format!("ndapd '{instance}' timing (µs), over {}", window_text(s)),
         format!(
             "{:<16} {:>9} {:>9} {:>9} {:>9} {:>10}",
             "", "p50", "p99", "p99.9", "max", "samples"
@@ -100,6 +163,8 @@ pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
 pub fn stats_json(s: &StatusSnapshot) -> Value {
     json!({
         "uptime_s": s.uptime_ns as f64 / 1e9,
+        "window_s": s.stats_window_ns as f64 / 1e9,
+        "resets": s.stats_resets,
         "configured_rate_hz": s.configured_rate_hz,
         "achieved_rate_hz": s.achieved_rate_hz,
         "wakeup_latency": latency_json(&s.wakeup_latency),
@@ -155,8 +220,13 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
             s.overruns, s.missed_cycles
         ),
         format!(
-            "rejected states  {}   stale events {}",
-            s.rejected_states, s.stale_events
+            "rejected states  {}{}   stale events {}",
+            s.rejected_states,
+            match rejected_text(s) {
+                by if by.is_empty() => by,
+                by => format!(" ({by})"),
+            },
+            s.stale_events
         ),
         format!("newest state     {age} old"),
         format!("last fault       {fault_line}"),
@@ -176,6 +246,7 @@ pub fn to_text(instance: &str, s: &StatusSnapshot) -> String {
             }
         ),
         format!("commands sent    {}", s.commands_published),
+        servo_thread_text(s),
         format!(
             "robot stream     episode {} ({} changes), object pose {} ({} states without one)",
             s.episode,
@@ -227,7 +298,45 @@ mod tests {
         );
         let j = to_json(&s);
         assert_eq!(j["run_blockers"].as_array().unwrap().len(), 2);
+        assert_eq!(j["servo_thread"]["minor_page_faults"], 0);
         assert_eq!(j["object_valid"], false);
         assert_eq!(j["run_blocker_bits"], 3);
+    }
+
+    #[test]
+    fn rejected_states_by_reason_and_the_servo_threads_memory() {
+        let mut s = StatusSnapshot {
+            rejected_states: 3,
+            rejected_by_reason: [0, 0, 2, 1, 0],
+            servo_system_allocations: 0,
+            servo_pool_allocations: 1500,
+            servo_minor_faults: u64::MAX,
+            servo_major_faults: u64::MAX,
+            ..StatusSnapshot::default()
+        };
+        let j = to_json(&s);
+        assert_eq!(j["rejected_states"], 3);
+        assert_eq!(
+            j["rejected_states_by_reason"],
+            json!({"abi_version": 0, "n_joints": 0, "not_finite": 2, "out_of_range": 1, "seq_regressed": 0})
+        );
+        assert_eq!(j["servo_thread"]["pool_allocations"], 1500);
+        assert_eq!(j["servo_thread"]["minor_page_faults"], Value::Null);
+        let text = to_text("t", &s);
+        assert!(
+            text.contains("rejected states  3 (not_finite 2, out_of_range 1)   stale events 0"),
+            "{text}"
+        );
+        assert!(
+            text.contains("servo thread     0 system / 1500 pool allocations, page faults unknown"),
+            "{text}"
+        );
+        s.servo_minor_faults = 4;
+        s.servo_major_faults = 0;
+        s.stats_resets = 1;
+        s.stats_window_ns = 2_500_000_000;
+        assert!(to_text("t", &s).contains("4 minor / 0 major page faults"));
+        assert!(stats_text("t", &s).contains("over 2.5 s since the last reset"));
+        assert_eq!(stats_json(&s)["resets"], 1);
     }
 }

@@ -52,14 +52,45 @@ pub mod flags {
 }
 
 /// Result codes of a recorded request or chunk.
+///
+/// A request's `result` is [`OK`] or the code of the
+/// [`Refusal`](crate::supervisor::Refusal) that refused it (1..=13;
+/// [`request_result`], [`request_outcome`]). Files before version 4 kept
+/// only "refused" (1): they are read as [`REFUSED_UNRECORDED`].
 pub mod outcome {
+    use crate::supervisor::Refusal;
+
     pub const OK: u32 = 0;
-    /// Request refused by the supervisor.
-    pub const REFUSED: u32 = 1;
+    /// Request refused, the reason not recorded (a version 1 to 3 file).
+    pub const REFUSED_UNRECORDED: u32 = u32::MAX;
     /// Chunk refused: not in RUN.
     pub const CHUNK_NOT_RUNNING: u32 = 2;
     /// Chunk refused: empty, too long, not finite or off the table.
     pub const CHUNK_INVALID: u32 = 3;
+
+    /// A request's recorded result.
+    pub fn request_result(result: Result<(), Refusal>) -> u32 {
+        result.map_or_else(Refusal::code, |()| OK)
+    }
+
+    /// What a request's recorded `result` says.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum RequestOutcome {
+        Accepted,
+        Refused(Refusal),
+        /// Refused; the file's version did not record why.
+        RefusedUnrecorded,
+    }
+
+    /// The outcome a recorded request `result` stands for (None: no
+    /// outcome has that code).
+    pub fn request_outcome(result: u32) -> Option<RequestOutcome> {
+        match result {
+            OK => Some(RequestOutcome::Accepted),
+            REFUSED_UNRECORDED => Some(RequestOutcome::RefusedUnrecorded),
+            code => Refusal::from_code(code).map(RequestOutcome::Refused),
+        }
+    }
 }
 
 /// One operator request, as `control_op` code (GOTO=3, HOLD=4, START=5,
@@ -67,6 +98,7 @@ pub mod outcome {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RecordedRequest {
     pub op: u32,
+    /// See [`outcome`]: 0 accepted, else the refusal's code.
     pub result: u32,
     pub x: f64,
     pub y: f64,
@@ -414,8 +446,11 @@ impl RecordWriter {
 pub const MAGIC: [u8; 8] = *b"NDAPFREC";
 /// Version 2 adds the checkpoint section (version 1 files, which have
 /// none, are still read); version 3 adds `periods` to each record
-/// (versions 1 and 2 are read with `periods` = 1).
-pub const FORMAT_VERSION: u32 = 3;
+/// (versions 1 and 2 are read with `periods` = 1); version 4 records a
+/// refused request's refusal code in its `result` (versions 1 to 3, which
+/// wrote 1 for every refusal, are read as
+/// [`outcome::REFUSED_UNRECORDED`]).
+pub const FORMAT_VERSION: u32 = 4;
 /// Bytes of the fixed part of the header (the config text follows).
 pub const HEADER_FIXED_BYTES: usize = 104;
 /// Bytes of one encoded [`CycleRecord`].
@@ -912,6 +947,9 @@ fn decode_record(d: &mut Decoder<'_>, version: u32) -> CycleRecord {
     for q in &mut r.requests {
         q.op = d.u32();
         q.result = d.u32();
+        if version < 4 && q.result != outcome::OK {
+            q.result = outcome::REFUSED_UNRECORDED;
+        }
         q.x = d.f64();
         q.y = d.f64();
     }
@@ -1179,6 +1217,7 @@ mod tests {
             for (a, r) in records.iter().zip(&back.records) {
                 assert_eq!(r.periods, 1);
                 assert_eq!(r.command.q[0].to_bits(), a.command.q[0].to_bits());
+                assert_eq!(r.requests[0].result, outcome::REFUSED_UNRECORDED);
             }
             // An old file with new-size records is refused by name.
             let mut wrong = b.clone();
@@ -1191,6 +1230,43 @@ mod tests {
             );
         }
         std::fs::remove_file(&path).unwrap();
+    }
+
+    /// Version 4 keeps a refusal's code; a version 3 file, whose `result`
+    /// was 1 for every refusal, reads as "refused, reason not recorded".
+    #[test]
+    fn refusal_codes_are_kept_and_older_refusals_read_as_unrecorded() {
+        use crate::supervisor::Refusal;
+        let mut records: Vec<_> = (0..2).map(record).collect();
+        records[0].requests[0].result = outcome::request_result(Err(Refusal::NoObjectPose));
+        records[1].requests[0].result = outcome::request_result(Ok(()));
+        let path = tmp("v4");
+        write_dump(&path, &header(), &records, &[]).unwrap();
+        let back = read_dump(&path).unwrap();
+        use outcome::RequestOutcome as O;
+        assert_eq!(
+            outcome::request_outcome(back.records[0].requests[0].result),
+            Some(O::Refused(Refusal::NoObjectPose))
+        );
+        assert_eq!(
+            outcome::request_outcome(back.records[1].requests[0].result),
+            Some(O::Accepted)
+        );
+        assert_eq!(outcome::request_outcome(14), None);
+        let mut b = std::fs::read(&path).unwrap();
+        b[8..12].copy_from_slice(&3u32.to_le_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let back = read_dump(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(
+            back.records[0].requests[0].result,
+            outcome::REFUSED_UNRECORDED
+        );
+        assert_eq!(
+            outcome::request_outcome(outcome::REFUSED_UNRECORDED),
+            Some(O::RefusedUnrecorded)
+        );
+        assert_eq!(back.records[1].requests[0].result, outcome::OK);
     }
 
     #[test]

@@ -53,7 +53,9 @@
 //! | RESET    | NotInFault | NotInFault | NotInFault | NotInFault | NotInFault | NotInFault | IDLE if healthy, else StateStale / RobotStillFaulted |
 //!
 //! After SIGTERM every request is refused with [`Refusal::ShuttingDown`]; a
-//! non-finite GOTO target with [`Refusal::InvalidTarget`].
+//! non-finite GOTO target with [`Refusal::InvalidTarget`]. The controller
+//! adds one refusal of its own, [`Refusal::NoObjectPose`] (START while the
+//! newest state has no object pose), which the supervisor never returns.
 //!
 //! # Stale state
 //! The supervisor counts the consecutive cycles without a fresh state itself
@@ -300,10 +302,34 @@ pub enum Refusal {
     ShuttingDown,
     /// A GOTO target with NaN or Inf.
     InvalidTarget,
+    /// START while the newest accepted state has `object_valid = 0`: RUN
+    /// would hold still, since the planner only runs on a valid pose.
+    /// Refused by the controller (`daemon/src/controller.rs`), which knows
+    /// the state; [`Supervisor::handle_request`] never returns it.
+    NoObjectPose,
 }
 
 impl Refusal {
-    /// Small stable code for counters and event records.
+    /// Every refusal, in code order.
+    pub const ALL: [Refusal; 13] = [
+        Refusal::NoState,
+        Refusal::InFault,
+        Refusal::Braking,
+        Refusal::Running,
+        Refusal::AlreadyRunning,
+        Refusal::GotoActive,
+        Refusal::NotInFault,
+        Refusal::StateStale,
+        Refusal::RobotStillFaulted,
+        Refusal::ShuttingDown,
+        Refusal::InvalidTarget,
+        Refusal::RobotStopped,
+        Refusal::NoObjectPose,
+    ];
+
+    /// Small stable code (1..=13, never 0) for the control reply's
+    /// `refusal` field and the flight record's request `result`
+    /// (docs/wire.md, docs/flight-recorder.md).
     pub const fn code(self) -> u32 {
         match self {
             Refusal::NoState => 1,
@@ -318,6 +344,32 @@ impl Refusal {
             Refusal::ShuttingDown => 10,
             Refusal::InvalidTarget => 11,
             Refusal::RobotStopped => 12,
+            Refusal::NoObjectPose => 13,
+        }
+    }
+
+    /// The refusal of [`Self::code`] `code`, if there is one.
+    pub fn from_code(code: u32) -> Option<Refusal> {
+        Self::ALL.into_iter().find(|r| r.code() == code)
+    }
+
+    /// A stable identifier for scripts and logs (`ndapctl` prints it with
+    /// the code).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Refusal::NoState => "no_state",
+            Refusal::InFault => "in_fault",
+            Refusal::Braking => "braking",
+            Refusal::Running => "running",
+            Refusal::AlreadyRunning => "already_running",
+            Refusal::GotoActive => "goto_active",
+            Refusal::NotInFault => "not_in_fault",
+            Refusal::StateStale => "state_stale",
+            Refusal::RobotStillFaulted => "robot_still_faulted",
+            Refusal::ShuttingDown => "shutting_down",
+            Refusal::InvalidTarget => "invalid_target",
+            Refusal::RobotStopped => "robot_stopped",
+            Refusal::NoObjectPose => "no_object_pose",
         }
     }
 
@@ -343,6 +395,9 @@ impl Refusal {
             Refusal::InvalidTarget => "goto target is not finite",
             Refusal::RobotStopped => {
                 "the arm reports a communication stop: run its error recovery (ndap-sim: recover), then reset"
+            }
+            Refusal::NoObjectPose => {
+                "no valid object pose (RobotState.object_valid = 0): the planner cannot run; send the object's pose (docs/wire.md)"
             }
         }
     }
@@ -1325,23 +1380,20 @@ mod tests {
             );
         }
         assert_eq!(R::InFault.reason(), "in FAULT: run `ndapctl reset` first");
-        // Codes are distinct.
-        let all = [
-            R::NoState,
-            R::InFault,
-            R::Braking,
-            R::Running,
-            R::AlreadyRunning,
-            R::GotoActive,
-            R::NotInFault,
-            R::StateStale,
-            R::RobotStillFaulted,
-            R::ShuttingDown,
-            R::InvalidTarget,
-        ];
+        // Codes and names are distinct, non-zero, and read back.
+        let all = R::ALL;
+        assert_eq!(R::from_code(0), None);
+        assert_eq!(R::from_code(14), None);
         for (i, a) in all.iter().enumerate() {
+            assert_eq!(a.code(), i as u32 + 1, "{a:?}: codes in order");
+            assert_eq!(R::from_code(a.code()), Some(*a));
+            assert!(
+                a.reason().len() <= 127,
+                "{a:?}: fits ControlResponse::message"
+            );
             for b in &all[i + 1..] {
                 assert_ne!(a.code(), b.code());
+                assert_ne!(a.name(), b.name());
             }
         }
     }

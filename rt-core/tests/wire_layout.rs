@@ -107,7 +107,14 @@ fn code_layouts() -> Vec<Layout> {
             episode,
             reserved,
             object_invalid_states,
-            episode_changes
+            episode_changes,
+            rejected_by_reason,
+            servo_system_allocations,
+            servo_pool_allocations,
+            servo_minor_faults,
+            servo_major_faults,
+            stats_resets,
+            stats_window_ns
         }),
         layout!(ControlResponse {
             abi_version,
@@ -115,7 +122,9 @@ fn code_layouts() -> Vec<Layout> {
             seq,
             stamp_ns,
             status,
-            message
+            message,
+            refusal,
+            reserved
         }),
         layout!(SimRequest {
             abi_version,
@@ -222,4 +231,32 @@ fn type_names_are_stable() {
         assert_eq!(SimRequest::type_name(), "ndap::SimRequest");
         assert_eq!(SimResponse::type_name(), "ndap::SimResponse");
     }
+}
+
+#[test]
+fn the_documented_refusal_codes_are_the_codes() {
+    use ndap_rt::supervisor::Refusal;
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/wire.md"))
+        .expect("docs/wire.md exists");
+    let table = doc
+        .split_once("| name | code | refused when |")
+        .expect("docs/wire.md has the refusal-code table")
+        .1;
+    let documented: Vec<(String, u32)> = table
+        .lines()
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            (
+                cells[1].trim_matches('`').to_string(),
+                cells[2].parse().unwrap(),
+            )
+        })
+        .collect();
+    let code: Vec<(String, u32)> = Refusal::ALL
+        .iter()
+        .map(|r| (r.name().to_string(), r.code()))
+        .collect();
+    assert_eq!(documented, code);
 }

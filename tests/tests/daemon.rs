@@ -369,7 +369,7 @@ fn goto_reaches_targets_without_reflex_gantry2() {
 
 // ------------------------------------------------------------ 2. status
 
-const STATUS_FIELDS: [&str; 22] = [
+const STATUS_FIELDS: [&str; 26] = [
     "state",
     "state_code",
     "mode",
@@ -392,6 +392,10 @@ const STATUS_FIELDS: [&str; 22] = [
     "ee_mm",
     "target_mm",
     "mode_switches",
+    "rejected_states_by_reason",
+    "servo_thread",
+    "stats_resets",
+    "stats_window_s",
 ];
 
 const LATENCY_FIELDS: [&str; 5] = ["count", "p50_us", "p99_us", "p999_us", "max_us"];
@@ -477,6 +481,23 @@ fn status_json_is_complete_and_sane() {
     );
     assert_eq!(s1["stale_events"], 0, "{s1}");
     assert_eq!(s1["rejected_states"], 0, "{s1}");
+    assert_eq!(
+        s1["rejected_states_by_reason"],
+        serde_json::json!({"abi_version": 0, "n_joints": 0, "not_finite": 0, "out_of_range": 0, "seq_regressed": 0}),
+        "{s1}"
+    );
+    // The servo thread's memory: no system allocation, one pool cell per
+    // published command (iceoryx2's), and its page faults are known.
+    let servo = &s1["servo_thread"];
+    assert_eq!(servo["system_allocations"], 0, "{s1}");
+    let pool = u64_field(servo, "pool_allocations");
+    assert!(
+        pool.abs_diff(published) <= 2,
+        "pool allocations {pool} for {published} commands: {s1}"
+    );
+    u64_field(servo, "minor_page_faults");
+    u64_field(servo, "major_page_faults");
+    assert_eq!(s1["stats_resets"], 0, "{s1}");
     assert_eq!(s1["last_fault"], 0, "{s1}");
     assert_eq!(s1["last_fault_reason"], "", "{s1}");
     assert_eq!(s1["robot_fault"], "none", "{s1}");
@@ -504,6 +525,41 @@ fn status_json_is_complete_and_sane() {
     assert!(out.stdout.contains("IDLE"), "{}", out.text());
     assert!(out.stdout.contains("wake-up latency"), "{}", out.text());
     assert!(out.stdout.contains(&rig.instance), "{}", out.text());
+    assert!(
+        out.stdout.contains("servo thread     0 system"),
+        "{}",
+        out.text()
+    );
+
+    // `stats --reset` prints the window that ends and starts a new one.
+    let out = rig.ctl(&["stats", "--reset", "--json"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    let ended: Value = serde_json::from_str(&out.stdout).expect("stats --json is JSON");
+    assert_eq!(ended["reset"], true, "{ended}");
+    assert_eq!(ended["resets"], 0, "the window that ended: {ended}");
+    let before_reset = u64_field(&ended["wakeup_latency"], "count");
+    assert!(before_reset >= cycles1, "{ended}");
+    let out = rig.ctl(&["stats", "--json"]);
+    assert_eq!(out.code, 0, "{}", out.text());
+    let fresh: Value = serde_json::from_str(&out.stdout).expect("stats --json is JSON");
+    assert_eq!(fresh["resets"], 1, "{fresh}");
+    assert!(
+        f64_field(&fresh, "window_s") < f64_field(&fresh, "uptime_s"),
+        "{fresh}"
+    );
+    let s3 = rig.status();
+    let since = u64_field(&s3["wakeup_latency"], "count");
+    assert!(
+        since < u64_field(&s3, "cycles") - cycles1,
+        "the histogram started over: {since} samples after the reset, {s3}"
+    );
+    assert_eq!(s3["stats_resets"], 1, "{s3}");
+    let out = rig.ctl(&["stats"]);
+    assert!(
+        out.stdout.contains("since the last reset"),
+        "{}",
+        out.text()
+    );
     assert_no_arm_stop(&states, &rig);
 }
 
@@ -569,9 +625,26 @@ fn simulator_crash_faults_silences_commands_and_reset_recovers() {
     let out = rig.ctl(&["goto", "200", "200"]);
     assert_eq!(out.code, 5, "goto in FAULT:\n{}", out.text());
     assert!(out.stderr.contains("reset"), "{}", out.text());
+    assert!(
+        out.stderr
+            .contains("refused (in_fault, reason 2): in FAULT: run `ndapctl reset` first"),
+        "the reason's name, code and text: {}",
+        out.text()
+    );
     let out = rig.ctl(&["reset"]);
     assert_eq!(out.code, 5, "reset without a state stream:\n{}", out.text());
     assert!(out.stderr.contains("stale"), "{}", out.text());
+    assert!(
+        out.stderr.contains("(state_stale, reason 8)"),
+        "{}",
+        out.text()
+    );
+    // The daemon's log names the refusals too (it drains asynchronously).
+    common::wait_until(WAIT, "the refusal logged", || {
+        rig.logs()
+            .contains("request refused (state_stale, reason 8)")
+            .then_some(())
+    });
 
     // A new simulator: fresh state, but still FAULT (auto_recover = false).
     rig.sim = None;

@@ -747,6 +747,8 @@ struct Corruption {
     kind: u32,
     name: &'static str,
     logged: &'static str,
+    /// Its key in `status --json`'s `rejected_states_by_reason`.
+    reason: &'static str,
 }
 
 const CORRUPTIONS: [Corruption; 5] = [
@@ -754,26 +756,31 @@ const CORRUPTIONS: [Corruption; 5] = [
         kind: sim_fault::NAN,
         name: "NaN joint position",
         logged: "state rejected: q[0] is not finite",
+        reason: "not_finite",
     },
     Corruption {
         kind: sim_fault::INF,
         name: "+Inf joint position",
         logged: "state rejected: q[0] is not finite",
+        reason: "not_finite",
     },
     Corruption {
         kind: sim_fault::OUT_OF_RANGE,
         name: "huge (1e9, finite) joint position",
         logged: "state rejected: q[0] = 1000000000 is outside",
+        reason: "out_of_range",
     },
     Corruption {
         kind: sim_fault::BAD_ABI,
         name: "wrong abi_version",
         logged: "state rejected: abi_version is 1001, this build speaks 1",
+        reason: "abi_version",
     },
     Corruption {
         kind: sim_fault::REPLAY,
         name: "regressed sequence (a replayed older state)",
         logged: "is older than the last accepted",
+        reason: "seq_regressed",
     },
 ];
 
@@ -805,6 +812,24 @@ fn corrupt_states_are_rejected_counted_and_never_reach_a_command() {
         std::thread::sleep(Duration::from_millis(20));
         let after = rig.status();
         let rejected = u64_field(&after, "rejected_states") - u64_field(&before, "rejected_states");
+        // All of them for this fault's reason, none for another.
+        let by_reason =
+            |s: &serde_json::Value, r: &str| u64_field(&s["rejected_states_by_reason"], r);
+        for r in [
+            "abi_version",
+            "n_joints",
+            "not_finite",
+            "out_of_range",
+            "seq_regressed",
+        ] {
+            let want = if r == c.reason { rejected } else { 0 };
+            assert_eq!(
+                by_reason(&after, r) - by_reason(&before, r),
+                want,
+                "{}: rejected_states_by_reason.{r}:\n{before}\n{after}",
+                c.name
+            );
+        }
         assert!(
             (1..=SHORT).contains(&rejected),
             "{}: {rejected} states rejected, expected 1..={SHORT}:\n{before}\n{after}{}",

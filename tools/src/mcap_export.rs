@@ -21,6 +21,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions, Writer};
 use ndap_config::{Config, TaskName};
 use ndap_models::planner::PlanMode;
+use ndap_rt::recorder::outcome::RequestOutcome;
 use ndap_rt::recorder::{self, CycleRecord, Dump, flags, outcome};
 use ndap_rt::supervisor::SupervisorState;
 use ndap_rt::task::{Pose2, insertt, pusht};
@@ -239,12 +240,12 @@ pub fn check_fields(bytes: &[u8], dump: &Dump) -> Result<(), String> {
                     "3 goto, 4 hold, 5 start, 6 stop, 7 reset",
                 );
             }
-            if q.result > outcome::REFUSED {
+            if outcome::request_outcome(q.result).is_none() {
                 return bad(
                     at + 4,
                     &field(&format!("requests[{i}].result")),
                     q.result.to_string(),
-                    "0 ok, 1 refused",
+                    "0 ok, 1..=13 the refusal's code",
                 );
             }
         }
@@ -1180,6 +1181,19 @@ pub fn write_mcap<W: Write + Seek>(
         // Inputs, in the canonical order the controller applied them.
         for q in &r.requests[..(r.n_requests as usize).min(recorder::MAX_REQUESTS)] {
             let ok = q.result == outcome::OK;
+            let verdict = match outcome::request_outcome(q.result) {
+                Some(RequestOutcome::Accepted) => "accepted".to_string(),
+                Some(RequestOutcome::Refused(refusal)) => format!(
+                    "refused ({}, reason {}): {}",
+                    refusal.name(),
+                    refusal.code(),
+                    refusal.reason()
+                ),
+                // check_fields let no other code through.
+                Some(RequestOutcome::RefusedUnrecorded) | None => {
+                    "refused (the reason is not recorded in this file's version)".into()
+                }
+            };
             if ok && q.op == control_op::GOTO {
                 goto = Some([q.x, q.y]);
             }
@@ -1191,10 +1205,7 @@ pub fn write_mcap<W: Write + Seek>(
             sink.log(
                 t,
                 if ok { level::INFO } else { level::WARNING },
-                &format!(
-                    "cycle {c}: request {what} {}",
-                    if ok { "accepted" } else { "refused" }
-                ),
+                &format!("cycle {c}: request {what} {verdict}"),
             )?;
         }
         if r.requests_dropped > 0 {

@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use ndap_daemon::client::{ClientError, ControlClient};
 use ndap_daemon::status_text;
+use ndap_rt::supervisor::Refusal;
 use ndap_rt::wire::{ControlRequest, ControlResponse, control_op, control_result};
 use std::time::Duration;
 
@@ -39,6 +40,10 @@ enum Command {
     Stats {
         #[arg(long)]
         json: bool,
+        /// Print the statistics, then start them over (wake-up latency,
+        /// cycle time, planner latency, overruns).
+        #[arg(long)]
+        reset: bool,
     },
     /// Move the pusher to (X, Y) mm in the table frame.
     Goto { x_mm: f64, y_mm: f64 },
@@ -102,7 +107,8 @@ fn main() {
     let instance = args.instance.as_deref().unwrap_or("default");
     let mut request = ControlRequest::new(match &args.command {
         Command::Status { .. } => control_op::STATUS,
-        Command::Stats { .. } => control_op::STATS,
+        Command::Stats { reset: false, .. } => control_op::STATS,
+        Command::Stats { reset: true, .. } => control_op::RESET_STATS,
         Command::Goto { .. } => control_op::GOTO,
         Command::Hold => control_op::HOLD,
         Command::Start { .. } => control_op::START,
@@ -131,10 +137,7 @@ fn main() {
     match response.result {
         control_result::OK => {}
         control_result::INVALID_ARGUMENT => fail(EXIT_INVALID, response.message.as_str()),
-        control_result::REFUSED => fail(
-            EXIT_REFUSED,
-            &format!("refused: {}", response.message.as_str()),
-        ),
+        control_result::REFUSED => fail(EXIT_REFUSED, &refused_text(&response)),
         _ => fail(1, &format!("unsupported: {}", response.message.as_str())),
     }
     match &args.command {
@@ -142,15 +145,38 @@ fn main() {
         Command::Status { json: false } => {
             println!("{}", status_text::to_text(instance, &response.status))
         }
-        Command::Stats { json: true } => println!("{}", status_text::stats_json(&response.status)),
-        Command::Stats { json: false } => {
-            println!("{}", status_text::stats_text(instance, &response.status))
+        Command::Stats { json: true, reset } => {
+            let mut j = status_text::stats_json(&response.status);
+            if *reset {
+                j["reset"] = true.into();
+            }
+            println!("{j}")
+        }
+        Command::Stats { json: false, reset } => {
+            println!("{}", status_text::stats_text(instance, &response.status));
+            if *reset {
+                println!("(statistics reset: a new window starts now)");
+            }
         }
         Command::Dump => println!("dumped: {}", response.message.as_str()),
         _ => println!(
             "ok: {}",
             ndap_daemon::control::state_name(response.status.supervisor_state)
         ),
+    }
+}
+
+/// A refusal as ndapctl prints it: the reason's name and code, then its
+/// text, e.g. "refused (in_fault, reason 2): in FAULT: run `ndapctl reset`
+/// first". A refusal of the daemon's own (no code) has the text only.
+fn refused_text(response: &ControlResponse) -> String {
+    let text = response.message.as_str();
+    match Refusal::from_code(response.refusal) {
+        Some(r) => format!("refused ({}, reason {}): {text}", r.name(), r.code()),
+        None if response.refusal != 0 => {
+            format!("refused (reason {}): {text}", response.refusal)
+        }
+        None => format!("refused: {text}"),
     }
 }
 

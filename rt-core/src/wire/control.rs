@@ -1,5 +1,14 @@
-use super::{ABI_VERSION, FixedText};
+use super::{FixedText, WIRE_ERROR_KINDS};
 use iceoryx2::prelude::ZeroCopySend;
+
+/// Version of the control messages ([`ControlRequest`], [`ControlResponse`]
+/// and the [`StatusSnapshot`] inside it), carried in their `abi_version`.
+/// Separate from [`super::ABI_VERSION`], which the robot and simulator
+/// streams carry: a change between ndapctl and ndapd does not make every
+/// robot driver change too. Version 2 adds the refusal code, the
+/// rejected states by reason, the servo thread's allocation and page-fault
+/// counters and the statistics window (docs/wire.md).
+pub const CONTROL_ABI_VERSION: u32 = 2;
 
 /// What a [`ControlRequest`] asks the daemon to do.
 pub mod control_op {
@@ -15,6 +24,9 @@ pub mod control_op {
     pub const RESET: u32 = 7;
     /// Write the flight recorder to a file.
     pub const DUMP: u32 = 8;
+    /// Start the timing statistics over (`ndapctl stats --reset`); the
+    /// reply carries the status of the window that ended.
+    pub const RESET_STATS: u32 = 9;
 }
 
 /// Result codes of a [`ControlResponse`].
@@ -48,7 +60,7 @@ pub struct ControlRequest {
 impl ControlRequest {
     pub fn new(op: u32) -> Self {
         Self {
-            abi_version: ABI_VERSION,
+            abi_version: CONTROL_ABI_VERSION,
             op,
             seq: 0,
             stamp_ns: super::monotonic_ns(),
@@ -119,6 +131,24 @@ pub struct StatusSnapshot {
     /// Changes of the robot's `episode` seen (each resynchronised the
     /// trajectory to the measured joints).
     pub episode_changes: u64,
+    /// `rejected_states` by reason: index `code - 1` of
+    /// [`super::WireError::code`] (names in [`super::WIRE_ERROR_NAMES`]).
+    pub rejected_by_reason: [u64; WIRE_ERROR_KINDS],
+    /// The servo thread's allocations since its loop started: from the
+    /// system allocator (the real-time rule says 0), and from the
+    /// real-time pool (`ndap_rt::rt_alloc`; iceoryx2's one cell per
+    /// published command). 0 where the process does not install the
+    /// counting allocator.
+    pub servo_system_allocations: u64,
+    pub servo_pool_allocations: u64,
+    /// The servo thread's minor and major page faults since its loop
+    /// started (u64::MAX: not known, e.g. no servo thread yet).
+    pub servo_minor_faults: u64,
+    pub servo_major_faults: u64,
+    /// Times the timing statistics were started over (`RESET_STATS`), and
+    /// how long the current window is, ns (the uptime until a reset).
+    pub stats_resets: u64,
+    pub stats_window_ns: u64,
 }
 
 /// Bits of [`StatusSnapshot::run_blockers`]: a precondition of RUN that the
@@ -170,17 +200,24 @@ pub struct ControlResponse {
     pub status: StatusSnapshot,
     /// Human-readable detail: what was refused and why.
     pub message: FixedText<128>,
+    /// With `result` = REFUSED by the controller: the refusal's code
+    /// (`ndap_rt::supervisor::Refusal::code`, 1..=13); 0 otherwise (also
+    /// for a refusal of the daemon's own, e.g. a full request queue).
+    pub refusal: u32,
+    pub reserved: u32,
 }
 
 impl ControlResponse {
     pub fn new(seq: u64, result: u32, message: &str, status: StatusSnapshot) -> Self {
         Self {
-            abi_version: ABI_VERSION,
+            abi_version: CONTROL_ABI_VERSION,
             result,
             seq,
             stamp_ns: super::monotonic_ns(),
             status,
             message: FixedText::new(message),
+            refusal: 0,
+            reserved: 0,
         }
     }
 }

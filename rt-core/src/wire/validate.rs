@@ -36,8 +36,27 @@ pub enum WireError {
     SequenceRegressed { got: u64, last: u64 },
 }
 
+/// Kinds of [`WireError`]: [`WireError::code`] runs 1..=`WIRE_ERROR_KINDS`.
+pub const WIRE_ERROR_KINDS: usize = 5;
+
+/// [`WireError::name`] of each code, at index `code - 1` (the finding
+/// names `ndapctl check-driver` uses for the same rules).
+pub const WIRE_ERROR_NAMES: [&str; WIRE_ERROR_KINDS] = [
+    "abi_version",
+    "n_joints",
+    "not_finite",
+    "out_of_range",
+    "seq_regressed",
+];
+
 impl WireError {
-    /// A stable small code for counters and fixed-size event records.
+    /// A stable identifier of the kind, e.g. `not_finite`.
+    pub fn name(&self) -> &'static str {
+        WIRE_ERROR_NAMES[self.code() as usize - 1]
+    }
+
+    /// A stable small code (1..=[`WIRE_ERROR_KINDS`]) for counters and
+    /// fixed-size event records.
     pub fn code(&self) -> u32 {
         match self {
             WireError::AbiVersion { .. } => 1,

@@ -2,23 +2,14 @@
 //! resident memory, read from /proc, so they can be measured for a process
 //! the benchmark did not build (ndapd as it runs in production).
 
+use ndap_daemon::rt_setup::page_faults_in_stat as faults_in;
+
 /// Minor and major page faults of one thread (`/proc/<pid>/task/<tid>/stat`).
-pub fn thread_faults(pid: u32, tid: u32) -> Option<(u64, u64)> {
-    faults_in(&std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")).ok()?)
-}
+pub use ndap_daemon::rt_setup::thread_page_faults_of as thread_faults;
 
 /// Minor and major page faults of a whole process (`/proc/<pid>/stat`).
 pub fn process_faults(pid: u32) -> Option<(u64, u64)> {
     faults_in(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)
-}
-
-/// Fields 10 (minflt) and 12 (majflt) of a stat line. The command name
-/// (field 2) is in parentheses and may hold spaces, so counting starts
-/// after its closing parenthesis, at field 3.
-fn faults_in(stat: &str) -> Option<(u64, u64)> {
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    Some((f.get(7)?.parse().ok()?, f.get(9)?.parse().ok()?))
 }
 
 /// The thread of `pid` named `name` (`/proc/<pid>/task/*/comm`).

@@ -304,7 +304,7 @@ pub enum Refusal {
     InvalidTarget,
     /// START while the newest accepted state has `object_valid = 0`: RUN
     /// would hold still, since the planner only runs on a valid pose.
-    /// Refused by the controller (`daemon/src/controller.rs`), which knows
+    /// Refused by the controller (`daemon/src/controller/mod.rs`), which knows
     /// the state; [`Supervisor::handle_request`] never returns it.
     NoObjectPose,
 }

@@ -1130,7 +1130,7 @@ pub fn write_mcap<W: Write + Seek>(
 
     let pusher_radius_m = config.sim.physics.pusher_radius_mm * 1e-3;
     // The commanded target is not in a record: rebuilt as the controller
-    // computes it (daemon/src/controller.rs `run_target`): a taken chunk's
+    // computes it (daemon/src/controller/mod.rs `run_target`): a taken chunk's
     // step (periods since it was taken / periods per planner step) in RUN,
     // the last accepted GOTO target in GOTO. A window that starts mid-run
     // has none until its first chunk or GOTO.

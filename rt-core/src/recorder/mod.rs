@@ -178,7 +178,7 @@ impl Default for CycleRecord {
 }
 
 /// Bytes a controller checkpoint may take. Its content is the
-/// controller's business (daemon/src/controller.rs, documented in
+/// controller's business (daemon/src/controller/checkpoint.rs, documented in
 /// docs/flight-recorder.md); the recorder only stores and files it.
 pub const CHECKPOINT_BYTES: usize = 4096;
 

@@ -19,7 +19,9 @@
 
 mod common;
 
-use common::{Bus, CtlOutput, NDAP_SIM, NDAPD, Proc, SimClient, StateWatch, TempDir, WAIT};
+use common::{
+    Bus, CommandListener, CtlOutput, NDAP_SIM, NDAPD, Proc, SimClient, StateWatch, TempDir, WAIT,
+};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
@@ -30,9 +32,7 @@ use ndap_rt::wire::{
     sim_fault, status, validate_command,
 };
 use serde_json::Value;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// `safety.stale_cycles` for these tests: 500 ms at 1 kHz. Long enough that
@@ -336,53 +336,25 @@ fn wait_until_tick(sim: &mut SimClient, tick: u64) {
 /// Every JointCommand sample seen on an instance, with its arrival time.
 struct CommandTape {
     tape: Arc<Mutex<Vec<(Instant, JointCommand)>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    _listener: CommandListener,
 }
 
 impl CommandTape {
     fn start(instance: &str) -> CommandTape {
         let tape = Arc::new(Mutex::new(Vec::with_capacity(100_000)));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let thread = {
-            let (tape, stop, instance) = (tape.clone(), stop.clone(), instance.to_string());
-            std::thread::spawn(move || {
-                let node = ipc::node("ndap-e2e-tape").expect("create an iceoryx2 node");
-                let sub = ipc::command_service(&node, &instance)
-                    .expect("command service")
-                    .subscriber_builder()
-                    .buffer_size(1)
-                    .create()
-                    .expect("command subscriber");
-                let event = ipc::command_event_service(&node, &instance)
-                    .expect("command event")
-                    .listener_builder()
-                    .create()
-                    .expect("command listener");
-                let _ = ready_tx.send(());
-                while !stop.load(Ordering::Relaxed) {
-                    let mut got = false;
-                    while let Ok(Some(sample)) = sub.receive() {
-                        got = true;
-                        let c = *sample.payload();
-                        tape.lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .push((Instant::now(), c));
-                    }
-                    if !got {
-                        let _ = event.timed_wait(|_| {}, Duration::from_millis(2));
-                    }
-                }
-            })
-        };
-        ready_rx
-            .recv_timeout(WAIT)
-            .expect("the command tape subscribes");
+        let shared = tape.clone();
+        let listener = CommandListener::start(
+            instance,
+            "ndap-e2e-tape",
+            Duration::from_millis(2),
+            move |batch| {
+                let mut t = shared.lock().unwrap_or_else(|p| p.into_inner());
+                t.extend(batch.iter().map(|&c| (Instant::now(), c)));
+            },
+        );
         CommandTape {
             tape,
-            stop,
-            thread: Some(thread),
+            _listener: listener,
         }
     }
 
@@ -402,15 +374,6 @@ impl CommandTape {
             .unwrap_or_else(|p| p.into_inner())
             .last()
             .copied()
-    }
-}
-
-impl Drop for CommandTape {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 

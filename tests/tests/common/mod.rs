@@ -1003,24 +1003,29 @@ pub struct CommandLog {
     pub braking: u64,
 }
 
-/// A background thread subscribed to `ndap/<instance>/command` that keeps
-/// a [`CommandLog`] (as a logger or a second robot driver would listen).
-pub struct CommandWatch {
-    log: Arc<Mutex<CommandLog>>,
+/// A background thread on its own iceoryx2 node, subscribed to
+/// `ndap/<instance>/command` (as a logger or a second robot driver would
+/// listen): each poll drains the samples that arrived and hands them to
+/// `on_commands`, oldest first; a poll that found none waits up to `idle`
+/// on the command event. Returns once subscribed; stops when dropped.
+pub struct CommandListener {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
 
-impl CommandWatch {
-    /// Subscribes (on its own thread and node) and returns once subscribed.
-    pub fn start(instance: &str) -> CommandWatch {
-        let log = Arc::new(Mutex::new(CommandLog::default()));
+impl CommandListener {
+    pub fn start(
+        instance: &str,
+        node_name: &'static str,
+        idle: Duration,
+        mut on_commands: impl FnMut(&[JointCommand]) + Send + 'static,
+    ) -> CommandListener {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let thread = {
-            let (log, stop, instance) = (log.clone(), stop.clone(), instance.to_string());
+            let (stop, instance) = (stop.clone(), instance.to_string());
             std::thread::spawn(move || {
-                let node = ipc::node("ndap-e2e-commands").expect("create an iceoryx2 node");
+                let node = ipc::node(node_name).expect("create an iceoryx2 node");
                 let sub = ipc::command_service(&node, &instance)
                     .expect("command service")
                     .subscriber_builder()
@@ -1033,48 +1038,73 @@ impl CommandWatch {
                     .create()
                     .expect("command listener");
                 let _ = ready_tx.send(());
+                let mut batch = Vec::new();
                 while !stop.load(Ordering::Relaxed) {
-                    let mut newest = None;
+                    batch.clear();
                     while let Ok(Some(sample)) = sub.receive() {
-                        newest = Some(*sample.payload());
+                        batch.push(*sample.payload());
                     }
-                    match newest {
-                        Some(c) => {
-                            let mut l = log.lock().unwrap_or_else(|p| p.into_inner());
-                            l.received += 1;
-                            l.last = Some(c);
-                            l.last_at = Some(Instant::now());
-                            if c.mode_flags & wire::mode::BRAKING != 0 {
-                                l.braking += 1;
-                            }
-                        }
-                        None => {
-                            let _ = event.timed_wait(|_| {}, Duration::from_millis(5));
-                        }
+                    if batch.is_empty() {
+                        let _ = event.timed_wait(|_| {}, idle);
+                    } else {
+                        on_commands(&batch);
                     }
                 }
             })
         };
         ready_rx
             .recv_timeout(WAIT)
-            .expect("the command watcher subscribes");
-        CommandWatch {
-            log,
+            .unwrap_or_else(|_| panic!("{node_name}: the command listener subscribes"));
+        CommandListener {
             stop,
             thread: Some(thread),
         }
     }
-
-    pub fn log(&self) -> CommandLog {
-        *self.log.lock().unwrap_or_else(|p| p.into_inner())
-    }
 }
 
-impl Drop for CommandWatch {
+impl Drop for CommandListener {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+/// A [`CommandListener`] that keeps a [`CommandLog`] of the newest sample
+/// of each poll.
+pub struct CommandWatch {
+    log: Arc<Mutex<CommandLog>>,
+    _listener: CommandListener,
+}
+
+impl CommandWatch {
+    /// Subscribes (on its own thread and node) and returns once subscribed.
+    pub fn start(instance: &str) -> CommandWatch {
+        let log = Arc::new(Mutex::new(CommandLog::default()));
+        let shared = log.clone();
+        let listener = CommandListener::start(
+            instance,
+            "ndap-e2e-commands",
+            Duration::from_millis(5),
+            move |batch| {
+                let Some(&c) = batch.last() else { return };
+                let mut l = shared.lock().unwrap_or_else(|p| p.into_inner());
+                l.received += 1;
+                l.last = Some(c);
+                l.last_at = Some(Instant::now());
+                if c.mode_flags & wire::mode::BRAKING != 0 {
+                    l.braking += 1;
+                }
+            },
+        );
+        CommandWatch {
+            log,
+            _listener: listener,
+        }
+    }
+
+    pub fn log(&self) -> CommandLog {
+        *self.log.lock().unwrap_or_else(|p| p.into_inner())
     }
 }

@@ -70,6 +70,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         driver,
         chunk,
         clock: PlanClock::new(config.servo_loop.rate_hz, config.planner.rate_hz),
+        stats_resets: 0,
     };
     let lockstep = config.servo_loop.trigger == Trigger::Lockstep;
     let (mut inline_planner, thread_planner) = if lockstep {

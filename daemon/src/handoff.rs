@@ -25,7 +25,7 @@ use core::marker::PhantomData;
 use heapless::spsc::{Consumer, Producer, Queue};
 use ndap_rt::plan::{ActionChunk, TaskState};
 use ndap_rt::stats::SharedHistogram;
-use ndap_rt::supervisor::{Request, SupervisorState};
+use ndap_rt::supervisor::{Refusal, Request, SupervisorState};
 use ndap_rt::wire::StatusSnapshot;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering, fence};
 
@@ -153,7 +153,7 @@ pub struct Tagged<T> {
 }
 
 /// The servo thread's answer to a request.
-pub type Reply = Result<(), &'static str>;
+pub type Reply = Result<(), Refusal>;
 
 /// What the servo loop offers the planner, every cycle.
 #[derive(Debug, Clone, Copy, Default)]
@@ -241,6 +241,75 @@ pub struct Shared {
     pub planner_handoffs: AtomicU64,
     pub planner_fallbacks: AtomicU64,
     pub planner_errors: AtomicU64,
+    /// The servo thread's allocation counters and page-fault baseline.
+    pub servo_memory: ServoMemory,
+    /// Timing-statistics resets asked for (`ndapctl stats --reset`): each
+    /// histogram's writer starts it over when this moves past the resets
+    /// it has done (a histogram has one writer).
+    pub stats_reset_requests: AtomicU64,
+}
+
+/// What the servo thread tells about its own memory, in fixed-size
+/// atomics: it stores its allocation counts every cycle (thread-local
+/// reads, no system call), and its thread id and page-fault counts once
+/// when its loop starts. The control thread reads the page faults since
+/// then from /proc, so the servo loop makes no system call for them.
+#[derive(Default)]
+pub struct ServoMemory {
+    /// The servo thread's kernel thread id (0: no loop has started).
+    pub tid: AtomicU32,
+    /// Minor and major page faults of the thread when its loop started.
+    pub minor_faults_at_start: AtomicU64,
+    pub major_faults_at_start: AtomicU64,
+    /// Allocations since the loop started: system allocator, real-time pool.
+    pub system_allocations: AtomicU64,
+    pub pool_allocations: AtomicU64,
+}
+
+impl ServoMemory {
+    /// The fields of a status snapshot this fills: allocations, and page
+    /// faults read from `/proc/self/task/TID/stat` (not on the servo
+    /// thread: this reads a file).
+    pub fn fill_status(&self, s: &mut StatusSnapshot) {
+        s.servo_system_allocations = self.system_allocations.load(Ordering::Relaxed);
+        s.servo_pool_allocations = self.pool_allocations.load(Ordering::Relaxed);
+        let tid = self.tid.load(Ordering::Acquire);
+        let now = (tid != 0)
+            .then(|| crate::rt_setup::thread_page_faults_of(std::process::id(), tid))
+            .flatten();
+        (s.servo_minor_faults, s.servo_major_faults) = match now {
+            Some((minor, major)) => (
+                minor.saturating_sub(self.minor_faults_at_start.load(Ordering::Relaxed)),
+                major.saturating_sub(self.major_faults_at_start.load(Ordering::Relaxed)),
+            ),
+            None => (u64::MAX, u64::MAX),
+        };
+    }
+
+    /// Servo thread, before its loop: the baseline of every counter.
+    pub(crate) fn start(&self) -> (u64, u64) {
+        let (minor, major) = crate::rt_setup::thread_page_faults();
+        self.minor_faults_at_start.store(minor, Ordering::Relaxed);
+        self.major_faults_at_start.store(major, Ordering::Relaxed);
+        self.tid
+            .store(crate::rt_setup::thread_id(), Ordering::Release);
+        (
+            ndap_rt::rt_alloc::thread_system_allocations(),
+            ndap_rt::rt_alloc::thread_pool_allocations(),
+        )
+    }
+
+    /// Servo thread, every cycle: the allocations since `base` (from
+    /// [`Self::start`]).
+    #[inline]
+    pub(crate) fn record(&self, base: (u64, u64)) {
+        let system = ndap_rt::rt_alloc::thread_system_allocations();
+        let pool = ndap_rt::rt_alloc::thread_pool_allocations();
+        self.system_allocations
+            .store(system.wrapping_sub(base.0), Ordering::Relaxed);
+        self.pool_allocations
+            .store(pool.wrapping_sub(base.1), Ordering::Relaxed);
+    }
 }
 
 impl Shared {
@@ -309,6 +378,8 @@ pub fn leak_new() -> Handoff {
         planner_handoffs: AtomicU64::new(0),
         planner_fallbacks: AtomicU64::new(0),
         planner_errors: AtomicU64::new(0),
+        servo_memory: ServoMemory::default(),
+        stats_reset_requests: AtomicU64::new(0),
     }));
     let req: &'static mut Queue<Tagged<Request>, QUEUE> = Box::leak(Box::new(Queue::new()));
     let rep: &'static mut Queue<Tagged<Reply>, QUEUE> = Box::leak(Box::new(Queue::new()));

@@ -237,6 +237,9 @@ pub struct PlannerEnd {
     pub driver: PlannerDriver,
     pub chunk: SeqWriter<'static, ChunkMsg>,
     pub clock: PlanClock,
+    /// `Shared::stats_reset_requests` as last seen (`ndapctl stats
+    /// --reset`); start at 0.
+    pub stats_resets: u64,
 }
 
 impl PlannerEnd {
@@ -245,6 +248,13 @@ impl PlannerEnd {
     pub fn period(&mut self, input: &PlannerInput, shared: &Shared) {
         let started = monotonic_ns();
         let step = self.driver.on_period(input);
+        // `ndapctl stats --reset`: whoever holds this end writes the
+        // planner's histogram, so it starts it over (at its next period).
+        let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
+        if resets != self.stats_resets {
+            self.stats_resets = resets;
+            shared.planner_latency.reset();
+        }
         if step.is_some() {
             shared
                 .planner_latency

@@ -121,6 +121,10 @@ impl ServoPorts {
 pub struct LoopStats {
     pub overruns: u64,
     pub missed_cycles: u64,
+    /// Resets of the timing statistics done, and when the last one was
+    /// (the start-up until then).
+    pub resets: u64,
+    window_ns: u64,
     started_ns: u64,
     window_start_ns: u64,
     window_cycles: u64,
@@ -133,11 +137,22 @@ impl LoopStats {
         Self {
             overruns: 0,
             missed_cycles: 0,
+            resets: 0,
+            window_ns: now,
             started_ns: now,
             window_start_ns: now,
             window_cycles: 0,
             achieved_rate_hz: 0.0,
         }
+    }
+
+    /// Starts the timing statistics over at `now` (the servo thread,
+    /// which writes them; the caller resets the histograms it writes).
+    fn reset(&mut self, resets: u64, now: u64) {
+        self.overruns = 0;
+        self.missed_cycles = 0;
+        self.resets = resets;
+        self.window_ns = now;
     }
 
     fn tick_rate(&mut self, now: u64) {
@@ -204,6 +219,12 @@ pub fn snapshot(
     let stream = controller.stream_counters();
     s.object_invalid_states = stream.object_invalid_states;
     s.episode_changes = stream.episode_changes;
+    s.rejected_by_reason = stream.rejected_by_reason;
+    s.stats_resets = stats.resets;
+    s.stats_window_ns = now_ns.saturating_sub(stats.window_ns);
+    // Filled in by the reader (`ServoMemory::fill_status`).
+    s.servo_minor_faults = u64::MAX;
+    s.servo_major_faults = u64::MAX;
     s
 }
 
@@ -254,6 +275,7 @@ pub fn run(
     let mut cycles = 0u64;
     // The previous cycle's compute time, for the flight recorder.
     let mut prev_compute = 0u64;
+    let alloc_base = shared.servo_memory.start();
     loop {
         // Wake up.
         // Periods since the last cycle: more than 1 only on the clock, when
@@ -348,8 +370,20 @@ pub fn run(
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
         prev_compute = compute;
+        let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
+        if resets != stats.resets {
+            // This thread writes these histograms (and, in lockstep, the
+            // planner's): it starts them over, between two records.
+            shared.wakeup.reset();
+            shared.cycle.reset();
+            if inline_planner.is_some() {
+                shared.planner_latency.reset();
+            }
+            stats.reset(resets, done_ns);
+        }
         shared.wakeup.record(latency);
         shared.cycle.record(compute);
+        shared.servo_memory.record(alloc_base);
         stats.tick_rate(done_ns);
         cycles += 1;
         // The snapshot (counters only, ~320 bytes; the percentiles are the

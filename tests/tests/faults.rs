@@ -19,7 +19,9 @@
 
 mod common;
 
-use common::{Bus, CtlOutput, NDAP_SIM, NDAPD, Proc, SimClient, StateWatch, TempDir, WAIT};
+use common::{
+    Bus, CommandListener, CtlOutput, NDAP_SIM, NDAPD, Proc, SimClient, StateWatch, TempDir, WAIT,
+};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
@@ -30,9 +32,7 @@ use ndap_rt::wire::{
     sim_fault, status, validate_command,
 };
 use serde_json::Value;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// `safety.stale_cycles` for these tests: 500 ms at 1 kHz. Long enough that
@@ -336,53 +336,25 @@ fn wait_until_tick(sim: &mut SimClient, tick: u64) {
 /// Every JointCommand sample seen on an instance, with its arrival time.
 struct CommandTape {
     tape: Arc<Mutex<Vec<(Instant, JointCommand)>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    _listener: CommandListener,
 }
 
 impl CommandTape {
     fn start(instance: &str) -> CommandTape {
         let tape = Arc::new(Mutex::new(Vec::with_capacity(100_000)));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let thread = {
-            let (tape, stop, instance) = (tape.clone(), stop.clone(), instance.to_string());
-            std::thread::spawn(move || {
-                let node = ipc::node("ndap-e2e-tape").expect("create an iceoryx2 node");
-                let sub = ipc::command_service(&node, &instance)
-                    .expect("command service")
-                    .subscriber_builder()
-                    .buffer_size(1)
-                    .create()
-                    .expect("command subscriber");
-                let event = ipc::command_event_service(&node, &instance)
-                    .expect("command event")
-                    .listener_builder()
-                    .create()
-                    .expect("command listener");
-                let _ = ready_tx.send(());
-                while !stop.load(Ordering::Relaxed) {
-                    let mut got = false;
-                    while let Ok(Some(sample)) = sub.receive() {
-                        got = true;
-                        let c = *sample.payload();
-                        tape.lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .push((Instant::now(), c));
-                    }
-                    if !got {
-                        let _ = event.timed_wait(|_| {}, Duration::from_millis(2));
-                    }
-                }
-            })
-        };
-        ready_rx
-            .recv_timeout(WAIT)
-            .expect("the command tape subscribes");
+        let shared = tape.clone();
+        let listener = CommandListener::start(
+            instance,
+            "ndap-e2e-tape",
+            Duration::from_millis(2),
+            move |batch| {
+                let mut t = shared.lock().unwrap_or_else(|p| p.into_inner());
+                t.extend(batch.iter().map(|&c| (Instant::now(), c)));
+            },
+        );
         CommandTape {
             tape,
-            stop,
-            thread: Some(thread),
+            _listener: listener,
         }
     }
 
@@ -402,15 +374,6 @@ impl CommandTape {
             .unwrap_or_else(|p| p.into_inner())
             .last()
             .copied()
-    }
-}
-
-impl Drop for CommandTape {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 
@@ -747,6 +710,8 @@ struct Corruption {
     kind: u32,
     name: &'static str,
     logged: &'static str,
+    /// Its key in `status --json`'s `rejected_states_by_reason`.
+    reason: &'static str,
 }
 
 const CORRUPTIONS: [Corruption; 5] = [
@@ -754,26 +719,31 @@ const CORRUPTIONS: [Corruption; 5] = [
         kind: sim_fault::NAN,
         name: "NaN joint position",
         logged: "state rejected: q[0] is not finite",
+        reason: "not_finite",
     },
     Corruption {
         kind: sim_fault::INF,
         name: "+Inf joint position",
         logged: "state rejected: q[0] is not finite",
+        reason: "not_finite",
     },
     Corruption {
         kind: sim_fault::OUT_OF_RANGE,
         name: "huge (1e9, finite) joint position",
         logged: "state rejected: q[0] = 1000000000 is outside",
+        reason: "out_of_range",
     },
     Corruption {
         kind: sim_fault::BAD_ABI,
         name: "wrong abi_version",
         logged: "state rejected: abi_version is 1001, this build speaks 1",
+        reason: "abi_version",
     },
     Corruption {
         kind: sim_fault::REPLAY,
         name: "regressed sequence (a replayed older state)",
         logged: "is older than the last accepted",
+        reason: "seq_regressed",
     },
 ];
 
@@ -805,6 +775,24 @@ fn corrupt_states_are_rejected_counted_and_never_reach_a_command() {
         std::thread::sleep(Duration::from_millis(20));
         let after = rig.status();
         let rejected = u64_field(&after, "rejected_states") - u64_field(&before, "rejected_states");
+        // All of them for this fault's reason, none for another.
+        let by_reason =
+            |s: &serde_json::Value, r: &str| u64_field(&s["rejected_states_by_reason"], r);
+        for r in [
+            "abi_version",
+            "n_joints",
+            "not_finite",
+            "out_of_range",
+            "seq_regressed",
+        ] {
+            let want = if r == c.reason { rejected } else { 0 };
+            assert_eq!(
+                by_reason(&after, r) - by_reason(&before, r),
+                want,
+                "{}: rejected_states_by_reason.{r}:\n{before}\n{after}",
+                c.name
+            );
+        }
         assert!(
             (1..=SHORT).contains(&rejected),
             "{}: {rejected} states rejected, expected 1..={SHORT}:\n{before}\n{after}{}",

@@ -22,6 +22,7 @@ use mcap::{Compression, WriteOptions, Writer};
 use ndap_config::{Config, TaskName};
 use ndap_models::planner::PlanMode;
 use ndap_rt::plan::MAX_CHUNK;
+use ndap_rt::recorder::outcome::RequestOutcome;
 use ndap_rt::recorder::{self, CycleRecord, Dump, flags, outcome};
 use ndap_rt::supervisor::SupervisorState;
 use ndap_rt::task::{Pose2, insertt, pusht};
@@ -240,12 +241,12 @@ pub fn check_fields(bytes: &[u8], dump: &Dump) -> Result<(), String> {
                     "3 goto, 4 hold, 5 start, 6 stop, 7 reset",
                 );
             }
-            if q.result > outcome::REFUSED {
+            if outcome::request_outcome(q.result).is_none() {
                 return bad(
                     at + 4,
                     &field(&format!("requests[{i}].result")),
                     q.result.to_string(),
-                    "0 ok, 1 refused",
+                    "0 ok, 1..=13 the refusal's code",
                 );
             }
         }
@@ -1128,7 +1129,7 @@ pub fn write_mcap<W: Write + Seek>(
 
     let pusher_radius_m = config.sim.physics.pusher_radius_mm * 1e-3;
     // The commanded target is not in a record: rebuilt as the controller
-    // computes it (daemon/src/controller.rs `run_target`): a taken chunk's
+    // computes it (daemon/src/controller/mod.rs `run_target`): a taken chunk's
     // step (periods since it was taken / periods per planner step) in RUN,
     // the last accepted GOTO target in GOTO. A window that starts mid-run
     // has none until its first chunk or GOTO.
@@ -1179,6 +1180,19 @@ pub fn write_mcap<W: Write + Seek>(
         // Inputs, in the canonical order the controller applied them.
         for q in &r.requests[..(r.n_requests as usize).min(recorder::MAX_REQUESTS)] {
             let ok = q.result == outcome::OK;
+            let verdict = match outcome::request_outcome(q.result) {
+                Some(RequestOutcome::Accepted) => "accepted".to_string(),
+                Some(RequestOutcome::Refused(refusal)) => format!(
+                    "refused ({}, reason {}): {}",
+                    refusal.name(),
+                    refusal.code(),
+                    refusal.reason()
+                ),
+                // check_fields let no other code through.
+                Some(RequestOutcome::RefusedUnrecorded) | None => {
+                    "refused (the reason is not recorded in this file's version)".into()
+                }
+            };
             if ok && q.op == control_op::GOTO {
                 goto = Some([q.x, q.y]);
             }
@@ -1190,10 +1204,7 @@ pub fn write_mcap<W: Write + Seek>(
             sink.log(
                 t,
                 if ok { level::INFO } else { level::WARNING },
-                &format!(
-                    "cycle {c}: request {what} {}",
-                    if ok { "accepted" } else { "refused" }
-                ),
+                &format!("cycle {c}: request {what} {verdict}"),
             )?;
         }
         if r.requests_dropped > 0 {

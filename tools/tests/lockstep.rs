@@ -207,6 +207,7 @@ fn daemon_path_episode(
         driver: PlannerDriver::new(planner).with_episode_seed(seed),
         chunk,
         clock: PlanClock::new(config.servo_loop.rate_hz, config.planner.rate_hz),
+        stats_resets: 0,
     };
     let mut inbox = ChunkInbox::default();
     // One servo cycle as `servo::run` has it: the hand-off, the cycle, the

@@ -1,420 +1,21 @@
-//! Flight recorder: a preallocated ring of the last N servo cycles, and the
-//! dump file it is written to (format: docs/flight-recorder.md).
-//!
-//! - [`Ring`]: single writer (the servo thread), any number of readers (the
-//!   dumper, off the real-time path). Every slot carries its own sequence
-//!   word, so the writer never waits and a reader detects a slot that was
-//!   overwritten (or half-written) while it copied it, and drops it.
-//! - [`CycleRecord`]: everything one controller cycle depended on (the
-//!   received state, operator requests, the planner's chunk, source changes,
-//!   the exit request) and what it produced (command, supervisor state),
-//!   plus its timings.
-//! - [`write_dump`] / [`read_dump`]: a header (magic, version, profile,
-//!   rate, the config text and its hash) and fixed-size little-endian
-//!   records, encoded field by field (no in-memory layout, no padding),
-//!   then the controller [`Checkpoint`]s that fall inside the window.
-//! - [`Checkpoint`]: the controller's whole state before a cycle, as
-//!   opaque bytes (the controller defines their content), written into a
-//!   second, smaller ring every [`FlightRecorder::checkpoint_every`]
-//!   cycles, so that a window that starts mid-run can still be replayed
-//!   from its first checkpoint on.
+//! The flight recorder's dump file (format: docs/flight-recorder.md): a
+//! header, fixed-size little-endian records encoded field by field, then
+//! the checkpoints inside the window. Off the real-time path.
 
+use super::{CHECKPOINT_BYTES, Checkpoint, CycleRecord, bytes_hash, outcome};
 use crate::codec::{Decoder, Sink};
-use crate::plan::MAX_CHUNK;
 use crate::wire::{JointCommand, MAX_JOINTS, RobotState};
-use core::cell::UnsafeCell;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering, fence};
-
-/// Operator requests kept per cycle (between two cycles; more are counted
-/// in `requests_dropped`, and such a record cannot be replayed).
-pub const MAX_REQUESTS: usize = 4;
-
-/// Bits of [`CycleRecord::flags`].
-pub mod flags {
-    /// `state` holds a state that arrived for this cycle (else none came).
-    pub const STATE_RECEIVED: u32 = 1 << 0;
-    /// A new publisher appeared on the state service before this cycle.
-    pub const SOURCE_CHANGED: u32 = 1 << 1;
-    /// The exit request (SIGTERM) was handed to the controller.
-    pub const EXIT_REQUESTED: u32 = 1 << 2;
-    /// A planner chunk was offered (`chunk_*`, result in `chunk_result`).
-    pub const CHUNK_OFFERED: u32 = 1 << 3;
-    /// The cycle produced a command (`command` is valid).
-    pub const COMMAND: u32 = 1 << 4;
-    /// The caller handed inputs over in another order than the canonical
-    /// one (requests, source change, exit, chunk): replay would apply them
-    /// in the canonical order, so it refuses such a record.
-    pub const ORDER_VIOLATED: u32 = 1 << 5;
-}
-
-/// Result codes of a recorded request or chunk.
-pub mod outcome {
-    pub const OK: u32 = 0;
-    /// Request refused by the supervisor.
-    pub const REFUSED: u32 = 1;
-    /// Chunk refused: not in RUN.
-    pub const CHUNK_NOT_RUNNING: u32 = 2;
-    /// Chunk refused: empty, too long, not finite or off the table.
-    pub const CHUNK_INVALID: u32 = 3;
-}
-
-/// One operator request, as `control_op` code (GOTO=3, HOLD=4, START=5,
-/// STOP=6, RESET=7) with its GOTO target, and its outcome.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct RecordedRequest {
-    pub op: u32,
-    pub result: u32,
-    pub x: f64,
-    pub y: f64,
-}
-
-/// One servo cycle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CycleRecord {
-    /// The controller's cycle index (0 = the first cycle after start-up).
-    pub cycle: u64,
-    /// CLOCK_MONOTONIC at wake-up, the wake-up latency, and the compute time
-    /// of the previous cycle, ns (diagnostic: the controller reads no clock).
-    pub wake_ns: u64,
-    pub latency_ns: u64,
-    pub prev_compute_ns: u64,
-    /// See [`flags`].
-    pub flags: u32,
-    /// Supervisor state code after the cycle.
-    pub supervisor_state: u32,
-    pub n_requests: u32,
-    pub requests_dropped: u32,
-    /// See [`outcome`]; valid with [`flags::CHUNK_OFFERED`].
-    pub chunk_result: u32,
-    pub chunk_len: u32,
-    /// Requests applied since the previous cycle, oldest first.
-    pub requests: [RecordedRequest; MAX_REQUESTS],
-    pub chunk_targets_m: [[f64; 2]; MAX_CHUNK],
-    pub state: RobotState,
-    pub command: JointCommand,
-    /// Control periods since the previous cycle (1 on time; more when the
-    /// loop woke late or overran): the controller advanced its trajectory,
-    /// chunk schedule and command numbering by this much. Version 1 and 2
-    /// files, whose controllers always advanced by one, read as 1.
-    pub periods: u32,
-}
-
-impl CycleRecord {
-    pub const fn zeroed() -> Self {
-        Self {
-            cycle: 0,
-            wake_ns: 0,
-            latency_ns: 0,
-            prev_compute_ns: 0,
-            flags: 0,
-            supervisor_state: 0,
-            n_requests: 0,
-            requests_dropped: 0,
-            chunk_result: 0,
-            chunk_len: 0,
-            requests: [RecordedRequest {
-                op: 0,
-                result: 0,
-                x: 0.0,
-                y: 0.0,
-            }; MAX_REQUESTS],
-            chunk_targets_m: [[0.0; 2]; MAX_CHUNK],
-            state: RobotState::zeroed(),
-            command: JointCommand::zeroed(),
-            periods: 1,
-        }
-    }
-
-    pub fn has(&self, flag: u32) -> bool {
-        self.flags & flag != 0
-    }
-}
-
-impl Default for CycleRecord {
-    fn default() -> Self {
-        Self::zeroed()
-    }
-}
-
-// ---------------------------------------------------------------------------
-// The ring.
-
-struct Slot<T> {
-    /// `2·i + 1` while record `i` is being written, `2·i + 2` once it is.
-    seq: AtomicU64,
-    value: UnsafeCell<T>,
-}
-
-/// Single-writer ring of the last `capacity` values, all slots allocated
-/// and written (so touched) at construction.
-pub struct Ring<T: Copy> {
-    slots: Box<[Slot<T>]>,
-    /// Values written so far (the next value's index).
-    written: AtomicU64,
-}
-
-// SAFETY: one writer by contract ([`RecordWriter`] enforces it for the
-// flight recorder); readers copy a slot out and discard it unless its
-// sequence word was the expected, even one before and after the copy.
-unsafe impl<T: Copy + Send> Sync for Ring<T> {}
-
-/// What a reader got: the contiguous newest window it could copy intact.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Window<T> {
-    pub values: Vec<T>,
-    /// Index (in write order) of `values[0]`.
-    pub first_index: u64,
-    /// Values of the window the writer overwrote (or was writing) while
-    /// they were copied: dropped from the front.
-    pub dropped: u64,
-}
-
-impl<T: Copy> Ring<T> {
-    /// A ring of `capacity` (at least 1) slots, each initialised to `fill`.
-    pub fn new(capacity: usize, fill: T) -> Self {
-        let slots: Vec<Slot<T>> = (0..capacity.max(1))
-            .map(|_| Slot {
-                seq: AtomicU64::new(0),
-                value: UnsafeCell::new(fill),
-            })
-            .collect();
-        Self {
-            slots: slots.into_boxed_slice(),
-            written: AtomicU64::new(0),
-        }
-    }
-
-    pub fn capacity(&self) -> usize {
-        self.slots.len()
-    }
-
-    /// Values written so far.
-    pub fn written(&self) -> u64 {
-        self.written.load(Ordering::Acquire)
-    }
-
-    /// Writer side: no allocation, no lock, no wait. Only one thread may
-    /// ever call it.
-    pub fn push(&self, value: &T) {
-        let i = self.written.load(Ordering::Relaxed);
-        let slot = &self.slots[(i % self.slots.len() as u64) as usize];
-        slot.seq.store(2 * i + 1, Ordering::Relaxed);
-        fence(Ordering::Release);
-        // SAFETY: single writer; a reader that races this write sees the
-        // odd (or a later) sequence word and drops its copy.
-        unsafe { core::ptr::write_volatile(slot.value.get(), *value) };
-        slot.seq.store(2 * i + 2, Ordering::Release);
-        self.written.store(i + 1, Ordering::Release);
-    }
-
-    /// Reader side: copies the newest window (up to `capacity` values).
-    /// Slots the writer laps while they are copied fail their sequence
-    /// check; since the writer only overwrites the oldest, they are at the
-    /// front, and everything up to the last failed one is dropped so the
-    /// window stays contiguous.
-    pub fn snapshot(&self) -> Window<T> {
-        let mut values = Vec::with_capacity(self.slots.len());
-        let (first_index, dropped) = self.snapshot_into(&mut values);
-        Window {
-            values,
-            first_index,
-            dropped,
-        }
-    }
-
-    /// [`Self::snapshot`] into `values` (cleared first), returning
-    /// `(first_index, dropped)`. With `values` sized to the capacity once,
-    /// repeated dumps reuse its memory instead of growing the process's.
-    pub fn snapshot_into(&self, values: &mut Vec<T>) -> (u64, u64) {
-        values.clear();
-        let end = self.written();
-        let start = end.saturating_sub(self.slots.len() as u64);
-        let mut first_index = start;
-        for i in start..end {
-            match self.read_slot(i) {
-                Some(v) => values.push(v),
-                None => {
-                    values.clear();
-                    first_index = i + 1;
-                }
-            }
-        }
-        (first_index, first_index - start)
-    }
-
-    /// Value `i` if its slot still holds it, intact.
-    fn read_slot(&self, i: u64) -> Option<T> {
-        let slot = &self.slots[(i % self.slots.len() as u64) as usize];
-        let expected = 2 * i + 2;
-        if slot.seq.load(Ordering::Acquire) != expected {
-            return None;
-        }
-        // SAFETY: may race the writer; the copy is discarded if it did.
-        let v = unsafe { core::ptr::read_volatile(slot.value.get()) };
-        fence(Ordering::Acquire);
-        (slot.seq.load(Ordering::Relaxed) == expected).then_some(v)
-    }
-}
-
-/// Bytes a controller checkpoint may take. Its content is the
-/// controller's business (daemon/src/controller.rs, documented in
-/// docs/flight-recorder.md); the recorder only stores and files it.
-pub const CHECKPOINT_BYTES: usize = 4096;
-
-/// A checkpoint's window of the ring: one every `capacity / 10` cycles, so
-/// that any full window holds at least nine of them.
-pub const CHECKPOINTS_PER_RING: usize = 10;
-
-/// The controller's state just before cycle `cycle` (after cycle
-/// `cycle - 1` closed its record, before any input of `cycle`), encoded.
-#[derive(Clone, Copy, PartialEq)]
-pub struct Checkpoint {
-    pub cycle: u64,
-    /// Bytes of `bytes` in use.
-    pub len: u32,
-    pub bytes: [u8; CHECKPOINT_BYTES],
-}
-
-impl Checkpoint {
-    pub const fn zeroed() -> Self {
-        Self {
-            cycle: 0,
-            len: 0,
-            bytes: [0; CHECKPOINT_BYTES],
-        }
-    }
-
-    /// The encoded state.
-    pub fn payload(&self) -> &[u8] {
-        &self.bytes[..(self.len as usize).min(CHECKPOINT_BYTES)]
-    }
-}
-
-impl std::fmt::Debug for Checkpoint {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Checkpoint")
-            .field("cycle", &self.cycle)
-            .field("len", &self.len)
-            .field("hash", &format_args!("{:016x}", bytes_hash(self.payload())))
-            .finish()
-    }
-}
-
-/// The flight recorder of one controller: a [`Ring`] of [`CycleRecord`]s
-/// and a smaller one of [`Checkpoint`]s, with at most one writer.
-pub struct FlightRecorder {
-    ring: Ring<CycleRecord>,
-    checkpoints: Ring<Checkpoint>,
-    checkpoint_every: u64,
-    writer_taken: AtomicBool,
-}
-
-impl FlightRecorder {
-    /// Allocates and touches `capacity` records and the checkpoints that
-    /// cover them (call at start-up).
-    pub fn new(capacity: usize) -> Arc<Self> {
-        let capacity = capacity.max(1);
-        let every = (capacity / CHECKPOINTS_PER_RING).max(1);
-        Arc::new(Self {
-            ring: Ring::new(capacity, CycleRecord::zeroed()),
-            // The window's checkpoints, plus one the writer may be filling
-            // and one at the window's very end.
-            checkpoints: Ring::new(capacity.div_ceil(every) + 2, Checkpoint::zeroed()),
-            checkpoint_every: every as u64,
-            writer_taken: AtomicBool::new(false),
-        })
-    }
-
-    /// The one writer; `None` if it was already taken.
-    pub fn writer(self: &Arc<Self>) -> Option<RecordWriter> {
-        (!self.writer_taken.swap(true, Ordering::AcqRel)).then(|| RecordWriter {
-            recorder: self.clone(),
-        })
-    }
-
-    pub fn capacity(&self) -> usize {
-        self.ring.capacity()
-    }
-
-    /// Checkpoint slots.
-    pub fn checkpoint_capacity(&self) -> usize {
-        self.checkpoints.capacity()
-    }
-
-    /// Cycles between two checkpoints.
-    pub fn checkpoint_every(&self) -> u64 {
-        self.checkpoint_every
-    }
-
-    pub fn written(&self) -> u64 {
-        self.ring.written()
-    }
-
-    /// The newest window (allocates: not for the real-time path).
-    pub fn snapshot(&self) -> Window<CycleRecord> {
-        self.ring.snapshot()
-    }
-
-    /// The newest window into a reused buffer: see [`Ring::snapshot_into`].
-    pub fn snapshot_into(&self, values: &mut Vec<CycleRecord>) -> (u64, u64) {
-        self.ring.snapshot_into(values)
-    }
-
-    /// The newest checkpoints into a reused buffer. Take them *after* the
-    /// records: a checkpoint the writer adds in between lies past the
-    /// records' window and is left out by [`checkpoints_in_window`].
-    pub fn checkpoints_into(&self, values: &mut Vec<Checkpoint>) {
-        self.checkpoints.snapshot_into(values);
-    }
-}
-
-/// Keeps the checkpoints a replay of `records` can start from: those of
-/// a cycle inside the window (a checkpoint of cycle `c` needs record `c`).
-pub fn checkpoints_in_window(checkpoints: &mut Vec<Checkpoint>, records: &[CycleRecord]) {
-    let (Some(first), Some(last)) = (records.first(), records.last()) else {
-        checkpoints.clear();
-        return;
-    };
-    checkpoints.retain(|c| (first.cycle..=last.cycle).contains(&c.cycle));
-}
-
-/// The unique write handle of a [`FlightRecorder`].
-pub struct RecordWriter {
-    recorder: Arc<FlightRecorder>,
-}
-
-impl RecordWriter {
-    /// Real-time safe: one slot copy and three atomic stores.
-    #[inline]
-    pub fn write(&self, record: &CycleRecord) {
-        self.recorder.ring.push(record);
-    }
-
-    /// A checkpoint is due before cycle `next_cycle` (never before cycle 0:
-    /// replay builds that state from the config).
-    #[inline]
-    pub fn checkpoint_due(&self, next_cycle: u64) -> bool {
-        next_cycle > 0 && next_cycle.is_multiple_of(self.recorder.checkpoint_every)
-    }
-
-    /// Real-time safe, like [`Self::write`] (a 4 KiB slot copy).
-    #[inline]
-    pub fn write_checkpoint(&self, checkpoint: &Checkpoint) {
-        self.recorder.checkpoints.push(checkpoint);
-    }
-}
-
-// ---------------------------------------------------------------------------
-// The dump file.
 
 pub const MAGIC: [u8; 8] = *b"NDAPFREC";
 /// Version 2 adds the checkpoint section (version 1 files, which have
 /// none, are still read); version 3 adds `periods` to each record
-/// (versions 1 and 2 are read with `periods` = 1).
-pub const FORMAT_VERSION: u32 = 3;
+/// (versions 1 and 2 are read with `periods` = 1); version 4 records a
+/// refused request's refusal code in its `result` (versions 1 to 3, which
+/// wrote 1 for every refusal, are read as
+/// [`outcome::REFUSED_UNRECORDED`]).
+pub const FORMAT_VERSION: u32 = 4;
 /// Bytes of the fixed part of the header (the config text follows).
 pub const HEADER_FIXED_BYTES: usize = 104;
 /// Bytes of one encoded [`CycleRecord`].
@@ -503,17 +104,6 @@ pub enum DumpError {
 /// recorded with (not a cryptographic hash).
 pub fn config_hash(text: &str) -> u64 {
     bytes_hash(text.as_bytes())
-}
-
-/// 64-bit FNV-1a (not a cryptographic hash): catches a corrupted
-/// checkpoint before replay would start from it.
-pub fn bytes_hash(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
 }
 
 /// Writes `records` (contiguous cycles) and `checkpoints` (inside their
@@ -911,6 +501,9 @@ fn decode_record(d: &mut Decoder<'_>, version: u32) -> CycleRecord {
     for q in &mut r.requests {
         q.op = d.u32();
         q.result = d.u32();
+        if version < 4 && q.result != outcome::OK {
+            q.result = outcome::REFUSED_UNRECORDED;
+        }
         q.x = d.f64();
         q.y = d.f64();
     }
@@ -975,101 +568,8 @@ const _: () = assert!(MAX_JOINTS == 7, "RECORD_BYTES assumes 7 joints");
 
 #[cfg(test)]
 mod tests {
+    use super::super::testing::{checkpoint, record};
     use super::*;
-
-    fn record(cycle: u64) -> CycleRecord {
-        let mut r = CycleRecord::zeroed();
-        r.cycle = cycle;
-        r.flags = flags::STATE_RECEIVED | flags::COMMAND;
-        r.state.seq = cycle + 10;
-        r.state.q = [cycle as f64 * 0.001; 7];
-        r.state.q[3] = -0.0;
-        r.state.dq[1] = f64::from_bits(0x7ff8_0000_dead_beef); // a NaN payload
-        r.command.seq = cycle;
-        r.command.q = [1.0 / (cycle as f64 + 3.0); 7];
-        r.requests[0] = RecordedRequest {
-            op: 3,
-            result: 1,
-            x: 0.25,
-            y: 0.125,
-        };
-        r.n_requests = 1;
-        r.chunk_targets_m[15] = [0.5, 0.1];
-        r.periods = 1 + (cycle % 3) as u32;
-        r
-    }
-
-    #[test]
-    fn the_ring_keeps_the_newest_window_across_wraparound() {
-        let ring = Ring::new(5, 0u64);
-        assert_eq!(ring.snapshot().values, Vec::<u64>::new());
-        for i in 0..3 {
-            ring.push(&i);
-        }
-        let w = ring.snapshot();
-        assert_eq!((w.values, w.first_index, w.dropped), (vec![0, 1, 2], 0, 0));
-        for i in 3..13 {
-            ring.push(&i);
-        }
-        let w = ring.snapshot();
-        assert_eq!(w.values, vec![8, 9, 10, 11, 12]);
-        assert_eq!(w.first_index, 8);
-        assert_eq!(ring.written(), 13);
-    }
-
-    #[test]
-    fn a_lapped_or_half_written_slot_is_detected_and_dropped() {
-        let ring = Ring::new(4, 0u64);
-        for i in 0..6 {
-            ring.push(&i);
-        }
-        // As if the writer were in the middle of writing value 6 into the
-        // slot of value 2 (the oldest): odd sequence word.
-        let slot = &ring.slots[2];
-        slot.seq.store(2 * 6 + 1, Ordering::Relaxed);
-        let w = ring.snapshot();
-        assert_eq!((w.values, w.first_index, w.dropped), (vec![3, 4, 5], 3, 1));
-        // A slot holding a later value than the window expects (lapped).
-        slot.seq.store(2 * 6 + 2, Ordering::Relaxed);
-        let w = ring.snapshot();
-        assert_eq!(w.values, vec![3, 4, 5]);
-    }
-
-    #[test]
-    fn concurrent_readers_never_see_a_torn_or_out_of_order_record() {
-        let ring = Arc::new(Ring::new(64, [0u64; 32]));
-        let writer = {
-            let ring = ring.clone();
-            std::thread::spawn(move || {
-                for i in 0..300_000u64 {
-                    ring.push(&[i; 32]);
-                }
-            })
-        };
-        let mut windows = 0;
-        let mut dropped = 0;
-        while ring.written() < 300_000 {
-            let w = ring.snapshot();
-            for (k, v) in w.values.iter().enumerate() {
-                assert!(v.iter().all(|&x| x == v[0]), "torn record {v:?}");
-                assert_eq!(v[0], w.first_index + k as u64, "window not contiguous");
-            }
-            windows += 1;
-            dropped += w.dropped;
-        }
-        writer.join().unwrap();
-        assert!(windows > 0);
-        println!("{windows} windows read while writing, {dropped} lapped records dropped");
-    }
-
-    #[test]
-    fn only_one_writer() {
-        let rec = FlightRecorder::new(8);
-        let w = rec.writer().expect("first writer");
-        assert!(rec.writer().is_none());
-        w.write(&record(0));
-        assert_eq!(rec.written(), 1);
-    }
 
     fn header() -> DumpHeader {
         DumpHeader {
@@ -1113,36 +613,6 @@ mod tests {
         assert_eq!(back.checkpoints, checkpoints);
     }
 
-    fn checkpoint(cycle: u64, len: u32) -> Checkpoint {
-        let mut c = Checkpoint::zeroed();
-        c.cycle = cycle;
-        c.len = len;
-        for (i, b) in c.bytes[..len as usize].iter_mut().enumerate() {
-            *b = (i as u64 * 31 + cycle) as u8;
-        }
-        c
-    }
-
-    #[test]
-    fn the_recorder_keeps_the_checkpoints_that_cover_its_window() {
-        let rec = FlightRecorder::new(100);
-        assert_eq!(rec.checkpoint_every(), 10);
-        let w = rec.writer().unwrap();
-        for cycle in 0..1000u64 {
-            w.write(&record(cycle));
-            if w.checkpoint_due(cycle + 1) {
-                w.write_checkpoint(&checkpoint(cycle + 1, 8));
-            }
-        }
-        let window = rec.snapshot();
-        let mut cps = Vec::new();
-        rec.checkpoints_into(&mut cps);
-        checkpoints_in_window(&mut cps, &window.values);
-        let cycles: Vec<u64> = cps.iter().map(|c| c.cycle).collect();
-        assert_eq!(window.values[0].cycle, 900);
-        assert_eq!(cycles, (90..=99).map(|k| k * 10).collect::<Vec<_>>());
-    }
-
     /// A version-3 file of `records` rewritten as an older `version`: each
     /// record without its trailing `periods` and reserved word.
     fn as_older_version(b: &[u8], version: u32, n_records: usize, header_len: usize) -> Vec<u8> {
@@ -1178,6 +648,7 @@ mod tests {
             for (a, r) in records.iter().zip(&back.records) {
                 assert_eq!(r.periods, 1);
                 assert_eq!(r.command.q[0].to_bits(), a.command.q[0].to_bits());
+                assert_eq!(r.requests[0].result, outcome::REFUSED_UNRECORDED);
             }
             // An old file with new-size records is refused by name.
             let mut wrong = b.clone();
@@ -1190,6 +661,43 @@ mod tests {
             );
         }
         std::fs::remove_file(&path).unwrap();
+    }
+
+    /// Version 4 keeps a refusal's code; a version 3 file, whose `result`
+    /// was 1 for every refusal, reads as "refused, reason not recorded".
+    #[test]
+    fn refusal_codes_are_kept_and_older_refusals_read_as_unrecorded() {
+        use crate::supervisor::Refusal;
+        let mut records: Vec<_> = (0..2).map(record).collect();
+        records[0].requests[0].result = outcome::request_result(Err(Refusal::NoObjectPose));
+        records[1].requests[0].result = outcome::request_result(Ok(()));
+        let path = tmp("v4");
+        write_dump(&path, &header(), &records, &[]).unwrap();
+        let back = read_dump(&path).unwrap();
+        use outcome::RequestOutcome as O;
+        assert_eq!(
+            outcome::request_outcome(back.records[0].requests[0].result),
+            Some(O::Refused(Refusal::NoObjectPose))
+        );
+        assert_eq!(
+            outcome::request_outcome(back.records[1].requests[0].result),
+            Some(O::Accepted)
+        );
+        assert_eq!(outcome::request_outcome(14), None);
+        let mut b = std::fs::read(&path).unwrap();
+        b[8..12].copy_from_slice(&3u32.to_le_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let back = read_dump(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(
+            back.records[0].requests[0].result,
+            outcome::REFUSED_UNRECORDED
+        );
+        assert_eq!(
+            outcome::request_outcome(outcome::REFUSED_UNRECORDED),
+            Some(O::RefusedUnrecorded)
+        );
+        assert_eq!(back.records[1].requests[0].result, outcome::OK);
     }
 
     #[test]

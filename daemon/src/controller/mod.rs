@@ -17,26 +17,29 @@
 //! source change, exit, chunk, then the cycle), which is the order the
 //! servo loop and the lockstep rig use; a caller that deviates is flagged
 //! in the record (`ORDER_VIOLATED`) rather than replayed wrongly.
+//!
+//! `checkpoint` (`controller/checkpoint.rs`): the controller's whole state
+//! as a flight-recorder checkpoint, and a controller restored from one.
 
 use ndap_config::Config;
-use ndap_rt::codec::{Decoder, FixedSink, RestoreError, Sink, restore_bool};
 use ndap_rt::kinematics::{IkReport, Kinematics, MAX_DOF};
 use ndap_rt::limits::{CommandReport, JointSmoother, TrackError};
 use ndap_rt::plan::{ActionChunk, MAX_CHUNK, TaskState};
 use ndap_rt::profile::{hardware_limits, joint_bounds, kinematics_for};
 use ndap_rt::recorder::{
-    Checkpoint, CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, decode_command,
-    decode_state, encode_command, encode_state, flags as rec_flags, outcome,
+    Checkpoint, CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, flags as rec_flags,
+    outcome,
 };
 use ndap_rt::smoothing::SmoothingStatus;
 use ndap_rt::supervisor::{
-    CommandMode, CycleFacts, Request, Supervisor, SupervisorConfig, SupervisorState, Transition,
+    CommandMode, CycleFacts, Refusal, Request, Supervisor, SupervisorConfig, SupervisorState,
+    Transition,
 };
 use ndap_rt::task::Pose2;
 use ndap_rt::task::pusht::TABLE_SIZE;
 use ndap_rt::wire::{
-    Freshness, JointBounds, JointCommand, RobotState, WireError, check_sequence, mode, status,
-    validate_state,
+    Freshness, JointBounds, JointCommand, RobotState, WIRE_ERROR_KINDS, WireError, check_sequence,
+    mode, status, validate_state,
 };
 
 /// Distance at which a GOTO counts as arrived, m.
@@ -54,7 +57,8 @@ pub struct Counters {
     pub source_changes: u64,
 }
 
-/// What the accepted states said about RUN's preconditions (status only).
+/// What the state stream looked like: RUN's preconditions and the
+/// rejected states by reason (status only).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StreamCounters {
     /// Accepted states with `object_valid = 0`.
@@ -62,13 +66,11 @@ pub struct StreamCounters {
     /// Changes of the robot's `episode` (each one resynchronised the
     /// trajectory to the measured joints).
     pub episode_changes: u64,
+    /// Rejected states by [`WireError::code`] (index `code - 1`). Their
+    /// sum is `Counters::rejected_states`, except on a controller restored
+    /// from a checkpoint, which starts these over.
+    pub rejected_by_reason: [u64; WIRE_ERROR_KINDS],
 }
-
-/// Why `start` is refused while the newest state carries no object pose:
-/// RUN would be accepted and then hold still, since the planner only runs
-/// on a valid pose (`Controller::task_state`).
-pub const START_NEEDS_OBJECT_POSE: &str = "no valid object pose (RobotState.object_valid = 0): \
-     the planner cannot run; send the object's pose (docs/wire.md)";
 
 /// Something worth a log line, recorded as plain data for the event ring.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,7 +80,7 @@ pub enum Event {
         cycle: u64,
     },
     Refused {
-        reason: &'static str,
+        refusal: Refusal,
         cycle: u64,
     },
     StateRejected {
@@ -188,6 +190,9 @@ enum Motion {
 /// the cycle's extra work.
 pub use ndap_rt::clock::MAX_CATCH_UP_PERIODS;
 
+mod checkpoint;
+pub use checkpoint::CHECKPOINT_VERSION;
+
 pub struct Controller {
     kin: Kinematics,
     smoother: JointSmoother,
@@ -239,10 +244,6 @@ pub struct Controller {
     /// The checkpoint being written (allocated with the recorder, reused).
     checkpoint: Option<Box<Checkpoint>>,
 }
-
-/// Version of the controller checkpoint's encoding (its first u32).
-/// Version 2 adds the period clock; version 1 (period = cycle) is read.
-pub const CHECKPOINT_VERSION: u32 = 2;
 
 impl Controller {
     pub fn new(config: &Config) -> Self {
@@ -297,192 +298,6 @@ impl Controller {
     pub fn attach_recorder(&mut self, writer: RecordWriter) {
         self.recorder = Some(writer);
         self.checkpoint = Some(Box::new(Checkpoint::zeroed()));
-    }
-
-    /// The controller as a checkpoint before cycle `counters.cycles` holds
-    /// it. Call between cycles, with no inputs handed over since the last
-    /// one. No allocation.
-    pub fn save_checkpoint(&self, into: &mut Checkpoint) -> Result<(), RestoreError> {
-        if self.encode_checkpoint(into) {
-            Ok(())
-        } else {
-            Err(RestoreError::new(
-                "controller",
-                "the state does not fit in a checkpoint",
-            ))
-        }
-    }
-
-    /// [`Self::save_checkpoint`] without building an error (which
-    /// allocates): the servo thread's form. False if the state did not fit.
-    fn encode_checkpoint(&self, into: &mut Checkpoint) -> bool {
-        into.cycle = self.counters.cycles;
-        let mut sink = FixedSink::new(&mut into.bytes);
-        self.save_state(&mut sink);
-        let fits = !sink.overflowed();
-        into.len = if fits { sink.len() as u32 } else { 0 };
-        fits
-    }
-
-    /// A controller built from `config` and put into the state `checkpoint`
-    /// holds, ruckig's cache included, so that replaying the records from
-    /// `checkpoint.cycle` on reproduces the original run bit for bit.
-    pub fn from_checkpoint(config: &Config, checkpoint: &Checkpoint) -> Result<Self, RestoreError> {
-        let mut c = Self::new(config);
-        let mut d = Decoder::new(checkpoint.payload());
-        c.restore_state(&mut d, checkpoint.cycle)?;
-        if d.overran() {
-            return Err(RestoreError::new("controller", "the checkpoint ends early"));
-        }
-        if d.remaining() != 0 {
-            return Err(RestoreError::new(
-                "controller",
-                format!("{} bytes left over after the state", d.remaining()),
-            ));
-        }
-        if c.counters.cycles != checkpoint.cycle {
-            return Err(RestoreError::new(
-                "controller",
-                format!(
-                    "the state is of cycle {}, but the checkpoint says {}",
-                    c.counters.cycles, checkpoint.cycle
-                ),
-            ));
-        }
-        Ok(c)
-    }
-
-    /// Everything the next cycles depend on besides the config, in a fixed
-    /// order (docs/flight-recorder.md, "Checkpoints").
-    fn save_state(&self, out: &mut impl Sink) {
-        out.put_u32(CHECKPOINT_VERSION);
-        out.put_u64(self.period);
-        self.smoother.save_state(out);
-        self.supervisor.save_state(out);
-        out.put_bool(self.last_seq.is_some());
-        out.put_u64(self.last_seq.unwrap_or(0));
-        encode_state(out, &self.state);
-        out.put_bool(self.have_state);
-        out.put_u32(self.episode);
-        out.put_f64s(&self.ik_q);
-        encode_command(out, &self.command);
-        let c = &self.counters;
-        for v in [
-            c.cycles,
-            c.rejected_states,
-            c.commands_published,
-            c.ik_failures,
-            c.smoothing_errors,
-            c.source_changes,
-        ] {
-            out.put_u64(v);
-        }
-        for b in [
-            self.smoothing_failed,
-            self.stopped,
-            self.goal_reached,
-            self.exit_requested,
-        ] {
-            out.put_bool(b);
-        }
-        out.put_f64s(&self.last_target);
-        out.put_f64s(&self.ik_target);
-        out.put_bool(self.ik_converged);
-        out.put_bool(self.chunk.is_some());
-        let cursor = self.chunk.unwrap_or(ChunkCursor {
-            chunk: ActionChunk::default(),
-            started_period: 0,
-            exhausted_reported: false,
-        });
-        out.put_u32(cursor.chunk.len as u32);
-        for t in &cursor.chunk.targets_m {
-            out.put_f64s(t);
-        }
-        out.put_u64(cursor.started_period);
-        out.put_bool(cursor.exhausted_reported);
-        out.put_u64(self.run_id);
-    }
-
-    /// `cycle`: the checkpoint's cycle, which bounds the period clock and
-    /// with it ruckig's cache (one smoother call per period).
-    fn restore_state(&mut self, d: &mut Decoder<'_>, cycle: u64) -> Result<(), RestoreError> {
-        const PART: &str = "controller";
-        let version = d.u32();
-        self.period = match version {
-            // Version-1 controllers advanced one period per cycle.
-            1 => cycle,
-            CHECKPOINT_VERSION => d.u64(),
-            _ => {
-                return Err(RestoreError::new(
-                    PART,
-                    format!(
-                        "checkpoint version {version}; this build reads 1 to {CHECKPOINT_VERSION}"
-                    ),
-                ));
-            }
-        };
-        let most = cycle.saturating_mul(MAX_CATCH_UP_PERIODS + 1);
-        if self.period < cycle || self.period > most {
-            return Err(RestoreError::new(
-                PART,
-                format!(
-                    "period {} at cycle {cycle}; valid are {cycle} to {most} (1 to {} periods a cycle)",
-                    self.period,
-                    MAX_CATCH_UP_PERIODS + 1
-                ),
-            ));
-        }
-        self.smoother.restore_state(d, self.period)?;
-        self.supervisor.restore_state(d)?;
-        let has_seq = restore_bool(d, PART, "last_seq present")?;
-        let seq = d.u64();
-        self.last_seq = has_seq.then_some(seq);
-        self.state = decode_state(d);
-        self.have_state = restore_bool(d, PART, "have_state")?;
-        self.episode = d.u32();
-        d.f64s(&mut self.ik_q);
-        self.command = decode_command(d);
-        let c = &mut self.counters;
-        for v in [
-            &mut c.cycles,
-            &mut c.rejected_states,
-            &mut c.commands_published,
-            &mut c.ik_failures,
-            &mut c.smoothing_errors,
-            &mut c.source_changes,
-        ] {
-            *v = d.u64();
-        }
-        self.smoothing_failed = restore_bool(d, PART, "smoothing_failed")?;
-        self.stopped = restore_bool(d, PART, "stopped")?;
-        self.goal_reached = restore_bool(d, PART, "goal_reached")?;
-        self.exit_requested = restore_bool(d, PART, "exit_requested")?;
-        d.f64s(&mut self.last_target);
-        d.f64s(&mut self.ik_target);
-        self.ik_converged = restore_bool(d, PART, "ik_converged")?;
-        let has_chunk = restore_bool(d, PART, "chunk present")?;
-        let mut chunk = ActionChunk {
-            len: d.u32() as usize,
-            ..ActionChunk::default()
-        };
-        for t in &mut chunk.targets_m {
-            d.f64s(t);
-        }
-        let started_period = d.u64();
-        let exhausted_reported = restore_bool(d, PART, "chunk exhausted_reported")?;
-        if has_chunk && !(1..=MAX_CHUNK).contains(&chunk.len) {
-            return Err(RestoreError::new(
-                PART,
-                format!("chunk length {}; valid are 1 to {MAX_CHUNK}", chunk.len),
-            ));
-        }
-        self.chunk = has_chunk.then_some(ChunkCursor {
-            chunk,
-            started_period,
-            exhausted_reported,
-        });
-        self.run_id = d.u64();
-        Ok(())
     }
 
     /// The record of the last cycle (its inputs, command and mode).
@@ -712,18 +527,14 @@ impl Controller {
         &mut self,
         request: Request,
         events: &mut impl FnMut(Event),
-    ) -> Result<(), &'static str> {
+    ) -> Result<(), Refusal> {
         let result = self.apply_request(request, events);
         self.input_stage(InputStage::Requests);
         let p = &mut self.pending;
         let n = p.n_requests as usize;
         if n < MAX_REQUESTS {
             p.requests[n] = RecordedRequest {
-                result: if result.is_ok() {
-                    outcome::OK
-                } else {
-                    outcome::REFUSED
-                },
+                result: outcome::request_result(result),
                 ..request_op(&request)
             };
             p.n_requests += 1;
@@ -737,14 +548,14 @@ impl Controller {
         &mut self,
         request: Request,
         events: &mut impl FnMut(Event),
-    ) -> Result<(), &'static str> {
+    ) -> Result<(), Refusal> {
         let cycle = self.counters.cycles;
+        // RUN would be accepted and then hold still: the planner only runs
+        // on a valid pose (`Self::task_state`).
         if matches!(request, Request::Start) && self.have_state && self.state.object_valid == 0 {
-            events(Event::Refused {
-                reason: START_NEEDS_OBJECT_POSE,
-                cycle,
-            });
-            return Err(START_NEEDS_OBJECT_POSE);
+            let refusal = Refusal::NoObjectPose;
+            events(Event::Refused { refusal, cycle });
+            return Err(refusal);
         }
         match self.supervisor.handle_request(request) {
             Ok(transition) => {
@@ -768,11 +579,8 @@ impl Controller {
                 Ok(())
             }
             Err(refusal) => {
-                events(Event::Refused {
-                    reason: refusal.reason(),
-                    cycle,
-                });
-                Err(refusal.reason())
+                events(Event::Refused { refusal, cycle });
+                Err(refusal)
             }
         }
     }
@@ -880,6 +688,14 @@ impl Controller {
                 Err(error) => {
                     rejected = true;
                     self.counters.rejected_states += 1;
+                    // `code` is 1..=WIRE_ERROR_KINDS: no bounds failure.
+                    if let Some(n) = self
+                        .stream
+                        .rejected_by_reason
+                        .get_mut(error.code() as usize - 1)
+                    {
+                        *n += 1;
+                    }
                     events(Event::StateRejected { error, cycle });
                 }
             }
@@ -1088,7 +904,7 @@ mod tests {
             state.n_joints = 2;
             state.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
             state.ee_xy = [state.q[0], state.q[1]];
-            // A tracked object, as RUN needs (`START_NEEDS_OBJECT_POSE`).
+            // A tracked object, as RUN needs (`Refusal::NoObjectPose`).
             state.object_valid = 1;
             state.object_pose = [0.3, 0.3, 0.5];
             Self {
@@ -1126,7 +942,7 @@ mod tests {
                 .copied()
         }
 
-        fn request(&mut self, r: Request) -> Result<(), &'static str> {
+        fn request(&mut self, r: Request) -> Result<(), Refusal> {
             let events = &mut self.events;
             self.controller.request(r, &mut |e| events.push(e))
         }
@@ -1306,6 +1122,12 @@ mod tests {
             assert!(c.q[..2].iter().all(|v| (-0.01..=0.522).contains(v)));
         }
         assert_eq!(rig.controller.counters().rejected_states, before + 5);
+        // By reason: abi_version, n_joints, not_finite, out_of_range, seq_regressed.
+        assert_eq!(before, 0);
+        assert_eq!(
+            rig.controller.stream_counters().rejected_by_reason,
+            [1, 1, 2, 1, 0]
+        );
         assert!(
             rig.events
                 .iter()
@@ -1317,6 +1139,10 @@ mod tests {
         rig.state.seq -= 10;
         let c = rig.cycle(None).unwrap();
         assert_eq!(c.state_seq, good_seq);
+        assert_eq!(
+            rig.controller.stream_counters().rejected_by_reason,
+            [1, 1, 2, 1, 1]
+        );
     }
 
     #[test]
@@ -1394,7 +1220,7 @@ mod tests {
         assert!(
             records
                 .iter()
-                .any(|r| r.requests[0].result == outcome::REFUSED)
+                .any(|r| r.requests[0].result == Refusal::InFault.code())
         );
 
         let mut config = Config::shipped_default();
@@ -1428,12 +1254,17 @@ mod tests {
         rig.state.object_valid = 0;
         rig.cycle(None);
         assert_eq!(rig.controller.run_blockers(), run_blocker::NO_OBJECT_POSE);
-        assert_eq!(rig.request(Request::Start), Err(START_NEEDS_OBJECT_POSE));
+        assert_eq!(rig.request(Request::Start), Err(Refusal::NoObjectPose));
         assert!(rig.events.contains(&Event::Refused {
-            reason: START_NEEDS_OBJECT_POSE,
+            refusal: Refusal::NoObjectPose,
             cycle: 1
         }));
         rig.cycle(None);
+        assert_eq!(
+            rig.controller.last_record().requests[0].result,
+            Refusal::NoObjectPose.code(),
+            "the flight record keeps the refusal's code"
+        );
         assert_eq!(rig.controller.supervisor().state(), SupervisorState::Idle);
         assert_eq!(rig.controller.stream_counters().object_invalid_states, 2);
         // With a pose, RUN is entered and waits only for its first chunk.

@@ -10,7 +10,7 @@
 //! episodes; these add none).
 
 use crate::data::{Trajectory, TrajectorySet};
-use crate::obs::TaskState;
+use crate::obs::{ACTION_DIM, STATE_DIM, TaskState, action_from_m, action_to_m};
 use ndap_rt::task::mirror::{mirror_point, mirror_pose};
 
 /// One augmentation a policy was trained with (recorded in its file).
@@ -45,7 +45,7 @@ const MIRROR_TASKS: [&str; 2] = ["push-t", "insert-t"];
 /// unchanged (coverage is symmetric), and so is the seed, which names the
 /// source episode.
 pub fn mirror_episode(ep: &Trajectory) -> Trajectory {
-    let state = |r: &[f32; 5]| {
+    let state = |r: &[f32; STATE_DIM]| {
         let s = TaskState::from_row(r);
         TaskState {
             block: mirror_pose(&s.block),
@@ -53,10 +53,7 @@ pub fn mirror_episode(ep: &Trajectory) -> Trajectory {
         }
         .to_row()
     };
-    let action = |a: &[f32; 2]| {
-        let m = mirror_point([f64::from(a[0]) * 1e-3, f64::from(a[1]) * 1e-3]);
-        [(m[0] * 1e3) as f32, (m[1] * 1e3) as f32]
-    };
+    let action = |a: &[f32; ACTION_DIM]| action_from_m(mirror_point(action_to_m(*a)));
     Trajectory {
         states: ep.states.iter().map(state).collect(),
         actions: ep.actions.iter().map(action).collect(),
@@ -103,7 +100,7 @@ mod tests {
         for (m, e) in aug.episodes[3..].iter().zip(&set.episodes) {
             let back = mirror_episode(m);
             for (a, b) in back.states.iter().zip(&e.states) {
-                for k in 0..5 {
+                for k in 0..STATE_DIM {
                     assert!((a[k] - b[k]).abs() < 1e-3, "{a:?} vs {b:?}");
                 }
             }

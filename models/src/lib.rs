@@ -30,6 +30,7 @@ pub mod nn;
 pub mod obs;
 pub mod planner;
 pub mod policy;
+pub mod practice;
 mod progress;
 pub mod region;
 pub mod runtime;

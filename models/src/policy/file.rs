@@ -64,6 +64,11 @@ pub struct PolicyMeta {
     /// order; `data_hash` is the augmented set's). Older files: none.
     #[serde(default)]
     pub augmentation: Vec<crate::augment::Augmentation>,
+    /// Practice files (the policy's own successful episodes,
+    /// [`crate::practice`]) added after the demonstrations and before the
+    /// augmentation. Older files: none.
+    #[serde(default)]
+    pub practice: Vec<crate::practice::PracticeRecord>,
     /// The support region R of the demonstrations (opaque JSON, set by the
     /// tool that computes it).
     pub support_region: Option<String>,

@@ -809,6 +809,7 @@ pub fn import_lerobot(dir: &Path) -> Result<TrainedPolicy, ImportError> {
         data_hash: String::new(),
         n_demos: 0,
         augmentation: Vec::new(),
+        practice: Vec::new(),
         support_region: None,
         state_tube: None,
         imported: Some(ImportRecord {

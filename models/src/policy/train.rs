@@ -471,6 +471,7 @@ pub(crate) fn dp_policy(
         n_demos: data.episodes.len(),
         support_region: None,
         augmentation: Vec::new(),
+        practice: Vec::new(),
         state_tube: None,
         imported: None,
     };

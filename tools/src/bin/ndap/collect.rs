@@ -1,5 +1,5 @@
-//! `ndap collect demos|interactions`: episodes on the in-process lockstep
-//! rig (the real controller and simulator core), written as a
+//! `ndap collect demos|practice|interactions`: episodes on the in-process
+//! lockstep rig (the real controller and simulator core), written as a
 //! `TrajectorySet`.
 
 use anyhow::{Context, Result, bail};
@@ -196,6 +196,101 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
     set.save(o.out)?;
     println!(
         "wrote {} ({} demos, {} steps)",
+        o.out.display(),
+        set.episodes.len(),
+        set.total_actions()
+    );
+    Ok(set)
+}
+
+pub struct PracticeOptions<'a> {
+    /// The policy practises as `planner.policy_weights` names it, on this
+    /// config's task and success test.
+    pub config: &'a Config,
+    /// Episodes attempted (every one from its own start in R).
+    pub episodes: usize,
+    pub seed: u64,
+    pub threads: usize,
+    pub out: &'a Path,
+    pub command: String,
+}
+
+/// The policy alone (`dp`) from starts drawn uniformly in its own support
+/// region, seeds `seed..seed + episodes`; keeps the episodes it finished
+/// (`models/src/practice.rs`). Use seeds apart from the evaluation's, so no
+/// evaluation start is a practice start.
+pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
+    let mut config = o.config.clone();
+    config.planner.method = ndap_config::PlannerMethod::Dp;
+    let file = ndap_daemon::planning::WeightsFile::policy(&config);
+    let region = ndap_daemon::planning::load_region(&file)
+        .context("practice starts are drawn from the policy's support region")?;
+    let load = || ndap_daemon::planning::load_planner_on(&config, None, None);
+    load().context("cannot load the policy")?;
+    let (starts, _) =
+        crate::eval::support_initial_states(&config.task, &region, o.seed, o.episodes)?;
+    let stop = AtomicBool::new(false);
+    let started = std::time::Instant::now();
+    let results = run_parallel(
+        &EpisodeBatch {
+            config: &config,
+            episodes: &starts,
+            threads: o.threads,
+            record: true,
+            region: None,
+            stop_in_region: false,
+            perturb: None,
+            mcap: None,
+        },
+        || load().expect("loaded once already"),
+        &|i, r: &EpisodeResult| {
+            eprintln!(
+                "  practice seed {:>6}: {} max coverage {:.3}",
+                starts[i].0,
+                if r.success { "success" } else { "failure" },
+                r.max_coverage
+            )
+        },
+        &stop,
+    )?;
+    let attempted = results.len();
+    let kept: Vec<_> = results
+        .into_iter()
+        .flatten()
+        .filter(|r| r.success && !r.reflex_stop)
+        .filter_map(|r| r.trajectory)
+        .collect();
+    let set = TrajectorySet {
+        meta: SetMeta {
+            kind: ndap_models::practice::PRACTICE_KIND.into(),
+            task: config.task.name.name().into(),
+            reset: format!(
+                "support region of {} ({} starts)",
+                file.resolved.display(),
+                region.len()
+            ),
+            seed: o.seed,
+            planner_rate_hz: config.planner.rate_hz,
+            profile: config.robot.profile.name().into(),
+            collector_success_rate: kept.len() as f64 / attempted.max(1) as f64,
+            attempted_episodes: attempted as u32,
+            command: o.command.clone(),
+            dart_noise_mm: 0.0,
+        },
+        episodes: kept,
+    };
+    println!(
+        "practice: {} of {attempted} episodes finished (success rate {:.3}), {:.1} s",
+        set.episodes.len(),
+        set.meta.collector_success_rate,
+        started.elapsed().as_secs_f64()
+    );
+    if set.episodes.is_empty() {
+        bail!("the policy finished none of its {attempted} practice episodes; nothing to keep");
+    }
+    set.save(o.out)?;
+    println!(
+        "wrote {} ({} episodes, {} steps)",
         o.out.display(),
         set.episodes.len(),
         set.total_actions()

@@ -129,6 +129,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 tube_margin_mm: train::DEFAULT_TUBE_MARGIN_MM,
                 demos: Some(n),
                 augment: Vec::new(),
+                practice: &[],
                 engine: train::EngineArgs::default(),
             })
             .with_context(|| format!("training on {n} demonstrations"))?;

@@ -85,6 +85,29 @@ enum CollectCmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Self-practice: the policy alone from starts drawn uniformly in its
+    /// own support region; the episodes it finishes are kept, for `ndap
+    /// train dp --practice` (models/src/practice.rs).
+    Practice {
+        #[arg(long, default_value = "push-t")]
+        task: String,
+        /// The practising policy (default: planner.policy_weights).
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// Episodes attempted.
+        #[arg(long)]
+        episodes: usize,
+        /// First episode seed; keep practice seeds apart from evaluation
+        /// seeds.
+        #[arg(long, default_value_t = 100_000)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Task-agnostic random pushes for the dynamics model.
     Interactions {
         #[arg(long, default_value = "push-t")]
@@ -150,6 +173,11 @@ enum TrainCmd {
         /// rt-core/src/task/mirror.rs). The region R stays the expert's.
         #[arg(long, value_delimiter = ',', value_parser = parse_augmentation)]
         augment: Vec<Augmentation>,
+        /// Practice files from `ndap collect practice` (the policy's own
+        /// successful episodes), added after the demonstrations; repeat or
+        /// separate with commas. R stays the expert's.
+        #[arg(long, value_delimiter = ',')]
+        practice: Vec<PathBuf>,
         #[command(flatten)]
         engine: train::EngineArgs,
     },
@@ -183,6 +211,9 @@ enum TrainCmd {
         /// The demonstrations the policy was trained on.
         #[arg(long)]
         data: PathBuf,
+        /// The practice files it was trained on, in order.
+        #[arg(long, value_delimiter = ',')]
+        practice: Vec<PathBuf>,
         #[arg(long, default_value_t = train::DEFAULT_TUBE_MARGIN_MM)]
         margin_mm: f64,
     },
@@ -192,6 +223,9 @@ enum TrainCmd {
         teacher: PathBuf,
         #[arg(long)]
         data: PathBuf,
+        /// The practice files the teacher was trained on, in order.
+        #[arg(long, value_delimiter = ',')]
+        practice: Vec<PathBuf>,
         /// Where the 2-step student goes.
         #[arg(long)]
         out2: PathBuf,
@@ -370,6 +404,7 @@ fn main() {
             tube_margin_mm,
             demos,
             augment,
+            practice,
             engine,
         }) => train::dp(&train::DpArgs {
             data: &data,
@@ -385,16 +420,19 @@ fn main() {
             tube_margin_mm,
             demos,
             augment,
+            practice: &practice,
             engine,
         })
         .map(|_| ()),
         Cmd::Train(TrainCmd::Tube {
             policy,
             data,
+            practice,
             margin_mm,
         }) => train::tube(&train::TubeArgs {
             policy: &policy,
             data: &data,
+            practice: &practice,
             margin_mm,
         }),
         Cmd::Train(TrainCmd::Dynamics {
@@ -419,6 +457,7 @@ fn main() {
         Cmd::Train(TrainCmd::Distill {
             teacher,
             data,
+            practice,
             out2,
             out1,
             steps_per_round,
@@ -429,6 +468,7 @@ fn main() {
         }) => train::distill(&train::DistillArgs {
             teacher: &teacher,
             data: &data,
+            practice: &practice,
             out2: &out2,
             out1: &out1,
             steps_per_round,
@@ -585,6 +625,33 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 perturb: perturb.as_ref(),
             })?;
             Ok(())
+        }
+        CollectCmd::Practice {
+            task,
+            policy,
+            episodes,
+            seed,
+            out,
+            threads,
+            config,
+        } => {
+            let mut config = load_config(config.as_deref())?;
+            collect::select_task(&task, &mut config)?;
+            if let Some(p) = policy {
+                config.planner.policy_weights = ndap_config::cli_path(p);
+            }
+            if episodes == 0 {
+                bail!("--episodes 0: practise at least one episode");
+            }
+            collect::practice(&collect::PracticeOptions {
+                config: &config,
+                episodes,
+                seed,
+                threads,
+                out: &out,
+                command: command_line(),
+            })
+            .map(|_| ())
         }
         CollectCmd::Interactions {
             task,

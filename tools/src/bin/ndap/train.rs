@@ -8,6 +8,7 @@ use ndap_models::obs::TaskState;
 use ndap_models::policy::distill::{DistillOptions, distill_rounds_on};
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::train::{TrainLength, TrainOptions, train_dp};
+use ndap_models::practice::{PRACTICE_KIND, PracticeRecord, with_practice};
 use ndap_models::region::SupportRegion;
 use ndap_models::tube::StateTube;
 use std::path::Path;
@@ -115,7 +116,11 @@ pub struct DpArgs<'a> {
     /// Width of the demonstrations' state tube (scaled mm).
     pub tube_margin_mm: f64,
     pub demos: Option<usize>,
-    /// Applied to the (possibly truncated) demonstrations before training.
+    /// Practice files (`ndap collect practice`) added after the
+    /// demonstrations, before the augmentation.
+    pub practice: &'a [std::path::PathBuf],
+    /// Applied to the (possibly truncated) demonstrations and the practice
+    /// before training.
     pub augment: Vec<Augmentation>,
     pub engine: EngineArgs,
 }
@@ -160,10 +165,12 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     // fallback test) covers every state trained on.
     let region = support_region(&set, a.region_margin_mm)?;
     let n_expert = set.episodes.len();
+    let (set, practice) = add_practice(&set, a.practice)?;
     let set = augmented(&set, &a.augment).map_err(|e| anyhow::anyhow!("--augment: {e}"))?;
     println!(
-        "train dp: {} demos{}, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
+        "train dp: {} demos{}{}, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
         n_expert,
+        practice_note(&practice),
         augment_note(&a.augment, set.episodes.len()),
         set.total_actions(),
         opts.unet.down_dims,
@@ -184,6 +191,7 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     };
     policy.meta.n_demos = n_expert;
     policy.meta.augmentation = a.augment.clone();
+    policy.meta.practice = practice;
     policy.meta.support_region = Some(serde_json::to_string(&region)?);
     policy.meta.state_tube = Some(state_tube_json(&set, a.tube_margin_mm)?);
     policy.save(a.out)?;
@@ -212,18 +220,65 @@ fn augment_note(augs: &[Augmentation], episodes: usize) -> String {
     format!(" (+ {}: {episodes} episodes)", names.join(", "))
 }
 
+/// `demos` with the practice files appended, and what the policy file
+/// records of them.
+fn add_practice(
+    demos: &TrajectorySet,
+    paths: &[std::path::PathBuf],
+) -> Result<(TrajectorySet, Vec<PracticeRecord>)> {
+    let sets = paths
+        .iter()
+        .map(|p| load_set(p, PRACTICE_KIND))
+        .collect::<Result<Vec<_>>>()?;
+    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    let labelled: Vec<(&str, &TrajectorySet)> =
+        names.iter().map(String::as_str).zip(sets.iter()).collect();
+    let set = with_practice(demos, &labelled).map_err(|e| anyhow::anyhow!("--practice {e}"))?;
+    Ok((set, sets.iter().map(PracticeRecord::of).collect()))
+}
+
+/// ` + 41 practice episodes` when there are any, else nothing.
+fn practice_note(practice: &[PracticeRecord]) -> String {
+    match practice.iter().map(|p| p.episodes).sum::<usize>() {
+        0 => String::new(),
+        n => format!(" + {n} practice episodes"),
+    }
+}
+
 /// The set a policy was trained on, rebuilt from its demonstrations file:
-/// the first `n_demos` episodes (a `--demos N` run), augmented as the
+/// the first `n_demos` episodes (a `--demos N` run), the practice files it
+/// records (given in `practice`, in the same order), augmented as the
 /// policy records. Refuses any other file, by content hash.
 pub fn policy_training_set(
     policy: &TrainedPolicy,
     policy_path: &Path,
     data_path: &Path,
+    practice: &[std::path::PathBuf],
 ) -> Result<TrajectorySet> {
     let mut set = load_set(data_path, "demos")?;
     let m = &policy.meta;
     if m.n_demos < set.episodes.len() {
         set.episodes.truncate(m.n_demos);
+    }
+    if practice.len() != m.practice.len() {
+        bail!(
+            "{} was trained with {} practice file(s); pass them with --practice, in order (got {})",
+            policy_path.display(),
+            m.practice.len(),
+            practice.len()
+        );
+    }
+    let (set, records) = add_practice(&set, practice)?;
+    for ((path, got), want) in practice.iter().zip(&records).zip(&m.practice) {
+        if got != want {
+            bail!(
+                "--practice {}: not the practice {} was trained on (content hash {}…, the policy records {}…)",
+                path.display(),
+                policy_path.display(),
+                &got.data_hash[..12],
+                want.data_hash.get(..12).unwrap_or("?")
+            );
+        }
     }
     let set = augmented(&set, &m.augmentation)
         .map_err(|e| anyhow::anyhow!("{}: {e}", policy_path.display()))?;
@@ -254,6 +309,7 @@ pub fn state_tube_json(set: &TrajectorySet, margin_mm: f64) -> Result<String> {
 pub struct TubeArgs<'a> {
     pub policy: &'a Path,
     pub data: &'a Path,
+    pub practice: &'a [std::path::PathBuf],
     pub margin_mm: f64,
 }
 
@@ -262,7 +318,7 @@ pub struct TubeArgs<'a> {
 /// Refuses demonstrations other than the policy's own (by content hash).
 pub fn tube(a: &TubeArgs) -> Result<()> {
     let mut policy = TrainedPolicy::load(a.policy)?;
-    let set = policy_training_set(&policy, a.policy, a.data)?;
+    let set = policy_training_set(&policy, a.policy, a.data, a.practice)?;
     let tube = StateTube::from_demos(&set, a.margin_mm)?;
     policy.meta.state_tube = Some(serde_json::to_string(&tube)?);
     policy.save(a.policy)?;
@@ -280,6 +336,7 @@ pub fn tube(a: &TubeArgs) -> Result<()> {
 pub struct DistillArgs<'a> {
     pub teacher: &'a Path,
     pub data: &'a Path,
+    pub practice: &'a [std::path::PathBuf],
     pub out2: &'a Path,
     pub out1: &'a Path,
     pub steps_per_round: Option<usize>,
@@ -295,7 +352,7 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
     let teacher = TrainedPolicy::load(a.teacher)?;
     // The teacher's own training set (its augmentation included), so the
     // students learn on the states the teacher was fitted to.
-    let set = policy_training_set(&teacher, a.teacher, a.data)?;
+    let set = policy_training_set(&teacher, a.teacher, a.data, a.practice)?;
     let mut opts = if a.tiny {
         DistillOptions::tiny()
     } else {

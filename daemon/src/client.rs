@@ -1,4 +1,4 @@
-//! A client for ndapd's control service (used by ndapctl, ndap and tests).
+//! A client for ndapd's control service (used by ndapctl and the `ndap` tool).
 
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;

@@ -1,10 +1,23 @@
-//! What every process the tools start gets between fork and exec: a signal
-//! when its parent dies (so no benchmark, demo or soak leaves a simulator
-//! or a daemon behind, even when killed), optional CPU pinning and optional
-//! SCHED_FIFO.
+//! The processes the tools start (the simulator, the daemon, cyclictest,
+//! stress-ng): [`Proc`], found next to the `ndap` binary
+//! ([`sibling_binary`]) and never left behind.
+//!
+//! Between fork and exec each child gets ([`ChildSetup`]) a signal when its
+//! parent dies (PR_SET_PDEATHSIG), so no benchmark, demo or soak leaves a
+//! simulator or a daemon behind, even when killed; its own process group,
+//! so a Ctrl-C on the terminal reaches only the tool, which then stops the
+//! children in order (the daemon first, so it brakes the arm while the
+//! simulator still answers); optional CPU pinning and optional SCHED_FIFO.
+//! A [`Proc`] that is dropped stops its child: SIGTERM, then SIGKILL after
+//! [`STOP_TIMEOUT`].
 
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::*;
+use ndap_rt::ipc::Ipc;
 use std::os::unix::process::CommandExt;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
 
 /// How a child is set up before it execs.
 #[derive(Debug, Clone, Default)]
@@ -64,4 +77,234 @@ impl ChildSetup {
 pub fn is_fifo(pid: u32) -> bool {
     // SAFETY: a plain syscall; a wrong pid only yields -1.
     unsafe { libc::sched_getscheduler(pid as i32) == libc::SCHED_FIFO }
+}
+
+/// How long a child may take to stop after SIGTERM before it is killed
+/// (ndapd brakes first: a few hundred ms at the shipped limits).
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// A child process; stops it on drop, so the tool never leaves processes
+/// behind.
+pub struct Proc {
+    pub name: &'static str,
+    pub child: Child,
+}
+
+/// How a child ended when asked to stop.
+#[derive(Debug, Clone, Copy)]
+pub enum Stopped {
+    /// It exited by itself within [`STOP_TIMEOUT`] of the signal (or earlier).
+    Exited(ExitStatus),
+    /// It had to be SIGKILLed.
+    Killed,
+}
+
+impl Stopped {
+    pub fn clean(&self) -> bool {
+        matches!(self, Stopped::Exited(s) if s.success())
+    }
+
+    /// Its exit status, unless it had to be killed.
+    pub fn status(&self) -> Option<ExitStatus> {
+        match self {
+            Stopped::Exited(s) => Some(*s),
+            Stopped::Killed => None,
+        }
+    }
+}
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Stopped::Exited(s) => write!(f, "{s}"),
+            Stopped::Killed => write!(
+                f,
+                "killed (no exit within {} s of SIGTERM)",
+                STOP_TIMEOUT.as_secs()
+            ),
+        }
+    }
+}
+
+impl Proc {
+    /// Starts `cmd` (its program, arguments, environment and output as the
+    /// caller set them, stdin null) with `setup`.
+    pub fn start(name: &'static str, mut cmd: Command, setup: ChildSetup) -> Result<Self> {
+        cmd.stdin(Stdio::null());
+        setup.apply(&mut cmd);
+        let child = cmd.spawn().with_context(|| {
+            format!(
+                "cannot start {name} ({})",
+                cmd.get_program().to_string_lossy()
+            )
+        })?;
+        Ok(Self { name, child })
+    }
+
+    /// Starts `program args…` with stdout/stderr inherited, in its own
+    /// process group, with SIGTERM on the tool's death. `env` adds variables.
+    pub fn spawn(
+        name: &'static str,
+        program: &Path,
+        args: &[&str],
+        env: &[(&str, String)],
+    ) -> Result<Self> {
+        Self::spawn_with_priority(name, program, args, env, None)
+    }
+
+    /// [`Self::spawn`], under SCHED_FIFO at `fifo` where the machine allows
+    /// it (see [`Self::is_fifo`]): a simulated robot must keep its 1 kHz on
+    /// a loaded machine as a real arm would, or its late ticks jump the arm
+    /// and the daemon rightly rejects the states that follow.
+    pub fn spawn_with_priority(
+        name: &'static str,
+        program: &Path,
+        args: &[&str],
+        env: &[(&str, String)],
+        fifo: Option<u8>,
+    ) -> Result<Self> {
+        let mut cmd = Command::new(program);
+        cmd.args(args);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        // SCHED_FIFO refused (no CAP_SYS_NICE): the child runs normally,
+        // which `is_fifo` reports.
+        let setup = ChildSetup {
+            death_signal: libc::SIGTERM,
+            cpus: None,
+            fifo,
+            fifo_required: false,
+        };
+        Self::start(name, cmd, setup)
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Whether the child runs under SCHED_FIFO.
+    pub fn is_fifo(&self) -> bool {
+        is_fifo(self.child.id())
+    }
+
+    /// Its exit status, if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Waits up to `timeout` for the child to exit by itself.
+    pub fn wait_for_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.exited() {
+                return Some(s);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// `signal`, then up to [`STOP_TIMEOUT`] for an exit, then SIGKILL.
+    pub fn stop_with(&mut self, signal: libc::c_int) -> Stopped {
+        if let Some(status) = self.exited() {
+            return Stopped::Exited(status);
+        }
+        // SAFETY: plain syscall on our own child's pid (not yet reaped).
+        unsafe { libc::kill(self.child.id() as i32, signal) };
+        if let Some(status) = self.wait_for_exit(STOP_TIMEOUT) {
+            return Stopped::Exited(status);
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        Stopped::Killed
+    }
+
+    /// SIGTERM, wait up to [`STOP_TIMEOUT`], then SIGKILL.
+    pub fn terminate(&mut self) -> Stopped {
+        self.stop_with(libc::SIGTERM)
+    }
+
+    /// Resident set size, KiB (`VmRSS` of /proc/<pid>/status).
+    pub fn rss_kib(&self) -> Option<u64> {
+        rss_kib(self.pid())
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.exited().is_none() {
+            let _ = self.terminate();
+        }
+    }
+}
+
+/// Resident set size of a process, KiB (`VmRSS` in /proc/<pid>/status).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Removes the iceoryx2 resources of dead nodes (a child that had to be
+/// SIGKILLed cannot clean up after itself); returns how many were removed.
+pub fn remove_dead_nodes() -> usize {
+    let mut removed = 0;
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
+/// The workspace binary `name` next to the running `ndap` binary.
+pub fn sibling_binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let dir = exe.parent().context("the ndap binary has no directory")?;
+    // Under `cargo run --bin ndap`, make sure the sibling binaries are built
+    // and current. (Only then: a test that runs the built binary inherits
+    // CARGO from `cargo test`, and must not take cargo's build lock.)
+    let under_cargo_run = std::env::var("CARGO_PKG_NAME").is_ok_and(|p| p == "ndap-tools");
+    if let (true, Ok(cargo)) = (under_cargo_run, std::env::var("CARGO")) {
+        let profile = if dir.ends_with("release") {
+            vec!["--release"]
+        } else {
+            vec![]
+        };
+        let status = Command::new(cargo)
+            .args([
+                "build",
+                "--quiet",
+                "-p",
+                "ndap-sim",
+                "-p",
+                "ndap-daemon",
+                // With ndap's own package, so features resolve as for the
+                // `cargo run` that started us and nothing is rebuilt.
+                "-p",
+                "ndap-tools",
+                "--bins",
+            ])
+            .args(profile)
+            .status()
+            .context("cannot run cargo to build ndap-sim and ndapd")?;
+        if !status.success() {
+            bail!("building ndap-sim and ndapd failed");
+        }
+    }
+    let path = dir.join(name);
+    if !path.exists() {
+        bail!(
+            "{} not found next to ndap; build it with `cargo build --release --workspace`",
+            path.display()
+        );
+    }
+    Ok(path)
 }

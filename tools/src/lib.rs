@@ -7,8 +7,11 @@
 //!   (`ndap export`, `ndap eval --record-mcap`).
 //! - [`bench`]: `ndap bench latency`, the servo loop's timing measured
 //!   side by side with cyclictest.
-//! - [`child_process`]: how the tools start the simulator, the daemon and
-//!   the benchmarks' helpers.
+//! - [`child_process`]: the processes the tools start (the simulator, the
+//!   daemon, the benchmarks' helpers), found next to `ndap` and never left
+//!   behind.
+//! - [`oracle`]: the simulator's own physics as MPPI's dynamics (`ndap eval
+//!   --dynamics oracle`).
 //!
 //! The `ndap` binary itself is `src/bin/ndap/main.rs`.
 

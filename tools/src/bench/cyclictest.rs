@@ -2,7 +2,8 @@
 //! process at the same rate, priority and CPU as the loop it is compared
 //! with, and read back as a histogram.
 
-use super::children::{BenchChild, installed};
+use super::children::{self, installed};
+use crate::child_process::Proc;
 use anyhow::{Context, Result, bail};
 use ndap_rt::stats::Histogram;
 use std::path::{Path, PathBuf};
@@ -15,7 +16,7 @@ pub const INSTALL_HINT: &str =
     "cyclictest is not installed (Debian/Ubuntu: apt-get install rt-tests); its column is skipped";
 
 pub struct Cyclictest {
-    child: BenchChild,
+    child: Proc,
     output: PathBuf,
     period_us: u32,
 }
@@ -55,7 +56,7 @@ impl Cyclictest {
         // and cyclictest writes it only at the end.
         let out = std::fs::File::create(output)
             .with_context(|| format!("cannot create {}", output.display()))?;
-        let child = BenchChild::spawn(
+        let child = children::spawn(
             "cyclictest",
             Path::new("cyclictest"),
             &args,
@@ -74,7 +75,7 @@ impl Cyclictest {
     pub fn finish(mut self, timeout: Duration) -> Result<CyclictestResult> {
         let status = match self.child.wait_for_exit(timeout) {
             Some(s) => Some(s),
-            None => self.child.stop_with(libc::SIGINT),
+            None => self.child.stop_with(libc::SIGINT).status(),
         };
         match status {
             Some(s) if s.success() || s.code() == Some(0) => {}

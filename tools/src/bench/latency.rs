@@ -23,9 +23,10 @@
 //! Every phase is bounded in time, and every child is stopped on the way
 //! out, on success, error or Ctrl-C (see [`super::children`]).
 
-use super::children::{BenchChild, installed, output_to};
+use super::children::{self, installed, output_to};
 use super::cyclictest::{Cyclictest, CyclictestResult, INSTALL_HINT};
 use super::{print_header, print_row, procfs, summary_json};
+use crate::child_process::Proc;
 use anyhow::{Context, Result, bail};
 use ndap_config::{Config, RobotProfile, Trigger};
 use ndap_daemon::client::ControlClient;
@@ -124,7 +125,7 @@ pub fn check_stress(cpu: Option<u32>) -> Result<()> {
 
 /// A bounded stress-ng CPU and memory load on the CPUs other than `cpu`,
 /// ending by itself after `timeout_s` even if nothing stops it.
-pub fn start_stress(cpu: Option<u32>, timeout_s: u64, log: &Path) -> Result<BenchChild> {
+pub fn start_stress(cpu: Option<u32>, timeout_s: u64, log: &Path) -> Result<Proc> {
     let args = [
         "--cpu",
         "1",
@@ -136,7 +137,7 @@ pub fn start_stress(cpu: Option<u32>, timeout_s: u64, log: &Path) -> Result<Benc
         &format!("{timeout_s}s"),
     ]
     .map(String::from);
-    BenchChild::spawn(
+    children::spawn(
         "stress-ng",
         Path::new("stress-ng"),
         &args,
@@ -158,7 +159,7 @@ fn interrupted() -> Result<()> {
     Ok(())
 }
 
-fn alive(child: &mut BenchChild, log: &Path) -> Result<()> {
+fn alive(child: &mut Proc, log: &Path) -> Result<()> {
     if let Some(status) = child.exited() {
         bail!(
             "{} exited early ({status}); the end of its log {}:\n    {}",
@@ -254,7 +255,7 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
     // its wait for each answer (SCHED_OTHER, next to other work) measured
     // its own scheduling more than the daemon.
     let sim_priority = o.priority.saturating_sub(10).max(1);
-    let mut sim = BenchChild::spawn_with(
+    let mut sim = children::spawn_with(
         "ndap-sim",
         o.sim_binary,
         &[
@@ -274,7 +275,7 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
     )?;
     std::thread::sleep(Duration::from_millis(300));
     alive(&mut sim, &sim_log)?;
-    let mut daemon = BenchChild::spawn(
+    let mut daemon = children::spawn(
         "ndapd",
         o.daemon_binary,
         &["--config".into(), file.display().to_string()],
@@ -363,11 +364,11 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
     let cyclic_result: Option<Result<CyclictestResult>> =
         cyclic.map(|c| c.finish(Duration::from_secs(5)));
     if let Some(s) = stress.as_mut() {
-        s.stop();
+        s.terminate();
     }
     drop(client);
-    let daemon_exit = daemon.stop();
-    sim.stop();
+    let daemon_exit = daemon.terminate().status();
+    sim.terminate();
 
     let probe: Value = serde_json::from_str(
         &std::fs::read_to_string(&probe_path)

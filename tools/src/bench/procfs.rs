@@ -23,12 +23,7 @@ pub fn thread_named(pid: u32, name: &str) -> Option<u32> {
 }
 
 /// Resident set size, KiB (`VmRSS` in /proc/<pid>/status).
-pub fn rss_kib(pid: u32) -> Option<u64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-}
+pub use crate::child_process::rss_kib;
 
 #[cfg(test)]
 mod tests {

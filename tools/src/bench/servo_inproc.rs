@@ -14,7 +14,7 @@
 //! shared VM is noisy: read the numbers as distributions and ratios
 //! measured together, not as absolute guarantees.
 
-use super::children::{BenchChild, output_to};
+use super::children::{self, output_to};
 use super::cyclictest::{Cyclictest, INSTALL_HINT};
 use super::summary_json;
 use anyhow::{Context, Result, bail};
@@ -73,7 +73,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     let file = opts.work_dir.join("servo-phase.toml");
     std::fs::write(&file, config.to_toml_string())?;
     let sim_log = opts.work_dir.join("servo-phase-ndap-sim.log");
-    let _sim = BenchChild::spawn(
+    let _sim = children::spawn(
         "ndap-sim",
         &opts.sim_binary,
         &[

@@ -1,9 +1,9 @@
 //! `ndap bench …`: benchmarks that print distributions and ratios.
 
-use crate::procs::sibling_binary;
 use crate::{bench_models, load_config};
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
+use ndap_tools::child_process::sibling_binary;
 use std::path::PathBuf;
 
 #[derive(Subcommand, Debug)]

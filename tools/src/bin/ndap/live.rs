@@ -16,14 +16,13 @@ use ndap_config::Config;
 use ndap_daemon::client::ControlClient;
 use ndap_daemon::control::state_name;
 use ndap_daemon::status_text::mode_name;
+use ndap_rt::rpc::SimClient;
 use ndap_rt::wire::{ControlRequest, StatusSnapshot, control_op, control_result, fault};
 use ndap_sim::episode::sample_initial_state;
+use ndap_tools::child_process::{Proc, Stopped, remove_dead_nodes, sibling_binary};
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-
-use crate::procs::{Proc, Stopped, remove_dead_nodes, sibling_binary};
-use crate::sim_client::SimClient;
 
 /// Answer timeout of one control or sim request.
 const CALL_TIMEOUT: Duration = Duration::from_secs(2);
@@ -155,7 +154,7 @@ impl LiveRig {
         rig.sim = Some(sim);
         let deadline = Instant::now() + STARTUP_TIMEOUT;
         rig.sim_client = Some(rig.wait_for("ndap-sim to answer", deadline, |r| {
-            let mut c = SimClient::connect(&r.instance).ok()?;
+            let mut c = SimClient::connect("ndap-live", &r.instance).ok()?;
             c.query(Duration::from_millis(200)).ok()?;
             Some(c)
         })?);

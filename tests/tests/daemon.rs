@@ -2,7 +2,9 @@
 //! real `ndap-sim --realtime`.
 //!
 //! Every test runs on its own iceoryx2 instance with a temp config derived
-//! from the shipped one (panda7, or the same with `robot.profile = gantry2`).
+//! from the shipped one (panda7, or the same with `robot.profile = gantry2`),
+//! on the shared [`Rig`] (`common/rig.rs`), with the tolerant stale window
+//! of [`common::rig::TOLERANT_STALE_CYCLES`] unless a test is about it.
 //! The test watches the simulator's RobotState stream and the daemon's
 //! JointCommand stream directly, as extra subscribers ([`StateWatch`],
 //! [`CommandWatch`]), so what the emulated arm saw is checked independently
@@ -14,8 +16,10 @@
 
 mod common;
 
+use common::rig::{MOTION_BOUND, Rig};
 use common::{
-    Bus, CommandWatch, CtlOutput, NDAP_SIM, NDAPD, Proc, SIM_SERVICES, StateWatch, TempDir, WAIT,
+    Bus, CommandWatch, NDAPD, Proc, SIM_SERVICES, StateWatch, TempDir, WAIT, distance_mm, ee_mm,
+    f64_field, plain, u64_field, xy,
 };
 use iceoryx2::prelude::MessagingPattern;
 use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
@@ -27,252 +31,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// `safety.stale_cycles` for tests that are not about stale state: 1 s at
-/// 1 kHz. Tests run in parallel on a 2-core machine next to other builds,
-/// and the simulator runs without real-time priority, so a scheduling
-/// hiccup longer than the shipped 50 ms is possible; a spurious FAULT would
-/// fail those tests for a reason they do not test. Any stale event still
-/// fails them (they assert `stale_events == 0`). The stale test itself uses
-/// the shipped value.
-const TOLERANT_STALE_CYCLES: u32 = 1000;
-
-/// How long a goto may take before the test gives up (a few seconds when
-/// things work).
-const MOTION_BOUND: Duration = Duration::from_secs(60);
-
 /// The bound on seeing FAULT after the simulator dies: the stale window is
 /// 50 ms (50 cycles at 1 kHz); this allows for polling through `ndapctl`
 /// on a loaded machine.
 const FAULT_BOUND: Duration = Duration::from_secs(2);
-
-fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
-}
-
-/// A RobotState's pusher position, mm.
-fn ee_mm(s: &RobotState) -> [f64; 2] {
-    [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3]
-}
 
 /// The largest measured joint speed of a state.
 fn max_speed(s: &RobotState) -> f64 {
     s.dq[..s.n_joints as usize]
         .iter()
         .fold(0.0, |m, v| m.max(v.abs()))
-}
-
-/// An `[x, y]` of `ndapctl status --json` (mm).
-fn xy(v: &Value) -> [f64; 2] {
-    let c = |i: usize| {
-        v[i].as_f64()
-            .unwrap_or_else(|| panic!("expected [x, y] in mm, got {v}"))
-    };
-    [c(0), c(1)]
-}
-
-fn u64_field(s: &Value, key: &str) -> u64 {
-    s[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("status field {key} is not a non-negative integer: {s}"))
-}
-
-fn f64_field(s: &Value, key: &str) -> f64 {
-    s[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("status field {key} is not a number: {s}"))
-}
-
-/// Strips ANSI colour escapes from a log (tracing colours its output).
-fn plain(log: &str) -> String {
-    let mut out = String::with_capacity(log.len());
-    let mut chars = log.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// A simulator, a daemon and their config on a fresh instance. Drops the
-/// daemon first (it brakes the arm and exits), then the simulator.
-struct Rig {
-    instance: String,
-    config: PathBuf,
-    daemon: Option<Proc>,
-    sim: Option<Proc>,
-    dir: TempDir,
-}
-
-impl Rig {
-    /// A config derived from the shipped one for `profile`, on a unique
-    /// instance, with [`TOLERANT_STALE_CYCLES`], then `edit`.
-    fn new(profile: RobotProfile, edit: impl FnOnce(&mut Config)) -> Rig {
-        // Build everything first, so no build counts against a wait.
-        for bin in [NDAP_SIM, NDAPD, common::NDAPCTL] {
-            common::bin_path(bin);
-        }
-        let instance = common::unique_instance();
-        let dir = TempDir::new();
-        let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
-            c.robot.profile = profile;
-            c.ipc.instance = instance.clone();
-            c.safety.stale_cycles = TOLERANT_STALE_CYCLES;
-            edit(c);
-        });
-        Rig {
-            instance,
-            config,
-            daemon: None,
-            sim: None,
-            dir,
-        }
-    }
-
-    fn config_arg(&self) -> String {
-        self.config.display().to_string()
-    }
-
-    /// Starts `ndap-sim --realtime` and waits until its sim service answers.
-    fn start_sim(&mut self) {
-        self.start_sim_in("--realtime");
-    }
-
-    /// Starts `ndap-sim` in `mode` (`--realtime` or `--lockstep`).
-    fn start_sim_in(&mut self, mode: &str) {
-        assert!(self.sim.is_none(), "a simulator already runs");
-        let config = self.config_arg();
-        let sim = Proc::spawn(
-            NDAP_SIM,
-            &["--config", &config, "--instance", &self.instance, mode],
-        );
-        let bus = Bus::new(&self.instance);
-        let mut client = bus.sim();
-        if let Err(e) = client
-            .rpc
-            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
-        {
-            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
-        }
-        self.sim = Some(sim);
-    }
-
-    /// Starts `ndapd --config … --instance …` with `env` (does not wait).
-    fn spawn_daemon(&self, env: &[(&str, &str)]) -> Proc {
-        let config = self.config_arg();
-        Proc::spawn_env(
-            NDAPD,
-            &["--config", &config, "--instance", &self.instance],
-            env,
-        )
-    }
-
-    /// Starts the daemon and waits until it has left INIT; returns that status.
-    fn start_daemon(&mut self) -> Value {
-        assert!(self.daemon.is_none(), "a daemon already runs");
-        self.daemon = Some(self.spawn_daemon(&[]));
-        self.wait_status("ndapd to leave INIT", |s| s["state"] != "INIT")
-    }
-
-    fn daemon(&mut self) -> &mut Proc {
-        self.daemon.as_mut().expect("the daemon was started")
-    }
-
-    /// Both processes' stderr, for failure messages.
-    fn logs(&self) -> String {
-        let mut text = String::new();
-        for (what, p) in [("ndapd", &self.daemon), ("ndap-sim", &self.sim)] {
-            if let Some(p) = p {
-                text += &format!("\n--- {what} stderr:\n{}", plain(&p.stderr()));
-            }
-        }
-        text
-    }
-
-    /// Panics (with the logs) unless the daemon still runs.
-    fn check_daemon_alive(&mut self) {
-        let alive = self.daemon().is_running();
-        assert!(alive, "ndapd exited unexpectedly{}", self.logs());
-    }
-
-    /// `ndapctl status --json` of the running daemon.
-    fn status(&mut self) -> Value {
-        self.check_daemon_alive();
-        match common::ndapctl_status(&self.instance) {
-            Some(s) => s,
-            None => panic!("ndapd does not answer `ndapctl status`{}", self.logs()),
-        }
-    }
-
-    /// Polls `ndapctl status --json` (bounded by [`WAIT`]) until `accept`.
-    fn wait_status(&mut self, what: &str, mut accept: impl FnMut(&Value) -> bool) -> Value {
-        self.wait_status_for(WAIT, what, |s| accept(s).then_some(()))
-            .0
-    }
-
-    /// Polls status until `check` returns `Some`, at most `timeout`.
-    fn wait_status_for<T>(
-        &mut self,
-        timeout: Duration,
-        what: &str,
-        mut check: impl FnMut(&Value) -> Option<T>,
-    ) -> (Value, T) {
-        let deadline = Instant::now() + timeout;
-        let mut last = None;
-        loop {
-            self.check_daemon_alive();
-            if let Some(s) = common::ndapctl_status(&self.instance) {
-                if let Some(t) = check(&s) {
-                    return (s, t);
-                }
-                last = Some(s);
-            }
-            if Instant::now() >= deadline {
-                panic!(
-                    "timed out after {timeout:?} waiting for {what}; last status: {last:?}{}",
-                    self.logs()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn ctl(&self, args: &[&str]) -> CtlOutput {
-        common::ndapctl(&self.instance, args)
-    }
-
-    /// `ndapctl goto X Y`, which must succeed and put the daemon in GOTO.
-    fn goto(&mut self, target_mm: [f64; 2]) {
-        let (x, y) = (target_mm[0].to_string(), target_mm[1].to_string());
-        let out = self.ctl(&["goto", &x, &y]);
-        assert_eq!(
-            out.code,
-            0,
-            "ndapctl goto {x} {y} failed:\n{}{}",
-            out.text(),
-            self.logs()
-        );
-        assert!(out.stdout.contains("GOTO"), "{}", out.text());
-    }
-}
-
-/// The arm never stopped: no reflex and no fault of any kind in everything
-/// the watcher saw.
-fn assert_no_arm_stop(states: &StateWatch, rig: &Rig) {
-    let log = states.log();
-    assert!(
-        log.first_reflex.is_none() && log.first_fault.is_none(),
-        "the emulated arm stopped: first reflex {:?}, first fault {:?}{}",
-        log.first_reflex,
-        log.first_fault,
-        rig.logs()
-    );
 }
 
 // ------------------------------------------------------------- 1. goto
@@ -318,7 +86,7 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
                 (state == "HOLD" && distance_mm(xy(&s["ee_mm"]), target) < 2.0).then_some(())
             },
         );
-        assert_no_arm_stop(&states, &rig);
+        rig.assert_no_arm_stop(&states);
         // The simulator's own account of where the pusher is.
         let s = states.wait_for(WAIT, "a state after arriving", |_| true);
         assert!(
@@ -340,7 +108,7 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
     assert_eq!(s["rejected_states"], 0, "{s}");
     assert_eq!(s["stale_events"], 0, "{s}");
     assert_eq!(s["last_fault"], 0, "{s}");
-    assert_no_arm_stop(&states, &rig);
+    rig.assert_no_arm_stop(&states);
     let log = states.log();
     assert!(
         log.received > 1000,
@@ -560,7 +328,7 @@ fn status_json_is_complete_and_sane() {
         "{}",
         out.text()
     );
-    assert_no_arm_stop(&states, &rig);
+    rig.assert_no_arm_stop(&states);
 }
 
 // ---------------------------------------------------- 3. stale → FAULT
@@ -670,7 +438,7 @@ fn simulator_crash_faults_silences_commands_and_reset_recovers() {
     states.wait_for(WAIT, "the new arm to apply the daemon's commands", |s| {
         s.last_command_seq > seq_now && s.has(status::COMMAND_APPLIED)
     });
-    assert_no_arm_stop(&states, &rig);
+    rig.assert_no_arm_stop(&states);
     let s = rig.status();
     assert_eq!(s["state"], "IDLE", "{s}");
 }
@@ -771,7 +539,7 @@ fn second_daemon_on_the_same_instance_is_refused() {
     assert_eq!(ready["state"], "IDLE", "{ready}");
     let cycles = u64_field(&ready, "cycles");
 
-    let mut second = rig.spawn_daemon(&[]);
+    let mut second = rig.spawn_daemon();
     let exit = second.expect_exit(WAIT);
     assert!(
         !exit.success(),
@@ -957,7 +725,8 @@ fn systemd_notify_ready_watchdog_and_stopping() {
     let path = socket.path.display().to_string();
     // The daemon first, as systemd starts it: it must not claim READY
     // before it has run a cycle on a valid state.
-    rig.daemon = Some(rig.spawn_daemon(&[("NOTIFY_SOCKET", &path), ("WATCHDOG_USEC", "200000")]));
+    rig.daemon =
+        Some(rig.spawn_daemon_env(&[("NOTIFY_SOCKET", &path), ("WATCHDOG_USEC", "200000")]));
     let waiting = rig.wait_status("ndapd to answer in INIT", |_| true);
     assert_eq!(waiting["state"], "INIT", "no simulator runs yet: {waiting}");
     std::thread::sleep(Duration::from_millis(300));
@@ -1154,7 +923,7 @@ fn require_rt_refuses_to_start_when_real_time_cannot_be_had() {
         c.servo_loop.cpu = Some(1000);
         c.servo_loop.require_rt = true;
     });
-    let mut daemon = rig.spawn_daemon(&[]);
+    let mut daemon = rig.spawn_daemon();
     let status = daemon.expect_exit(WAIT);
     assert!(!status.success());
     let err = plain(&daemon.stderr());
@@ -1250,14 +1019,14 @@ fn start_runs_the_shipped_policy_and_stop_brakes() {
         distance_mm(ee_mm(s), start_ee) > 10.0
     });
     assert!(moved.status_flags & status::REFLEX_STOP == 0);
-    assert_no_arm_stop(&states, &rig);
+    rig.assert_no_arm_stop(&states);
 
     let out = rig.ctl(&["stop"]);
     assert_eq!(out.code, 0, "{}", out.text());
     rig.wait_status_for(MOTION_BOUND, "IDLE after stop", |s| {
         (s["state"] == "IDLE").then_some(())
     });
-    assert_no_arm_stop(&states, &rig);
+    rig.assert_no_arm_stop(&states);
     let s = rig.status();
     assert_eq!(u64_field(&s, "stale_events"), 0, "{s}");
 }

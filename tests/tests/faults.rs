@@ -12,21 +12,22 @@
 //! [`StateWatch`] would see.
 //!
 //! Tests run one at a time ([`serial`]): each starts a simulator and a
-//! daemon, and on a 2-core machine two such pairs at once would mostly test
+//! daemon on the shared [`Rig`] (`common/rig.rs`), and on a 2-core machine two such pairs at once would mostly test
 //! the scheduler. No test asserts on wall-clock time beyond generous upper
 //! bounds on waits; `ndapctl_load_leaves_the_loop_running` prints timing
 //! side by side instead (and is `#[ignore]`d: it runs for 20 s).
 
 mod common;
 
+use common::rig::{MOTION_BOUND, Rig};
 use common::{
-    Bus, CommandListener, CtlOutput, NDAP_SIM, NDAPD, Proc, SimClient, StateWatch, TempDir, WAIT,
+    Bus, CommandListener, SimClient, StateWatch, WAIT, distance_mm, ee_mm, f64_field, plain,
+    u64_field,
 };
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
-use ndap_config::{Config, RobotProfile, SHIPPED_NDAP_TOML};
+use ndap_config::{Config, RobotProfile};
 use ndap_rt::ipc::{self, Ipc};
-use ndap_rt::profile::{hardware_limits, joint_bounds};
 use ndap_rt::wire::{
     self, ControlRequest, JointBounds, JointCommand, control_op, control_result, fault, mode,
     sim_fault, status, validate_command,
@@ -51,9 +52,6 @@ const LONG: u64 = 1500;
 /// Bound on reaching FAULT once a stream went stale (0.5 s when things work).
 const FAULT_BOUND: Duration = Duration::from_secs(10);
 
-/// Bound on a goto (a few seconds when things work).
-const MOTION_BOUND: Duration = Duration::from_secs(60);
-
 /// The simulator's `sim.missed_command_limit` (the shipped value).
 const MISSED_COMMAND_LIMIT: u32 = 20;
 
@@ -65,256 +63,13 @@ fn serial() -> MutexGuard<'static, ()> {
 
 // ------------------------------------------------------------------ rig
 
-/// Strips ANSI colour escapes from a log (tracing colours its output).
-fn plain(log: &str) -> String {
-    let mut out = String::with_capacity(log.len());
-    let mut chars = log.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            for c in chars.by_ref() {
-                if c.is_ascii_alphabetic() {
-                    break;
-                }
-            }
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-fn u64_field(s: &Value, key: &str) -> u64 {
-    s[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("status field {key} is not a non-negative integer: {s}"))
-}
-
-fn f64_field(s: &Value, key: &str) -> f64 {
-    s[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("status field {key} is not a number: {s}"))
-}
-
-fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
-}
-
-fn ee_mm(s: &wire::RobotState) -> [f64; 2] {
-    [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3]
-}
-
-/// A simulator and a daemon on a fresh instance, with a config derived from
-/// the shipped one. Drops the daemon first, then the simulator.
-struct Rig {
-    instance: String,
-    profile: RobotProfile,
-    config: String,
-    daemon: Option<Proc>,
-    sim: Option<Proc>,
-    bus: Bus,
-    dir: TempDir,
-}
-
-impl Rig {
-    fn new(profile: RobotProfile, edit: impl FnOnce(&mut Config)) -> Rig {
-        for bin in [NDAP_SIM, NDAPD, common::NDAPCTL] {
-            common::bin_path(bin);
-        }
-        let instance = common::unique_instance();
-        let dir = TempDir::new();
-        let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
-            c.robot.profile = profile;
-            c.ipc.instance = instance.clone();
-            c.safety.stale_cycles = STALE_CYCLES;
-            // Fault dumps go to the scratch directory, not /var/tmp/ndap.
-            c.recorder.dump_dir = dir.path().display().to_string();
-            edit(c);
-        });
-        Rig {
-            bus: Bus::new(&instance),
-            instance,
-            profile,
-            config: config.display().to_string(),
-            daemon: None,
-            sim: None,
-            dir,
-        }
-    }
-
-    /// Starts `ndap-sim --realtime` and waits until it answers; returns a
-    /// client of its sim service.
-    fn start_sim(&mut self) -> SimClient {
-        assert!(self.sim.is_none(), "a simulator already runs");
-        let sim = Proc::spawn(
-            NDAP_SIM,
-            &[
-                "--config",
-                &self.config,
-                "--instance",
-                &self.instance,
-                "--realtime",
-            ],
-        );
-        let mut client = self.bus.sim();
-        if let Err(e) = client
-            .rpc
-            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
-        {
-            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
-        }
-        self.sim = Some(sim);
-        client
-    }
-
-    fn spawn_daemon(&self) -> Proc {
-        Proc::spawn(
-            NDAPD,
-            &["--config", &self.config, "--instance", &self.instance],
-        )
-    }
-
-    /// Starts the daemon and waits until it is IDLE.
-    fn start_daemon(&mut self) {
-        assert!(self.daemon.is_none(), "a daemon already runs");
-        self.daemon = Some(self.spawn_daemon());
-        let s = self.wait_status("ndapd to leave INIT", |s| s["state"] != "INIT");
-        assert_eq!(s["state"], "IDLE", "{s}{}", self.logs());
-    }
-
-    fn daemon(&mut self) -> &mut Proc {
-        self.daemon.as_mut().expect("the daemon was started")
-    }
-
-    fn sim_pid(&self) -> u32 {
-        self.sim.as_ref().expect("the simulator was started").pid()
-    }
-
-    /// The daemon's log so far, without colours.
-    fn daemon_log(&self) -> String {
-        plain(&self.daemon.as_ref().map(|d| d.stderr()).unwrap_or_default())
-    }
-
-    fn logs(&self) -> String {
-        let mut text = String::new();
-        for (what, p) in [("ndapd", &self.daemon), ("ndap-sim", &self.sim)] {
-            if let Some(p) = p {
-                text += &format!("\n--- {what} stderr:\n{}", plain(&p.stderr()));
-            }
-        }
-        text
-    }
-
-    fn check_daemon_alive(&mut self) {
-        let alive = self.daemon().is_running();
-        assert!(alive, "ndapd exited unexpectedly{}", self.logs());
-    }
-
-    fn status(&mut self) -> Value {
-        self.check_daemon_alive();
-        match common::ndapctl_status(&self.instance) {
-            Some(s) => s,
-            None => panic!("ndapd does not answer `ndapctl status`{}", self.logs()),
-        }
-    }
-
-    fn wait_status(&mut self, what: &str, accept: impl FnMut(&Value) -> bool) -> Value {
-        self.wait_status_for(WAIT, what, accept)
-    }
-
-    fn wait_status_for(
-        &mut self,
-        timeout: Duration,
-        what: &str,
-        mut accept: impl FnMut(&Value) -> bool,
-    ) -> Value {
-        let deadline = Instant::now() + timeout;
-        let mut last = None;
-        loop {
-            self.check_daemon_alive();
-            if let Some(s) = common::ndapctl_status(&self.instance) {
-                if accept(&s) {
-                    return s;
-                }
-                last = Some(s);
-            }
-            assert!(
-                Instant::now() < deadline,
-                "timed out after {timeout:?} waiting for {what}; last status: {last:?}{}",
-                self.logs()
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    fn ctl(&self, args: &[&str]) -> CtlOutput {
-        common::ndapctl(&self.instance, args)
-    }
-
-    fn ctl_ok(&self, args: &[&str]) -> CtlOutput {
-        let out = self.ctl(args);
-        assert_eq!(
-            out.code,
-            0,
-            "ndapctl {}:\n{}{}",
-            args.join(" "),
-            out.text(),
-            self.logs()
-        );
-        out
-    }
-
-    /// `ndapctl goto X Y`, then waits for HOLD within 2 mm of it.
-    fn goto_and_hold(&mut self, target: [f64; 2]) -> Value {
-        self.ctl_ok(&["goto", &target[0].to_string(), &target[1].to_string()]);
-        self.wait_status_for(MOTION_BOUND, &format!("HOLD at {target:?}"), |s| {
-            s["state"] == "HOLD"
-                && s["ee_mm"][0]
-                    .as_f64()
-                    .zip(s["ee_mm"][1].as_f64())
-                    .is_some_and(|(x, y)| distance_mm([x, y], target) < 2.0)
-        })
-    }
-
-    /// `ndapctl reset`, which must succeed and leave the daemon IDLE. RESET needs fresh state (by
-    /// design), so it is sent once the daemon has seen a state within the
-    /// last 20 ms: on a loaded machine the simulator may just have been off
-    /// its CPU, and a refusal then would test the machine, not the daemon.
-    fn reset(&mut self) {
-        self.wait_status("fresh state before RESET", |s| {
-            s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
-        });
-        let out = self.ctl_ok(&["reset"]);
-        assert!(out.stdout.contains("IDLE"), "{}", out.text());
-    }
-
-    /// The hardware bounds the simulator's arm checks commands against.
-    fn bounds(&self) -> JointBounds {
-        joint_bounds(hardware_limits(self.profile), 1.0)
-    }
-
-    /// The flight-recorder dumps the daemon wrote.
-    fn dumps(&self) -> Vec<std::path::PathBuf> {
-        std::fs::read_dir(self.dir.path())
-            .map(|d| {
-                d.filter_map(|e| e.ok().map(|e| e.path()))
-                    .filter(|p| p.extension().is_some_and(|x| x == "ndaprec"))
-                    .collect()
-            })
-            .unwrap_or_default()
-    }
-
-    /// Occurrences of `needle` in the daemon's log.
-    fn log_count(&self, needle: &str) -> usize {
-        self.daemon_log().matches(needle).count()
-    }
-}
-
-impl Drop for Rig {
-    fn drop(&mut self) {
-        // The daemon first: it brakes the arm and exits; then the simulator.
-        self.daemon = None;
-        self.sim = None;
-    }
+/// The shared [`Rig`] with this file's stale window ([`STALE_CYCLES`]),
+/// then `edit`.
+fn fault_rig(profile: RobotProfile, edit: impl FnOnce(&mut Config)) -> Rig {
+    Rig::new(profile, |c| {
+        c.safety.stale_cycles = STALE_CYCLES;
+        edit(c);
+    })
 }
 
 /// Waits until the simulator's tick count has advanced by `ticks` (so a
@@ -396,30 +151,11 @@ fn max_deviation(commands: &[JointCommand], reference: &JointCommand) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The arm never stopped for a reflex, and never rejected a command.
-fn assert_no_reflex(states: &StateWatch, rig: &Rig) {
-    let log = states.log();
-    assert!(
-        log.first_reflex.is_none(),
-        "the emulated arm made a reflex stop: {:?}{}",
-        log.first_reflex,
-        rig.logs()
-    );
-    if let Some(s) = log.last {
-        assert_eq!(s.rejected_commands, 0, "the arm rejected commands: {s:?}");
-    }
-}
-
-/// The arm never stopped at all (no reflex, no communication stop).
+/// The arm never stopped at all (no reflex, no communication stop), and
+/// never rejected a command.
 fn assert_no_arm_stop(states: &StateWatch, rig: &Rig) {
-    assert_no_reflex(states, rig);
-    let log = states.log();
-    assert!(
-        log.first_fault.is_none(),
-        "the emulated arm stopped: {:?}{}",
-        log.first_fault,
-        rig.logs()
-    );
+    rig.assert_no_reflex(states);
+    rig.assert_no_arm_stop(states);
 }
 
 // -------------------------------------------------------------- iceoryx2
@@ -489,16 +225,16 @@ fn assert_instance_cleaned_up(rig: Rig, pids: &[u32]) {
 #[test]
 fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Panda7, |c| {
+    let mut rig = fault_rig(RobotProfile::Panda7, |c| {
         c.task.reset = ndap_config::ResetDistribution::Region;
     });
     let first_client = rig.start_sim();
     let tape = CommandTape::start(&rig.instance);
     let states = StateWatch::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     rig.ctl_ok(&["start", "push-t"]);
-    let running = rig.wait_status_for(MOTION_BOUND, "RUN with planned chunks", |s| {
+    let running = rig.wait_status_within(MOTION_BOUND, "RUN with planned chunks", |s| {
         s["state"] == "RUN"
             && s["planner_latency"]["count"]
                 .as_u64()
@@ -516,7 +252,7 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
         sim.signal(libc::SIGKILL);
         sim.expect_exit(WAIT);
     }
-    let faulted = rig.wait_status_for(FAULT_BOUND, "FAULT after the simulator died", |s| {
+    let faulted = rig.wait_status_within(FAULT_BOUND, "FAULT after the simulator died", |s| {
         s["state"] == "FAULT"
     });
     assert_eq!(faulted["last_fault"], 1, "a stale fault: {faulted}");
@@ -551,8 +287,9 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
     assert!(run_at < fault_at, "{log}");
     // The flight recorder kept the cycles up to the fault.
     common::wait_until(WAIT, "the fault's flight-recorder dump", || {
-        (rig.daemon_log().contains("flight recorder dumped to") && !rig.dumps().is_empty())
-            .then_some(())
+        (rig.daemon_log().contains("flight recorder dumped to")
+            && !rig.dumps(".ndaprec").is_empty())
+        .then_some(())
     });
 
     // A new simulator: fresh state, still FAULT until a reset.
@@ -582,7 +319,7 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
     let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     let from = tape.len();
     rig.ctl_ok(&["start", "push-t"]);
-    let s = rig.wait_status_for(MOTION_BOUND, "RUN with new chunks", |s| {
+    let s = rig.wait_status_within(MOTION_BOUND, "RUN with new chunks", |s| {
         s["state"] == "RUN"
             && s["planner_latency"]["count"]
                 .as_u64()
@@ -593,7 +330,7 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
         distance_mm(ee_mm(s), start_ee) > 5.0
     });
     rig.ctl_ok(&["stop"]);
-    rig.wait_status_for(MOTION_BOUND, "IDLE after stop", |s| s["state"] == "IDLE");
+    rig.wait_status_within(MOTION_BOUND, "IDLE after stop", |s| s["state"] == "IDLE");
     assert_no_arm_stop(&states, &rig);
     assert_all_valid(&tape.since(from), &rig.bounds(), "the second episode");
     let pids = [rig.sim_pid(), rig.daemon.as_ref().expect("daemon").pid()];
@@ -611,15 +348,15 @@ fn simulator_killed_mid_episode_faults_and_a_restarted_one_runs_again() {
 #[test]
 fn daemon_killed_mid_episode_the_arm_stops_after_20_misses_and_a_new_daemon_reattaches() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Panda7, |c| {
+    let mut rig = fault_rig(RobotProfile::Panda7, |c| {
         c.task.reset = ndap_config::ResetDistribution::Region;
     });
     let mut client = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     rig.ctl_ok(&["start", "push-t"]);
-    rig.wait_status_for(MOTION_BOUND, "RUN with planned chunks", |s| {
+    rig.wait_status_within(MOTION_BOUND, "RUN with planned chunks", |s| {
         s["state"] == "RUN"
             && s["planner_latency"]["count"]
                 .as_u64()
@@ -656,7 +393,7 @@ fn daemon_killed_mid_episode_the_arm_stops_after_20_misses_and_a_new_daemon_reat
         stopped.total_missed_commands >= before_kill.total_missed_commands + MISSED_COMMAND_LIMIT,
         "{before_kill:?}\n{stopped:?}"
     );
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
     // The survivor is unharmed: same episode, still ticking, and its
     // episode result so far is kept.
     let during = client.query();
@@ -665,7 +402,7 @@ fn daemon_killed_mid_episode_the_arm_stops_after_20_misses_and_a_new_daemon_reat
     assert!(during.max_coverage >= episode.max_coverage);
 
     // The new daemon takes the command slot.
-    rig.start_daemon();
+    rig.start_daemon_idle();
     let left = nodes_of(old_pid);
     assert!(left.is_empty(), "the dead daemon's nodes remain: {left:?}");
     assert_eq!(command_publishers(&rig.bus), 1, "one command publisher");
@@ -674,7 +411,7 @@ fn daemon_killed_mid_episode_the_arm_stops_after_20_misses_and_a_new_daemon_reat
     let start_ee = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     let tape = CommandTape::start(&rig.instance);
     rig.ctl_ok(&["start", "push-t"]);
-    rig.wait_status_for(MOTION_BOUND, "RUN under the new daemon", |s| {
+    rig.wait_status_within(MOTION_BOUND, "RUN under the new daemon", |s| {
         s["state"] == "RUN"
             && s["planner_latency"]["count"]
                 .as_u64()
@@ -684,14 +421,14 @@ fn daemon_killed_mid_episode_the_arm_stops_after_20_misses_and_a_new_daemon_reat
         !s.has(status::COMMUNICATION_STOP) && distance_mm(ee_mm(s), start_ee) > 5.0
     });
     assert!(!moving.has(status::REFLEX_STOP), "{moving:?}");
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
     assert_eq!(
         client.query().episode,
         episode.episode,
         "the episode changed"
     );
     rig.ctl_ok(&["stop"]);
-    rig.wait_status_for(MOTION_BOUND, "IDLE after stop", |s| s["state"] == "IDLE");
+    rig.wait_status_within(MOTION_BOUND, "IDLE after stop", |s| s["state"] == "IDLE");
     assert_all_valid(&tape.since(0), &rig.bounds(), "the new daemon's episode");
     let pids = [
         old_pid,
@@ -756,11 +493,11 @@ const CORRUPTIONS: [Corruption; 5] = [
 #[test]
 fn corrupt_states_are_rejected_counted_and_never_reach_a_command() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let mut sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
     let tape = CommandTape::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     rig.goto_and_hold([300.0, 200.0]);
     let bounds = rig.bounds();
 
@@ -846,11 +583,11 @@ fn corrupt_states_are_rejected_counted_and_never_reach_a_command() {
 #[test]
 fn a_long_corrupt_stream_brakes_to_fault_and_reset_recovers() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let mut sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
     let tape = CommandTape::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     let start = ee_mm(&states.wait_for(WAIT, "a state", |_| true));
     let target = [480.0, 40.0];
     assert!(
@@ -863,7 +600,7 @@ fn a_long_corrupt_stream_brakes_to_fault_and_reset_recovers() {
     });
     // Twice LONG, so the reset below surely falls inside the fault.
     let armed = sim.inject_fault(sim_fault::NAN, 2 * LONG).tick;
-    let faulted = rig.wait_status_for(FAULT_BOUND, "FAULT on a stream of NaN states", |s| {
+    let faulted = rig.wait_status_within(FAULT_BOUND, "FAULT on a stream of NaN states", |s| {
         s["state"] == "FAULT"
     });
     assert_eq!(faulted["last_fault"], 1, "a stale fault: {faulted}");
@@ -886,7 +623,7 @@ fn a_long_corrupt_stream_brakes_to_fault_and_reset_recovers() {
         last.dq[..2].iter().all(|v| v.abs() < 1e-3),
         "the last command before FAULT is not at rest: {last:?}"
     );
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
     // A reset while the garbage lasts is refused …
     let out = rig.ctl(&["reset"]);
     assert_eq!(out.code, 5, "reset on a NaN stream:\n{}", out.text());
@@ -899,7 +636,7 @@ fn a_long_corrupt_stream_brakes_to_fault_and_reset_recovers() {
     sim.recover();
     rig.reset();
     rig.goto_and_hold([256.0, 256.0]);
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
 }
 
 /// A frozen stream (the same state, same seq, every tick): shorter than the
@@ -910,11 +647,11 @@ fn a_long_corrupt_stream_brakes_to_fault_and_reset_recovers() {
 #[test]
 fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let mut sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
     let tape = CommandTape::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     rig.goto_and_hold([150.0, 350.0]);
 
     let before = rig.status();
@@ -934,7 +671,7 @@ fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
     assert!(max_deviation(&during, &hold) < 1e-9, "the hold moved");
 
     let armed = sim.inject_fault(sim_fault::FREEZE, LONG).tick;
-    let faulted = rig.wait_status_for(FAULT_BOUND, "FAULT on a frozen stream", |s| {
+    let faulted = rig.wait_status_within(FAULT_BOUND, "FAULT on a frozen stream", |s| {
         s["state"] == "FAULT"
     });
     assert_eq!(faulted["last_fault"], 1, "{faulted}");
@@ -949,11 +686,11 @@ fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
     });
     assert_eq!(s["state"], "FAULT", "no auto-recovery was configured: {s}");
     assert_all_valid(&tape.since(0), &rig.bounds(), "freeze and braking");
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
     sim.recover();
     rig.reset();
     rig.goto_and_hold([300.0, 300.0]);
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
 }
 
 /// With `safety.auto_recover = true`, a stale FAULT (frozen stream) ends by
@@ -964,11 +701,11 @@ fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
 #[test]
 fn auto_recover_leaves_a_stale_fault_by_itself() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |c| c.safety.auto_recover = true);
+    let mut rig = fault_rig(RobotProfile::Gantry2, |c| c.safety.auto_recover = true);
     let mut sim = rig.start_sim();
-    rig.start_daemon();
+    rig.start_daemon_idle();
     sim.inject_fault(sim_fault::FREEZE, LONG);
-    rig.wait_status_for(FAULT_BOUND, "FAULT on a frozen stream", |s| {
+    rig.wait_status_within(FAULT_BOUND, "FAULT on a frozen stream", |s| {
         s["state"] == "FAULT"
     });
     // The stream is back (LONG has passed); give auto-recovery a second.
@@ -1004,11 +741,11 @@ fn auto_recover_leaves_a_stale_fault_by_itself() {
 #[test]
 fn delayed_and_bursty_streams_are_tolerated_until_they_go_stale() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let mut sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
     let tape = CommandTape::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     rig.goto_and_hold([350.0, 150.0]);
     let bounds = rig.bounds();
 
@@ -1052,7 +789,7 @@ fn delayed_and_bursty_streams_are_tolerated_until_they_go_stale() {
 
     // 700 ms per state: beyond the 500 ms stale window.
     sim.inject_fault(sim_fault::DELAY, 700_000);
-    let faulted = rig.wait_status_for(FAULT_BOUND, "FAULT on a stream late by 700 ms", |s| {
+    let faulted = rig.wait_status_within(FAULT_BOUND, "FAULT on a stream late by 700 ms", |s| {
         s["state"] == "FAULT"
     });
     assert_eq!(faulted["last_fault"], 1, "{faulted}");
@@ -1061,11 +798,11 @@ fn delayed_and_bursty_streams_are_tolerated_until_they_go_stale() {
         s["state_age_ms"].as_f64().is_some_and(|a| a < 50.0)
     });
     assert_all_valid(&tape.since(0), &bounds, "delays and braking");
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
     sim.recover();
     rig.reset();
     rig.goto_and_hold([200.0, 200.0]);
-    assert_no_reflex(&states, &rig);
+    rig.assert_no_reflex(&states);
 }
 
 // ================================================ 4. exclusive control
@@ -1080,11 +817,11 @@ fn delayed_and_bursty_streams_are_tolerated_until_they_go_stale() {
 #[test]
 fn only_the_daemon_can_command_the_arm() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let _sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
     let tape = CommandTape::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     rig.goto_and_hold([250.0, 250.0]);
 
     // A second daemon.
@@ -1183,10 +920,10 @@ fn latency_row(name: &str, s: &Value) -> String {
 #[ignore = "20 s of load; run with --ignored (see docs/reliability.md)"]
 fn ndapctl_load_leaves_the_loop_running() {
     let _serial = serial();
-    let mut rig = Rig::new(RobotProfile::Gantry2, |_| {});
+    let mut rig = fault_rig(RobotProfile::Gantry2, |_| {});
     let _sim = rig.start_sim();
     let states = StateWatch::start(&rig.instance);
-    rig.start_daemon();
+    rig.start_daemon_idle();
     rig.goto_and_hold([256.0, 256.0]);
 
     let stats = |rig: &Rig| -> Value {

@@ -17,7 +17,7 @@
 mod common;
 
 use common::python::*;
-use common::{Bus, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
+use common::{Bus, NDAPCTL, NDAPD, Proc, TempDir, WAIT, distance_mm, xy};
 use iceoryx2::prelude::MessagingPattern;
 use ndap_rt::wire::{self, JointCommand, RobotState, mode};
 use serde_json::Value;
@@ -209,38 +209,6 @@ fn python_driver_speaks_the_wire_abi() {
     assert_eq!(final_q(&summary), last, "{summary}");
 }
 
-/// `ndapctl` run to completion: (exit code, stdout, stderr).
-fn ndapctl(instance: &str, args: &[&str]) -> (i32, String, String) {
-    let path = common::bin_path(NDAPCTL).display().to_string();
-    let mut all = strings(&["--instance", instance]);
-    all.extend(strings(args));
-    let (status, out, err) = run(&path, &all, SHORT);
-    (status.code().unwrap_or(-1), out, err)
-}
-
-/// `ndapctl status --json`, or None while the daemon does not answer yet
-/// (exit 3: no daemon, 4: timeout).
-fn status(instance: &str) -> Option<Value> {
-    match ndapctl(instance, &["status", "--json"]) {
-        (0, out, _) => Some(serde_json::from_str(out.trim()).expect("status --json prints JSON")),
-        (3 | 4, _, _) => None,
-        (code, out, err) => panic!("ndapctl status --json: exit code {code}\n{out}{err}"),
-    }
-}
-
-/// An `[x, y]` of `ndapctl status --json` (mm).
-fn xy(v: &Value) -> [f64; 2] {
-    let coordinate = |i: usize| {
-        v[i].as_f64()
-            .unwrap_or_else(|| panic!("expected [x, y] in mm, got {v}"))
-    };
-    [coordinate(0), coordinate(1)]
-}
-
-fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
-}
-
 /// The real daemon drives the Python robot through an `ndapctl goto`.
 #[test]
 fn python_robot_follows_ndapd_goto() {
@@ -276,7 +244,7 @@ fn python_robot_follows_ndapd_goto() {
     let waiting = common::wait_until(WAIT, "ndapd to answer `ndapctl status`", || {
         let alive = daemon.is_running();
         daemon.check(alive, "ndapd exited early");
-        status(&instance)
+        common::ndapctl_status(&instance)
     });
     assert_eq!(waiting["state"], "INIT", "no robot runs yet: {waiting}");
     let mut driver = start_driver(&instance, start, 300);
@@ -289,7 +257,8 @@ fn python_robot_follows_ndapd_goto() {
             assert_running(&mut driver);
             let alive = daemon.is_running();
             daemon.check(alive, "ndapd exited early");
-            status(&instance).filter(|s| s["state"] != "INIT" && !s["state_age_ms"].is_null())
+            common::ndapctl_status(&instance)
+                .filter(|s| s["state"] != "INIT" && !s["state_age_ms"].is_null())
         },
     );
     assert_eq!(ready["state"], "IDLE", "{ready}");
@@ -298,14 +267,16 @@ fn python_robot_follows_ndapd_goto() {
         "{ready}"
     );
 
-    let (code, out, err) = ndapctl(
+    let out = common::ndapctl(
         &instance,
         &["goto", &target_mm[0].to_string(), &target_mm[1].to_string()],
     );
     assert_eq!(
-        code,
+        out.code,
         0,
-        "ndapctl goto failed\n{out}{err}\nndapd stderr:\n{}",
+        "ndapctl goto failed\n{}{}\nndapd stderr:\n{}",
+        out.stdout,
+        out.stderr,
         daemon.stderr()
     );
 
@@ -317,7 +288,7 @@ fn python_robot_follows_ndapd_goto() {
             assert_running(&mut driver);
             let alive = daemon.is_running();
             daemon.check(alive, "ndapd exited during the goto");
-            let s = status(&instance)?;
+            let s = common::ndapctl_status(&instance)?;
             assert_ne!(
                 s["state"],
                 "FAULT",

@@ -4,12 +4,14 @@
 //! `ndap replay` reproduces every command of both bit for bit, and reports a
 //! mismatch (nonzero exit) on a dump with one corrupted command. With a
 //! ring shorter than the run, the dumps start mid-run and replay from
-//! their first controller checkpoint.
+//! their first controller checkpoint. The processes run on the shared
+//! [`Rig`] (`common/rig.rs`).
 
 mod common;
 
-use common::{NDAP, NDAP_SIM, NDAPCTL, NDAPD, Proc, TempDir, WAIT};
-use ndap_config::SHIPPED_NDAP_TOML;
+use common::rig::Rig;
+use common::{NDAP, Proc, WAIT};
+use ndap_config::Config;
 use ndap_rt::recorder::{self, flags};
 use ndap_rt::wire;
 use std::path::{Path, PathBuf};
@@ -24,88 +26,32 @@ fn replay(path: &Path) -> (i32, String) {
     (status.code().unwrap_or(-1), text)
 }
 
-/// The dump files in `dir` whose name ends in `suffix`.
-fn dumps(dir: &Path, suffix: &str) -> Vec<PathBuf> {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Vec::new();
-    };
-    let mut v: Vec<PathBuf> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.to_string_lossy().ends_with(suffix))
-        .collect();
-    v.sort();
-    v
-}
-
-/// `VmRSS` of a process, KiB.
+/// `VmRSS` of a running process, KiB.
 fn rss_kib(pid: u32) -> u64 {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc/PID/status");
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("a VmRSS line")
+    common::rss_kib(pid).expect("a VmRSS line in /proc/PID/status")
 }
 
 fn status(instance: &str) -> serde_json::Value {
     common::ndapctl_status(instance).expect("ndapd answers `ndapctl status`")
 }
 
-/// ndap-sim and ndapd on their own instance, the daemon recording
-/// `seconds` of cycles into `dumps/` and running NDAP.
-struct Rig {
-    instance: String,
-    dir: TempDir,
-    dump_dir: PathBuf,
-    sim: Proc,
-    daemon: Proc,
+/// The shared [`Rig`] (shipped profile) with ndap-sim and ndapd running,
+/// the daemon recording `seconds` of cycles into `dumps/` and running
+/// NDAP, IDLE. The rig's tolerant stale window (1 s at 1 kHz) keeps a
+/// scheduling hiccup on the loaded test machine from faulting the daemon
+/// before the test kills the simulator.
+fn start(seconds: f64) -> Rig {
+    common::bin_path(NDAP);
+    let mut rig = Rig::new(Config::shipped_default().robot.profile, |c| {
+        c.recorder.seconds = seconds;
+        c.planner.method = ndap_config::PlannerMethod::Ndap;
+    });
+    rig.start_sim();
+    rig.start_daemon_idle();
+    rig
 }
 
 impl Rig {
-    fn start(seconds: f64) -> Self {
-        for bin in [NDAP_SIM, NDAPD, NDAPCTL, NDAP] {
-            common::bin_path(bin);
-        }
-        let instance = common::unique_instance();
-        let dir = TempDir::new();
-        let dump_dir = dir.path().join("dumps");
-        let config = common::write_config(&dir, "ndapd.toml", SHIPPED_NDAP_TOML, |c| {
-            c.ipc.instance = instance.clone();
-            c.recorder.seconds = seconds;
-            c.recorder.dump_dir = dump_dir.display().to_string();
-            c.planner.method = ndap_config::PlannerMethod::Ndap;
-            // A scheduling hiccup on the loaded test machine must not fault
-            // the daemon before the test kills the simulator (1 s at 1 kHz).
-            c.safety.stale_cycles = 1000;
-        });
-        let config = config.display().to_string();
-        let sim = Proc::spawn(
-            NDAP_SIM,
-            &["--config", &config, "--instance", &instance, "--realtime"],
-        );
-        {
-            let bus = common::Bus::new(&instance);
-            let mut client = bus.sim();
-            if let Err(e) = client
-                .rpc
-                .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
-            {
-                panic!("the simulator does not answer: {e}\n{}", sim.stderr());
-            }
-        }
-        let mut daemon = Proc::spawn(NDAPD, &["--config", &config, "--instance", &instance]);
-        common::wait_until(WAIT, "ndapd in IDLE", || {
-            assert!(daemon.is_running(), "ndapd exited:\n{}", daemon.stderr());
-            common::ndapctl_status(&instance).filter(|s| s["state"] == "IDLE")
-        });
-        Self {
-            instance,
-            dir,
-            dump_dir,
-            sim,
-            daemon,
-        }
-    }
-
     /// A GOTO to its end, then RUN until the planner has planned `chunks`.
     fn goto_then_run(&self, chunks: u64) {
         let instance = &self.instance;
@@ -148,17 +94,15 @@ impl Rig {
     /// ndapd's RSS up by 2048 KiB for good (a dump thread spawned per
     /// FAULT, whose stack `mlockall` faulted in), which a soak measures.
     fn fault_dump(&mut self) -> PathBuf {
-        let before = rss_kib(self.daemon.pid());
-        self.sim.signal(libc::SIGKILL);
-        self.sim.expect_exit(WAIT);
-        let fault = common::wait_until(WAIT, "a FAULT dump", || {
-            dumps(&self.dump_dir, "-fault.ndaprec").pop()
-        });
+        let before = rss_kib(self.daemon().pid());
+        self.sim().signal(libc::SIGKILL);
+        self.sim().expect_exit(WAIT);
+        let fault = common::wait_until(WAIT, "a FAULT dump", || self.dumps("-fault.ndaprec").pop());
         let s = status(&self.instance);
         assert_eq!(s["state"], "FAULT", "{s}");
         // The dump's log line follows the file's rename.
         std::thread::sleep(Duration::from_millis(200));
-        let after = rss_kib(self.daemon.pid());
+        let after = rss_kib(self.daemon().pid());
         println!("ndapd RSS around its first FAULT dump: {before} -> {after} KiB");
         assert!(
             after <= before + 512,
@@ -171,7 +115,7 @@ impl Rig {
 #[test]
 fn a_ring_shorter_than_the_run_gives_dumps_that_replay_from_a_checkpoint() {
     // One second of cycles; the daemon runs for several.
-    let mut rig = Rig::start(1.0);
+    let mut rig = start(1.0);
     rig.goto_then_run(15);
     let (manual, line) = rig.dump();
     assert!(line.contains("replayable from cycle"), "{line}");
@@ -200,12 +144,12 @@ fn a_ring_shorter_than_the_run_gives_dumps_that_replay_from_a_checkpoint() {
         dump.records.last().unwrap().supervisor_state,
         ndap_rt::supervisor::SupervisorState::Fault.code()
     );
-    rig.daemon.terminate(Proc::GRACE);
+    rig.daemon().terminate(Proc::GRACE);
 }
 
 #[test]
 fn an_arm_that_stops_by_itself_gets_a_dump_without_a_fault() {
-    let mut rig = Rig::start(10.0);
+    let mut rig = start(10.0);
     let instance = rig.instance.clone();
     let out = common::ndapctl(&instance, &["goto", "200", "230"]);
     assert_eq!(out.code, 0, "{}", out.text());
@@ -215,13 +159,13 @@ fn an_arm_that_stops_by_itself_gets_a_dump_without_a_fault() {
     // ndapd held off the CPU for 60 ms: the arm misses more than its 20
     // commands and stops; the daemon, back, sees fresh states (fewer than
     // safety.stale_cycles missed) and stays in HOLD.
-    let pid = rig.daemon.pid() as libc::pid_t;
+    let pid = rig.daemon().pid() as libc::pid_t;
     // SAFETY: plain signals to our own child.
     unsafe { libc::kill(pid, libc::SIGSTOP) };
     std::thread::sleep(Duration::from_millis(60));
     unsafe { libc::kill(pid, libc::SIGCONT) };
     let dump = common::wait_until(WAIT, "a robot-stop dump", || {
-        dumps(&rig.dump_dir, "-robot-stop.ndaprec").pop()
+        rig.dumps("-robot-stop.ndaprec").pop()
     });
     let s = status(&instance);
     assert_eq!(
@@ -229,21 +173,21 @@ fn an_arm_that_stops_by_itself_gets_a_dump_without_a_fault() {
         "no FAULT for a communication stop in HOLD: {s}"
     );
     assert_ne!(s["robot_fault"], "none", "{s}");
-    assert!(dumps(&rig.dump_dir, "-fault.ndaprec").is_empty());
+    assert!(rig.dumps("-fault.ndaprec").is_empty());
     let d = recorder::read_dump(&dump).unwrap();
     assert_eq!(d.header.reason, recorder::reason::ROBOT_STOP);
     let (code, text) = replay(&dump);
     assert_eq!(code, 0, "ndap replay of the robot-stop dump:\n{text}");
     assert!(text.contains("robot-stop dump"), "{text}");
     println!("robot-stop dump: {text}");
-    rig.daemon.terminate(Proc::GRACE);
+    rig.daemon().terminate(Proc::GRACE);
 }
 
 #[test]
 fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
     // The ring covers the whole test run from the daemon's first cycle:
     // the dumps replay from a controller built from the config.
-    let mut rig = Rig::start(60.0);
+    let mut rig = start(60.0);
 
     // A move, so the dump holds a request and real motion; then RUN, so
     // it holds the planner thread's chunks too.
@@ -315,5 +259,5 @@ fn ndapctl_dump_and_a_fault_write_dumps_that_replay_bit_for_bit() {
         "{text}"
     );
 
-    rig.daemon.terminate(Proc::GRACE);
+    rig.daemon().terminate(Proc::GRACE);
 }

@@ -79,13 +79,7 @@ impl Client {
         all.extend_from_slice(args);
         let proc = Proc::spawn(NDAP_SIM, &all);
         let bus = Bus::new(&instance);
-        let mut sim = bus.sim();
-        if let Err(e) = sim
-            .rpc
-            .call(wire::SimRequest::new(wire::sim_op::QUERY), WAIT)
-        {
-            panic!("{e}\n`{}` stderr:\n{}", proc.name(), proc.stderr());
-        }
+        let sim = bus.sim_answering(&proc);
         Client {
             states: bus.states(),
             commands: bus.commands(),

@@ -3,6 +3,9 @@
 //! over by the daemon's own planner hand-off (an NDAP episode on the rig
 //! and on ndapd's lockstep servo path gives the same commands).
 
+mod common;
+
+use common::Square;
 use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_config::{Config, PlannerMethod, RobotProfile};
 use ndap_daemon::controller::Controller;
@@ -11,8 +14,8 @@ use ndap_daemon::planner_task::{PlanClock, PlannerCounters, PlannerDriver, Plann
 use ndap_daemon::planning::load_planner;
 use ndap_daemon::servo;
 use ndap_models::obs::action_to_m;
-use ndap_models::planner::{PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
-use ndap_rt::plan::{ActionChunk, TaskState};
+use ndap_models::planner::Planner;
+use ndap_rt::plan::TaskState;
 use ndap_rt::recorder::{CycleRecord, FlightRecorder, flags};
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
@@ -20,47 +23,6 @@ use ndap_sim::Simulator;
 use ndap_sim::episode::{InitialState, sample_initial_state};
 use ndap_tools::lockstep::{EpisodeBatch, LockstepRig, run_parallel};
 use std::sync::atomic::{AtomicBool, Ordering};
-
-/// Sweeps the pusher along a square, 8 steps per chunk, replanning every
-/// 8 ticks like the diffusion policy.
-struct Square {
-    chunks: u32,
-}
-
-impl Planner for Square {
-    fn name(&self) -> &'static str {
-        "square"
-    }
-    fn reset(&mut self) {
-        self.chunks = 0;
-    }
-    fn mode(&self) -> PlanMode {
-        PlanMode::Scripted
-    }
-    fn step(
-        &mut self,
-        input: &PlanInput,
-        chunk: &mut ActionChunk,
-    ) -> Result<PlanOutcome, PlanError> {
-        if !input.tick.is_multiple_of(8) {
-            return Ok(PlanOutcome::Keep);
-        }
-        // 150 mm per 0.8 s chunk: a speed the arm follows at limit_scale 0.5.
-        let corners = [[0.1, 0.1], [0.25, 0.1], [0.25, 0.25], [0.1, 0.25]];
-        let from = input.state.pusher_xy;
-        let to = corners[(self.chunks % 4) as usize];
-        self.chunks += 1;
-        chunk.len = 8;
-        for i in 0..8 {
-            let f = (i + 1) as f64 / 8.0;
-            chunk.targets_m[i] = [
-                from[0] + f * (to[0] - from[0]),
-                from[1] + f * (to[1] - from[1]),
-            ];
-        }
-        Ok(PlanOutcome::NewChunk)
-    }
-}
 
 fn config(profile: RobotProfile) -> Config {
     let mut c = Config::shipped_default();

@@ -7,8 +7,10 @@
 //! refused with the byte offset named. `ndap eval --record-mcap` writes one
 //! bounded file per episode with the planner's steps.
 
+mod common;
+
+use common::Square;
 use ndap_config::{Config, RobotProfile};
-use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 use ndap_rt::recorder::{
     self, CycleRecord, Dump, FlightRecorder, RECORD_BYTES, checkpoints_in_window, flags, outcome,
     write_dump,
@@ -21,47 +23,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::AtomicBool;
-
-/// Sweeps the pusher along a square, 8 steps per chunk, replanning every
-/// 8 ticks like the diffusion policy (no weights to load: the test is
-/// about the recording, not the policy).
-struct Square {
-    chunks: u32,
-}
-
-impl Planner for Square {
-    fn name(&self) -> &'static str {
-        "square"
-    }
-    fn reset(&mut self) {
-        self.chunks = 0;
-    }
-    fn mode(&self) -> PlanMode {
-        PlanMode::Scripted
-    }
-    fn step(
-        &mut self,
-        input: &PlanInput,
-        chunk: &mut ActionChunk,
-    ) -> Result<PlanOutcome, PlanError> {
-        if !input.tick.is_multiple_of(8) {
-            return Ok(PlanOutcome::Keep);
-        }
-        let corners = [[0.1, 0.1], [0.25, 0.1], [0.25, 0.25], [0.1, 0.25]];
-        let from = input.state.pusher_xy;
-        let to = corners[(self.chunks % 4) as usize];
-        self.chunks += 1;
-        chunk.len = 8;
-        for i in 0..8 {
-            let f = (i + 1) as f64 / 8.0;
-            chunk.targets_m[i] = [
-                from[0] + f * (to[0] - from[0]),
-                from[1] + f * (to[1] - from[1]),
-            ];
-        }
-        Ok(PlanOutcome::NewChunk)
-    }
-}
 
 fn config(seconds: f64) -> Config {
     let mut c = Config::shipped_default();

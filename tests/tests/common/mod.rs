@@ -11,6 +11,9 @@
 //! - every test uses its own iceoryx2 instance ([`unique_instance`]), so
 //!   tests run in parallel without seeing each other's services.
 //!
+//! [`rig::Rig`] is the simulator-and-daemon rig the daemon, fault-matrix
+//! and flight-recorder tests share.
+//!
 //! Binaries are built once per test process with the same `cargo` that runs
 //! the tests (`cargo build --release -p PKG --bin NAME`), and their paths
 //! are taken from cargo's JSON output, so `CARGO_TARGET_DIR` and any other
@@ -20,6 +23,7 @@
 #![allow(dead_code)]
 
 pub mod python;
+pub mod rig;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -27,13 +31,13 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::rpc::{self, Rpc};
 use ndap_rt::wire::{
     self, ControlRequest, ControlResponse, JointCommand, RobotState, SimRequest, SimResponse,
     sim_op,
 };
 use std::collections::HashMap;
 use std::ffi::OsStr;
-use std::fmt::Debug;
 use std::io::Read;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -396,6 +400,66 @@ pub fn describe(status: ExitStatus) -> String {
     }
 }
 
+/// Strips ANSI colour escapes from a log (tracing colours its output).
+pub fn plain(log: &str) -> String {
+    let mut out = String::with_capacity(log.len());
+    let mut chars = log.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            for c in chars.by_ref() {
+                if c.is_ascii_alphabetic() {
+                    break;
+                }
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// `VmRSS` of a process, KiB (None once it is gone).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+// ------------------------------------------------- status JSON, positions
+
+/// A status field that must be a non-negative integer.
+pub fn u64_field(s: &serde_json::Value, key: &str) -> u64 {
+    s[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("status field {key} is not a non-negative integer: {s}"))
+}
+
+/// A status field that must be a number.
+pub fn f64_field(s: &serde_json::Value, key: &str) -> f64 {
+    s[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("status field {key} is not a number: {s}"))
+}
+
+/// An `[x, y]` of `ndapctl status --json` (mm).
+pub fn xy(v: &serde_json::Value) -> [f64; 2] {
+    let c = |i: usize| {
+        v[i].as_f64()
+            .unwrap_or_else(|| panic!("expected [x, y] in mm, got {v}"))
+    };
+    [c(0), c(1)]
+}
+
+pub fn distance_mm(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// A RobotState's pusher position, mm.
+pub fn ee_mm(s: &RobotState) -> [f64; 2] {
+    [s.ee_xy[0] * 1e3, s.ee_xy[1] * 1e3]
+}
+
 // ---------------------------------------------------------------- waiting
 
 /// Calls `f` until it returns `Some`, at most until `timeout`; `what` names
@@ -491,24 +555,24 @@ impl Bus {
 
     /// A client of the simulator's `ndap/<instance>/sim` service.
     pub fn sim(&self) -> SimClient {
-        let service = ipc::sim_service(&self.node, &self.instance).expect("sim service");
         SimClient {
-            rpc: Rpc {
-                client: service.client_builder().create().expect("sim client"),
-                service: wire::service::name(&self.instance, wire::service::SIM),
-                next_seq: 1,
-            },
+            inner: rpc::SimClient::open(&self.node, &self.instance).expect("sim client"),
         }
+    }
+
+    /// A client of the simulator `sim` just started, once it answers a
+    /// QUERY (bounded by [`WAIT`]); panics with its stderr otherwise.
+    pub fn sim_answering(&self, sim: &Proc) -> SimClient {
+        let mut client = self.sim();
+        if let Err(e) = client.inner.call(SimRequest::new(sim_op::QUERY), WAIT) {
+            panic!("the simulator does not answer: {e}\n{}", sim.stderr());
+        }
+        client
     }
 
     /// A client of the daemon's `ndap/<instance>/control` service.
     pub fn control(&self) -> Rpc<ControlRequest, ControlResponse> {
-        let service = ipc::control_service(&self.node, &self.instance).expect("control service");
-        Rpc {
-            client: service.client_builder().create().expect("control client"),
-            service: wire::service::name(&self.instance, wire::service::CONTROL),
-            next_seq: 1,
-        }
+        rpc::control(&self.node, &self.instance).expect("control client")
     }
 }
 
@@ -583,122 +647,20 @@ impl CommandWriter {
     }
 }
 
-/// Request-response messages carry a `seq` the reply echoes.
-pub trait Numbered: Copy + Debug + ZeroCopySend {
-    fn seq(&self) -> u64;
-    fn set_seq(&mut self, seq: u64);
-}
-
-impl Numbered for SimRequest {
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn set_seq(&mut self, seq: u64) {
-        self.seq = seq;
-    }
-}
-
-impl Numbered for SimResponse {
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn set_seq(&mut self, seq: u64) {
-        self.seq = seq;
-    }
-}
-
-impl Numbered for ControlRequest {
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn set_seq(&mut self, seq: u64) {
-        self.seq = seq;
-    }
-}
-
-impl Numbered for ControlResponse {
-    fn seq(&self) -> u64 {
-        self.seq
-    }
-    fn set_seq(&mut self, seq: u64) {
-        self.seq = seq;
-    }
-}
-
-/// A request-response client that numbers its requests and waits, bounded,
-/// for the matching reply. It retries while no server is connected yet, so
-/// it can be used right after starting the server's process.
-pub struct Rpc<Req: Numbered, Resp: Numbered> {
-    client: iceoryx2::port::client::Client<Ipc, Req, (), Resp, ()>,
-    service: String,
-    next_seq: u64,
-}
-
-impl<Req: Numbered, Resp: Numbered> Rpc<Req, Resp> {
-    /// Sends `request` (with the next seq) and returns the reply, or an
-    /// error when nothing answered within `timeout`.
-    pub fn call(&mut self, mut request: Req, timeout: Duration) -> Result<Resp, String> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let seq = self.next_seq;
-            self.next_seq += 1;
-            request.set_seq(seq);
-            let pending = self
-                .client
-                .send_copy(request)
-                .map_err(|e| format!("{}: cannot send: {e:?}", self.service))?;
-            if pending.number_of_server_connections() > 0 {
-                loop {
-                    match pending.receive() {
-                        Ok(Some(reply)) if reply.payload().seq() == seq => {
-                            return Ok(*reply.payload());
-                        }
-                        Ok(_) => {}
-                        Err(e) => return Err(format!("{}: receive: {e:?}", self.service)),
-                    }
-                    if Instant::now() >= deadline {
-                        return Err(format!(
-                            "{}: no reply to {request:?} within {timeout:?}",
-                            self.service
-                        ));
-                    }
-                    if !pending.is_connected() {
-                        break; // the server went away; try again
-                    }
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-            }
-            if Instant::now() >= deadline {
-                return Err(format!(
-                    "{}: no server answered within {timeout:?}",
-                    self.service
-                ));
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-}
-
-/// The simulator's request-response service, one method per operation.
+/// The simulator's request-response service (`ndap_rt::rpc::SimClient`,
+/// as the `ndap` tool uses it), one method per operation; every call waits
+/// up to [`WAIT`] and panics unless it is answered with OK.
 pub struct SimClient {
-    pub rpc: Rpc<SimRequest, SimResponse>,
+    pub inner: rpc::SimClient,
 }
 
 impl SimClient {
     /// Sends `request`; panics unless it is answered with OK.
     pub fn call_ok(&mut self, request: SimRequest) -> SimResponse {
         let op = request.op;
-        let r = self
-            .rpc
-            .call(request, WAIT)
-            .unwrap_or_else(|e| panic!("sim op {op}: {e}"));
-        assert_eq!(
-            r.result,
-            wire::control_result::OK,
-            "sim op {op} refused: {:?}",
-            r.message
-        );
-        r
+        self.inner
+            .call_ok(request, WAIT)
+            .unwrap_or_else(|e| panic!("sim op {op}: {e}"))
     }
 
     /// Waits (bounded by [`WAIT`]) until the simulator answers a QUERY.
@@ -708,30 +670,29 @@ impl SimClient {
 
     /// New episode with the block at `pose` (x m, y m, θ rad) and the pusher at `pusher_xy`.
     pub fn reset_to(&mut self, pose: [f64; 3], pusher_xy: [f64; 2]) -> SimResponse {
-        let mut r = SimRequest::new(sim_op::RESET);
-        r.use_pose = 1;
-        r.pose = pose;
-        r.pusher_xy = pusher_xy;
-        self.call_ok(r)
+        self.inner
+            .reset_to(pose, pusher_xy, WAIT)
+            .unwrap_or_else(|e| panic!("sim reset to {pose:?}: {e}"))
     }
 
     /// New episode drawn from the task's reset distribution with `seed`.
     pub fn reset_seeded(&mut self, seed: u64) -> SimResponse {
-        let mut r = SimRequest::new(sim_op::RESET);
-        r.seed = seed;
-        self.call_ok(r)
+        self.inner
+            .reset_seeded(seed, WAIT)
+            .unwrap_or_else(|e| panic!("sim reset with seed {seed}: {e}"))
     }
 
     pub fn recover(&mut self) -> SimResponse {
-        self.call_ok(SimRequest::new(sim_op::RECOVER))
+        self.inner
+            .recover(WAIT)
+            .unwrap_or_else(|e| panic!("sim recover: {e}"))
     }
 
     /// Arms a [`wire::sim_fault`] kind with its count (or µs for DELAY).
     pub fn inject_fault(&mut self, kind: u32, count: u64) -> SimResponse {
-        let mut r = SimRequest::new(sim_op::INJECT_FAULT);
-        r.fault = kind;
-        r.fault_count = count;
-        self.call_ok(r)
+        self.inner
+            .inject_fault(kind, count, WAIT)
+            .unwrap_or_else(|e| panic!("sim fault {kind}: {e}"))
     }
 }
 

@@ -5,6 +5,17 @@
 //! problems at once, each with its field path and the allowed range, so an
 //! operator fixes a file in one pass and a bad file never starts half a
 //! daemon.
+//!
+//! - `schema`: the config's sections and fields, re-exported here
+//!   ([`Config`], [`RobotProfile`], [`PlannerMethod`], …); the shipped
+//!   configs themselves are [`SHIPPED_NDAP_TOML`] and [`SHIPPED_GANTRY2_TOML`].
+//! - `validate`: the value checks behind [`Config::validate`].
+//! - `error`: [`ConfigError`] and [`FieldProblem`], one problem a field.
+//! - `paths`: where the paths a config names point (relative to the config
+//!   file, never to the build tree); [`cli_path`].
+//! - [`physics`]: `[sim.physics]`, the simulated table's properties and
+//!   their allowed ranges.
+//! - [`perturb`]: `--perturb SPEC`, per-episode physics drawn from ranges.
 
 mod error;
 mod paths;

@@ -8,6 +8,9 @@
 //!   hand-offs (seqlocks with one writer each, SPSC queues) that carry them.
 //! - [`planner_task`]: the planner period ([`planner_task::PlannerDriver`]),
 //!   on its own thread or inline in lockstep.
+//! - [`planning`]: the configured planner loaded at start-up, as `ndap eval`
+//!   loads it too.
+//! - [`client`]: the control service's client (ndapctl, the `ndap` tool).
 //! - [`rt_setup`]: mlockall, SCHED_FIFO, affinity, prefaulting.
 //! - [`notify`]: the systemd notification protocol (READY, WATCHDOG).
 //! - [`daemon`]: start-up and shutdown of the whole daemon.

@@ -5,6 +5,8 @@
 //!   few demonstrations still hold recovery states.
 //! - [`obs`]: the observation and action layout the models share.
 //! - [`augment`]: demonstration sets augmented by the task's symmetries.
+//! - [`practice`]: self-practice, a policy's own successful episodes added
+//!   to its training set.
 //! - [`interaction`]: the random-interaction pusher whose episodes train
 //!   the dynamics model.
 //! - [`planner`]: the interface the planner task (in ndapd, or in lockstep

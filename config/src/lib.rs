@@ -17,6 +17,7 @@
 //!   their allowed ranges.
 //! - [`perturb`]: `--perturb SPEC`, per-episode physics drawn from ranges.
 
+pub mod cpus;
 mod error;
 mod paths;
 pub mod perturb;

@@ -56,6 +56,11 @@ pub struct LoopConfig {
     pub priority: u8,
     /// CPU the servo thread is pinned to; `None` leaves placement to the kernel.
     pub cpu: Option<u32>,
+    /// CPUs of ndapd's non-real-time threads (the control thread, the
+    /// dump thread, and the planner unless `planner.cpu` places it); empty
+    /// means every allowed CPU but `cpu`. See docs/operations.md, "CPU
+    /// partitioning".
+    pub control_cpus: Vec<u32>,
     /// Refuse to start when mlockall, SCHED_FIFO or the affinity cannot be had.
     pub require_rt: bool,
 }
@@ -67,6 +72,7 @@ impl Default for LoopConfig {
             trigger: Trigger::Clock,
             priority: 80,
             cpu: None,
+            control_cpus: Vec::new(),
             require_rt: false,
         }
     }
@@ -178,6 +184,10 @@ pub struct SimConfig {
     /// In lockstep, how long a tick waits for its command before counting a
     /// miss, 1..=60000 ms.
     pub lockstep_timeout_ms: u32,
+    /// CPU `ndap-sim --realtime` pins itself to (the robot's stand-in
+    /// shares the servo thread's CPU in the two-CPU partition); `None`
+    /// leaves placement to the kernel.
+    pub cpu: Option<u32>,
     /// `[sim.physics]`: friction, mass properties, pusher size, damping.
     pub physics: PhysicsConfig,
 }
@@ -193,6 +203,7 @@ impl Default for SimConfig {
             gripper_speed_mm_s: 50.0,
             reference_quirks: true,
             lockstep_timeout_ms: 1000,
+            cpu: None,
             physics: PhysicsConfig::default(),
         }
     }

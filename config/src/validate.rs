@@ -51,6 +51,9 @@ impl Config {
         if let Some(cpu) = l.cpu {
             c.range("loop.cpu", cpu, 0..=1023);
         }
+        for (i, &cpu) in l.control_cpus.iter().enumerate() {
+            c.range(&format!("loop.control_cpus[{i}]"), cpu, 0..=1023);
+        }
 
         let r = &self.robot;
         c.range("robot.limit_scale", r.limit_scale, 0.05..=1.0);
@@ -85,6 +88,9 @@ impl Config {
             );
         }
 
+        if let Some(cpu) = s.cpu {
+            c.range("sim.cpu", cpu, 0..=1023);
+        }
         check_physics(&mut c, &s.physics);
 
         let t = &self.task;
@@ -171,6 +177,9 @@ impl Config {
                 ),
             );
         }
+
+        // Which threads may share a CPU (cpus.rs).
+        c.problems.extend(self.partition_problems());
 
         let r = &self.recorder;
         c.range("recorder.seconds", r.seconds, 0.0..=60.0);

@@ -164,3 +164,39 @@ fn damping_without_turning_the_wipe_off_is_refused() {
     );
     assert!(ok.is_ok());
 }
+
+#[test]
+fn cpu_partition_rules_name_the_field_and_what_is_valid() {
+    // The planner and the control threads keep off the servo's CPU.
+    let msgs = invalid("[loop]\ncpu = 1\ncontrol_cpus = [0, 1]\n[planner]\ncpu = 1\n");
+    assert_eq!(msgs.len(), 2, "{msgs:#?}");
+    assert!(
+        msgs[0].starts_with("loop.control_cpus = [0, 1]: must not hold loop.cpu (1)"),
+        "{msgs:#?}"
+    );
+    assert!(
+        msgs[1].starts_with("planner.cpu = 1: must differ from loop.cpu (1)"),
+        "{msgs:#?}"
+    );
+    let msgs = invalid("[loop]\ncontrol_cpus = [0, 0]\n");
+    assert_eq!(
+        msgs,
+        vec!["loop.control_cpus = [0, 0]: must list each CPU once"]
+    );
+    let msgs = invalid("[loop]\ncontrol_cpus = [2000]\n[sim]\ncpu = 4096\n");
+    assert_eq!(
+        msgs,
+        vec![
+            "loop.control_cpus[0] = 2000: must be in 0..=1023",
+            "sim.cpu = 4096: must be in 0..=1023"
+        ]
+    );
+    // The simulator may share the servo's CPU: that is the partition.
+    let c = Config::from_toml_str(
+        "[loop]\ncpu = 1\ncontrol_cpus = [0]\n[planner]\ncpu = 0\n[sim]\ncpu = 1\n",
+        "ok.toml",
+    )
+    .unwrap();
+    assert_eq!((c.servo_loop.cpu, c.sim.cpu), (Some(1), Some(1)));
+    assert_eq!(c, Config::from_toml_str(&c.to_toml_string(), "x").unwrap());
+}

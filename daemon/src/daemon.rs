@@ -96,7 +96,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
             let mut rt = RtReport::default();
             rt_setup::set_fifo(config.servo_loop.priority, &mut rt);
             if let Some(cpu) = config.servo_loop.cpu {
-                rt_setup::set_affinity(cpu, &mut rt);
+                rt_setup::set_affinity("the servo thread", &[cpu], &mut rt);
             }
             rt_setup::prefault_stack(SERVO_STACK);
             let mut ports = match ServoPorts::open(&config.ipc.instance) {
@@ -143,6 +143,14 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         }
     };
     report.problems.extend(servo_report.problems);
+    // A placement this machine cannot give is a real-time set-up that
+    // cannot be had: refused under loop.require_rt, else a warning.
+    report.problems.extend(
+        config
+            .check_cpus(&ndap_rt::cpus::online())
+            .iter()
+            .map(|p| p.to_string()),
+    );
     if !report.ok() {
         if config.servo_loop.require_rt {
             shared.exit.store(true, Ordering::SeqCst);
@@ -163,6 +171,28 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         config.servo_loop.rate_hz,
         config.servo_loop.trigger
     );
+
+    // The servo thread inherited the process's policy and set its own;
+    // this thread is not real-time. Placed before it starts the planner,
+    // so an unpinned planner keeps to the same CPUs (never the servo's
+    // when `loop.cpu` is set), as do the dump thread and whatever else it
+    // starts (config/src/cpus.rs).
+    rt_setup::set_normal_scheduling();
+    match rt_setup::place_control_thread(&config) {
+        Ok(cpus) => tracing::info!(
+            "CPUs: servo {}, planner {}, control and dump threads {}",
+            config
+                .servo_loop
+                .cpu
+                .map_or("unpinned".to_string(), |c| c.to_string()),
+            config
+                .planner
+                .cpu
+                .map_or_else(|| ndap_config::cpus::list_text(&cpus), |c| c.to_string()),
+            ndap_config::cpus::list_text(&cpus)
+        ),
+        Err(why) => tracing::warn!("non-real-time threads: {why}"),
+    }
 
     let planner_thread = match thread_planner {
         Some(mut end) => {
@@ -186,7 +216,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
                         rt_setup::set_normal_scheduling();
                         let mut rt = RtReport::default();
                         if let Some(cpu) = c.planner.cpu {
-                            rt_setup::set_affinity(cpu, &mut rt);
+                            rt_setup::set_affinity("the planner thread", &[cpu], &mut rt);
                         }
                         for p in &rt.problems {
                             tracing::warn!("planner thread: {p}");
@@ -200,16 +230,6 @@ pub fn run(options: DaemonOptions) -> Result<()> {
         None => None,
     };
 
-    // The servo thread inherited the process's policy and set its own; this
-    // thread is not real-time, and with `loop.cpu` it leaves that CPU to the
-    // servo (with the dump thread and whatever else it starts).
-    rt_setup::set_normal_scheduling();
-    if let Some(cpu) = config.servo_loop.cpu {
-        match rt_setup::keep_off_cpu(cpu) {
-            Ok(cpus) => tracing::info!("non-real-time threads: CPUs {cpus:?}"),
-            Err(why) => tracing::warn!("non-real-time threads: {why}"),
-        }
-    }
     let mut control = match ControlThread::open(
         &instance,
         config.task.name.name(),

@@ -115,18 +115,10 @@ pub fn set_fifo(priority: u8, report: &mut RtReport) {
     }
 }
 
-/// Pins the calling thread to `cpu`.
-pub fn set_affinity(cpu: u32, report: &mut RtReport) {
-    // SAFETY: cpu_set_t is plain data; CPU_SET writes inside it.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        libc::CPU_SET(cpu as usize, &mut set);
-        if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            report.problems.push(format!(
-                "cannot pin the servo thread to CPU {cpu} ({})",
-                errno_text()
-            ));
-        }
+/// Pins the calling thread (`who`, as the warning names it) to `cpus`.
+pub fn set_affinity(who: &str, cpus: &[u32], report: &mut RtReport) {
+    if let Err(e) = ndap_rt::cpus::pin(who, cpus) {
+        report.problems.push(e);
     }
 }
 
@@ -137,51 +129,41 @@ pub fn set_affinity(cpu: u32, report: &mut RtReport) {
 /// real-time thread on the same CPU off until it returns; a soak measured
 /// 13.7 ms for ndapd's own control thread. Returns the CPUs now allowed, or
 /// why nothing changed (no other CPU is allowed, or the kernel refused).
-pub fn keep_off_cpu(cpu: u32) -> Result<Vec<usize>, String> {
-    let mut set = current_mask().map_err(|e| format!("cannot read the CPU mask ({e})"))?;
-    let cpu = cpu as usize;
-    let allowed: Vec<usize> = cpus_in(&set).into_iter().filter(|&c| c != cpu).collect();
+pub fn keep_off_cpu(cpu: u32) -> Result<Vec<u32>, String> {
+    let allowed: Vec<u32> = ndap_rt::cpus::allowed()
+        .map_err(|e| format!("cannot read the CPU mask ({e})"))?
+        .into_iter()
+        .filter(|&c| c != cpu)
+        .collect();
     if allowed.is_empty() {
         return Err(format!(
             "no CPU but the servo's ({cpu}) is allowed; the non-real-time threads share it"
         ));
     }
-    // SAFETY: cpu_set_t is plain data; CPU_CLR stays inside it for an index
-    // below CPU_SETSIZE, and `cpus_in` found `cpu` there or not at all.
-    unsafe {
-        if cpu < libc::CPU_SETSIZE as usize {
-            libc::CPU_CLR(cpu, &mut set);
-        }
-        if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(format!("cannot keep off CPU {cpu} ({})", errno_text()));
-        }
-    }
+    ndap_rt::cpus::pin_raw(&allowed).map_err(|e| format!("cannot keep off CPU {cpu} ({e})"))?;
     Ok(allowed)
 }
 
-/// The CPUs the calling thread may run on (none if the mask cannot be read).
-pub fn allowed_cpus() -> Vec<usize> {
-    current_mask().map(|set| cpus_in(&set)).unwrap_or_default()
-}
-
-/// The calling thread's CPU mask, or the OS error text.
-fn current_mask() -> Result<libc::cpu_set_t, String> {
-    // SAFETY: cpu_set_t is plain data, written by the kernel.
-    unsafe {
-        let mut set: libc::cpu_set_t = core::mem::zeroed();
-        if libc::sched_getaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Err(errno_text());
-        }
-        Ok(set)
+/// Places the calling thread, ndapd's control thread, and so every thread
+/// it starts afterwards (the planner unless `planner.cpu` places it, the
+/// dump thread): on `loop.control_cpus` when set, else on every allowed
+/// CPU but `loop.cpu`, else where it is. Returns the CPUs it may now run
+/// on, or the problem.
+pub fn place_control_thread(config: &ndap_config::Config) -> Result<Vec<u32>, String> {
+    let l = &config.servo_loop;
+    if !l.control_cpus.is_empty() {
+        ndap_rt::cpus::pin("the control thread", &l.control_cpus)?;
+        return Ok(l.control_cpus.clone());
+    }
+    match l.cpu {
+        Some(cpu) => keep_off_cpu(cpu),
+        None => ndap_rt::cpus::allowed(),
     }
 }
 
-/// The CPUs set in `set`, ascending.
-fn cpus_in(set: &libc::cpu_set_t) -> Vec<usize> {
-    (0..libc::CPU_SETSIZE as usize)
-        // SAFETY: every index is below CPU_SETSIZE.
-        .filter(|&c| unsafe { libc::CPU_ISSET(c, set) })
-        .collect()
+/// The CPUs the calling thread may run on (none if the mask cannot be read).
+pub fn allowed_cpus() -> Vec<u32> {
+    ndap_rt::cpus::allowed().unwrap_or_default()
 }
 
 /// Minor and major page faults of the calling thread so far.
@@ -251,7 +233,7 @@ mod tests {
         std::thread::spawn(|| {
             let before = allowed_cpus();
             let servo = *before.last().expect("some CPU");
-            match keep_off_cpu(servo as u32) {
+            match keep_off_cpu(servo) {
                 Ok(now) => {
                     assert!(before.len() >= 2);
                     assert_eq!(allowed_cpus(), now);
@@ -268,6 +250,33 @@ mod tests {
                     assert_eq!(allowed_cpus(), before);
                 }
             }
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn the_control_thread_goes_to_loop_control_cpus_and_else_keeps_off_loop_cpu() {
+        std::thread::spawn(|| {
+            let machine = allowed_cpus();
+            let mut config = ndap_config::Config::shipped_default();
+            // Nothing configured: nothing moves.
+            assert_eq!(place_control_thread(&config).unwrap(), machine);
+            assert_eq!(allowed_cpus(), machine);
+            let (first, last) = (machine[0], *machine.last().unwrap());
+            if first == last {
+                return; // one CPU: no partition to test.
+            }
+            // loop.cpu alone: every CPU but the servo's.
+            config.servo_loop.cpu = Some(last);
+            let rest: Vec<u32> = machine.iter().copied().filter(|&c| c != last).collect();
+            assert_eq!(place_control_thread(&config).unwrap(), rest);
+            assert_eq!(allowed_cpus(), rest);
+            // loop.control_cpus wins, whatever the mask was.
+            config.servo_loop.cpu = Some(first);
+            config.servo_loop.control_cpus = vec![last];
+            assert_eq!(place_control_thread(&config).unwrap(), vec![last]);
+            assert_eq!(allowed_cpus(), vec![last]);
         })
         .join()
         .unwrap();

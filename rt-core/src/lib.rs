@@ -23,11 +23,13 @@
 //!   controller checkpoints.
 //! - [`signals`]: process signals as flags a loop polls.
 //! - [`rt_alloc`]: the global allocator of processes with a real-time thread.
+//! - [`cpus`]: CPU placement of the calling thread (pinning, the online CPUs).
 //! - [`alloc_count`]: a counting allocator that tests use to prove zero allocations.
 
 pub mod alloc_count;
 pub mod clock;
 pub mod codec;
+pub mod cpus;
 pub mod ipc;
 pub mod kinematics;
 pub mod limits;

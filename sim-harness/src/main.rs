@@ -168,6 +168,11 @@ fn run(args: Args) -> Result<()> {
     if let Some(n) = args.bench_ticks {
         return bench(&config, sim, n);
     }
+    if config.sim.mode == SimMode::Realtime
+        && let Some(cpu) = config.sim.cpu
+    {
+        place_on(&config, cpu);
+    }
     let mut ports = SimPorts::open(&config.ipc.instance)?;
     signals::install_termination_handlers();
     let mut faults = faults_from(&args);
@@ -221,6 +226,24 @@ fn run(args: Args) -> Result<()> {
     }
     eprintln!("ndap-sim: stopped after {} ticks", sim.tick_count());
     Ok(())
+}
+
+/// Pins the process to `sim.cpu` before it opens its ports, so every
+/// thread it (or iceoryx2) starts stays there too. A CPU that is not online
+/// or cannot be had is a warning, as in ndapd without `loop.require_rt`:
+/// the robot's stand-in then runs where the kernel puts it.
+fn place_on(config: &Config, cpu: u32) {
+    for p in config
+        .check_cpus(&ndap_rt::cpus::online())
+        .into_iter()
+        .filter(|p| p.path == "sim.cpu")
+    {
+        eprintln!("ndap-sim: warning: {p}");
+    }
+    match ndap_rt::cpus::pin("ndap-sim", &[cpu]) {
+        Ok(()) => eprintln!("ndap-sim: on CPU {cpu} (sim.cpu)"),
+        Err(e) => eprintln!("ndap-sim: warning: {e}"),
+    }
 }
 
 fn publish(ports: &SimPorts, faults: &mut FaultInjector, tick: u64, state: &RobotState) {

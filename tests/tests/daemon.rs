@@ -858,7 +858,7 @@ fn lockstep_trigger_runs_one_cycle_per_simulator_tick() {
 }
 
 /// Each thread of `pid`: its name and the CPUs it may run on.
-fn thread_cpus(pid: u32) -> Vec<(String, Vec<usize>)> {
+fn thread_cpus(pid: u32) -> Vec<(String, Vec<u32>)> {
     let mut out = Vec::new();
     for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
         let dir = task.unwrap().path();
@@ -867,45 +867,45 @@ fn thread_cpus(pid: u32) -> Vec<(String, Vec<usize>)> {
         let list = status
             .lines()
             .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
-            .unwrap()
-            .trim();
-        let mut cpus = Vec::new();
-        for part in list.split(',') {
-            let (a, b) = part.split_once('-').unwrap_or((part, part));
-            cpus.extend(a.parse::<usize>().unwrap()..=b.parse::<usize>().unwrap());
-        }
+            .unwrap();
+        let cpus = ndap_rt::cpus::parse_list(list).unwrap();
         out.push((name.trim().to_string(), cpus));
     }
     out.sort();
     out
 }
 
+/// The CPUs of the thread called `name` among `threads`.
+fn cpus_of(threads: &[(String, Vec<u32>)], name: &str) -> Vec<u32> {
+    threads
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, c)| c.clone())
+        .unwrap_or_else(|| panic!("no thread {name}: {threads:?}"))
+}
+
 #[test]
 fn with_loop_cpu_the_servo_runs_there_and_the_non_real_time_threads_keep_off_it() {
-    let mut rig = Rig::new(RobotProfile::Gantry2, |c| c.servo_loop.cpu = Some(0));
+    let machine = ndap_rt::cpus::allowed().unwrap();
+    let servo_cpu = machine[0];
+    let mut rig = Rig::new(RobotProfile::Gantry2, |c| {
+        c.servo_loop.cpu = Some(servo_cpu)
+    });
     rig.start_sim();
     rig.start_daemon();
-    let pid = rig.daemon().pid();
-    let threads = thread_cpus(pid);
-    let cpus_of = |name: &str| {
-        threads
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, c)| c.clone())
-            .unwrap_or_else(|| panic!("no thread {name}: {threads:?}"))
-    };
-    assert_eq!(cpus_of("ndapd-servo"), [0], "{threads:?}");
-    let machine = cpus_of("ndapd-planner");
+    let threads = thread_cpus(rig.daemon().pid());
+    assert_eq!(cpus_of(&threads, "ndapd-servo"), [servo_cpu], "{threads:?}");
     if machine.len() < 2 {
         println!("skipped: one CPU only ({machine:?}), nothing to keep off");
         return;
     }
-    // The control thread (the main thread, "ndapd") and every thread it
-    // started; the planner stays where `planner.cpu` (unset) leaves it.
+    // The control thread (the main thread, "ndapd"), every thread it
+    // started, and the planner (no `planner.cpu`: it keeps to the control
+    // thread's CPUs) run anywhere but the servo's CPU.
     for (name, cpus) in &threads {
-        if name != "ndapd-servo" && name != "ndapd-planner" {
+        if name != "ndapd-servo" {
             assert!(
-                !cpus.contains(&0),
+                !cpus.contains(&servo_cpu),
                 "{name} may run on the servo's CPU: {threads:?}"
             );
             assert_eq!(cpus.len(), machine.len() - 1, "{name}: {threads:?}");
@@ -913,6 +913,47 @@ fn with_loop_cpu_the_servo_runs_there_and_the_non_real_time_threads_keep_off_it(
     }
     assert!(threads.iter().any(|(n, _)| n == "ndapd"), "{threads:?}");
     println!("{threads:?}");
+}
+
+#[test]
+fn the_two_cpu_partition_puts_each_thread_where_the_config_says() {
+    let machine = ndap_rt::cpus::allowed().unwrap();
+    let mut config = ndap_config::Config::shipped_default();
+    let Some(p) = config.partition_cpus(&machine) else {
+        println!("skipped: one CPU only ({machine:?}), nothing to partition");
+        return;
+    };
+    let mut rig = Rig::new(RobotProfile::Gantry2, |c| {
+        c.servo_loop.cpu = config.servo_loop.cpu;
+        c.servo_loop.control_cpus = config.servo_loop.control_cpus.clone();
+        c.planner.cpu = config.planner.cpu;
+        c.sim.cpu = config.sim.cpu;
+    });
+    rig.start_sim();
+    rig.start_daemon();
+    let threads = thread_cpus(rig.daemon().pid());
+    assert_eq!(
+        cpus_of(&threads, "ndapd-servo"),
+        [p.real_time],
+        "{threads:?}"
+    );
+    assert_eq!(
+        cpus_of(&threads, "ndapd-planner"),
+        [p.planner],
+        "{threads:?}"
+    );
+    for (name, cpus) in &threads {
+        if name != "ndapd-servo" && name != "ndapd-planner" {
+            assert_eq!(cpus, &p.control, "{name}: {threads:?}");
+        }
+    }
+    // The simulator pinned itself (sim.cpu), every thread of it.
+    let sim = thread_cpus(rig.sim.as_ref().expect("the simulator was started").pid());
+    assert!(!sim.is_empty());
+    for (name, cpus) in &sim {
+        assert_eq!(cpus, &[p.real_time], "{name}: {sim:?}");
+    }
+    println!("ndapd {threads:?}; ndap-sim {sim:?}");
 }
 
 #[test]

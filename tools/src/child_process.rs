@@ -39,23 +39,16 @@ impl ChildSetup {
     /// in order.
     pub fn apply(self, cmd: &mut Command) {
         cmd.process_group(0);
-        // SAFETY: only async-signal-safe calls (prctl, sched_*) run between
-        // fork and exec, on data moved into the closure before the fork.
+        // SAFETY: only async-signal-safe calls (prctl, sched_*; `pin_raw`
+        // allocates nothing) run between fork and exec, on data moved into
+        // the closure before the fork.
         unsafe {
             cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, self.death_signal) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
                 if let Some(cpus) = &self.cpus {
-                    let mut set: libc::cpu_set_t = core::mem::zeroed();
-                    for &c in cpus {
-                        libc::CPU_SET(c as usize, &mut set);
-                    }
-                    if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set)
-                        != 0
-                    {
-                        return Err(std::io::Error::last_os_error());
-                    }
+                    ndap_rt::cpus::pin_raw(cpus)?;
                 }
                 if let Some(p) = self.fifo {
                     let param = libc::sched_param {

@@ -269,7 +269,7 @@ struct ServoResult {
 fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoResult> {
     rt_setup::set_fifo(config.servo_loop.priority, &mut rt);
     if let Some(cpu) = config.servo_loop.cpu {
-        rt_setup::set_affinity(cpu, &mut rt);
+        rt_setup::set_affinity("the servo thread", &[cpu], &mut rt);
     }
     rt_setup::prefault_stack(1 << 20);
     let handoff::Handoff {

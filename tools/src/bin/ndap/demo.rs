@@ -67,7 +67,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         }
     }
     let status = rig.status().ok();
-    let faults = rig.faults().to_vec();
+    let faults: Vec<String> = rig.faults().iter().map(|f| f.what.clone()).collect();
     let instance = rig.instance.clone();
     let shutdown = rig.shutdown();
     let stats = EpisodeStats::of(&episodes);

@@ -17,7 +17,10 @@ use ndap_daemon::client::ControlClient;
 use ndap_daemon::control::state_name;
 use ndap_daemon::status_text::mode_name;
 use ndap_rt::rpc::SimClient;
-use ndap_rt::wire::{ControlRequest, StatusSnapshot, control_op, control_result, fault};
+use ndap_rt::supervisor::FaultReason;
+use ndap_rt::wire::{
+    ControlRequest, StatusSnapshot, control_op, control_result, fault, monotonic_ns,
+};
 use ndap_sim::episode::sample_initial_state;
 use ndap_tools::child_process::{Proc, Stopped, remove_dead_nodes, sibling_binary};
 use std::io::{IsTerminal, Write};
@@ -75,6 +78,34 @@ impl LiveEpisode {
     }
 }
 
+/// A fault as the rig saw it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SeenFault {
+    /// What the daemon said about it (its fault reason and the robot's).
+    pub what: String,
+    /// CLOCK_MONOTONIC when a status first showed it, ns: the clock of the
+    /// soak's scheduler trace and of the flight recorder.
+    pub seen_mono_ns: u64,
+    /// The real-time threads whose stall would explain it (see
+    /// [`suspects`]).
+    pub suspects: &'static [&'static str],
+}
+
+/// The real-time threads a fault points at: missing commands (the arm's
+/// communication stop) are the servo thread's, a stale state stream is
+/// the simulator's; anything else could be either.
+pub fn suspects(s: &StatusSnapshot) -> &'static [&'static str] {
+    if s.robot_fault_code == fault::COMMUNICATION_CONSTRAINTS {
+        &["ndapd-servo"]
+    } else if state_name(s.supervisor_state) == "FAULT"
+        && s.last_fault == FaultReason::StaleState.code()
+    {
+        &["ndap-sim"]
+    } else {
+        &["ndapd-servo", "ndap-sim"]
+    }
+}
+
 /// How the two processes ended.
 pub struct Shutdown {
     pub daemon: Stopped,
@@ -102,7 +133,7 @@ pub struct LiveRig {
     sim: Option<Proc>,
     progress: Progress,
     /// Every FAULT the daemon went into (and was recovered from), in order.
-    faults: Vec<String>,
+    faults: Vec<SeenFault>,
     /// The current FAULT is already in `faults`.
     fault_counted: bool,
 }
@@ -264,7 +295,7 @@ impl LiveRig {
                     self.control(control_op::STOP)?;
                 }
                 "FAULT" => {
-                    self.record_fault(fault_text(&s));
+                    self.record_fault(&s, monotonic_ns());
                     self.sim()?.recover(CALL_TIMEOUT)?;
                     // Refused while the state stream is not yet healthy;
                     // tried again at the next poll.
@@ -332,7 +363,7 @@ impl LiveRig {
             // It faulted between the reset and the start: a fault like any
             // other (the next settle recovers from it), not a refusal.
             let what = fault_text(&r.status);
-            self.record_fault(what.clone());
+            self.record_fault(&r.status, monotonic_ns());
             result.end = EpisodeEnd::Fault(what.clone());
             self.progress.finish(&format!(
                 "{label}  seed {seed}  FAULT before the start: {what}"
@@ -369,6 +400,7 @@ impl LiveRig {
                 );
             }
             let s = self.status()?;
+            let seen_ns = monotonic_ns();
             let sim_s = q.sim_time_ns as f64 / 1e9;
             result.seconds = sim_s - t0;
             result.max_coverage = q.max_coverage;
@@ -393,16 +425,7 @@ impl LiveRig {
             if state != "RUN" || s.robot_fault_code != 0 {
                 // Braking by itself ends in FAULT, which says why: wait for it.
                 let s = self.after_braking(s)?;
-                let state = state_name(s.supervisor_state);
-                let what = if state == "FAULT" {
-                    fault_text(&s)
-                } else {
-                    format!(
-                        "left RUN by itself (state {state}, robot {})",
-                        fault::name(s.robot_fault_code)
-                    )
-                };
-                self.record_fault(what.clone());
+                let what = self.record_fault(&s, seen_ns);
                 result.end = EpisodeEnd::Fault(what);
                 break;
             }
@@ -454,15 +477,23 @@ impl LiveRig {
     }
 
     /// Every fault seen so far (in an episode or between episodes).
-    pub fn faults(&self) -> &[String] {
+    pub fn faults(&self) -> &[SeenFault] {
         &self.faults
     }
 
-    fn record_fault(&mut self, what: String) {
+    /// Records the fault `s` shows, first seen at `seen_ns` (once per
+    /// FAULT); returns what it was.
+    fn record_fault(&mut self, s: &StatusSnapshot, seen_ns: u64) -> String {
+        let what = fault_text(s);
         if !self.fault_counted {
-            self.faults.push(what);
+            self.faults.push(SeenFault {
+                what: what.clone(),
+                seen_mono_ns: seen_ns,
+                suspects: suspects(s),
+            });
             self.fault_counted = true;
         }
+        what
     }
 
     /// Stops the daemon (SIGTERM: it brakes, then exits), then the
@@ -494,12 +525,22 @@ impl Drop for LiveRig {
     }
 }
 
+/// What a status says about the fault it shows: the daemon's reason in
+/// FAULT, or how it left RUN by itself (the arm stopped while it ran).
 fn fault_text(s: &StatusSnapshot) -> String {
-    format!(
-        "{} (robot: {})",
-        s.last_fault_reason.as_str(),
-        fault::name(s.robot_fault_code)
-    )
+    let state = state_name(s.supervisor_state);
+    if state == "FAULT" {
+        format!(
+            "{} (robot: {})",
+            s.last_fault_reason.as_str(),
+            fault::name(s.robot_fault_code)
+        )
+    } else {
+        format!(
+            "left RUN by itself (state {state}, robot {})",
+            fault::name(s.robot_fault_code)
+        )
+    }
 }
 
 /// A progress line: rewritten in place on a terminal; on a pipe or file,

@@ -1,8 +1,17 @@
 //! `ndap soak --minutes M`: the simulator, the daemon and NDAP episodes,
 //! back to back for M minutes, as processes (the same episode driver as
 //! `ndap demo`). It reports episodes, faults, overruns and the memory of
-//! both processes, and fails on any unexpected fault or on memory growth
-//! after warm-up.
+//! both processes, and fails on memory growth after warm-up or on any
+//! unexpected fault that is ndap's own: with `--sched-trace`, each fault is
+//! put on its cause from the scheduler trace (`trace_gaps::attribute`), and
+//! the ones the kernel's tasks or the VM caused are reported beside the
+//! verdict; without a trace every fault counts.
+//!
+//! CPUs: on a machine with two or more, and a config that places no
+//! thread, the soak runs the two-CPU partition (`ndap_config::cpus`): the
+//! servo thread and the simulator on one CPU, the planner, ndapd's control
+//! thread and the soak itself on the other (`--no-cpu-partition` leaves
+//! placement to the kernel).
 //!
 //! Memory: `VmRSS` of each process every `--sample-seconds`. After the
 //! warm-up, a least-squares line through the samples gives the slope in
@@ -19,8 +28,10 @@ use serde_json::json;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::live::{self, EpisodeEnd, EpisodeStats, LiveRig, PlannerChoice};
+use crate::live::{self, EpisodeEnd, EpisodeStats, LiveRig, PlannerChoice, SeenFault};
 use crate::sched_trace::SchedTrace;
+use crate::trace_gaps::{self, Attribution, Tally};
+use std::collections::HashSet;
 
 /// The resolution of RSS: one page.
 const PAGE_KIB: f64 = 4.0;
@@ -54,6 +65,10 @@ pub struct SoakArgs {
     /// The trace's ring per CPU, KiB (32 MiB held about 100 s here).
     #[arg(long, default_value_t = 32768)]
     pub sched_trace_kib: u32,
+    /// Leave CPU placement to the config and the kernel, instead of the
+    /// two-CPU partition (see docs/operations.md, "CPU partitioning").
+    #[arg(long)]
+    pub no_cpu_partition: bool,
 }
 
 /// One RSS sample, KiB, at `t_min` minutes into the soak.
@@ -77,24 +92,66 @@ struct Growth {
     pass: bool,
 }
 
-/// Saves the scheduler trace when faults `before..after` happened (one
-/// file per fault event; the ring already holds the time around it). A
-/// failed save is reported and the soak goes on: the trace is evidence,
-/// not the thing under test.
-fn save_sched_trace(trace: &mut Option<SchedTrace>, before: usize, after: usize) {
-    let Some(t) = trace else { return };
-    if after > before {
-        match t.save(&format!("fault-{after}")) {
-            Ok(path) => {
-                println!("  scheduler trace of fault {after}: {}", path.display());
-                match crate::trace_gaps::summary(&path, &["ndapd-servo", "ndap-sim"], 5.0) {
-                    Ok(lines) => lines.iter().for_each(|l| println!("    {l}")),
-                    Err(e) => eprintln!("    (not analysed: {e:#})"),
-                }
-            }
-            Err(e) => eprintln!("  scheduler trace of fault {after} not saved: {e:#}"),
-        }
+/// The thread ids of processes `pids` now: the tasks that count as ndap's
+/// own in a trace (a process that is gone has none).
+fn thread_ids(pids: &[u32]) -> HashSet<u32> {
+    pids.iter()
+        .filter_map(|pid| std::fs::read_dir(format!("/proc/{pid}/task")).ok())
+        .flatten()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .collect()
+}
+
+/// Saves the scheduler trace when `faults` (those since the last save)
+/// happened, one file for them (the ring already holds the time around
+/// them), and puts each on its cause; `ours` are the thread ids of ndap's
+/// processes. Returns one attribution per fault, `None` where the trace
+/// could not be saved or read: the trace is evidence, not the thing under
+/// test, so the soak goes on (and counts such a fault as ndap's).
+fn save_sched_trace(
+    trace: &mut Option<SchedTrace>,
+    first: usize,
+    faults: &[SeenFault],
+    ours: &HashSet<u32>,
+) -> Vec<Option<Attribution>> {
+    let none = || vec![None; faults.len()];
+    let Some(t) = trace else { return none() };
+    if faults.is_empty() {
+        return Vec::new();
     }
+    let last = first + faults.len() - 1;
+    let path = match t.save(&format!("fault-{last}")) {
+        Ok(path) => path,
+        Err(e) => {
+            eprintln!("  scheduler trace of fault {last} not saved: {e:#}");
+            return none();
+        }
+    };
+    println!("  scheduler trace of fault {last}: {}", path.display());
+    let read = match trace_gaps::Trace::read(&path) {
+        Ok(read) => read,
+        Err(e) => {
+            eprintln!("    (not analysed: {e:#})");
+            return none();
+        }
+    };
+    match trace_gaps::summary(&read, &["ndapd-servo", "ndap-sim"], 5.0) {
+        Ok(lines) => lines.iter().for_each(|l| println!("    {l}")),
+        Err(e) => eprintln!("    (no summary: {e:#})"),
+    }
+    faults
+        .iter()
+        .zip(first..)
+        .map(|(f, k)| {
+            let a = read.attribute(f.seen_mono_ns, f.suspects, ours);
+            println!(
+                "    fault {k} caused by {}: {}",
+                a.culprit.label(),
+                a.evidence
+            );
+            Some(a)
+        })
+        .collect()
 }
 
 /// Least-squares slope of `y` over `x`.
@@ -165,6 +222,42 @@ pub fn run(args: SoakArgs) -> Result<()> {
     }
     let mut config = crate::load_config(args.planner.config.as_deref())?;
     live::configure(&mut config, &args.planner)?;
+    let partition = if args.no_cpu_partition {
+        None
+    } else {
+        config.partition_cpus(&ndap_rt::cpus::allowed().map_err(anyhow::Error::msg)?)
+    };
+    // A placement this machine cannot give refuses the soak: its results
+    // would not be of the partition asked for.
+    let misplaced = config.check_cpus(&ndap_rt::cpus::online());
+    if !misplaced.is_empty() {
+        return Err(ndap_config::ConfigError::Invalid {
+            file: "the soak's config on this machine".into(),
+            problems: misplaced,
+        }
+        .into());
+    }
+    if let Some(p) = &partition {
+        // The soak's own polling and trace saving are not real time
+        // either; its children start from this mask and place themselves.
+        ndap_rt::cpus::pin("ndap soak", &p.control).map_err(anyhow::Error::msg)?;
+    }
+    let cpu_line = match (&partition, config.places_cpus()) {
+        (Some(p), _) => format!(
+            "CPUs: servo thread and ndap-sim on {}, planner on {}, control thread and the soak on {}",
+            p.real_time,
+            p.planner,
+            ndap_config::cpus::list_text(&p.control)
+        ),
+        (None, true) => format!(
+            "CPUs as the config places them: loop.cpu {:?}, planner.cpu {:?}, loop.control_cpus {:?}, sim.cpu {:?}",
+            config.servo_loop.cpu,
+            config.planner.cpu,
+            config.servo_loop.control_cpus,
+            config.sim.cpu
+        ),
+        (None, false) => "CPUs: placement left to the kernel".to_string(),
+    };
     let seed = args.seed.unwrap_or_else(live::fresh_seed);
     println!(
         "ndap soak: {:.1} min (warm-up {:.1} min), method {} on {}, episodes of at most {:.0} s from seed {seed}; RSS every {} s",
@@ -175,6 +268,7 @@ pub fn run(args: SoakArgs) -> Result<()> {
         config.task.max_seconds,
         args.sample_seconds
     );
+    println!("{cpu_line}");
     // Armed before the processes start, so a refusal starts nothing.
     let mut sched_trace = args
         .sched_trace
@@ -183,6 +277,10 @@ pub fn run(args: SoakArgs) -> Result<()> {
         .transpose()?;
     let mut rig = LiveRig::start(config)?;
     let first_status = rig.status()?;
+    let (daemon_pid, sim_pid) = rig.pids();
+    let ours = || thread_ids(&[daemon_pid, sim_pid, std::process::id()]);
+    // One per fault, in order.
+    let mut causes: Vec<Option<Attribution>> = Vec::new();
     let started = Instant::now();
     let end = started + Duration::from_secs_f64(args.minutes * 60.0);
     let period = Duration::from_secs_f64(args.sample_seconds);
@@ -212,9 +310,14 @@ pub fn run(args: SoakArgs) -> Result<()> {
             args.minutes,
             k + 1
         );
-        let faults_before = rig.faults().len();
         let outcome = rig.run_episode(&label, seed + k, &mut sample);
-        save_sched_trace(&mut sched_trace, faults_before, rig.faults().len());
+        let new = &rig.faults()[causes.len()..];
+        causes.extend(save_sched_trace(
+            &mut sched_trace,
+            causes.len() + 1,
+            new,
+            &ours(),
+        ));
         match outcome {
             Ok(e) => episodes.push(e),
             Err(e) => {
@@ -225,13 +328,18 @@ pub fn run(args: SoakArgs) -> Result<()> {
         k += 1;
     }
     // Recover from a fault that ended the last episode, so it is counted.
-    let faults_before = rig.faults().len();
     if failure.is_none()
         && let Err(e) = rig.settle_to_idle()
     {
         failure = Some(e);
     }
-    save_sched_trace(&mut sched_trace, faults_before, rig.faults().len());
+    let new = &rig.faults()[causes.len()..];
+    causes.extend(save_sched_trace(
+        &mut sched_trace,
+        causes.len() + 1,
+        new,
+        &ours(),
+    ));
     // The last minute or so of the run, faults or not: what the overruns
     // were (`ndap trace-gaps DIR/end.trace --min-ms 2`).
     if let Some(t) = &mut sched_trace {
@@ -268,7 +376,8 @@ pub fn run(args: SoakArgs) -> Result<()> {
     let stale = delta(|s| s.stale_events);
     let rejected = delta(|s| s.rejected_states);
     let memory_ok = daemon.as_ref().is_some_and(|g| g.pass) && sim.as_ref().is_some_and(|g| g.pass);
-    let pass = failure.is_none() && faults.is_empty() && memory_ok && shutdown.clean();
+    let tally = Tally::of(causes.iter().map(|c| c.as_ref().map(|a| &a.culprit)));
+    let pass = failure.is_none() && tally.counted() == 0 && memory_ok && shutdown.clean();
 
     let opt = |v: Option<u64>| v.map_or("?".to_string(), |v| v.to_string());
     println!();
@@ -283,7 +392,34 @@ pub fn run(args: SoakArgs) -> Result<()> {
         if faults.is_empty() {
             String::new()
         } else {
-            format!(" ({})", faults.join("; "))
+            let what: Vec<&str> = faults.iter().map(|f| f.what.as_str()).collect();
+            format!(" ({})", what.join("; "))
+        }
+    );
+    for (k, (f, c)) in faults.iter().zip(&causes).enumerate() {
+        println!(
+            "  fault {}: {} -- {}",
+            k + 1,
+            f.what,
+            c.as_ref()
+                .map_or("not traced (counted)".to_string(), |a| format!(
+                    "{} ({})",
+                    a.culprit.label(),
+                    if a.culprit.counts() {
+                        "counted"
+                    } else {
+                        "beside the verdict"
+                    }
+                ))
+        );
+    }
+    println!(
+        "fault causes: {}{}",
+        tally.line(),
+        if sched_trace.is_none() {
+            " (no --sched-trace: every fault counts)"
+        } else {
+            ""
         }
     );
     println!(
@@ -316,7 +452,12 @@ pub fn run(args: SoakArgs) -> Result<()> {
         "stopped: ndapd {}, ndap-sim {}",
         shutdown.daemon, shutdown.sim
     );
-    println!("soak: {}", if pass { "PASS" } else { "FAIL" });
+    println!(
+        "soak: {} ({} faults counted: ndap's own or unexplained; {} beside them: the kernel's or the VM's)",
+        if pass { "PASS" } else { "FAIL" },
+        tally.counted(),
+        tally.beside()
+    );
     if let Some(path) = &args.json {
         let doc = json!({
             "minutes": minutes_run,
@@ -326,7 +467,15 @@ pub fn run(args: SoakArgs) -> Result<()> {
             "seed": seed,
             "episodes": stats,
             "episodes_cut_short": cut,
+            "cpus": partition.as_ref().map(|p| json!({
+                "real_time": p.real_time,
+                "planner": p.planner,
+                "control": p.control,
+            })),
             "faults": faults,
+            "fault_causes": causes,
+            "fault_tally": tally,
+            "counted_faults": tally.counted(),
             "overruns": overruns,
             "missed_cycles": missed,
             "stale_events": stale,
@@ -346,8 +495,9 @@ pub fn run(args: SoakArgs) -> Result<()> {
     }
     if !pass {
         bail!(
-            "soak failed: {} unexpected faults, memory {}",
-            faults.len(),
+            "soak failed: {} unexpected faults of ndap's (or of no cause the trace shows), {} beside them, memory {}",
+            tally.counted(),
+            tally.beside(),
             if memory_ok {
                 "flat"
             } else {

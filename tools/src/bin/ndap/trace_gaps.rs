@@ -19,6 +19,9 @@
 //! It reads the text format of tracefs's `trace` file (the events that
 //! [`crate::sched_trace`] enables); other events are counted as activity.
 
+mod attribute;
+pub use attribute::{Attribution, Tally};
+
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::collections::{HashMap, HashSet};
@@ -100,10 +103,9 @@ pub fn run(args: TraceGapsArgs) -> Result<()> {
     Ok(())
 }
 
-/// The longest gap of each of `threads` in the trace at `path` (of at least
-/// `min_ms`), one line each: what `ndap soak` prints under a saved trace.
-pub fn summary(path: &Path, threads: &[&str], min_ms: f64) -> Result<Vec<String>> {
-    let trace = Trace::read(path)?;
+/// The longest gap of each of `threads` in `trace` (of at least `min_ms`),
+/// one line each: what `ndap soak` prints under a saved trace.
+pub fn summary(trace: &Trace, threads: &[&str], min_ms: f64) -> Result<Vec<String>> {
     let mut lines = Vec::new();
     for thread in threads {
         let report = trace.gaps(thread, (min_ms * 1e6) as u64, 1)?;
@@ -159,13 +161,15 @@ enum Kind {
     Other,
 }
 
-struct Trace {
+pub struct Trace {
     events: Vec<Event>,
 }
 
 /// One stretch from the followed thread leaving its CPU to its next run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gap {
+    /// The followed thread's id (threads of one name may be several).
+    pid: u32,
     /// It left the CPU stopped (SIGSTOP, a debugger), not asleep.
     stopped: bool,
     cpu: u32,
@@ -175,6 +179,9 @@ pub struct Gap {
     runnable_ns: Option<u64>,
     /// Time on the gap's CPU by task name, longest first.
     occupancy: Vec<(String, u64)>,
+    /// The task (name, pid) other than the thread itself and the idle task
+    /// that held the gap's CPU longest, if any ran.
+    holder: Option<(String, u32)>,
     /// The longest stretch in the gap with its CPU idle and no event on
     /// it. (A busy CPU without events is a task running, as far as the
     /// guest can tell.)
@@ -201,6 +208,8 @@ pub struct GapReport {
 /// A stretch with no event on `cpu` while the followed thread was current.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Silence {
+    /// The thread that was current.
+    pid: u32,
     cpu: u32,
     from_ns: u64,
     to_ns: u64,
@@ -235,7 +244,7 @@ enum Cause {
 }
 
 impl Trace {
-    fn read(path: &Path) -> Result<Trace> {
+    pub fn read(path: &Path) -> Result<Trace> {
         let file = std::fs::File::open(path)
             .with_context(|| format!("opening the trace {}", path.display()))?;
         let mut events = Vec::new();
@@ -283,6 +292,7 @@ impl Trace {
                 let quiet = e.t_ns - prev.t_ns;
                 if quiet >= min_ns && pids.contains(&prev.current_after()) {
                     out.push(Silence {
+                        pid: prev.current_after(),
                         cpu: e.cpu,
                         from_ns: prev.t_ns,
                         to_ns: e.t_ns,
@@ -398,39 +408,69 @@ impl Trace {
         // What the CPU ran: from the switch-out on (or, if the thread came
         // back on another CPU, whatever that CPU ran last), then each
         // switch within the gap.
-        let mut current = (out.cpu == cpu)
-            .then(|| ran_after.clone())
-            .or_else(|| {
-                self.events[..a].iter().rev().find_map(|e| match &e.kind {
-                    Kind::Switch { next_comm, .. } if e.cpu == cpu => Some(next_comm.clone()),
+        let mut current: (String, u32) = if out.cpu == cpu {
+            let Kind::Switch { next_pid, .. } = out.kind else {
+                unreachable!("a gap starts at a switch event")
+            };
+            (ran_after.clone(), next_pid)
+        } else {
+            self.events[..a]
+                .iter()
+                .rev()
+                .find_map(|e| match &e.kind {
+                    Kind::Switch {
+                        next_comm,
+                        next_pid,
+                        ..
+                    } if e.cpu == cpu => Some((next_comm.clone(), *next_pid)),
                     _ => None,
                 })
-            })
-            .unwrap_or_else(|| "(unknown)".into());
+                .unwrap_or_else(|| ("(unknown)".into(), u32::MAX))
+        };
         let mut since = from_ns;
-        let mut busy: HashMap<String, u64> = HashMap::new();
+        // By (name, pid): two processes of one name are two tasks.
+        let mut busy: HashMap<(String, u32), u64> = HashMap::new();
         let mut last_event = from_ns;
         let mut silent_ns = 0;
         for e in self.events[a + 1..=b].iter().filter(|e| e.cpu == cpu) {
-            if is_idle(&current) {
+            if is_idle(&current.0) {
                 silent_ns = silent_ns.max(e.t_ns - last_event);
             }
             last_event = e.t_ns;
-            if let Kind::Switch { next_comm, .. } = &e.kind {
-                *busy.entry(std::mem::take(&mut current)).or_default() += e.t_ns - since;
-                current = next_comm.clone();
+            if let Kind::Switch {
+                next_comm,
+                next_pid,
+                ..
+            } = &e.kind
+            {
+                let next = (next_comm.clone(), *next_pid);
+                *busy
+                    .entry(std::mem::replace(&mut current, next))
+                    .or_default() += e.t_ns - since;
                 since = e.t_ns;
             }
         }
-        let mut occupancy: Vec<(String, u64)> = busy.into_iter().filter(|(_, t)| *t > 0).collect();
+        let holder = busy
+            .iter()
+            .filter(|((comm, p), t)| **t > 0 && *p != pid && !is_idle(comm))
+            .max_by(|x, y| x.1.cmp(y.1).then_with(|| y.0.cmp(x.0)))
+            .map(|(task, _)| task.clone());
+        let mut by_name: HashMap<String, u64> = HashMap::new();
+        for ((comm, _), t) in busy {
+            *by_name.entry(comm).or_default() += t;
+        }
+        let mut occupancy: Vec<(String, u64)> =
+            by_name.into_iter().filter(|(_, t)| *t > 0).collect();
         occupancy.sort_by(|x, y| y.1.cmp(&x.1).then_with(|| x.0.cmp(&y.0)));
         Gap {
+            pid,
             stopped: matches!(prev_state, 'T' | 't'),
             cpu,
             from_ns,
             to_ns,
             runnable_ns,
             occupancy,
+            holder,
             silent_ns,
         }
     }
@@ -578,11 +618,11 @@ fn between<'a>(s: &'a str, start: &str, end: &str) -> Option<&'a str> {
 mod tests {
     use super::*;
 
-    const SERVO: u32 = 10;
+    pub(super) const SERVO: u32 = 10;
     const PLANNER: u32 = 11;
 
     /// `prev` (pid, 'S' asleep or 'R' preempted) → `next` on `cpu` at `t_us`.
-    fn switch(cpu: u32, t_us: u64, prev: (u32, char), next: (&str, u32)) -> String {
+    pub(super) fn switch(cpu: u32, t_us: u64, prev: (u32, char), next: (&str, u32)) -> String {
         format!(
             "  prev-{pid} [{cpu:03}] d..2.  {}.{:06}: sched_switch: prev_comm=p{pid} prev_pid={pid} prev_prio=19 prev_state={state} ==> next_comm={comm} next_pid={next_pid} next_prio=19",
             t_us / 1_000_000,
@@ -594,7 +634,7 @@ mod tests {
         )
     }
 
-    fn wakeup(cpu: u32, t_us: u64, comm: &str, pid: u32) -> String {
+    pub(super) fn wakeup(cpu: u32, t_us: u64, comm: &str, pid: u32) -> String {
         format!(
             "  <idle>-0 [{cpu:03}] dNh2.  {}.{:06}: sched_wakeup: comm={comm} pid={pid} prio=19 target_cpu={cpu:03}",
             t_us / 1_000_000,
@@ -602,7 +642,7 @@ mod tests {
         )
     }
 
-    fn timer(cpu: u32, t_us: u64) -> String {
+    pub(super) fn timer(cpu: u32, t_us: u64) -> String {
         format!(
             "  <idle>-0 [{cpu:03}] d.h1.  {}.{:06}: hrtimer_expire_entry: hrtimer=00000000a1b2c3d4 function=hrtimer_wakeup now={}",
             t_us / 1_000_000,
@@ -611,7 +651,7 @@ mod tests {
         )
     }
 
-    fn trace(lines: &[String]) -> Trace {
+    pub(super) fn trace(lines: &[String]) -> Trace {
         let mut events: Vec<Event> = lines.iter().filter_map(|l| parse_line(l)).collect();
         assert_eq!(events.len(), lines.len(), "every test line parses");
         events.sort_by_key(|e| e.t_ns);
@@ -758,6 +798,7 @@ mod tests {
         assert_eq!(
             report.running[0],
             Silence {
+                pid: SERVO,
                 cpu: 1,
                 from_ns: 1_500_000,
                 to_ns: 69_500_000

@@ -220,6 +220,8 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         &s(&demos),
         "--demos",
         "3",
+        "--augment",
+        "mirror",
         "--tiny",
         "--steps",
         "10",
@@ -238,6 +240,8 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0]["demos"], 3);
+    assert_eq!(json["augment"], serde_json::json!(["mirror"]), "{out}");
+    assert!(out.contains("3 demos (+ mirror: 6 episodes)"), "{out}");
     assert_eq!(rows[0]["ndap"]["method"], "ndap");
     assert!(eff.join("dp_3demos.safetensors").exists());
     assert!(

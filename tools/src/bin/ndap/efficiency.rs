@@ -44,6 +44,10 @@ pub struct EfficiencyArgs {
     /// The CI-sized network and schedule.
     #[arg(long)]
     pub tiny: bool,
+    /// Augment each count's demonstrations as `ndap train dp --augment`
+    /// does (`mirror`); R stays the hull of the n expert starts.
+    #[arg(long, value_delimiter = ',', value_parser = ndap_models::augment::Augmentation::parse)]
+    pub augment: Vec<ndap_models::augment::Augmentation>,
     /// Sampler for the policies (default: the file's own, DDPM for a teacher).
     #[arg(long)]
     pub sampler: Option<ndap_daemon::planning::SamplerChoice>,
@@ -75,6 +79,8 @@ struct EfficiencyJson<'a> {
     command: String,
     demos_file: String,
     train_steps: usize,
+    /// The augmentation every count was trained with (`mirror`, or none).
+    augment: Vec<&'static str>,
     rows: &'a [EfficiencyRow],
 }
 
@@ -128,7 +134,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 region_margin_mm: 5.0,
                 tube_margin_mm: train::DEFAULT_TUBE_MARGIN_MM,
                 demos: Some(n),
-                augment: Vec::new(),
+                augment: o.augment.clone(),
                 practice: &[],
                 engine: train::EngineArgs::default(),
             })
@@ -176,6 +182,7 @@ fn write_outputs(o: &EfficiencyArgs, config: &Config, rows: &[EfficiencyRow]) ->
         command: std::env::args().collect::<Vec<_>>().join(" "),
         demos_file: o.data.display().to_string(),
         train_steps: o.steps,
+        augment: o.augment.iter().map(|a| a.name()).collect(),
         rows,
     };
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)?)

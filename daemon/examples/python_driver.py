@@ -30,7 +30,10 @@ Resets: with ``--reset-every S`` the driver puts the stage back at
 ``--start`` every S seconds, as a person resetting the scene would, and
 bumps ``episode`` in the same state: a changed ``episode`` is what tells
 ndapd to restart its trajectory from the measured joints instead of
-commanding a jump back.
+commanding a jump back. Until ndapd has seen that state, its commands still
+continue the old trajectory: the driver holds on every command whose
+``state_seq`` is lower than the ``seq`` of the episode's first state
+(counted as ``commands_before_reset``).
 
 When it stops (``--seconds`` elapsed, SIGINT or SIGTERM) it prints one JSON
 line on stdout: ticks, commands applied and rejected, episodes and the
@@ -365,6 +368,8 @@ class Gantry:
         self.total_missed = 0
         self.last_command_seq = 0
         self.last_reject_reason = None
+        self.before_reset = 0  # valid commands answering a state of an earlier episode
+        self._episode_seq = 0  # seq of the first state of this episode
         self._source = None  # publisher id of the daemon we follow
         self._last_seq = None
 
@@ -393,6 +398,15 @@ class Gantry:
         if not command.mode_flags & MODE_POSITION:  # no set-point in it: hold
             self._hold()
             return False
+        if command.state_seq < self._episode_seq:
+            # Computed from a state of the previous episode, before ndapd
+            # saw the reset: it continues the old trajectory from the old
+            # position. A perfect servo would jump back there; hold until
+            # ndapd answers a state of this episode (docs/wire.md,
+            # "Episodes and resets").
+            self.before_reset += 1
+            self._hold()
+            return False
         self.q = [command.q[i] for i in range(N_JOINTS)]
         self.dq = [command.dq[i] for i in range(N_JOINTS)]
         self.last_command_seq = command.seq
@@ -405,13 +419,15 @@ class Gantry:
         self.missed += 1
         self.total_missed += 1
 
-    def reset(self) -> None:
+    def reset(self, seq: int) -> None:
         """Puts the stage back at its start, as a person resetting the scene
         would, and starts a new episode: the ``episode`` change in the next
-        state tells ndapd to continue from the measured joints."""
+        state (number ``seq``) tells ndapd to continue from the measured
+        joints, and commands answering older states are ignored."""
         self.q = list(self.start)
         self.dq = [0.0, 0.0]
         self.episode += 1
+        self._episode_seq = seq
 
     def fill(self, s: RobotState, seq: int, applied_now: bool) -> None:
         """Writes this tick's state into ``s`` (every field the driver owns;
@@ -469,7 +485,7 @@ def run(args: argparse.Namespace, tamper=None) -> dict:
         while not stop and (end_ns is None or deadline < end_ns):
             applied_now = robot.apply(ports.newest_command())
             if next_reset is not None and deadline >= next_reset:
-                robot.reset()
+                robot.reset(ticks + 1)  # the seq of the state published below
                 applied_now = False
                 next_reset += reset_ns
             ticks += 1
@@ -495,6 +511,7 @@ def run(args: argparse.Namespace, tamper=None) -> dict:
         "ticks": ticks,
         "commands_applied": robot.applied,
         "commands_rejected": robot.rejected,
+        "commands_before_reset": robot.before_reset,
         "last_reject_reason": robot.last_reject_reason,
         "total_missed_commands": robot.total_missed,
         "late_ticks": late_ticks,

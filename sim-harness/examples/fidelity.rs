@@ -2,182 +2,33 @@
 //!
 //! ```text
 //! cargo run --release -p ndap-sim --example fidelity -- sim-harness/fidelity/reference_rollouts.json
-//!     [--set NAME=VALUE]...   override a PhysicsParams field (e.g. ticks_per_step=10)
+//!     [--config PATH]         take the physics from PATH's [sim] and [sim.physics]
+//!                             (default: the shipped config/ndap.toml)
+//!     [--set NAME=VALUE]...   then override a PhysicsParams field (e.g. ticks_per_step=10)
 //!     [--quiet]               summary only, no per-trajectory tables
 //!     [--trace SEED]          print ours vs the reference every 100 ms for one trajectory
 //! ```
 //!
-//! The JSON comes from `sim-harness/fidelity/reference_rollouts.py`: for
-//! each trajectory, the reference agent (pusher) position after every 10 ms
-//! physics substep and the block pose at the same instants. This replays the
-//! recorded pusher path as ndap's kinematic pusher, linearly interpolated to
-//! our tick (exact: the reference agent moves at constant velocity within a
-//! substep), from the same initial block pose, and compares the block pose
-//! at 1 s and 3 s, with `reference_quirks` on and off. It also times every
-//! `PushTWorld::step` call.
-//!
-//! A trajectory is marked *squeezed* from the moment the reference block
-//! sinks more than [`SQUEEZE_MM`] into a wall: the pusher has jammed the
-//! block against the wall, a kinematic-vs-static conflict with no physical
-//! solution (pymunk lets the block sink through the 4 mm wall; any other
-//! engine resolves it its own way). The summary reports all trajectories and,
-//! separately, those not squeezed by the checkpoint.
+//! The JSON comes from `sim-harness/fidelity/reference_rollouts.py` (checked
+//! in; only regenerating it needs Python and gym-pusht). The replay is
+//! [`ndap_sim::fidelity`]: the recorded pusher path drives ndap's kinematic
+//! pusher from the same initial block pose, and the block poses are compared
+//! at 1 s and 3 s, with `reference_quirks` on and off. The example also
+//! times every `PushTWorld::step` call. The summary reports all trajectories
+//! and, separately, those not squeezed (the reference block jammed into a
+//! wall) by the checkpoint. `tests/fidelity.rs` asserts the defaults' match.
 
 use anyhow::{Context, Result, bail};
+use ndap_config::Config;
 use ndap_rt::alloc_count::{CountingAllocator, thread_allocations};
-use ndap_rt::task::Pose2;
-use ndap_rt::task::pusht::{MM, TABLE_SIZE, WALL_RADIUS, WALLS};
+use ndap_rt::task::pusht::MM;
+use ndap_sim::fidelity::{CHECKPOINTS_S, Reference, Trajectory, median};
 use ndap_sim::physics::{PhysicsParams, PushTWorld};
-use serde_json::Value;
 use std::time::Instant;
 
 // Counts heap allocations so the report can say what a step allocates.
 #[global_allocator]
 static ALLOC: CountingAllocator = CountingAllocator;
-
-/// Wall penetration of the reference block beyond which a trajectory counts
-/// as squeezed, mm. The reference's ordinary wall contacts stay within 1 mm.
-const SQUEEZE_MM: f64 = 3.0;
-
-const CHECKPOINTS_S: [f64; 2] = [1.0, 3.0];
-
-struct Trajectory {
-    seed: u64,
-    kind: String,
-    /// Agent position per reference substep, m.
-    agent: Vec<[f64; 2]>,
-    /// Block pose per reference substep (m, rad).
-    block: Vec<Pose2>,
-}
-
-impl Trajectory {
-    /// Time (s) at which the reference block first sinks more than
-    /// [`SQUEEZE_MM`] into a wall, if it does.
-    fn squeeze_time(&self, dt: f64) -> Option<f64> {
-        // The T's convex hull in its body frame (mm): its extreme points.
-        const HULL_MM: [[f64; 2]; 6] = [
-            [-60.0, 0.0],
-            [60.0, 0.0],
-            [60.0, 30.0],
-            [15.0, 120.0],
-            [-15.0, 120.0],
-            [-60.0, 30.0],
-        ];
-        // Inner faces of the reference's walls.
-        let lo = WALLS[0][0][0] + WALL_RADIUS;
-        let hi = WALLS[2][0][0] - WALL_RADIUS;
-        debug_assert!(lo > 0.0 && hi < TABLE_SIZE);
-        self.block
-            .iter()
-            .position(|b| {
-                HULL_MM.iter().any(|h| {
-                    let p = b.transform_point([h[0] * MM, h[1] * MM]);
-                    let pen = (lo - p[0]).max(p[0] - hi).max(lo - p[1]).max(p[1] - hi);
-                    pen > SQUEEZE_MM * MM
-                })
-            })
-            .map(|k| k as f64 * dt)
-    }
-}
-
-struct Reference {
-    dt: f64,
-    trajectories: Vec<Trajectory>,
-}
-
-fn load(path: &str) -> Result<Reference> {
-    let text = std::fs::read_to_string(path).with_context(|| {
-        format!("reading {path}: generate it with sim-harness/fidelity/reference_rollouts.py")
-    })?;
-    let v: Value = serde_json::from_str(&text).with_context(|| format!("parsing {path}"))?;
-    let dt = v["dt"].as_f64().context("missing dt")?;
-    let mut trajectories = Vec::new();
-    for t in v["trajectories"]
-        .as_array()
-        .context("missing trajectories")?
-    {
-        let pts = |key: &str| -> Result<Vec<Vec<f64>>> {
-            t[key]
-                .as_array()
-                .with_context(|| format!("missing {key}"))?
-                .iter()
-                .map(|p| {
-                    p.as_array()
-                        .context("bad point")?
-                        .iter()
-                        .map(|x| x.as_f64().context("bad number"))
-                        .collect()
-                })
-                .collect()
-        };
-        let agent: Vec<[f64; 2]> = pts("agent")?
-            .into_iter()
-            .map(|p| [p[0] * MM, p[1] * MM])
-            .collect();
-        let block: Vec<Pose2> = pts("block")?
-            .into_iter()
-            .map(|p| Pose2::new(p[0] * MM, p[1] * MM, p[2]))
-            .collect();
-        if agent.len() < 2 || agent.len() != block.len() {
-            bail!("{path}: agent and block series must be equally long (≥ 2)");
-        }
-        trajectories.push(Trajectory {
-            seed: t["seed"].as_u64().unwrap_or(0),
-            kind: t["kind"].as_str().unwrap_or("?").to_string(),
-            agent,
-            block,
-        });
-    }
-    if trajectories.is_empty() {
-        bail!("{path} holds no trajectories");
-    }
-    Ok(Reference { dt, trajectories })
-}
-
-/// Pusher target at tick `i` (1-based): the recorded agent path, linearly
-/// interpolated between reference substeps.
-fn pusher_at(t: &Trajectory, ticks_per_sample: usize, i: usize) -> [f64; 2] {
-    let n_samples = t.agent.len() - 1;
-    let s = (i / ticks_per_sample).min(n_samples);
-    let a = t.agent[s];
-    let b = t.agent[(s + 1).min(n_samples)];
-    let f = (i % ticks_per_sample) as f64 / ticks_per_sample as f64;
-    [a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1])]
-}
-
-/// Errors of one replay at each checkpoint: (position mm, angle deg).
-fn replay(
-    params: &PhysicsParams,
-    r: &Reference,
-    t: &Trajectory,
-    times: &mut Vec<u32>,
-    allocs: &mut u64,
-) -> Vec<Option<(f64, f64)>> {
-    let mut world = PushTWorld::new(params);
-    world.reset(t.block[0], t.agent[0]);
-    let ticks_per_sample = (r.dt / params.tick_dt).round() as usize;
-    CHECKPOINTS_S
-        .iter()
-        .map(|&cp| {
-            let k = (cp / r.dt).round() as usize;
-            let reference = t.block.get(k)?;
-            while (world.tick() as usize) < k * ticks_per_sample {
-                let target = pusher_at(t, ticks_per_sample, world.tick() as usize + 1);
-                let a0 = thread_allocations();
-                let t0 = Instant::now();
-                world.step(target);
-                let dt = t0.elapsed();
-                *allocs += thread_allocations() - a0;
-                times.push(dt.as_nanos() as u32);
-            }
-            let ours = world.block_pose();
-            Some((
-                ours.distance(reference) / MM,
-                ours.angle_error(reference).to_degrees(),
-            ))
-        })
-        .collect()
-}
 
 fn print_trace(params: &PhysicsParams, r: &Reference, t: &Trajectory) {
     let mut world = PushTWorld::new(params);
@@ -192,7 +43,7 @@ fn print_trace(params: &PhysicsParams, r: &Reference, t: &Trajectory) {
     for k in 0..t.agent.len() {
         if k > 0 {
             for i in (k - 1) * tps + 1..=k * tps {
-                world.step(pusher_at(t, tps, i));
+                world.step(t.pusher_at(tps, i));
             }
         }
         if k % 10 == 0 {
@@ -213,19 +64,6 @@ fn print_trace(params: &PhysicsParams, r: &Reference, t: &Trajectory) {
                 world.in_contact()
             );
         }
-    }
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 
@@ -257,16 +95,14 @@ fn summary_row(name: &str, cols: &[Vec<(f64, f64)>]) {
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let mut path = None;
-    let mut params = PhysicsParams::default();
+    let mut config_path: Option<String> = None;
+    let mut sets: Vec<String> = Vec::new();
     let mut quiet = false;
     let mut trace: Option<u64> = None;
     while let Some(a) = args.next() {
         match a.as_str() {
-            "--set" => {
-                let kv = args.next().context("--set needs NAME=VALUE")?;
-                let (k, v) = kv.split_once('=').context("--set needs NAME=VALUE")?;
-                params.set(k, v).map_err(anyhow::Error::msg)?;
-            }
+            "--config" => config_path = Some(args.next().context("--config needs PATH")?),
+            "--set" => sets.push(args.next().context("--set needs NAME=VALUE")?),
             "--quiet" => quiet = true,
             "--trace" => {
                 trace = Some(
@@ -278,8 +114,9 @@ fn main() -> Result<()> {
             }
             "-h" | "--help" => {
                 println!(
-                    "usage: fidelity PATH.json [--set NAME=VALUE]... [--quiet] [--trace SEED]\n\
-                     PATH.json comes from sim-harness/fidelity/reference_rollouts.py"
+                    "usage: fidelity PATH.json [--config PATH] [--set NAME=VALUE]... [--quiet] [--trace SEED]\n\
+                     PATH.json comes from sim-harness/fidelity/reference_rollouts.py;\n\
+                     the physics is the config's [sim] (default: the shipped config/ndap.toml)"
                 );
                 return Ok(());
             }
@@ -287,11 +124,21 @@ fn main() -> Result<()> {
             _ => bail!("unexpected argument {a:?} (try --help)"),
         }
     }
+    // The physics a simulator with this config runs (`Simulator::new`).
+    let (config, config_name) = match &config_path {
+        Some(p) => (Config::load(p)?, p.as_str()),
+        None => (Config::shipped_default(), "config/ndap.toml (shipped)"),
+    };
+    let mut params = PhysicsParams::default().with_sim_config(&config.sim);
+    for kv in &sets {
+        let (k, v) = kv.split_once('=').context("--set needs NAME=VALUE")?;
+        params.set(k, v).map_err(anyhow::Error::msg)?;
+    }
     params.validate().context(
         "check the --set values (see PhysicsParams in sim-harness/src/physics/params.rs)",
     )?;
     let path = path.context("usage: fidelity PATH.json (try --help)")?;
-    let r = load(&path)?;
+    let r = Reference::load(&path)?;
     if let Some(seed) = trace {
         let t = r
             .trajectories
@@ -307,6 +154,10 @@ fn main() -> Result<()> {
         r.dt,
         params.tick_dt,
         params.ticks_per_step
+    );
+    println!(
+        "physics: [sim] of {config_name}, {} --set override(s)",
+        sets.len()
     );
     println!("params: {params:?}\n");
 
@@ -349,7 +200,16 @@ fn main() -> Result<()> {
         let errs: Vec<_> = r
             .trajectories
             .iter()
-            .map(|t| replay(&p, &r, t, &mut times, &mut allocs))
+            .map(|t| {
+                r.replay(&p, t, |world, target| {
+                    let a0 = thread_allocations();
+                    let t0 = Instant::now();
+                    world.step(target);
+                    let dt = t0.elapsed();
+                    allocs += thread_allocations() - a0;
+                    times.push(dt.as_nanos() as u32);
+                })
+            })
             .collect();
         if !quiet {
             println!("### reference_quirks = {quirks}\n");

@@ -85,6 +85,20 @@ fn check_driver(instance: &str, config: &str, seconds: f64) -> (i32, Value) {
     (out.code, report)
 }
 
+/// `check_driver`, asserting it passes with no problem; `peer` (the driver
+/// or simulator checked) has its stderr shown on a failure. The report.
+fn check_driver_passes(instance: &str, config: &str, seconds: f64, peer: &Proc) -> Value {
+    let (code, report) = check_driver(instance, config, seconds);
+    assert_eq!(
+        (code, problems(&report)),
+        (0, vec![]),
+        "{report:#}\n{} stderr:\n{}",
+        peer.name(),
+        peer.stderr()
+    );
+    report
+}
+
 fn findings(report: &Value) -> Vec<(String, String)> {
     report["findings"]
         .as_array()
@@ -119,13 +133,7 @@ fn check_driver_passes_the_simulator() {
     common::wait_until(WAIT, "ndap-sim to publish", || {
         common::service_exists(&instance, "state", MessagingPattern::PublishSubscribe).then_some(())
     });
-    let (code, report) = check_driver(&instance, &config, 2.0);
-    assert_eq!(
-        (code, problems(&report)),
-        (0, vec![]),
-        "{report:#}\nndap-sim stderr:\n{}",
-        sim.stderr()
-    );
+    let report = check_driver_passes(&instance, &config, 2.0, &sim);
     assert_eq!(report["pass"], true);
     assert_eq!(report["profile"], "panda7");
     let fresh = report["fresh_states"].as_u64().unwrap();
@@ -143,14 +151,8 @@ fn check_driver_passes_the_python_example() {
     let dir = TempDir::new();
     let (instance, config) = config(&dir, RobotProfile::Gantry2, |_| {});
     let mut driver = start_python_driver(DRIVER, &instance, &["--reset-every", "0.5"]);
-    let (code, report) = check_driver(&instance, &config, 2.0);
+    let report = check_driver_passes(&instance, &config, 2.0, &driver);
     assert_running(&mut driver);
-    assert_eq!(
-        (code, problems(&report)),
-        (0, vec![]),
-        "{report:#}\ndriver stderr:\n{}",
-        driver.stderr()
-    );
     assert_eq!(report["profile"], "gantry2");
     // The resets were seen as episodes, and none looked like a teleport.
     assert!(
@@ -250,12 +252,14 @@ fn start_is_refused_without_an_object_pose_and_status_says_why() {
 /// The example driver at SCHED_OTHER (as a test runs it) with
 /// `planner.method = "ndap"`, the planner busy every period. Two RUNs
 /// around resets of the driver (which bump `episode`): no FAULT, no stale
-/// event, no rejected state, and the planner delivered chunks (RUN did not
-/// wait for one). The stale window is the tolerant one: tests share two
-/// cores with each other, and a SCHED_OTHER Python process there is held
-/// off for more than the shipped 50 ms now and then whatever ndapd does
-/// (measured in the report of issue 22); the shipped window is measured,
-/// not asserted.
+/// event, no rejected state, the planner delivered chunks (RUN did not
+/// wait for one), and `check-driver`, watching across a reset during the
+/// first RUN, finds no problem. The stale window is the tolerant one: tests
+/// share two cores with each other, and a SCHED_OTHER Python process there
+/// is held off for more than the shipped 50 ms now and then whatever ndapd
+/// does;
+/// the shipped window is measured, not asserted (docs/operations.md,
+/// "Scheduling", `scripts/driver_sched.sh`).
 #[test]
 fn python_driver_runs_ndap_episodes_without_a_fault() {
     require_python_iceoryx2();
@@ -280,6 +284,17 @@ fn python_driver_runs_ndap_episodes_without_a_fault() {
             out.text(),
             daemon.stderr()
         );
+        if run == 0 {
+            // The driver as ndapd commands it, planner busy, for longer
+            // than its reset period: a reset must not let a command from
+            // before it move the stage back (`teleport_without_episode`),
+            // nor anything else be a problem.
+            let report = check_driver_passes(&instance, &config, 5.0, &driver);
+            assert!(
+                report["episode_changes"].as_u64().unwrap() >= 1,
+                "check-driver saw no reset in 5 s (the driver resets every 4 s)\n{report:#}"
+            );
+        }
         // Poll until the planner's chunks have moved the pusher for a while
         // (mode set, no chunk missing), then a little longer.
         let mut polls_with_chunk = 0;
@@ -318,9 +333,7 @@ fn python_driver_runs_ndap_episodes_without_a_fault() {
     assert!(s["episode_changes"].as_u64().unwrap() >= episodes_seen);
     assert_eq!(s["stale_events"], 0, "{s}");
     assert_eq!(s["last_fault"], 0, "{s}");
-    let (exit, out, err) = stop(&mut driver, Duration::from_secs(10));
-    assert!(exit.success(), "the driver failed\n{err}");
-    let summary = summary(&out, &err);
+    let summary = stop_driver(&mut driver);
     assert_eq!(summary["commands_rejected"], 0, "{summary}");
     assert!(summary["episodes"].as_u64().unwrap() >= 2, "{summary}");
 }

@@ -5,6 +5,8 @@
 //!   canonical Rust openers (`ndap_rt::ipc`) against services the Python
 //!   driver created, checks every state field the driver owns, and feeds it
 //!   valid and invalid commands.
+//! - `python_driver_holds_on_commands_from_before_a_reset`: after a reset
+//!   (a bumped `episode`), a command answering an older state is not applied.
 //! - `python_robot_follows_ndapd_goto`: the real `ndapd` (gantry2 profile)
 //!   drives the Python robot; `ndapctl goto` moves it, and it must end
 //!   within 2 mm of the target without rejecting a single command.
@@ -38,13 +40,15 @@ fn driver_self_check() {
     assert_eq!(report["sizes"]["JointCommand"], size_of::<JointCommand>());
 }
 
-/// Starts the driver as the robot of `instance` at `start` (m).
-fn start_driver(instance: &str, start: [f64; 2], seconds: u32) -> Proc {
+/// Starts the driver as the robot of `instance` at `start` (m), with
+/// `extra` arguments.
+fn start_driver(instance: &str, start: [f64; 2], seconds: u32, extra: &[&str]) -> Proc {
     let mut args = vec![driver_path().display().to_string()];
     args.extend(strings(&["--instance", instance, "--seconds"]));
     args.push(seconds.to_string());
     args.push("--start".into());
     args.extend(start.iter().map(|v| v.to_string()));
+    args.extend(strings(extra));
     start_program(&python(), &args)
 }
 
@@ -85,7 +89,7 @@ fn python_driver_speaks_the_wire_abi() {
     driver_self_check();
     let instance = common::unique_instance();
     let start = [0.1, 0.2];
-    let mut driver = start_driver(&instance, start, 120);
+    let mut driver = start_driver(&instance, start, 120, &[]);
     // The driver creates the services first, so these opens check that it
     // created them with settings the Rust peers accept.
     wait_for_service(
@@ -196,17 +200,84 @@ fn python_driver_speaks_the_wire_abi() {
         s.last_command_seq == 10
     });
 
-    let (exit, out, err) = stop(&mut driver, Duration::from_secs(10));
-    assert!(
-        exit.success(),
-        "the driver failed ({})\n{err}",
-        common::describe(exit)
-    );
-    let summary = summary(&out, &err);
+    let summary = stop_driver(&mut driver);
     assert_eq!(summary["commands_applied"], 2, "{summary}");
     assert_eq!(summary["commands_rejected"], bad.len(), "{summary}");
     assert_eq!(summary["last_command_seq"], 10, "{summary}");
     assert_eq!(final_q(&summary), last, "{summary}");
+}
+
+/// A reset (the driver's `--reset-every`) bumps `episode`; a command that
+/// answers a state of the episode before (its `state_seq` is older than the
+/// new episode's first state) continues the old trajectory, and the driver
+/// holds on it instead of jumping back (docs/wire.md, "Episodes and
+/// resets"). A command answering a state of the new episode is applied.
+#[test]
+fn python_driver_holds_on_commands_from_before_a_reset() {
+    require_python_iceoryx2();
+    let instance = common::unique_instance();
+    let start = [0.1, 0.2];
+    // A reset every 3 s: the first one comes after command 1, the second
+    // one long after command 3.
+    let mut driver = start_driver(&instance, start, 120, &["--reset-every", "3"]);
+    wait_for_service(
+        &mut driver,
+        &instance,
+        wire::service::COMMAND,
+        MessagingPattern::PublishSubscribe,
+    );
+    let bus = Bus::new(&instance);
+    let states = bus.states();
+    let commands = bus.commands();
+
+    // Episode 0: a command is applied (its state_seq, 0, is not older than
+    // the episode's start).
+    let moved = [0.15, 0.25];
+    commands.publish(&command(1, moved));
+    let s = states.wait_for(WAIT, "the driver to apply command 1", |s| {
+        s.last_command_seq == 1
+    });
+    assert_eq!(s.episode, 0);
+    assert_eq!(&s.q[..2], &moved);
+
+    // The reset: back at the start, in episode 1.
+    let reset = states.wait_for(WAIT, "the driver's first reset", |s| s.episode == 1);
+    assert_eq!(&reset.q[..2], &start);
+
+    // A command computed from a state of episode 0 is held on.
+    let published_ns = wire::monotonic_ns();
+    commands.publish(&command(2, [0.3, 0.3]));
+    // A state stamped after the publication, then the next one: that tick
+    // took its command after the publication.
+    let after = states.wait_for(WAIT, "a state after command 2", |s| {
+        s.stamp_ns > published_ns
+    });
+    let next = states.wait_for(WAIT, "the state after that", |s| s.seq > after.seq);
+    assert_eq!(next.episode, 1, "a second reset came too soon: {next:?}");
+    assert_eq!(
+        (&next.q[..2], next.last_command_seq, next.rejected_commands),
+        (&start[..], 1, 0),
+        "command 2 answers state 0, before the reset, and must not move the stage"
+    );
+
+    // A command answering a state of episode 1 is applied.
+    let target = [0.2, 0.3];
+    let mut c = command(3, target);
+    c.state_seq = next.seq;
+    commands.publish(&c);
+    let s = states.wait_for(WAIT, "the driver to apply command 3", |s| {
+        s.last_command_seq == 3
+    });
+    assert_eq!(
+        (s.episode, &s.q[..2]),
+        (1, &target[..]),
+        "command 3 answers a state of episode 1 and must be applied"
+    );
+
+    let summary = stop_driver(&mut driver);
+    assert_eq!(summary["commands_before_reset"], 1, "{summary}");
+    assert_eq!(summary["commands_applied"], 2, "{summary}");
+    assert_eq!(summary["commands_rejected"], 0, "{summary}");
 }
 
 /// The real daemon drives the Python robot through an `ndapctl goto`.
@@ -247,7 +318,7 @@ fn python_robot_follows_ndapd_goto() {
         common::ndapctl_status(&instance)
     });
     assert_eq!(waiting["state"], "INIT", "no robot runs yet: {waiting}");
-    let mut driver = start_driver(&instance, start, 300);
+    let mut driver = start_driver(&instance, start, 300, &[]);
 
     // The daemon has taken the Python robot's state.
     let ready = common::wait_until(
@@ -314,13 +385,7 @@ fn python_robot_follows_ndapd_goto() {
     );
 
     // The robot's own account: where it ended, and no rejected command.
-    let (exit, out, err) = stop(&mut driver, Duration::from_secs(10));
-    assert!(
-        exit.success(),
-        "the driver failed ({})\n{err}",
-        common::describe(exit)
-    );
-    let summary = summary(&out, &err);
+    let summary = stop_driver(&mut driver);
     let q_mm = final_q(&summary).map(|v| v * 1e3);
     assert!(
         distance_mm(q_mm, target_mm) < 2.0,

@@ -120,3 +120,15 @@ pub fn summary(stdout: &str, stderr: &str) -> Value {
         });
     serde_json::from_str(line).unwrap_or_else(|e| panic!("bad summary {line:?}: {e}"))
 }
+
+/// Stops a driver (SIGTERM, SIGKILL after 10 s), asserts it exited
+/// cleanly, and returns its JSON summary.
+pub fn stop_driver(driver: &mut Proc) -> Value {
+    let (exit, out, err) = stop(driver, Duration::from_secs(10));
+    assert!(
+        exit.success(),
+        "the driver failed ({})\n{err}",
+        super::describe(exit)
+    );
+    summary(&out, &err)
+}

@@ -499,7 +499,7 @@ impl Default for MppiConfig {
     fn default() -> Self {
         Self {
             samples: 256,
-            horizon_steps: 12,
+            horizon_steps: 20,
             iterations: 2,
             temperature: 0.1,
             noise_sigma_mm: 12.0,

@@ -90,6 +90,10 @@ impl BatchDynamics for PointPush {
 /// MPPI: the cases that test push primitives turn them on themselves.
 fn cfg() -> MppiConfig {
     MppiConfig {
+        // The toy model's scenarios (80 replans to a target, 60 into a
+        // corner) are sized for a 12-step horizon; the shipped default is
+        // tuned for the learned model, not for these mechanics.
+        horizon_steps: 12,
         weight_approach: 0.2,
         primitives: 0,
         ..MppiConfig::default()

@@ -36,52 +36,16 @@ pub fn lock_memory(report: &mut RtReport) {
 /// thread allocates later, are served from it instead of new mappings.
 pub const HEAP_RESERVE: usize = 32 << 20;
 
-/// The standard real-time malloc recipe (glibc): every allocation from the
-/// one `brk` heap (`M_MMAP_MAX = 0`: no `mmap` per large block;
-/// `M_ARENA_MAX = 1`: no per-thread arena, each of which is a fresh
-/// mapping), never given back (`M_TRIM_THRESHOLD = -1`), and
-/// [`HEAP_RESERVE`] of it grown and touched now. Call it first, before the
-/// models load and before any thread exists. Why: under
-/// `mlockall(MCL_FUTURE)` every new mapping is populated and locked inside
-/// the kernel, and a `munmap` shoots down TLBs; either, done by a
-/// lower-priority thread on this non-preemptible kernel, held the servo
-/// thread off its CPU for tens of ms in the soaks (docs/reliability.md).
+/// The real-time malloc recipe ([`ndap_rt::heap::configure_malloc`]) with
+/// [`HEAP_RESERVE`]; what could not be applied goes into `report`. Call it
+/// first, before the models load and before any thread exists.
 pub fn configure_malloc(report: &mut RtReport) {
-    #[cfg(target_env = "gnu")]
-    {
-        for (name, param, value) in [
-            ("M_MMAP_MAX", libc::M_MMAP_MAX, 0),
-            ("M_TRIM_THRESHOLD", libc::M_TRIM_THRESHOLD, -1),
-            ("M_ARENA_MAX", libc::M_ARENA_MAX, 1),
-        ] {
-            // SAFETY: mallopt only sets allocator parameters.
-            if unsafe { libc::mallopt(param, value) } != 1 {
-                report
-                    .problems
-                    .push(format!("mallopt({name}, {value}) was refused"));
-            }
-        }
-        // Grow the heap by the reserve and touch every page; with trimming
-        // off, freeing it leaves it mapped for later allocations.
-        let mut reserve = vec![0u8; HEAP_RESERVE];
-        for page in reserve.chunks_mut(4096) {
-            // SAFETY: a valid, exclusive pointer into `reserve`.
-            unsafe { core::ptr::write_volatile(page.as_mut_ptr(), 1) };
-        }
-        drop(std::hint::black_box(reserve));
-    }
-    #[cfg(not(target_env = "gnu"))]
     report
         .problems
-        .push("not glibc: the malloc recipe (no mmap, no trim, one arena) is not applied".into());
+        .extend(ndap_rt::heap::configure_malloc(HEAP_RESERVE));
 }
 
-/// Mappings of this process now (lines of `/proc/self/maps`): a count that
-/// does not change over a stretch of work proves it mapped and unmapped
-/// nothing. Not for the real-time path (it reads a file).
-pub fn mapping_count() -> std::io::Result<usize> {
-    Ok(std::fs::read_to_string("/proc/self/maps")?.lines().count())
-}
+pub use ndap_rt::heap::mapping_count;
 
 /// Touches `bytes` of stack so its pages are mapped (and locked) before the
 /// loop starts.

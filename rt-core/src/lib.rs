@@ -23,6 +23,7 @@
 //!   controller checkpoints.
 //! - [`signals`]: process signals as flags a loop polls.
 //! - [`rt_alloc`]: the global allocator of processes with a real-time thread.
+//! - [`heap`]: the real-time malloc recipe (no mmap, no trim, a touched reserve).
 //! - [`cpus`]: CPU placement of the calling thread (pinning, the online CPUs).
 //! - [`alloc_count`]: a counting allocator that tests use to prove zero allocations.
 
@@ -30,6 +31,7 @@ pub mod alloc_count;
 pub mod clock;
 pub mod codec;
 pub mod cpus;
+pub mod heap;
 pub mod ipc;
 pub mod kinematics;
 pub mod limits;

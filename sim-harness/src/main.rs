@@ -162,7 +162,18 @@ fn main() {
     }
 }
 
+/// Heap grown and touched at start-up (`ndap_rt::heap`): the physics still
+/// allocates in its steady state (rapier's contact manifolds), and this
+/// serves its new high-water marks from resident pages, so the robot's
+/// stand-in keeps a flat RSS through a soak. 8 MiB is about 60× the one
+/// step a 30-minute soak measured without it.
+const SIM_HEAP_RESERVE: usize = 8 << 20;
+
 fn run(args: Args) -> Result<()> {
+    // First, before the physics world exists.
+    for problem in ndap_rt::heap::configure_malloc(SIM_HEAP_RESERVE) {
+        eprintln!("ndap-sim: warning: {problem}");
+    }
     let config = load_config(&args)?;
     let mut sim = Simulator::new(&config).context("cannot start the simulator")?;
     if let Some(n) = args.bench_ticks {

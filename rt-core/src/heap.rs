@@ -11,9 +11,9 @@
 //!   inside the kernel, and a `munmap` shoots down TLBs; either, done by a
 //!   lower-priority thread on a non-preemptible kernel, held a real-time
 //!   thread off its CPU for tens of ms in the soaks (docs/reliability.md);
-//! - a process whose steady state still allocates (the simulator: rapier's
-//!   contact manifolds grow when the block meets a configuration it has not
-//!   met before) otherwise grows its heap, and so its RSS, in steps of
+//! - a process whose steady state still allocates (the simulator: most
+//!   likely rapier's contact manifolds, which grow when the block meets a
+//!   configuration it has not met before; not traced) otherwise grows its heap, and so its RSS, in steps of
 //!   glibc's 128 KiB top pad at each new high-water mark. The reserve
 //!   serves those from pages already resident: a 30-minute soak measured
 //!   ndap-sim's RSS step by 132 KiB at minute 27.7 without it.

@@ -163,7 +163,7 @@ fn main() {
 }
 
 /// Heap grown and touched at start-up (`ndap_rt::heap`): the physics still
-/// allocates in its steady state (rapier's contact manifolds), and this
+/// allocates in its steady state (most likely rapier's contact manifolds), and this
 /// serves its new high-water marks from resident pages, so the robot's
 /// stand-in keeps a flat RSS through a soak. 8 MiB is about 60× the one
 /// step a 30-minute soak measured without it.

@@ -381,6 +381,27 @@ pub struct EpisodeBatch<'a> {
     pub mcap: Option<McapEpisodes<'a>>,
 }
 
+impl<'a> EpisodeBatch<'a> {
+    /// A batch that keeps every episode's trajectory (data collection and
+    /// fit checks) and nothing else: no region, no perturbation, no MCAP.
+    pub fn recorded(
+        config: &'a Config,
+        episodes: &'a [(u64, InitialState)],
+        threads: usize,
+    ) -> Self {
+        Self {
+            config,
+            episodes,
+            threads,
+            record: true,
+            region: None,
+            stop_in_region: false,
+            perturb: None,
+            mcap: None,
+        }
+    }
+}
+
 /// Where [`run_parallel`] writes one MCAP per episode:
 /// `<dir>/<prefix>seed<seed>.mcap`.
 #[derive(Debug, Clone, Copy)]

@@ -125,14 +125,8 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
         attempted += want;
         let results = run_parallel(
             &EpisodeBatch {
-                config: &config,
-                episodes: &batch,
-                threads: o.threads,
-                record: true,
-                region: None,
-                stop_in_region: false,
                 perturb: o.perturb,
-                mcap: None,
+                ..EpisodeBatch::recorded(&config, &batch, o.threads)
             },
             || {
                 Box::new(
@@ -232,16 +226,7 @@ pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(
-        &EpisodeBatch {
-            config: &config,
-            episodes: &starts,
-            threads: o.threads,
-            record: true,
-            region: None,
-            stop_in_region: false,
-            perturb: None,
-            mcap: None,
-        },
+        &EpisodeBatch::recorded(&config, &starts, o.threads),
         || load().expect("loaded once already"),
         &|i, r: &EpisodeResult| {
             eprintln!(
@@ -336,14 +321,8 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
     let started = std::time::Instant::now();
     let results = run_parallel(
         &EpisodeBatch {
-            config: &config,
-            episodes: &batch,
-            threads,
-            record: true,
-            region: None,
-            stop_in_region: false,
             perturb,
-            mcap: None,
+            ..EpisodeBatch::recorded(&config, &batch, threads)
         },
         || crate::planners::random_pusher(seed),
         &|i, _r: &EpisodeResult| {

@@ -107,16 +107,7 @@ pub fn run(o: &FitOptions) -> Result<FitReport> {
     load_planner_with(&config, sampler).context("cannot load the policy")?;
     let stop = AtomicBool::new(false);
     let results = run_parallel(
-        &EpisodeBatch {
-            config: &config,
-            episodes: &starts,
-            threads: o.threads,
-            record: true,
-            region: None,
-            stop_in_region: false,
-            perturb: None,
-            mcap: None,
-        },
+        &EpisodeBatch::recorded(&config, &starts, o.threads),
         || load_planner_with(&config, sampler).expect("loaded once already"),
         &|_, _: &EpisodeResult| {},
         &stop,

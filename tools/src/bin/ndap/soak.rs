@@ -102,6 +102,19 @@ fn thread_ids(pids: &[u32]) -> HashSet<u32> {
         .collect()
 }
 
+/// Attributes the faults in `faults` past the ones `causes` already holds
+/// ([`save_sched_trace`]) and appends their causes.
+fn attribute_new_faults(
+    trace: &mut Option<SchedTrace>,
+    faults: &[SeenFault],
+    causes: &mut Vec<Option<Attribution>>,
+    ours: &HashSet<u32>,
+) {
+    let new = &faults[causes.len()..];
+    let first = causes.len() + 1;
+    causes.extend(save_sched_trace(trace, first, new, ours));
+}
+
 /// Saves the scheduler trace when `faults` (those since the last save)
 /// happened, one file for them (the ring already holds the time around
 /// them), and puts each on its cause; `ours` are the thread ids of ndap's
@@ -311,13 +324,7 @@ pub fn run(args: SoakArgs) -> Result<()> {
             k + 1
         );
         let outcome = rig.run_episode(&label, seed + k, &mut sample);
-        let new = &rig.faults()[causes.len()..];
-        causes.extend(save_sched_trace(
-            &mut sched_trace,
-            causes.len() + 1,
-            new,
-            &ours(),
-        ));
+        attribute_new_faults(&mut sched_trace, rig.faults(), &mut causes, &ours());
         match outcome {
             Ok(e) => episodes.push(e),
             Err(e) => {
@@ -333,13 +340,7 @@ pub fn run(args: SoakArgs) -> Result<()> {
     {
         failure = Some(e);
     }
-    let new = &rig.faults()[causes.len()..];
-    causes.extend(save_sched_trace(
-        &mut sched_trace,
-        causes.len() + 1,
-        new,
-        &ours(),
-    ));
+    attribute_new_faults(&mut sched_trace, rig.faults(), &mut causes, &ours());
     // The last minute or so of the run, faults or not: what the overruns
     // were (`ndap trace-gaps DIR/end.trace --min-ms 2`).
     if let Some(t) = &mut sched_trace {

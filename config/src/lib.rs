@@ -9,6 +9,8 @@
 //! - `schema`: the config's sections and fields, re-exported here
 //!   ([`Config`], [`RobotProfile`], [`PlannerMethod`], …); the shipped
 //!   configs themselves are [`SHIPPED_NDAP_TOML`] and [`SHIPPED_GANTRY2_TOML`].
+//! - `task_defaults`: what a file that names a task other than push-t
+//!   gets for the task fields it leaves out (that task's, not push-t's).
 //! - `validate`: the value checks behind [`Config::validate`].
 //! - `error`: [`ConfigError`] and [`FieldProblem`], one problem a field.
 //! - `paths`: where the paths a config names point (relative to the config
@@ -23,6 +25,7 @@ mod paths;
 pub mod perturb;
 pub mod physics;
 mod schema;
+mod task_defaults;
 mod validate;
 
 pub use error::{ConfigError, FieldProblem};
@@ -50,14 +53,27 @@ impl Config {
     /// Text read from no file has its relative paths relative to the
     /// working directory.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: origin.to_string(),
-            message: e.to_string(),
-        })?;
+        let config = Config::parse_unvalidated(text, origin)?;
         config.validate().map_err(|problems| ConfigError::Invalid {
             file: origin.to_string(),
             problems,
         })?;
+        Ok(config)
+    }
+
+    /// The config a TOML text says, before [`Config::validate`]: serde's
+    /// parse, with the task-dependent defaults of the task it names
+    /// (`task_defaults`) for what it leaves out.
+    pub fn parse_unvalidated(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let parse_error = |message: String| ConfigError::Parse {
+            file: origin.to_string(),
+            message,
+        };
+        let mut config: Config = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        // The file's own keys, to tell a value it left out from one it set
+        // (it parsed as a `Config`, so it parses as a table).
+        let given: toml::Table = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        task_defaults::fill(&mut config, &given).map_err(parse_error)?;
         Ok(config)
     }
 

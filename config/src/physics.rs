@@ -1,7 +1,7 @@
 //! `[sim.physics]`: the physical properties of the simulated Push-T table a
 //! user would vary to test a policy's robustness, in user units, with one
 //! table of allowed ranges shared by config validation and `--perturb`
-//! specs ([`crate::perturb`]).
+//! specs (`perturb`).
 //!
 //! The defaults are the values that match gym-pusht
 //! (`sim-harness/src/physics/params.rs`, `docs/sim-fidelity.md`): contacts

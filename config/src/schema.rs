@@ -436,13 +436,19 @@ pub struct PlannerConfig {
     pub policy_candidates: u32,
 }
 
+impl PlannerConfig {
+    /// `task`'s shipped policy, seen from a config file in config/.
+    pub fn shipped_policy_path(task: TaskName) -> String {
+        format!("../models/weights/{}", task.shipped_policy())
+    }
+}
+
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
             method: PlannerMethod::Dp,
             rate_hz: 10,
-            // The shipped weights, seen from a config file in config/.
-            policy_weights: format!("../models/weights/{}", TaskName::PushT.shipped_policy()),
+            policy_weights: Self::shipped_policy_path(TaskName::PushT),
             dynamics_weights: "../models/weights/pusht_dynamics.safetensors".into(),
             cpu: None,
             mppi_target: MppiTarget::Goal,

@@ -8,7 +8,8 @@
 //! - a syntax or type error names the origin and the line it is on;
 //! - a value error lists problems whose paths name real fields of the
 //!   schema, each with the value and the rule, and the message shows them
-//!   all; it is exactly what `Config::validate` says about the same file.
+//!   all; it is exactly what `Config::validate` says about the same file
+//!   (parsed by `Config::parse_unvalidated`, the task's defaults filled in).
 //!
 //! Each check returns `Err(description)` rather than panicking, so proptest
 //! can shrink and libFuzzer can report.
@@ -76,8 +77,8 @@ fn check_problems(text: &str, problems: &[ndap_config::FieldProblem]) -> Result<
     }
     // The same text parsed without validation: the problems must be
     // exactly what validate() finds, on fields that exist in it.
-    let raw: Config =
-        toml::from_str(text).map_err(|e| format!("invalid values, but does not parse: {e}"))?;
+    let raw = Config::parse_unvalidated(text, ORIGIN)
+        .map_err(|e| format!("invalid values, but does not parse: {e}"))?;
     match raw.validate() {
         Err(p) if p == problems => {}
         other => return Err(format!("validate() says {other:?}, load said {problems:?}")),

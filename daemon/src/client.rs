@@ -1,10 +1,10 @@
 //! A client for ndapd's control service (used by ndapctl and the `ndap` tool).
 
-use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
 use ndap_rt::ipc::{self, Ipc};
+use ndap_rt::rpc::{self, Rpc, RpcError};
 use ndap_rt::wire::{self, CONTROL_ABI_VERSION, ControlRequest, ControlResponse};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
@@ -24,9 +24,8 @@ pub enum ClientError {
 
 pub struct ControlClient {
     instance: String,
-    client: Client<Ipc, ControlRequest, (), ControlResponse, ()>,
+    rpc: Rpc<ControlRequest, ControlResponse>,
     _node: Node<Ipc>,
-    next_seq: u64,
 }
 
 impl ControlClient {
@@ -49,61 +48,43 @@ impl ControlClient {
         // Message types that differ from this build's (iceoryx2 compares
         // their names, sizes and alignments) mean an ndapd of another
         // control version; any other failure, one that went away meanwhile.
-        let service = ipc::control_service(&node, instance).map_err(|e| {
-            if e.detail.contains("IncompatibleRequestOrResponseType") {
+        let rpc = rpc::control(&node, instance).map_err(|e| match e {
+            RpcError::Open(e) if e.detail.contains("IncompatibleRequestOrResponseType") => {
                 ClientError::Ipc(format!(
                     "ndap/{instance}/control carries other message types than this build's (control version {CONTROL_ABI_VERSION}): use the ndapctl of the running ndapd's build"
                 ))
-            } else {
-                ClientError::NoDaemon(instance.into())
             }
+            RpcError::Open(_) => ClientError::NoDaemon(instance.into()),
+            other => ClientError::Ipc(other.to_string()),
         })?;
-        let client = service
-            .client_builder()
-            .create()
-            .map_err(|e| ClientError::Ipc(format!("cannot create a control client: {e:?}")))?;
         Ok(Self {
             instance: instance.into(),
-            client,
+            rpc,
             _node: node,
-            next_seq: 1,
         })
     }
 
+    /// Sends `request` (numbered by the client) and waits up to `timeout`
+    /// for its answer (`ndap_rt::rpc::Rpc::call`).
     pub fn call(
         &mut self,
         request: &ControlRequest,
         timeout: Duration,
     ) -> Result<ControlResponse, ClientError> {
-        let mut request = *request;
-        request.seq = self.next_seq;
-        self.next_seq += 1;
-        let pending = self
-            .client
-            .send_copy(request)
-            .map_err(|e| ClientError::Ipc(format!("cannot send the request: {e:?}")))?;
-        let started = Instant::now();
-        while started.elapsed() < timeout {
-            if let Ok(Some(response)) = pending.receive() {
-                let response = *response.payload();
-                if response.abi_version != CONTROL_ABI_VERSION {
-                    return Err(ClientError::Version {
-                        instance: self.instance.clone(),
-                        got: response.abi_version,
-                    });
-                }
-                return Ok(response);
-            }
-            if pending.number_of_server_connections() == 0
-                && started.elapsed() > Duration::from_millis(200)
-            {
-                return Err(ClientError::NoDaemon(self.instance.clone()));
-            }
-            std::thread::sleep(Duration::from_micros(200));
+        let response = self.rpc.call(*request, timeout).map_err(|e| match e {
+            RpcError::NoServer { .. } => ClientError::NoDaemon(self.instance.clone()),
+            RpcError::NoReply { .. } => ClientError::Timeout {
+                instance: self.instance.clone(),
+                ms: timeout.as_millis(),
+            },
+            other => ClientError::Ipc(other.to_string()),
+        })?;
+        if response.abi_version != CONTROL_ABI_VERSION {
+            return Err(ClientError::Version {
+                instance: self.instance.clone(),
+                got: response.abi_version,
+            });
         }
-        Err(ClientError::Timeout {
-            instance: self.instance.clone(),
-            ms: timeout.as_millis(),
-        })
+        Ok(response)
     }
 }

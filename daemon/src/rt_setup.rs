@@ -15,20 +15,10 @@ impl RtReport {
     }
 }
 
-fn errno_text() -> String {
-    std::io::Error::last_os_error().to_string()
-}
-
 /// Locks all current and future pages in RAM, so the servo loop never takes
-/// a page fault to swap or lazily map memory.
+/// a page fault to swap or lazily map memory ([`ndap_rt::heap::lock_all`]).
 pub fn lock_memory(report: &mut RtReport) {
-    // SAFETY: plain syscall.
-    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-        report.problems.push(format!(
-            "mlockall failed ({}); raise LimitMEMLOCK (systemd) or `ulimit -l`",
-            errno_text()
-        ));
-    }
+    report.problems.extend(ndap_rt::heap::lock_all());
 }
 
 /// Heap grown and touched at start-up by [`configure_malloc`], and kept:
@@ -47,22 +37,7 @@ pub fn configure_malloc(report: &mut RtReport) {
 
 pub use ndap_rt::heap::mapping_count;
 
-/// Touches `bytes` of stack so its pages are mapped (and locked) before the
-/// loop starts.
-#[inline(never)]
-pub fn prefault_stack(bytes: usize) {
-    const CHUNK: usize = 16 * 1024;
-    fn touch(remaining: usize) {
-        let mut buf = [0u8; CHUNK];
-        // Keep the write from being optimised away.
-        unsafe { core::ptr::write_volatile(buf.as_mut_ptr(), 1) };
-        std::hint::black_box(&mut buf);
-        if remaining > CHUNK {
-            touch(remaining - CHUNK);
-        }
-    }
-    touch(bytes);
-}
+pub use ndap_rt::heap::prefault_stack;
 
 /// SCHED_FIFO at `priority` for the calling thread.
 pub fn set_fifo(priority: u8, report: &mut RtReport) {

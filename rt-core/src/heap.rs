@@ -1,5 +1,7 @@
-//! The standard real-time malloc recipe (glibc), for every process with a
-//! real-time thread: ndapd and ndap-sim.
+//! The standard real-time memory recipe (glibc), for every process with a
+//! real-time thread: ndapd and ndap-sim. The malloc settings and a touched
+//! heap reserve ([`configure_malloc`]), all pages locked ([`lock_all`]) and
+//! the loop's stack prefaulted ([`prefault_stack`]).
 //!
 //! Every allocation comes from the one `brk` heap (`M_MMAP_MAX = 0`: no
 //! `mmap` per large block; `M_ARENA_MAX = 1`: no per-thread arena, each of
@@ -53,9 +55,54 @@ pub fn configure_malloc(reserve_bytes: usize) -> Vec<String> {
     }
 }
 
+/// Locks every page mapped now and every page mapped later in RAM
+/// (`mlockall(MCL_CURRENT | MCL_FUTURE)`): the binary's code and data, the
+/// heap reserve, the stacks and the shared-memory segments are resident
+/// from here on, so a code path run for the first time in the middle of a
+/// soak (rapier meeting a contact it has not met) neither takes a page
+/// fault nor grows the RSS. Call it after the process has mapped what it
+/// will use (the ports opened). Returns why it was refused, if it was.
+pub fn lock_all() -> Option<String> {
+    // SAFETY: plain syscall.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Some(format!(
+            "mlockall failed ({}); raise LimitMEMLOCK (systemd) or `ulimit -l`",
+            std::io::Error::last_os_error()
+        ));
+    }
+    None
+}
+
+/// Touches `bytes` of the calling thread's stack so its pages are mapped
+/// (and, after [`lock_all`], locked) before its loop starts.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) {
+    const CHUNK: usize = 16 * 1024;
+    fn touch(remaining: usize) {
+        let mut buf = [0u8; CHUNK];
+        // SAFETY: a valid, exclusive pointer into `buf`; the volatile write
+        // keeps the touch from being optimised away.
+        unsafe { core::ptr::write_volatile(buf.as_mut_ptr(), 1) };
+        std::hint::black_box(&mut buf);
+        if remaining > CHUNK {
+            touch(remaining - CHUNK);
+        }
+    }
+    touch(bytes);
+}
+
 /// Mappings of this process now (lines of `/proc/self/maps`): a count that
 /// does not change over a stretch of work proves it mapped and unmapped
 /// nothing. Not for the real-time path (it reads a file).
 pub fn mapping_count() -> std::io::Result<usize> {
     Ok(std::fs::read_to_string("/proc/self/maps")?.lines().count())
+}
+
+/// Resident set size of a process, KiB (`VmRSS` in /proc/<pid>/status;
+/// None once it is gone).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }

@@ -3,7 +3,7 @@
 //! to the simulator's `ndap/<instance>/sim` service (the `ndap` tool's
 //! demo and soak, the end-to-end tests); [`Rpc`] is the numbered call for
 //! any of the request-response services (the tests load the daemon's
-//! control service with it; ndapctl has its own `ControlClient`, which also
+//! control service with it; ndapctl's `ControlClient` wraps it and also
 //! checks the control version).
 //!
 //! Not for the real-time path: a call sleeps while it waits.

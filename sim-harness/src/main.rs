@@ -169,6 +169,10 @@ fn main() {
 /// step a 30-minute soak measured without it.
 const SIM_HEAP_RESERVE: usize = 8 << 20;
 
+/// Stack touched (and locked) before the realtime loop: the physics' deepest
+/// calls stay on pages that are already resident.
+const SIM_STACK_PREFAULT: usize = 512 << 10;
+
 fn run(args: Args) -> Result<()> {
     // First, before the physics world exists.
     for problem in ndap_rt::heap::configure_malloc(SIM_HEAP_RESERVE) {
@@ -185,6 +189,16 @@ fn run(args: Args) -> Result<()> {
         place_on(&config, cpu);
     }
     let mut ports = SimPorts::open(&config.ipc.instance)?;
+    if config.sim.mode == SimMode::Realtime {
+        // The robot's stand-in keeps real-time memory too: everything it
+        // has mapped, the ports' segments included, locked and resident,
+        // so a first-time code path mid-soak neither faults nor grows the
+        // RSS (a 30-minute soak saw it step by 60 KiB at minute 20.9).
+        if let Some(problem) = ndap_rt::heap::lock_all() {
+            eprintln!("ndap-sim: warning: {problem}");
+        }
+        ndap_rt::heap::prefault_stack(SIM_STACK_PREFAULT);
+    }
     signals::install_termination_handlers();
     let mut faults = faults_from(&args);
     eprintln!(

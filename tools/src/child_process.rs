@@ -235,12 +235,7 @@ impl Drop for Proc {
 }
 
 /// Resident set size of a process, KiB (`VmRSS` in /proc/<pid>/status).
-pub fn rss_kib(pid: u32) -> Option<u64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-}
+pub use ndap_rt::heap::rss_kib;
 
 /// Removes the iceoryx2 resources of dead nodes (a child that had to be
 /// SIGKILLed cannot clean up after itself); returns how many were removed.

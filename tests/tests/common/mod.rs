@@ -420,10 +420,7 @@ pub fn plain(log: &str) -> String {
 
 /// `VmRSS` of a process, KiB (None once it is gone).
 pub fn rss_kib(pid: u32) -> Option<u64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    text.lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    ndap_rt::heap::rss_kib(pid)
 }
 
 // ------------------------------------------------- status JSON, positions

@@ -24,6 +24,24 @@ pub const MM_PER_RAD: f64 = 180.0 / core::f64::consts::PI;
 /// Most configurations a region holds (the paper uses up to 30 demos).
 pub const MAX_POINTS: usize = 256;
 
+/// The first point with the least `key` (in `f64::total_cmp`'s order, as
+/// `Iterator::min_by` would pick it), computing each key once: MPPI runs
+/// this 13 times per sample step, and `min_by` with a key inside the
+/// comparison computed every key twice.
+#[inline]
+fn first_min_by_key(pts: &[[f64; 3]], key: impl Fn(&[f64; 3]) -> f64) -> &[f64; 3] {
+    let (first, rest) = pts.split_first().expect("a region is never empty");
+    let (mut best, mut best_key) = (first, key(first));
+    for p in rest {
+        let k = key(p);
+        if k.total_cmp(&best_key).is_lt() {
+            best = p;
+            best_key = k;
+        }
+    }
+    best
+}
+
 /// Frank–Wolfe iterations per membership query: the distance it reports is
 /// an upper bound that tightens as 1/k; at 400 it is within a fraction of a
 /// millimetre for regions of a few tens of mm.
@@ -161,17 +179,11 @@ impl SupportRegion {
         // Start at the nearest hull point, then Frank–Wolfe on the
         // weights: move toward the point that most decreases ‖x − q‖².
         let d2 = |a: &[f64; 3]| (0..3).map(|k| (a[k] - q[k]).powi(2)).sum::<f64>();
-        let mut x = *pts
-            .iter()
-            .min_by(|a, b| d2(a).total_cmp(&d2(b)))
-            .expect("a region is never empty");
+        let mut x = *first_min_by_key(pts, d2);
         for _ in 0..iterations {
             let g = [x[0] - q[0], x[1] - q[1], x[2] - q[2]];
             let dot = |a: &[f64; 3]| g[0] * a[0] + g[1] * a[1] + g[2] * a[2];
-            let s = pts
-                .iter()
-                .min_by(|a, b| dot(a).total_cmp(&dot(b)))
-                .expect("a region is never empty");
+            let s = first_min_by_key(pts, dot);
             let d = [s[0] - x[0], s[1] - x[1], s[2] - x[2]];
             let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
             if dd < 1e-18 {

@@ -7,7 +7,23 @@
 use ndap_config::MppiConfig;
 use ndap_models::dynamics::{DynamicsWeights, Normaliser};
 use ndap_models::kernels::Isa;
-use ndap_models::mppi::bench_mppi;
+use ndap_models::mppi::{RegionGoal, bench_mppi};
+use ndap_models::region::SupportRegion;
+use ndap_rt::task::Pose2;
+
+/// A box of corners around push-t's few-shot region (±25 mm, ±20°).
+fn region() -> RegionGoal {
+    let corners: Vec<Pose2> = [-1.0, 1.0]
+        .iter()
+        .flat_map(|&sx| [-1.0, 1.0].map(move |sy| (sx, sy)))
+        .flat_map(|(sx, sy)| {
+            [-1.0, 1.0].map(move |st: f64| {
+                Pose2::new(0.2 + sx * 0.025, 0.3 + sy * 0.025, st * 20f64.to_radians())
+            })
+        })
+        .collect();
+    RegionGoal::new(SupportRegion::from_poses(&corners, 5.0).unwrap()).unwrap()
+}
 
 #[test]
 fn the_bench_report_adds_up() {
@@ -20,7 +36,8 @@ fn the_bench_report_adds_up() {
         ..MppiConfig::default()
     };
     let w = DynamicsWeights::random_init(&[48, 32], Normaliser::identity(), 1);
-    let r = bench_mppi(&cfg, &w, 5).unwrap();
+    let r = bench_mppi(&cfg, &w, None, 5).unwrap();
+    assert!(r.replan_into_region.is_none());
     assert_eq!((r.samples, r.horizon, r.iterations), (32, 4, 3));
     assert_eq!(r.sample_steps_per_replan, 32 * 4 * 3);
     let macs = 6 * 48 + 48 * 32 + 32 * 5;
@@ -60,6 +77,24 @@ fn the_bench_report_adds_up() {
 }
 
 #[test]
+fn given_a_region_the_bench_also_times_replans_into_it() {
+    let cfg = MppiConfig {
+        samples: 32,
+        horizon_steps: 4,
+        iterations: 2,
+        primitives: 8,
+        ..MppiConfig::default()
+    };
+    let w = DynamicsWeights::random_init(&[48, 32], Normaliser::identity(), 1);
+    let r = bench_mppi(&cfg, &w, Some(&region()), 7).unwrap();
+    let l = r.replan_into_region.expect("a region was given");
+    assert!(l.n == 7 && l.p50_ms > 0.0 && l.p50_ms <= l.p99_ms && l.p99_ms <= l.max_ms);
+    assert_eq!(r.replan.n, 7);
+    let json = serde_json::to_string(&r).unwrap();
+    assert!(json.contains("replan_into_region"));
+}
+
+#[test]
 #[ignore = "benchmark: run with --ignored --nocapture"]
 fn bench_the_default_config() {
     let cfg = MppiConfig::default();
@@ -72,7 +107,7 @@ fn bench_the_default_config() {
         ..Normaliser::identity()
     };
     let w = DynamicsWeights::random_init(&[256, 256], norm, 1);
-    let r = bench_mppi(&cfg, &w, 300).unwrap();
+    let r = bench_mppi(&cfg, &w, Some(&region()), 300).unwrap();
     r.print_table();
     println!("{}", serde_json::to_string_pretty(&r).unwrap());
 }

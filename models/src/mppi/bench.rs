@@ -14,7 +14,7 @@ use ndap_config::MppiConfig;
 use ndap_rt::task::pusht::GOAL_POSE;
 use serde::Serialize;
 
-use super::{Mppi, MppiError};
+use super::{Mppi, MppiError, RegionGoal};
 use crate::dynamics::{Backend, BatchDynamics, DynamicsModel, DynamicsRuntime, DynamicsWeights};
 use crate::kernels::Isa;
 use crate::obs::{ACTION_DIM, STATE_DIM};
@@ -92,6 +92,9 @@ pub struct MppiBenchReport {
     /// Every replan's latency, ms, in run order (for the histogram figure).
     #[serde(skip)]
     pub replan_samples_ms: Vec<f64>,
+    /// Replans into the support region R (NDAP's MPPI mode, the cost ndapd
+    /// runs outside R), when the bench was given one.
+    pub replan_into_region: Option<Latency>,
 }
 
 impl MppiBenchReport {
@@ -110,19 +113,22 @@ impl MppiBenchReport {
             .iter()
             .map(|p| (format!("rollout K×H, packed {}", p.isa), &p.latency))
             .collect();
-        let rows = [
-            ("replan".to_string(), &self.replan),
-            (chosen, &self.rollout),
-        ]
-        .into_iter()
-        .chain(others)
-        .chain([
-            (
-                "rollout K×H, matrixmultiply".into(),
-                &self.rollout_matrixmultiply,
-            ),
-            ("rollout K×H, candle".into(), &self.rollout_candle),
-        ]);
+        let rows = [("replan toward the goal".to_string(), &self.replan)]
+            .into_iter()
+            .chain(
+                self.replan_into_region
+                    .as_ref()
+                    .map(|l| ("replan into R (NDAP's MPPI)".to_string(), l)),
+            )
+            .chain([(chosen, &self.rollout)])
+            .chain(others)
+            .chain([
+                (
+                    "rollout K×H, matrixmultiply".into(),
+                    &self.rollout_matrixmultiply,
+                ),
+                ("rollout K×H, candle".into(), &self.rollout_candle),
+            ]);
         for (name, l) in rows {
             println!(
                 "{:<40} {:>6} {:>10.3} {:>10.3} {:>10.3} {:>10.3}",
@@ -234,13 +240,15 @@ fn time_candle_rollout(
     Ok(Latency::of(v))
 }
 
-/// Benchmarks MPPI with `cfg` on `model`: `iters` closed-loop replans plus
-/// the rollout comparisons. Runs on the calling thread (one core for the
+/// Benchmarks MPPI with `cfg` on `model`: `iters` closed-loop replans
+/// toward the goal (and as many into `region`, if given) plus the rollout
+/// comparisons. Runs on the calling thread (one core for the
 /// packed and matrixmultiply paths; candle may use its thread pool, whose
 /// size is reported).
 pub fn bench_mppi(
     cfg: &MppiConfig,
     model: &DynamicsWeights,
+    region: Option<&RegionGoal>,
     iters: usize,
 ) -> Result<MppiBenchReport, MppiError> {
     let iters = iters.max(2);
@@ -251,40 +259,48 @@ pub fn bench_mppi(
 
     // Closed loop on the model's own prediction of the first action, so
     // the warm start sees the plan it would see on a robot.
-    let mut world = DynamicsRuntime::new(model, 1);
     let goal = [
         (GOAL_POSE.x * 1e3) as f32,
         (GOAL_POSE.y * 1e3) as f32,
         GOAL_POSE.theta as f32,
     ];
-    let mut state = [200.0f32, 300.0, 0.3, 150.0, 200.0];
-    let mut lat = Vec::with_capacity(iters);
-    for i in 0..=iters {
-        let t = Instant::now();
-        let first = match mppi.replan(&state, &goal) {
-            Ok(plan) => plan[0],
-            Err(MppiError::NonFinite) => [state[3], state[4]],
-            Err(e) => return Err(e),
-        };
-        if i > 0 {
-            lat.push(ms(t));
+    let lat = closed_loop(
+        &mut mppi,
+        model,
+        iters,
+        TOWARD_GOAL_START,
+        |m, s| m.replan(s, &goal).map(|plan| plan[0]),
+        |_| false,
+    )?;
+    // NDAP's MPPI mode: the same loop into R, the cost ndapd's planner
+    // runs while the block is outside R (distance to the hull by
+    // Frank–Wolfe per sample step, the s_R tie-breaker, the pusher's
+    // terminal placement). Restarted whenever the block gets in.
+    let into_region = match region {
+        Some(goal) => {
+            let inside = |s: &[f32; STATE_DIM]| {
+                let pose = ndap_rt::task::Pose2::new(
+                    f64::from(s[0]) * 1e-3,
+                    f64::from(s[1]) * 1e-3,
+                    f64::from(s[2]),
+                );
+                goal.region().contains(&pose, 0.0)
+            };
+            mppi.reset();
+            Some(closed_loop(
+                &mut mppi,
+                model,
+                iters,
+                INTO_REGION_START,
+                |m, s| m.replan_into(s, goal).map(|plan| plan[0]),
+                inside,
+            )?)
         }
-        let mut next = [state];
-        world.step_batch(&[state], &[first], &mut next);
-        state = next[0];
-        // An untrained or poor model can fling the block away; off the
-        // table the numbers (and `sin_cos` of huge angles) stop being
-        // representative, so start over.
-        let on_table = state[..2]
-            .iter()
-            .chain(&state[3..])
-            .all(|v| (0.0..=512.0).contains(v));
-        if !(on_table && state[2].abs() < 50.0) {
-            state = [200.0, 300.0, 0.3, 150.0, 200.0];
-        }
-    }
+        None => None,
+    };
     let replan_samples_ms = lat.clone();
     let replan = Latency::of(lat);
+    let replan_into_region = into_region.map(Latency::of);
 
     let (s0, acts) = scene(k, h);
     let reps = iters.clamp(10, 200);
@@ -338,5 +354,59 @@ pub fn bench_mppi(
         candle_over_packed: rollout_candle.p50_ms / rollout.p50_ms,
         best_alternative_over_packed: rollout_mm.p50_ms.min(rollout_candle.p50_ms) / rollout.p50_ms,
         replan_samples_ms,
+        replan_into_region,
     })
+}
+
+/// Where the closed loop toward the goal starts (and restarts): block near
+/// the middle, pusher below left of it.
+const TOWARD_GOAL_START: [f32; STATE_DIM] = [200.0, 300.0, 0.3, 150.0, 200.0];
+/// Where the loop into R starts: push-t's block right of and below its
+/// few-shot region, turned about 70°, the pusher beyond it.
+const INTO_REGION_START: [f32; STATE_DIM] = [330.0, 180.0, 1.2, 400.0, 110.0];
+
+/// `iters` replans (after one untimed warm-up), each followed by the
+/// model's own prediction of the plan's first action (`replan` returns
+/// it); starts over from
+/// `start` when `done` or when the block leaves the table. Returns each
+/// replan's latency, ms.
+fn closed_loop(
+    mppi: &mut Mppi<DynamicsRuntime>,
+    model: &DynamicsWeights,
+    iters: usize,
+    start: [f32; STATE_DIM],
+    mut replan: impl FnMut(
+        &mut Mppi<DynamicsRuntime>,
+        &[f32; STATE_DIM],
+    ) -> Result<[f32; ACTION_DIM], MppiError>,
+    done: impl Fn(&[f32; STATE_DIM]) -> bool,
+) -> Result<Vec<f64>, MppiError> {
+    let mut world = DynamicsRuntime::new(model, 1);
+    let mut state = start;
+    let mut lat = Vec::with_capacity(iters);
+    for i in 0..=iters {
+        let t = Instant::now();
+        let first = match replan(mppi, &state) {
+            Ok(first) => first,
+            Err(MppiError::NonFinite) => [state[3], state[4]],
+            Err(e) => return Err(e),
+        };
+        if i > 0 {
+            lat.push(ms(t));
+        }
+        let mut next = [state];
+        world.step_batch(&[state], &[first], &mut next);
+        state = next[0];
+        // An untrained or poor model can fling the block away; off the
+        // table the numbers (and `sin_cos` of huge angles) stop being
+        // representative, so start over.
+        let on_table = state[..2]
+            .iter()
+            .chain(&state[3..])
+            .all(|v| (0.0..=512.0).contains(v));
+        if !(on_table && state[2].abs() < 50.0) || done(&state) {
+            state = start;
+        }
+    }
+    Ok(lat)
 }

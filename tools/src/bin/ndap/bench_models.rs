@@ -163,7 +163,23 @@ pub fn mppi(
         path.display(),
         cpu.map_or("?".into(), |c| c.to_string())
     );
-    let report = ndap_models::mppi::bench_mppi(m, &model, iters)?;
+    // NDAP's MPPI plans into the configured policy's support region: time
+    // that cost too, as ndapd runs it outside R.
+    let policy = ndap_daemon::planning::WeightsFile::policy(config);
+    let region = match ndap_daemon::planning::load_region(&policy)
+        .map_err(|e| e.to_string())
+        .and_then(|r| ndap_models::mppi::RegionGoal::new(r).map_err(|e| e.to_string()))
+    {
+        Ok(goal) => {
+            println!("replans into R: the support region of {policy}");
+            Some(goal)
+        }
+        Err(why) => {
+            println!("replans into R: not timed ({why})");
+            None
+        }
+    };
+    let report = ndap_models::mppi::bench_mppi(m, &model, region.as_ref(), iters)?;
     report.print_table();
     write_plot(
         plot,

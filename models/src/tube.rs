@@ -3,7 +3,7 @@
 //!
 //! The few-shot policy was fitted to these states and nothing else, so
 //! "the block is in the tube" is the policy's premise once it has taken
-//! over from MPPI (see [`crate::ndap`]). R (the hull of the demos'
+//! over from MPPI (see `ndap`). R (the hull of the demos'
 //! *initial* poses, [`crate::region`]) only covers where the demos start;
 //! the tube also covers the way to the goal, which every successful
 //! episode must travel.

@@ -11,7 +11,9 @@ mod common;
 use ndap_models::data::TrajectorySet;
 use ndap_models::dynamics::{
     DynamicsError, DynamicsSpec, DynamicsWeights, TrainOptions, evaluate, train_dynamics,
+    train_dynamics_on,
 };
+use ndap_models::engine::EngineRun;
 
 fn split(set: &TrajectorySet, held: usize) -> (TrajectorySet, TrajectorySet) {
     let mut train = set.clone();
@@ -103,6 +105,42 @@ fn a_trained_model_beats_zero_motion_on_held_out_episodes() {
     assert_eq!(t.data_hash, train.content_hash());
     assert_eq!((t.steps, t.rollout_steps, t.batch), (600, 5, 64));
     assert_eq!(weights.meta.layer_sizes, vec![6, 64, 64, 5]);
+}
+
+#[test]
+fn the_engine_trains_like_candle_and_repeats_itself() {
+    let data = common::collect(1, 80, 100);
+    let (train, _) = split(&data, 10);
+    let opts = TrainOptions {
+        hidden: vec![64, 64],
+        steps: 300,
+        batch: 64,
+        rollout_steps: 5,
+        lr: 3e-3,
+        ..TrainOptions::default()
+    };
+    let (_, candle) = train_dynamics(&opts, &train, false).unwrap();
+    let run = EngineRun {
+        threads: 2,
+        ..EngineRun::all_cores()
+    };
+    let (weights, engine) = train_dynamics_on(&opts, &train, false, Some(&run)).unwrap();
+    println!(
+        "300 steps: train loss candle {:.5} engine {:.5}; validation candle {:.5} engine {:.5} (zero motion {:.5})",
+        candle.final_train_loss,
+        engine.final_train_loss,
+        candle.val_loss,
+        engine.val_loss,
+        engine.val_baseline_loss
+    );
+    // The same initial weights and batches: the two differ by rounding.
+    let rel = |a: f64, b: f64| (a - b).abs() / b;
+    assert!(rel(engine.final_train_loss, candle.final_train_loss) < 0.05);
+    assert!(rel(engine.val_loss, candle.val_loss) < 0.05);
+    assert!(engine.val_loss < 0.5 * engine.val_baseline_loss);
+    // Bit for bit again for the same seed and thread count.
+    let (again, _) = train_dynamics_on(&opts, &train, false, Some(&run)).unwrap();
+    assert_eq!(weights.layers, again.layers);
 }
 
 #[test]

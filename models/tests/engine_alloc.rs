@@ -1,12 +1,17 @@
 //! After the first step, an engine training step allocates nothing, on
-//! one thread and on several. The worker threads allocate too if anything
+//! one thread and on several: the U-Net's and the dynamics model's. The worker threads allocate too if anything
 //! does, so this test counts every thread's allocations: a global counter
 //! around the system allocator (the project's `CountingAllocator` counts
 //! per thread, which would miss the workers).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
+use ndap_models::dynamics::engine::RolloutLoss;
+use ndap_models::dynamics::{DynamicsWeights, Normaliser};
+use ndap_models::engine::optim::AdamW;
+use ndap_models::engine::pool::{Pool, ShardedLoss};
 use ndap_models::engine::{ParamLayout, Trainer};
 use ndap_models::kernels::Isa;
 use ndap_models::nn::unet::UnetConfig;
@@ -39,8 +44,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The counter is global: the tests take turns.
+static SERIAL: Mutex<()> = Mutex::new(());
+
 #[test]
 fn training_steps_allocate_nothing_after_the_first() {
+    let _turn = SERIAL.lock().unwrap();
     let cfg = UnetConfig {
         down_dims: vec![16, 32],
         step_embed_dim: 16,
@@ -91,4 +100,53 @@ fn training_steps_allocate_nothing_after_the_first() {
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     drop(std::hint::black_box(vec![0u8; 64]));
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst) - before, 1);
+}
+
+#[test]
+fn dynamics_training_steps_allocate_nothing_after_the_first() {
+    let _turn = SERIAL.lock().unwrap();
+    let w = DynamicsWeights::random_init(&[32, 32], Normaliser::identity(), 1);
+    let (l, batch) = (4, 12);
+    let job = Arc::new(RolloutLoss::new(&w, l, 1.0, 10.0).unwrap());
+    let flat = job.layout().flatten(&w).unwrap();
+    // A pusher next to the block, pushing it: the gate is open.
+    let states: Vec<[f32; 5]> = (0..=l)
+        .map(|k| [200.0 + k as f32, 300.0, 0.1, 180.0 + k as f32, 310.0])
+        .collect();
+    let actions: Vec<[f32; 2]> = (0..l).map(|k| [182.0 + k as f32, 310.0]).collect();
+    for threads in [1, 2] {
+        let mut pool = Pool::new(
+            Arc::clone(&job),
+            flat.clone(),
+            batch,
+            threads,
+            Isa::detect(),
+        )
+        .unwrap();
+        let mut adam = AdamW::new(job.params_len(), [0.9, 0.999], 1e-8, 1e-4);
+        let mut step = |pool: &mut Pool<RolloutLoss>, len: usize| {
+            pool.with_batch(|b| {
+                b.len = len;
+                for j in 0..len {
+                    b.set_row(j, &states, &actions);
+                }
+            });
+            let loss = pool.compute();
+            let (mut p, g) = pool.params_and_grads();
+            adam.step(1e-3, &mut p, g);
+            loss
+        };
+        step(&mut pool, batch);
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        let mut last = 0.0;
+        for k in 0..10 {
+            last = step(&mut pool, if k == 5 { batch - 5 } else { batch });
+        }
+        let allocs = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        assert!(last.is_finite() && last > 0.0, "loss {last}");
+        assert_eq!(
+            allocs, 0,
+            "{allocs} allocations in 10 dynamics steps on {threads} threads"
+        );
+    }
 }

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use ndap_models::engine::{EngineRun, train_dp_engine};
 use ndap_models::kernels::Isa;
+use ndap_models::policy::distill::{DistillOptions, distill_rounds, distill_rounds_on, round_file};
 use ndap_models::policy::init::weights_by_name;
 use ndap_models::policy::synthetic::synthetic_demos;
 use ndap_models::policy::train::TrainLength;
@@ -131,4 +132,75 @@ fn a_checkpoint_of_another_network_data_or_thread_count_is_refused() {
     let e = resume(&o, &data, 2);
     assert!(e.contains("not an engine checkpoint"), "{e}");
     let _ = std::fs::remove_file(&ck);
+}
+
+/// Distillation on the engine makes the candle path's rounds (the same
+/// draws: the first step's loss agrees to rounding), and a run stopped in
+/// its second round and resumed ends bit for bit where a straight run does.
+#[test]
+fn engine_distillation_follows_candle_and_resumes_bit_for_bit() {
+    let data = synthetic_demos(3, 30, 2);
+    let teacher = train_dp_engine(&opts(20), &data, &run(2), false).unwrap();
+    let mut d = DistillOptions::tiny();
+    d.target_nfe = 2;
+    d.reparam_length = TrainLength::Steps(6);
+    d.optim.length = TrainLength::Steps(6);
+    d.optim.batch_size = 16;
+    let candle = distill_rounds(&teacher, &d, &data, false).unwrap();
+    let straight = distill_rounds_on(&teacher, &d, &data, false, Some(&run(2))).unwrap();
+    assert_eq!(straight.len(), 3);
+    for (c, e) in candle.iter().zip(&straight) {
+        assert_eq!(c.meta.sampler.timesteps, e.meta.sampler.timesteps);
+        assert_eq!(c.losses.len(), e.losses.len());
+    }
+    let (c0, e0) = (candle[0].losses[0], straight[0].losses[0]);
+    assert!(
+        (c0 - e0).abs() <= 1e-4 * c0.abs(),
+        "first step: candle {c0}, engine {e0}"
+    );
+
+    let ck = tmp("distill.ckpt");
+    // 6 steps of the first round, 3 of the second.
+    let first = EngineRun {
+        checkpoint: Some(ck.clone()),
+        stop_after: Some(9),
+        ..run(2)
+    };
+    let partial = distill_rounds_on(&teacher, &d, &data, false, Some(&first)).unwrap();
+    assert_eq!(partial.len(), 1, "the first sitting finished one round");
+    assert!(round_file(&ck, 0).exists());
+    let second = EngineRun {
+        checkpoint: Some(ck.clone()),
+        resume: Some(ck.clone()),
+        ..run(2)
+    };
+    let resumed = distill_rounds_on(&teacher, &d, &data, false, Some(&second)).unwrap();
+    // Another teacher's checkpoint is refused, naming the stage.
+    let other = train_dp_engine(&opts(21), &data, &run(2), false).unwrap();
+    let e = distill_rounds_on(&other, &d, &data, false, Some(&second))
+        .expect_err("another teacher")
+        .to_string();
+    for f in [
+        ck.clone(),
+        round_file(&ck, 0),
+        round_file(&ck, 1),
+        round_file(&ck, 2),
+    ] {
+        let _ = std::fs::remove_file(f);
+    }
+    assert!(e.contains("stage"), "{e}");
+    assert_eq!(resumed.len(), 3);
+    // Round 0 was read back from its file (a loaded policy has no per-step
+    // losses); rounds 1 and 2 were trained, in part or whole, in this one.
+    assert!(resumed[0].losses.is_empty());
+    for (k, (a, b)) in straight.iter().zip(&resumed).enumerate() {
+        if k > 0 {
+            assert_eq!(a.losses, b.losses, "round {k}");
+        }
+        assert_eq!(
+            weights_by_name(&a.weights).unwrap(),
+            weights_by_name(&b.weights).unwrap(),
+            "round {k}"
+        );
+    }
 }

@@ -9,7 +9,7 @@
 //! allocate 72 times. The real-time rules forbid that, so the weights are
 //! packed once, at construction, and the product reads `x` in place into
 //! caller-owned buffers. `runtime::gemm` is still available as a backend
-//! ([`super::runtime::Backend::Matrixmultiply`]) for comparison.
+//! (`runtime::Backend::Matrixmultiply`) for comparison.
 //!
 //! # Layout
 //! Rows of `y` have a stride of at least `out` rounded up to [`NR`] floats

@@ -6,11 +6,17 @@
 //! - [`norm`]: z-score statistics, stored with the weights.
 //! - [`file`]: the safetensors file and its metadata checks.
 //! - [`model`]: the candle model (training, numerical reference).
-//! - [`train`]: AdamW on a 10-step open-loop rollout loss.
+//! - [`train`]: AdamW on a 10-step open-loop rollout loss, on the training
+//!   engine or on candle.
+//! - [`engine`]: that loss's forward and hand-written backward for the
+//!   engine's worker pool.
 //! - [`kernel`]: the allocation-free packed linear layer.
 //! - [`runtime`]: the batched forward pass on preallocated buffers.
 //! - [`eval`]: held-out keypoint errors against a zero-motion baseline.
 
+pub mod engine;
+#[cfg(test)]
+mod engine_parity;
 pub mod eval;
 pub mod features;
 pub mod file;
@@ -25,7 +31,7 @@ pub use file::{DynamicsMeta, DynamicsSpec, DynamicsWeights};
 pub use model::DynamicsModel;
 pub use norm::Normaliser;
 pub use runtime::{Backend, BatchDynamics, DynamicsRuntime};
-pub use train::{TrainOptions, TrainSummary, train_dynamics};
+pub use train::{TrainOptions, TrainSummary, train_dynamics, train_dynamics_on};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DynamicsError {

@@ -22,6 +22,7 @@
 //! batch sampling all come from one ChaCha stream, and candle's CPU kernels
 //! are deterministic for a fixed thread count.
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use candle_core::{D, Device, Tensor};
@@ -32,10 +33,14 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::DynamicsError;
+use super::engine::RolloutLoss;
 use super::file::{DynamicsWeights, TrainingMeta};
 use super::model::DynamicsModel;
 use super::norm::Normaliser;
 use crate::data::TrajectorySet;
+use crate::engine::optim::AdamW as FlatAdamW;
+use crate::engine::pool::{Pool, ShardedLoss};
+use crate::engine::{EngineError, EngineRun};
 use crate::progress::Progress;
 use ndap_rt::task::pusht::KEYPOINTS9_LOCAL_MM;
 
@@ -100,7 +105,7 @@ pub struct TrainSummary {
 type Window = (usize, usize);
 
 /// The batch tensors of a set of windows.
-struct Batch {
+pub(super) struct Batch {
     s0: Tensor,
     /// `[L, B, 2]`.
     actions: Tensor,
@@ -114,16 +119,34 @@ fn batch(
     l: usize,
     dev: &Device,
 ) -> candle_core::Result<Batch> {
-    let b = windows.len();
+    let (states, actions): (Vec<_>, Vec<_>) = windows
+        .iter()
+        .map(|&(e, t)| {
+            let ep = &data.episodes[e];
+            (&ep.states[t..t + l + 1], &ep.actions[t..t + l])
+        })
+        .unzip();
+    batch_of(&states, &actions, l, dev)
+}
+
+/// The batch of windows given as their states (`l + 1` each, the first is
+/// where the rollout starts) and actions (`l` each).
+pub(super) fn batch_of(
+    states: &[impl AsRef<[[f32; 5]]>],
+    actions: &[impl AsRef<[[f32; 2]]>],
+    l: usize,
+    dev: &Device,
+) -> candle_core::Result<Batch> {
+    let b = states.len();
     let mut s0 = Vec::with_capacity(b * 5);
     let mut acts = vec![0.0f32; l * b * 2];
     let mut truth = vec![0.0f32; l * b * 5];
-    for (j, &(e, t)) in windows.iter().enumerate() {
-        let ep = &data.episodes[e];
-        s0.extend_from_slice(&ep.states[t]);
+    for (j, (st, ac)) in states.iter().zip(actions).enumerate() {
+        let (st, ac) = (st.as_ref(), ac.as_ref());
+        s0.extend_from_slice(&st[0]);
         for k in 0..l {
-            acts[(k * b + j) * 2..(k * b + j) * 2 + 2].copy_from_slice(&ep.actions[t + k]);
-            truth[(k * b + j) * 5..(k * b + j) * 5 + 5].copy_from_slice(&ep.states[t + k + 1]);
+            acts[(k * b + j) * 2..(k * b + j) * 2 + 2].copy_from_slice(&ac[k]);
+            truth[(k * b + j) * 5..(k * b + j) * 5 + 5].copy_from_slice(&st[k + 1]);
         }
     }
     Ok(Batch {
@@ -134,7 +157,7 @@ fn batch(
 }
 
 /// The loss terms that compare two state batches.
-struct Metric {
+pub(super) struct Metric {
     kx: Tensor,
     ky: Tensor,
     pusher_weight: f64,
@@ -142,7 +165,11 @@ struct Metric {
 }
 
 impl Metric {
-    fn new(pusher_weight: f64, scale_mm2: f64, dev: &Device) -> candle_core::Result<Self> {
+    pub(super) fn new(
+        pusher_weight: f64,
+        scale_mm2: f64,
+        dev: &Device,
+    ) -> candle_core::Result<Self> {
         let kx: Vec<f32> = KEYPOINTS9_LOCAL_MM.iter().map(|k| k[0] as f32).collect();
         let ky: Vec<f32> = KEYPOINTS9_LOCAL_MM.iter().map(|k| k[1] as f32).collect();
         Ok(Self {
@@ -181,7 +208,7 @@ impl Metric {
 }
 
 /// The rollout loss of a batch; `model: None` is the zero-motion baseline.
-fn rollout_loss(
+pub(super) fn rollout_loss(
     model: Option<&DynamicsModel>,
     metric: &Metric,
     b: &Batch,
@@ -264,12 +291,25 @@ fn check_options(o: &TrainOptions) -> Result<(), DynamicsError> {
 }
 
 /// Trains a dynamics model on `data` (a trajectory set of random
-/// interactions). With `progress`, a progress display shows the loss
-/// (`crate::progress`).
+/// interactions) on candle, the reference path. With `progress`, a
+/// progress display shows the loss (`crate::progress`).
 pub fn train_dynamics(
     opts: &TrainOptions,
     data: &TrajectorySet,
     progress: bool,
+) -> Result<(DynamicsWeights, TrainSummary), DynamicsError> {
+    train_dynamics_on(opts, data, progress, None)
+}
+
+/// [`train_dynamics`] on the training engine (`Some`: its threads and
+/// kernels, `super::engine`) or on candle (`None`). Both draw the same
+/// initial weights, split and batches from the seed, so they differ only
+/// by the gradients' rounding.
+pub fn train_dynamics_on(
+    opts: &TrainOptions,
+    data: &TrajectorySet,
+    progress: bool,
+    engine: Option<&EngineRun>,
 ) -> Result<(DynamicsWeights, TrainSummary), DynamicsError> {
     check_options(opts)?;
     let rate = data.meta.trainable_rate().map_err(DynamicsError::Data)?;
@@ -299,45 +339,25 @@ pub fn train_dynamics(
     let metric = Metric::new(opts.pusher_weight, scale, &dev)?;
 
     let init = DynamicsWeights::random_init(&opts.hidden, norm, rng.random());
-    let mut model = DynamicsModel::from_weights(&init, &dev)?;
-    let params = ParamsAdamW {
-        lr: opts.lr,
-        beta1: 0.9,
-        beta2: 0.999,
-        eps: 1e-8,
-        weight_decay: opts.weight_decay,
-    };
-    let mut opt = AdamW::new(model.vars(), params)?;
-
     let bar = Progress::new(
         opts.steps,
         progress,
         "{prefix} {bar:30} {pos}/{len} {msg} [{elapsed_precise} < {eta_precise}]",
         "dynamics",
     );
-    let mut ema = f64::NAN;
-    let mut picks: Vec<Window> = Vec::with_capacity(opts.batch);
-    for step in 0..opts.steps {
-        opt.set_learning_rate(lr_at(opts, step));
-        picks.clear();
-        picks.extend((0..opts.batch).map(|_| windows[rng.random_range(0..windows.len())]));
-        let b = batch(data, &picks, l, &dev)?;
-        let loss = rollout_loss(Some(&model), &metric, &b, l)?;
-        opt.backward_step(&loss)?;
-        let v = f64::from(loss.to_scalar::<f32>()?);
-        if !v.is_finite() {
-            return Err(DynamicsError::Diverged { step, loss: v });
+    let fit = Fit {
+        opts,
+        data,
+        windows: &windows,
+        bar: &bar,
+    };
+    let (mut model, ema) = match engine {
+        None => fit.on_candle(&init, &metric, &mut rng)?,
+        Some(run) => {
+            let trained = fit.on_engine(&init, scale, run, &mut rng)?;
+            (DynamicsModel::from_weights(&trained.0, &dev)?, trained.1)
         }
-        ema = if ema.is_nan() {
-            v
-        } else {
-            0.98 * ema + 0.02 * v
-        };
-        if step % 10 == 0 || step + 1 == opts.steps {
-            bar.set_message(format!("loss {ema:.4}"));
-        }
-        bar.inc();
-    }
+    };
     bar.finish();
 
     let (val_loss, val_base) = validation(&model, &metric, data, val_eps, l, &dev)?;
@@ -376,6 +396,112 @@ pub fn train_dynamics(
     };
     Ok((weights, summary))
 }
+
+/// What both optimiser loops need.
+struct Fit<'a> {
+    opts: &'a TrainOptions,
+    data: &'a TrajectorySet,
+    windows: &'a [Window],
+    bar: &'a Progress,
+}
+
+impl Fit<'_> {
+    /// The batch's windows, drawn from `rng` (one draw per row, the same
+    /// sequence on both paths).
+    fn pick(&self, rng: &mut ChaCha8Rng) -> Window {
+        self.windows[rng.random_range(0..self.windows.len())]
+    }
+
+    /// Records step `step`'s loss `v` in the running average `ema`.
+    fn record(&self, step: usize, v: f64, ema: &mut f64) -> Result<(), DynamicsError> {
+        if !v.is_finite() {
+            return Err(DynamicsError::Diverged { step, loss: v });
+        }
+        *ema = if ema.is_nan() {
+            v
+        } else {
+            0.98 * *ema + 0.02 * v
+        };
+        if step.is_multiple_of(10) || step + 1 == self.opts.steps {
+            self.bar.set_message(format!("loss {ema:.4}"));
+        }
+        self.bar.inc();
+        Ok(())
+    }
+
+    /// candle's autodiff and AdamW.
+    fn on_candle(
+        &self,
+        init: &DynamicsWeights,
+        metric: &Metric,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(DynamicsModel, f64), DynamicsError> {
+        let (opts, dev) = (self.opts, Device::Cpu);
+        let model = DynamicsModel::from_weights(init, &dev)?;
+        let params = ParamsAdamW {
+            lr: opts.lr,
+            beta1: ADAM_BETAS[0],
+            beta2: ADAM_BETAS[1],
+            eps: ADAM_EPS,
+            weight_decay: opts.weight_decay,
+        };
+        let mut opt = AdamW::new(model.vars(), params)?;
+        let mut ema = f64::NAN;
+        let mut picks: Vec<Window> = Vec::with_capacity(opts.batch);
+        for step in 0..opts.steps {
+            opt.set_learning_rate(lr_at(opts, step));
+            picks.clear();
+            picks.extend((0..opts.batch).map(|_| self.pick(rng)));
+            let b = batch(self.data, &picks, opts.rollout_steps, &dev)?;
+            let loss = rollout_loss(Some(&model), metric, &b, opts.rollout_steps)?;
+            opt.backward_step(&loss)?;
+            self.record(step, f64::from(loss.to_scalar::<f32>()?), &mut ema)?;
+        }
+        // The optimiser updated the model's variables in place.
+        Ok((model, ema))
+    }
+
+    /// The engine: the hand-written backward (`super::engine`) over the
+    /// worker pool, the engine's AdamW (candle's arithmetic).
+    fn on_engine(
+        &self,
+        init: &DynamicsWeights,
+        scale_mm2: f64,
+        run: &EngineRun,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(DynamicsWeights, f64), DynamicsError> {
+        let (opts, l) = (self.opts, self.opts.rollout_steps);
+        let engine_err = |e: EngineError| DynamicsError::Options(e.to_string());
+        let job =
+            Arc::new(RolloutLoss::new(init, l, opts.pusher_weight, scale_mm2).map_err(engine_err)?);
+        let params = job.layout().flatten(init).map_err(engine_err)?;
+        let mut pool = Pool::new(Arc::clone(&job), params, opts.batch, run.threads, run.isa)
+            .map_err(engine_err)?;
+        let mut adam = FlatAdamW::new(job.params_len(), ADAM_BETAS, ADAM_EPS, opts.weight_decay);
+        let mut ema = f64::NAN;
+        for step in 0..opts.steps {
+            pool.with_batch(|b| {
+                b.len = opts.batch;
+                for j in 0..opts.batch {
+                    let (e, t) = self.pick(rng);
+                    let ep = &self.data.episodes[e];
+                    b.set_row(j, &ep.states[t..t + l + 1], &ep.actions[t..t + l]);
+                }
+            });
+            let v = f64::from(pool.compute());
+            self.record(step, v, &mut ema)?;
+            let (mut p, g) = pool.params_and_grads();
+            adam.step(lr_at(opts, step), &mut p, g);
+        }
+        let mut trained = init.clone();
+        job.layout().unflatten(&pool.params(), &mut trained);
+        Ok((trained, ema))
+    }
+}
+
+/// AdamW's moment decays and ε (the same on both paths).
+const ADAM_BETAS: [f64; 2] = [0.9, 0.999];
+const ADAM_EPS: f64 = 1e-8;
 
 fn lr_at(o: &TrainOptions, step: usize) -> f64 {
     if step < o.warmup_steps {

@@ -36,6 +36,14 @@ pub struct CheckpointKey {
     pub optim: OptimOptions,
     pub total_steps: usize,
     pub threads: usize,
+    /// Which stage of a run this is, when a run has several (distillation:
+    /// the round, its teacher's timesteps and the teacher's weights
+    /// digest); empty for DP training.
+    #[serde(default)]
+    pub stage: String,
+    /// The stage's position in the run (distillation: the round, from 0).
+    #[serde(default)]
+    pub stage_index: usize,
 }
 
 impl CheckpointKey {
@@ -53,6 +61,18 @@ impl CheckpointKey {
             optim: optim.clone(),
             total_steps,
             threads,
+            stage: String::new(),
+            stage_index: 0,
+        }
+    }
+
+    /// The same key for stage `index` (described by `stage`) of a
+    /// multi-stage run.
+    pub fn with_stage(self, index: usize, stage: String) -> Self {
+        Self {
+            stage,
+            stage_index: index,
+            ..self
         }
     }
 
@@ -89,6 +109,13 @@ impl CheckpointKey {
             )
         })
         .or_else(|| f("threads", self.threads.to_string(), run.threads.to_string()))
+        .or_else(|| {
+            f(
+                "stage",
+                format!("{} {:?}", self.stage_index, self.stage),
+                format!("{} {:?}", run.stage_index, run.stage),
+            )
+        })
     }
 }
 
@@ -175,25 +202,23 @@ impl Checkpoint {
         write().map_err(|e| err(path, e.to_string()))
     }
 
+    /// The key and the step of the checkpoint in `path`, without checking
+    /// it against a run (to find which stage a multi-stage run stopped in).
+    pub fn peek(path: &Path) -> Result<(CheckpointKey, usize), EngineError> {
+        let bytes = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
+        let (header, _) = read_header(path, &bytes)?;
+        Ok((header.key, header.step))
+    }
+
+    /// The steps taken when it was written.
+    pub fn step(&self) -> usize {
+        self.header.step
+    }
+
     /// Reads `path` and checks it belongs to the run `key` describes.
     pub fn load(path: &Path, key: &CheckpointKey) -> Result<Self, EngineError> {
         let bytes = std::fs::read(path).map_err(|e| err(path, e.to_string()))?;
-        let mut r = bytes.as_slice();
-        let mut magic = vec![0u8; MAGIC.len()];
-        r.read_exact(&mut magic)
-            .ok()
-            .filter(|_| magic == MAGIC)
-            .ok_or_else(|| err(path, "not an engine checkpoint (bad magic)"))?;
-        let mut len = [0u8; 8];
-        r.read_exact(&mut len)
-            .map_err(|e| err(path, e.to_string()))?;
-        let len = u64::from_le_bytes(len) as usize;
-        if len > r.len() {
-            return Err(err(path, "truncated header"));
-        }
-        let header: Header =
-            serde_json::from_slice(&r[..len]).map_err(|e| err(path, format!("header: {e}")))?;
-        r = &r[len..];
+        let (header, mut r) = read_header(path, &bytes)?;
         if let Some(why) = header.key.mismatch(key) {
             return Err(err(path, format!("not this run's checkpoint: {why}")));
         }
@@ -225,6 +250,23 @@ impl Checkpoint {
             ema,
             losses,
         })
+    }
+
+    /// Puts only the noise stream and the batch order back (a stage that
+    /// finished: the next stage continues from them).
+    pub(crate) fn restore_stream(
+        &self,
+        rng: &mut GaussianRng,
+        b: &mut Batches,
+    ) -> Result<(), EngineError> {
+        let bad = |why: String| EngineError::Checkpoint {
+            file: "(restored)".into(),
+            why,
+        };
+        b.set_order_state(self.header.order.clone(), self.header.pos)
+            .map_err(bad)?;
+        *rng = GaussianRng::from_state(&self.header.rng).map_err(bad)?;
+        Ok(())
     }
 
     /// Puts the state into a trainer built for the same run.
@@ -264,4 +306,24 @@ impl Checkpoint {
         t.losses.extend_from_slice(&self.losses);
         Ok(())
     }
+}
+
+/// The header of the checkpoint bytes read from `path`, and what follows it.
+fn read_header<'b>(path: &Path, bytes: &'b [u8]) -> Result<(Header, &'b [u8]), EngineError> {
+    let mut r = bytes;
+    let mut magic = vec![0u8; MAGIC.len()];
+    r.read_exact(&mut magic)
+        .ok()
+        .filter(|_| magic == MAGIC)
+        .ok_or_else(|| err(path, "not an engine checkpoint (bad magic)"))?;
+    let mut len = [0u8; 8];
+    r.read_exact(&mut len)
+        .map_err(|e| err(path, e.to_string()))?;
+    let len = u64::from_le_bytes(len) as usize;
+    if len > r.len() {
+        return Err(err(path, "truncated header"));
+    }
+    let header: Header =
+        serde_json::from_slice(&r[..len]).map_err(|e| err(path, format!("header: {e}")))?;
+    Ok((header, &r[len..]))
 }

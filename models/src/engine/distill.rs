@@ -1,12 +1,16 @@
 //! One progressive-distillation round on the engine: the same batches,
 //! student steps, noise and targets as the candle round in
-//! [`crate::policy::distill`] (the same draws in the same order), the
+//! `policy::distill` (the same draws in the same order), the
 //! teacher's DDIM steps run by the engine's forward pass, the student
 //! trained by [`Trainer`].
+
+use std::path::Path;
+use std::time::Instant;
 
 use candle_nn::VarMap;
 use rand::Rng;
 
+use super::checkpoint::{Checkpoint, CheckpointKey};
 use super::dp::EngineRun;
 use super::net::{Net, Workspace};
 use super::params::ParamLayout;
@@ -130,8 +134,19 @@ impl Targets {
     }
 }
 
+/// Where a round checkpoints (with `--checkpoint`) and the state it
+/// continues from.
+pub(crate) struct RoundCheckpoint<'a> {
+    pub path: &'a Path,
+    pub key: CheckpointKey,
+    /// This round's saved state, when resuming inside it.
+    pub resume: Option<Checkpoint>,
+}
+
 /// Trains the student of one round for `steps` steps; returns its
-/// inference weights (EMA if on) and the losses.
+/// inference weights (EMA if on) and the losses, or `None` when `budget`
+/// (the steps left for this sitting, `EngineRun::stop_after`) ran out
+/// first: the checkpoint then holds the state to continue from.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn engine_round(
     cfg: &UnetConfig,
@@ -144,7 +159,9 @@ pub(crate) fn engine_round(
     pb: &Progress,
     r: &RoundSpec,
     run: &EngineRun,
-) -> Result<(VarMap, Vec<f32>), PolicyError> {
+    mut ck: Option<RoundCheckpoint>,
+    budget: &mut Option<usize>,
+) -> Result<Option<(VarMap, Vec<f32>)>, PolicyError> {
     let layout = ParamLayout::new(cfg);
     let net = Net::new(cfg)?;
     let s = net.sample_len();
@@ -159,16 +176,43 @@ pub(crate) fn engine_round(
     };
     let flat = layout.from_varmap(student).map_err(PolicyError::Data)?;
     let mut trainer = Trainer::new(cfg, flat, o, steps, run.threads, run.isa)?;
-    for _ in 0..steps {
+    if let Some(saved) = ck.as_mut().and_then(|c| c.resume.take()) {
+        saved.restore(&mut trainer, rng, batches)?;
+        for _ in 0..trainer.steps_done() {
+            pb.inc();
+        }
+    }
+    let save = |t: &Trainer, rng: &GaussianRng, b: &Batches| -> Result<(), PolicyError> {
+        match &ck {
+            Some(c) => Ok(Checkpoint::capture(&c.key, t, rng, b).save(c.path)?),
+            None => Ok(()),
+        }
+    };
+    let mut last_save = Instant::now();
+    while trainer.steps_done() < steps {
+        if *budget == Some(0) {
+            save(&trainer, rng, batches)?;
+            return Ok(None);
+        }
         let mut filled = Ok(());
         let l = trainer.step(|b| filled = targets.fill(r, batches, o.batch_size, rng, b))?;
         filled?;
+        if let Some(n) = budget.as_mut() {
+            *n -= 1;
+        }
         pb.inc();
         if trainer.steps_done() % 10 == 0 {
             pb.set_message(format!("{l:.4}"));
         }
+        if last_save.elapsed() >= run.checkpoint_every {
+            save(&trainer, rng, batches)?;
+            last_save = Instant::now();
+        }
     }
     pb.finish();
+    // The finished round too: a resume continues with the next one from
+    // this noise stream and batch order.
+    save(&trainer, rng, batches)?;
     let weights = layout.to_varmap(&trainer.inference_params())?;
-    Ok((weights, trainer.losses().to_vec()))
+    Ok(Some((weights, trainer.losses().to_vec())))
 }

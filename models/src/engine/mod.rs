@@ -12,7 +12,9 @@
 //! - [`net`]: the op list, [`net::Workspace`], forward and backward.
 //! - [`loss`]: the ε-MSE and its gradient.
 //! - [`optim`]: AdamW and the EMA on the flat vector.
-//! - [`pool`]: the worker threads (data parallel, one gradient sum).
+//! - [`pool`]: the worker threads (data parallel, one gradient sum) for any
+//!   [`pool::ShardedLoss`]: the U-Net's ε-MSE here, the dynamics model's
+//!   rollout loss in `models/src/dynamics/engine.rs`.
 //! - [`trainer`]: the optimizer loop; [`dp`]: DP training on it;
 //!   [`checkpoint`]: save and resume bit for bit.
 

@@ -4,7 +4,7 @@
 //!
 //! Every function here is `#[inline(always)]` and loops over `chunks_exact`
 //! rows zipped with per-channel vectors, so the caller's
-//! `#[target_feature]` wrapper (see [`super::net`]) compiles them to 8-lane
+//! `#[target_feature]` wrapper (see `net`) compiles them to 8-lane
 //! AVX2 (or 16-lane AVX-512) code and no bounds check sits in an inner loop.
 //! Mish and `exp` are the inference runtime's ([`crate::runtime::mish`]),
 //! so training and inference compute the same function.

@@ -4,7 +4,7 @@
 //!
 //! Convolution weights are stored tap-major, `[Cout][K][Cin]`, instead of
 //! candle's `[Cout][Cin][K]`: the engine's im2col columns are tap-major so
-//! each copy is one contiguous row (see [`super::ops::im2col`]). The
+//! each copy is one contiguous row (see `ops::im2col`). The
 //! permutation happens only here, when weights cross to or from candle.
 
 use std::collections::HashMap;

@@ -1,6 +1,7 @@
 //! Data parallelism: a pool of worker threads spawned once, each with its
-//! own [`Workspace`], GEMM scratch and gradient vector, and one slice of
-//! every batch. The calling thread is worker 0, so `threads = 1` spawns
+//! own workspace (for the U-Net a [`Workspace`] with its GEMM scratch) and
+//! gradient vector, and one slice of every batch, for any
+//! [`ShardedLoss`]. The calling thread is worker 0, so `threads = 1` spawns
 //! nothing.
 //!
 //! A step hands every worker its rows of the shared batch, runs worker 0's
@@ -44,40 +45,107 @@ impl BatchBuf {
     }
 }
 
-/// One worker's share: its workspace and what it produced.
-struct Worker {
-    ws: Workspace,
-    grads: Vec<f32>,
-    sse: f64,
+/// A loss whose forward and backward over a batch split by rows: the
+/// U-Net's ε-MSE ([`Net`]) and the dynamics model's rollout loss
+/// (`models/src/dynamics/engine.rs`). Each worker runs its rows into its own
+/// workspace and gradient; the pool sums them.
+pub trait ShardedLoss: Send + Sync + 'static {
+    /// One worker's buffers, for up to `rows` rows.
+    type Workspace: Send + 'static;
+    /// A batch, filled between steps.
+    type Batch: Send + Sync + 'static;
+    /// Length of the flat parameter (and gradient) vector.
+    fn params_len(&self) -> usize;
+    fn workspace(&self, rows: usize, isa: Isa) -> Result<Self::Workspace, EngineError>;
+    fn batch(&self, capacity: usize) -> Self::Batch;
+    /// Rows filled in `batch`.
+    fn rows(batch: &Self::Batch) -> usize;
+    /// Forward and backward of `rows` of `batch`: writes the gradient of
+    /// the *whole batch's* loss with respect to `params` restricted to
+    /// these rows into `grads` (overwritten, so the workers' sum is the
+    /// batch gradient), and returns these rows' share of the loss sum.
+    fn run(
+        &self,
+        ws: &mut Self::Workspace,
+        params: &[f32],
+        batch: &Self::Batch,
+        rows: std::ops::Range<usize>,
+        grads: &mut [f32],
+    ) -> f64;
+    /// The batch's loss from the workers' summed shares.
+    fn loss(&self, sum: f64, batch: &Self::Batch) -> f32;
 }
 
-impl Worker {
-    /// Forward, loss and backward of rows `rows` of `batch`.
-    fn run(&mut self, net: &Net, params: &[f32], batch: &BatchBuf, rows: std::ops::Range<usize>) {
-        self.grads.fill(0.0);
-        self.sse = 0.0;
+impl ShardedLoss for Net {
+    type Workspace = Workspace;
+    type Batch = BatchBuf;
+
+    fn params_len(&self) -> usize {
+        self.layout().total
+    }
+
+    fn workspace(&self, rows: usize, isa: Isa) -> Result<Workspace, EngineError> {
+        Workspace::new(self, rows, isa)
+    }
+
+    fn batch(&self, capacity: usize) -> BatchBuf {
+        BatchBuf::new(self, capacity)
+    }
+
+    fn rows(batch: &BatchBuf) -> usize {
+        batch.len
+    }
+
+    fn run(
+        &self,
+        ws: &mut Workspace,
+        params: &[f32],
+        batch: &BatchBuf,
+        rows: std::ops::Range<usize>,
+        grads: &mut [f32],
+    ) -> f64 {
+        grads.fill(0.0);
         if rows.is_empty() {
-            return;
+            return 0.0;
         }
-        let (s, g) = (net.sample_len(), net.config().global_cond_dim);
+        let (s, g) = (self.sample_len(), self.config().global_cond_dim);
         let n_total = batch.len * s;
-        net.forward(
-            &mut self.ws,
+        self.forward(
+            ws,
             params,
             &batch.sample[rows.start * s..rows.end * s],
             &batch.timestep[rows.clone()],
             &batch.cond[rows.start * g..rows.end * g],
         )
         .expect("shapes checked when the pool was built");
-        let (pred, dpred) = self.ws.output_and_grad(net);
-        self.sse = mse_grad(
+        let (pred, dpred) = ws.output_and_grad(self);
+        let sse = mse_grad(
             pred,
             &batch.target[rows.start * s..rows.end * s],
             n_total,
             dpred,
         );
-        net.backward(&mut self.ws, params, &mut self.grads)
+        self.backward(ws, params, grads)
             .expect("shapes checked when the pool was built");
+        sse
+    }
+
+    /// The mean squared error per output value.
+    fn loss(&self, sse: f64, batch: &BatchBuf) -> f32 {
+        (sse / (batch.len * self.sample_len()) as f64) as f32
+    }
+}
+
+/// One worker's share: its workspace and what it produced.
+struct Worker<L: ShardedLoss> {
+    ws: L::Workspace,
+    grads: Vec<f32>,
+    loss: f64,
+}
+
+impl<L: ShardedLoss> Worker<L> {
+    fn run(&mut self, job: &L, params: &[f32], batch: &L::Batch, rows: std::ops::Range<usize>) {
+        self.loss = job.run(&mut self.ws, params, batch, rows, &mut self.grads);
     }
 }
 
@@ -88,38 +156,38 @@ struct Control {
     quit: bool,
 }
 
-struct Shared {
-    net: Arc<Net>,
+struct Shared<L: ShardedLoss> {
+    job: Arc<L>,
     params: RwLock<Vec<f32>>,
-    batch: RwLock<BatchBuf>,
+    batch: RwLock<L::Batch>,
     control: Mutex<Control>,
     start: Condvar,
     done: Condvar,
     /// Workers 1.. (worker 0 lives in the pool itself).
-    workers: Vec<Mutex<Worker>>,
+    workers: Vec<Mutex<Worker<L>>>,
     threads: usize,
 }
 
-impl Shared {
+impl<L: ShardedLoss> Shared<L> {
     fn rows(&self, w: usize, len: usize) -> std::ops::Range<usize> {
         w * len / self.threads..(w + 1) * len / self.threads
     }
 }
 
 /// The worker threads and the state they share.
-pub struct Pool {
-    shared: Arc<Shared>,
-    main: Worker,
+pub struct Pool<L: ShardedLoss = Net> {
+    shared: Arc<Shared<L>>,
+    main: Worker<L>,
     handles: Vec<JoinHandle<()>>,
     /// The summed gradient of the last step.
     grads: Vec<f32>,
 }
 
-impl Pool {
+impl<L: ShardedLoss> Pool<L> {
     /// Spawns `threads − 1` workers, each with a workspace for its share of
     /// a `batch_size` batch.
     pub fn new(
-        net: Arc<Net>,
+        job: Arc<L>,
         params: Vec<f32>,
         batch_size: usize,
         threads: usize,
@@ -128,22 +196,22 @@ impl Pool {
         if threads == 0 {
             return Err(EngineError::shape("threads", "must be at least 1".into()));
         }
-        if params.len() != net.layout().total {
+        if params.len() != job.params_len() {
             return Err(EngineError::shape(
                 "params",
                 format!(
                     "{} values, the network has {}",
                     params.len(),
-                    net.layout().total
+                    job.params_len()
                 ),
             ));
         }
         let share = batch_size.div_ceil(threads);
-        let worker = || -> Result<Worker, EngineError> {
+        let worker = || -> Result<Worker<L>, EngineError> {
             Ok(Worker {
-                ws: Workspace::new(&net, share, isa)?,
+                ws: job.workspace(share, isa)?,
                 grads: vec![0.0; params.len()],
-                sse: 0.0,
+                loss: 0.0,
             })
         };
         let main = worker()?;
@@ -152,8 +220,8 @@ impl Pool {
             .collect::<Result<Vec<_>, _>>()?;
         let n = params.len();
         let shared = Arc::new(Shared {
-            batch: RwLock::new(BatchBuf::new(&net, batch_size)),
-            net,
+            batch: RwLock::new(job.batch(batch_size)),
+            job,
             params: RwLock::new(params),
             control: Mutex::new(Control::default()),
             start: Condvar::new(),
@@ -182,12 +250,13 @@ impl Pool {
         self.shared.threads
     }
 
-    pub fn net(&self) -> &Net {
-        &self.shared.net
+    /// The loss the workers compute.
+    pub fn job(&self) -> &L {
+        &self.shared.job
     }
 
     /// Fills the shared batch (between steps, so no worker reads it).
-    pub fn with_batch<R>(&mut self, f: impl FnOnce(&mut BatchBuf) -> R) -> R {
+    pub fn with_batch<R>(&mut self, f: impl FnOnce(&mut L::Batch) -> R) -> R {
         f(&mut self.shared.batch.write().expect("batch lock"))
     }
 
@@ -202,7 +271,8 @@ impl Pool {
     }
 
     /// Forward + backward of the current batch over all workers; returns
-    /// the batch's mean loss, and the summed gradient in [`Pool::grads`].
+    /// the batch's loss ([`ShardedLoss::loss`]), and the summed gradient in
+    /// [`Pool::grads`].
     pub fn compute(&mut self) -> f32 {
         let s = &*self.shared;
         {
@@ -211,12 +281,11 @@ impl Pool {
             c.finished = 0;
         }
         s.start.notify_all();
-        let len;
         {
             let params = s.params.read().expect("params lock");
             let batch = s.batch.read().expect("batch lock");
-            len = batch.len;
-            self.main.run(&s.net, &params, &batch, s.rows(0, len));
+            let len = L::rows(&batch);
+            self.main.run(&s.job, &params, &batch, s.rows(0, len));
         }
         let mut c = s.control.lock().expect("control lock");
         while c.finished < s.threads - 1 {
@@ -224,15 +293,15 @@ impl Pool {
         }
         drop(c);
         self.grads.copy_from_slice(&self.main.grads);
-        let mut sse = self.main.sse;
+        let mut sum = self.main.loss;
         for w in &s.workers {
             let w = w.lock().expect("worker lock");
             for (a, &b) in self.grads.iter_mut().zip(&w.grads) {
                 *a += b;
             }
-            sse += w.sse;
+            sum += w.loss;
         }
-        (sse / (len * s.net.sample_len()) as f64) as f32
+        s.job.loss(sum, &s.batch.read().expect("batch lock"))
     }
 
     /// The summed gradient of the last [`Pool::compute`].
@@ -249,7 +318,7 @@ impl Pool {
     }
 }
 
-fn worker_loop(s: &Shared, w: usize) {
+fn worker_loop<L: ShardedLoss>(s: &Shared<L>, w: usize) {
     let mut seen = 0u64;
     loop {
         {
@@ -266,7 +335,7 @@ fn worker_loop(s: &Shared, w: usize) {
             let params = s.params.read().expect("params lock");
             let batch = s.batch.read().expect("batch lock");
             let mut worker = s.workers[w - 1].lock().expect("worker lock");
-            worker.run(&s.net, &params, &batch, s.rows(w, batch.len));
+            worker.run(&s.job, &params, &batch, s.rows(w, L::rows(&batch)));
         }
         let mut c = s.control.lock().expect("control lock");
         c.finished += 1;
@@ -275,7 +344,7 @@ fn worker_loop(s: &Shared, w: usize) {
     }
 }
 
-impl Drop for Pool {
+impl<L: ShardedLoss> Drop for Pool<L> {
     fn drop(&mut self) {
         self.shared.control.lock().expect("control lock").quit = true;
         self.shared.start.notify_all();

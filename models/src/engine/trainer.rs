@@ -56,7 +56,7 @@ impl Trainer {
     }
 
     pub fn net(&self) -> &Net {
-        self.pool.net()
+        self.pool.job()
     }
 
     pub fn threads(&self) -> usize {

@@ -5,6 +5,7 @@
 //! Single-threaded: a caller that parallelises gives each thread its own
 //! scratch.
 
+use super::dispatch;
 use super::isa::Isa;
 use super::pack::{Panels, pack_a, pack_b};
 use super::tile::{self, ASource, Epilogue, Micro, Work};
@@ -94,7 +95,7 @@ pub fn gemm(
         b.len(),
         (k - 1) * rsb + (n - 1) * csb + 1
     );
-    tile::dispatch(
+    dispatch::run(
         isa,
         GemmWork {
             m,

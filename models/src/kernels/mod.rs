@@ -10,9 +10,10 @@
 //!
 //! Both run the same per-ISA micro-kernels (`x86` for AVX-512 and AVX2+FMA,
 //! `portable`)
-//! through `tile`, which walks them over a block and enters the ISA's
-//! target-feature context.
+//! through `tile`, which walks them over a block; `dispatch` enters the
+//! ISA's target-feature context.
 
+mod dispatch;
 pub mod gemm;
 pub mod isa;
 mod pack;

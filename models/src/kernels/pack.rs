@@ -7,6 +7,7 @@
 //! reads one `NR`-float row of it per step. `A` side: panel `i` holds
 //! `A[i·MR + r][p]` at `p·MR + r` (rows past `m` are never read).
 
+use super::dispatch;
 use super::isa::Isa;
 use super::tile::{self, ASource, Epilogue, Micro, Work};
 
@@ -137,7 +138,7 @@ impl std::fmt::Debug for PackedMatrix {
 /// last panel of each as an edge tile (computed in full, written back
 /// column by column), which costs up to a panel of wasted lanes.
 pub fn edge_tile_note(isa: Isa, what: &str, widths: &[usize]) -> Option<String> {
-    let nr = tile::nr(isa);
+    let nr = dispatch::nr(isa);
     let odd: Vec<usize> = widths.iter().copied().filter(|w| w % nr != 0).collect();
     (!odd.is_empty()).then(|| {
         format!(
@@ -155,7 +156,7 @@ impl PackedMatrix {
     /// Packs `B` given element-wise by `get(p, j)` (`p < k`, `j < n`) for
     /// `isa`'s kernels.
     pub fn pack(isa: Isa, k: usize, n: usize, get: impl Fn(usize, usize) -> f32) -> Self {
-        let nr = tile::nr(isa);
+        let nr = dispatch::nr(isa);
         let panels = n.div_ceil(nr);
         let mut data = Panels::zeroed(panels * k * nr);
         let ptr = data.as_mut_ptr();
@@ -250,7 +251,7 @@ impl PackedMatrix {
             bias: bias.map_or(std::ptr::null(), <[f32]>::as_ptr),
             relu,
         };
-        tile::dispatch(
+        dispatch::run(
             self.isa,
             ProductWork {
                 b: self,
@@ -377,7 +378,7 @@ mod tests {
     #[test]
     fn the_edge_tile_note_names_only_widths_off_the_panel_grid() {
         for isa in Isa::available() {
-            let nr = tile::nr(isa);
+            let nr = dispatch::nr(isa);
             assert_eq!(edge_tile_note(isa, "x", &[nr, 4 * nr]), None);
             let note = edge_tile_note(isa, "dynamics MLP", &[nr, nr + 3]).unwrap();
             assert!(

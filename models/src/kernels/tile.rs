@@ -1,11 +1,11 @@
-//! The register-blocked micro-kernel interface every ISA implements, the
-//! loop that walks it over a block of `C`, and the dispatch that enters one
-//! ISA's target-feature context.
+//! The register-blocked micro-kernel interface every ISA implements and
+//! the loop that walks it over a block of `C` (`dispatch` enters one ISA's
+//! target-feature context and runs it there).
 //!
 //! A micro-kernel computes one tile of at most `MR × NR` outputs,
 //! `Σ_p A[r][p]·B[p][j]`, from
 //! - `A` read as `a[r·rsa + p·csa]`: either a panel packed by
-//!   [`super::pack::pack_a`] (`rsa = 1`, `csa = MR`, the `PACKED` variant the
+//!   `pack::pack_a` (`rsa = 1`, `csa = MR`, the `PACKED` variant the
 //!   compiler sees as constants) or a caller's matrix in place (inference and
 //!   MPPI, where `A` is small and changes every call);
 //! - `B` as one packed panel `b[p·NR + j]`, zero past the last column.
@@ -14,8 +14,6 @@
 //! generic), so no row past `m` is ever read; column tails compute the full
 //! (zero-padded) panel width into a stack tile and write back only the
 //! columns that exist, through [`write_edge`].
-
-use super::isa::{Isa, IsaKind};
 
 /// How a tile's sums become outputs:
 /// `c = act(alpha·Σ + beta·c + bias)`, with `beta == 0` meaning overwrite
@@ -188,31 +186,6 @@ pub(crate) trait Work {
     /// # Safety
     /// The CPU must support `K`'s ISA.
     unsafe fn run<K: Micro>(self);
-}
-
-/// Runs `w` with `isa`'s micro-kernel, compiled for `isa`.
-pub(crate) fn dispatch<W: Work>(isa: Isa, w: W) {
-    match isa.kind() {
-        // SAFETY: an `Isa` of these kinds only exists after the CPU
-        // reported the features (`Isa::detect` / `Isa::forced`).
-        #[cfg(target_arch = "x86_64")]
-        IsaKind::Avx512 => unsafe { super::x86::avx512::enter(w) },
-        #[cfg(target_arch = "x86_64")]
-        IsaKind::Avx2Fma => unsafe { super::x86::avx2::enter(w) },
-        // SAFETY: portable code runs anywhere.
-        _ => unsafe { w.run::<super::portable::Kernel>() },
-    }
-}
-
-/// The panel width `isa`'s kernels pack `B` to.
-pub(crate) fn nr(isa: Isa) -> usize {
-    match isa.kind() {
-        #[cfg(target_arch = "x86_64")]
-        IsaKind::Avx512 => <super::x86::avx512::Kernel as Micro>::NR,
-        #[cfg(target_arch = "x86_64")]
-        IsaKind::Avx2Fma => <super::x86::avx2::Kernel as Micro>::NR,
-        _ => <super::portable::Kernel as Micro>::NR,
-    }
 }
 
 /// Expands a run-time row count `1..=MR` into the const-generic kernel

@@ -31,91 +31,25 @@
 //! carry over). The 8-step DDIM teacher (84, 72, …, 0) gives students on
 //! (84, 72, …, 0) with v, then (84, 60, 36, 12), (84, 36) and (84).
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use rand::Rng;
-use serde::{Deserialize, Serialize};
 
 use super::PolicyError;
 use super::file::{PolicyMeta, TrainedPolicy};
 use super::init::{clone_varmap, unet_on};
 use super::noise::GaussianRng;
 use super::reference::{CoefTensors, ddim_step, diffuse};
-use super::schedule::{NoiseSchedule, Parameterisation, SamplerKind, SamplerSpec};
-use super::train::{Batches, OptimOptions, TrainLength, TrainSummary, optimize, progress_bar};
+use super::schedule::{NoiseSchedule, SamplerKind, SamplerSpec};
+use super::train::{Batches, TrainSummary, optimize, progress_bar};
 use crate::data::TrajectorySet;
+use crate::engine::checkpoint::{Checkpoint, CheckpointKey};
+use crate::engine::distill::{RoundCheckpoint, RoundSpec, engine_round};
+use crate::engine::{EngineError, ParamLayout};
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DistillOptions {
-    /// Network evaluations of the final student (1 or 2 in practice).
-    pub target_nfe: usize,
-    /// DDIM steps of the teacher when it is not already a distilled
-    /// student (a power-of-two multiple of `target_nfe`; DP's DDIM uses 8).
-    pub teacher_ddim_steps: usize,
-    /// What the students predict. `V` (the default) is what a 1-step
-    /// student needs; `Epsilon` skips the re-parameterisation round and
-    /// starts the first halving from the teacher itself.
-    pub student_parameterisation: Parameterisation,
-    /// Length of the ε→v re-parameterisation round (it re-learns the output
-    /// head, so it needs more steps than a halving round).
-    pub reparam_length: TrainLength,
-    /// Optimiser settings of each round (`length` per halving round).
-    pub optim: OptimOptions,
-}
-
-impl Default for DistillOptions {
-    fn default() -> Self {
-        Self {
-            target_nfe: 2,
-            teacher_ddim_steps: 8,
-            student_parameterisation: Parameterisation::V,
-            reparam_length: TrainLength::Steps(10_000),
-            optim: OptimOptions {
-                length: TrainLength::Steps(5_000),
-                warmup_steps: 100,
-                // The student starts from a trained network: no EMA warm-up
-                // from scratch is needed, but averaging still smooths the end.
-                ..OptimOptions::default()
-            },
-        }
-    }
-}
-
-impl DistillOptions {
-    /// CI-sized: 100 steps per halving round (400 to re-parameterise) at
-    /// batch 32.
-    pub fn tiny() -> Self {
-        Self {
-            reparam_length: TrainLength::Steps(400),
-            optim: OptimOptions {
-                length: TrainLength::Steps(100),
-                batch_size: 32,
-                lr: 1e-3,
-                warmup_steps: 5,
-                ..OptimOptions::default()
-            },
-            ..Self::default()
-        }
-    }
-}
-
-/// One round of distillation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RoundRecord {
-    pub teacher_timesteps: Vec<usize>,
-    pub student_timesteps: Vec<usize>,
-    pub summary: TrainSummary,
-}
-
-/// What made a distilled student (stored in its file).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DistillRecord {
-    pub options: DistillOptions,
-    /// The sampler of the network distillation started from.
-    pub teacher_sampler: SamplerSpec,
-    pub rounds: Vec<RoundRecord>,
-}
+pub use super::recipe::{DistillOptions, DistillRecord, RoundRecord};
 
 /// The timesteps the teacher is distilled from.
 fn teacher_sampler(teacher: &TrainedPolicy, opts: &DistillOptions) -> SamplerSpec {
@@ -141,6 +75,14 @@ pub fn distill_rounds(
 }
 
 /// [`distill_rounds`] on the training engine (`Some`) or on candle.
+///
+/// On the engine with `EngineRun::checkpoint` set, every round checkpoints
+/// there as DP training does (and at its end), and writes its student next
+/// to it (`round_file`); `EngineRun::resume` continues a run that stopped,
+/// bit for bit: the finished rounds' students are read back, the round the
+/// checkpoint is in goes on from its step. With `EngineRun::stop_after`,
+/// the sitting ends after that many steps and returns the rounds finished
+/// so far (fewer than all).
 pub fn distill_rounds_on(
     teacher: &TrainedPolicy,
     opts: &DistillOptions,
@@ -187,6 +129,38 @@ pub fn distill_rounds_on(
     };
     let mut rng = GaussianRng::new(opts.optim.seed);
     let mut students = Vec::new();
+    // Engine checkpoints: where the run is saved, where an earlier sitting
+    // stopped (the key says which round, and the step inside it).
+    let ck_path = engine.and_then(|e| e.checkpoint.as_deref());
+    let resume_from = match engine.and_then(|e| e.resume.as_deref()) {
+        Some(p) => Some((p, Checkpoint::peek(p)?)),
+        None => None,
+    };
+    let teacher_digest = weights_digest(teacher)?;
+    if let (Some(run), Some((path, (saved, _)))) = (engine, &resume_from) {
+        // Before any round is skipped on its word: the checkpoint is of
+        // this teacher, data, network, options and thread count.
+        if !saved.stage.contains(&format!("teacher {teacher_digest}")) {
+            return Err(PolicyError::Engine(EngineError::Checkpoint {
+                file: path.display().to_string(),
+                why: format!(
+                    "not this run's checkpoint: stage {:?} is of another teacher (this one's weights digest is {teacher_digest})",
+                    saved.stage
+                ),
+            }));
+        }
+        let probe = CheckpointKey::new(
+            &teacher.meta.unet,
+            &data.content_hash(),
+            &opts.optim,
+            saved.total_steps,
+            run.threads,
+        )
+        .with_stage(saved.stage_index, saved.stage.clone());
+        Checkpoint::load(path, &probe)?;
+    }
+    let mut budget = engine.and_then(|e| e.stop_after);
+    let mut round_index = 0usize;
     let mut cur_sampler = start;
     let mut cur_weights = clone_varmap(&teacher.weights)?;
     // A teacher with another parameterisation than the students' is first
@@ -218,7 +192,7 @@ pub fn distill_rounds_on(
         let tts = cur_sampler.timesteps.clone();
         let t_param = cur_sampler.parameterisation;
         let clip = cur_sampler.clip_sample;
-        let round = crate::engine::distill::RoundSpec {
+        let round = RoundSpec {
             schedule: &schedule,
             teacher_timesteps: &cur_sampler.timesteps,
             n_student_steps: student_ts.len(),
@@ -227,7 +201,58 @@ pub fn distill_rounds_on(
             clip: cur_sampler.clip_sample,
         };
         let (weights, losses) = if let Some(run) = engine {
-            crate::engine::distill::engine_round(
+            let key = CheckpointKey::new(
+                &teacher.meta.unet,
+                &data.content_hash(),
+                o,
+                steps,
+                run.threads,
+            )
+            .with_stage(
+                round_index,
+                format!(
+                    "distill round {round_index} of teacher {teacher_digest}: timesteps {:?}, k {k}",
+                    cur_sampler.timesteps
+                ),
+            );
+            // A round an earlier sitting finished: its student is on disk.
+            let finished_before = resume_from.as_ref().is_some_and(|(_, (saved, step))| {
+                saved.stage_index > round_index
+                    || (saved.stage_index == round_index && *step >= steps)
+            });
+            if finished_before {
+                let (resume_path, (saved, _)) = resume_from.as_ref().expect("checked");
+                if saved.stage_index == round_index {
+                    // The next round continues from this one's stream.
+                    Checkpoint::load(resume_path, &key)?.restore_stream(&mut rng, &mut batches)?;
+                }
+                let file = round_file(resume_path, round_index);
+                let student = TrainedPolicy::load(&file)?;
+                if student.meta.sampler.timesteps != student_ts {
+                    return Err(PolicyError::Data(format!(
+                        "{}: a student on timesteps {:?}, this round makes {student_ts:?}",
+                        file.display(),
+                        student.meta.sampler.timesteps
+                    )));
+                }
+                record = student.meta.distillation.clone().ok_or_else(|| {
+                    PolicyError::Data(format!("{}: not a distilled student", file.display()))
+                })?;
+                cur_sampler = student.meta.sampler.clone();
+                cur_weights = clone_varmap(&student.weights)?;
+                students.push(student);
+                k = 2;
+                round_index += 1;
+                continue;
+            }
+            let resume = match &resume_from {
+                Some((p, (saved, _))) if saved.stage_index == round_index => {
+                    Some(Checkpoint::load(p, &key)?)
+                }
+                _ => None,
+            };
+            let ck = ck_path.map(|path| RoundCheckpoint { path, key, resume });
+            match engine_round(
                 &teacher.meta.unet,
                 &cur_weights,
                 &student_weights,
@@ -238,7 +263,13 @@ pub fn distill_rounds_on(
                 &pb,
                 &round,
                 run,
-            )?
+                ck,
+                &mut budget,
+            )? {
+                Some(done) => done,
+                // This sitting's steps ran out; the checkpoint holds the rest.
+                None => return Ok(students),
+            }
         } else {
             optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
                 let (x0, cond) = batches.next(o.batch_size, rng)?;
@@ -301,16 +332,43 @@ pub fn distill_rounds_on(
             distillation: Some(record.clone()),
             ..teacher.meta.clone()
         };
-        students.push(TrainedPolicy {
+        let student = TrainedPolicy {
             meta,
             weights: clone_varmap(&weights)?,
             losses,
-        });
+        };
+        if let Some(path) = ck_path {
+            student.save(&round_file(path, round_index))?;
+        }
+        students.push(student);
         cur_sampler = student_sampler;
         cur_weights = weights;
         k = 2;
+        round_index += 1;
     }
     Ok(students)
+}
+
+/// Where a checkpointed distillation keeps round `index`'s student: next
+/// to the checkpoint `path`, as `<path>.round<index>.safetensors`.
+pub fn round_file(path: &Path, index: usize) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(format!(".round{index}.safetensors"));
+    PathBuf::from(name)
+}
+
+/// SHA-256 of the teacher's weights in the engine's flat order: which
+/// teacher a checkpoint belongs to.
+fn weights_digest(teacher: &TrainedPolicy) -> Result<String, PolicyError> {
+    use sha2::{Digest, Sha256};
+    let flat = ParamLayout::new(&teacher.meta.unet)
+        .from_varmap(&teacher.weights)
+        .map_err(PolicyError::Data)?;
+    let mut h = Sha256::new();
+    for v in flat {
+        h.update(v.to_le_bytes());
+    }
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 /// Distils `teacher` to `opts.target_nfe` evaluations (the last round of

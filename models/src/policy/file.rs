@@ -18,11 +18,10 @@ use serde::{Deserialize, Serialize};
 
 use super::PolicyError;
 use super::dataset::Horizons;
-use super::distill::DistillRecord;
 use super::init::{NamedWeights, expected_shapes, unet_on, weights_by_name};
 use super::normalizer::PolicyNormalizer;
+use super::recipe::{DistillRecord, ImportRecord, TrainOptions, TrainSummary};
 use super::schedule::{NoiseSchedule, SamplerSpec, ScheduleSpec};
-use super::train::{TrainOptions, TrainSummary};
 use crate::nn::unet::{ConditionalUnet1d, UnetConfig};
 use crate::obs::{ACTION_DIM, OBS_DIM};
 use crate::planner::MAX_CHUNK;
@@ -81,7 +80,7 @@ pub struct PolicyMeta {
     /// lerobot`): where they came from. Their `training` and
     /// `training_summary` then describe no ndap run (zero steps).
     #[serde(default)]
-    pub imported: Option<super::lerobot::ImportRecord>,
+    pub imported: Option<ImportRecord>,
 }
 
 impl PolicyMeta {

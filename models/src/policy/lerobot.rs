@@ -36,7 +36,6 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::VarMap;
 use safetensors::tensor::{Dtype, SafeTensors};
-use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use super::dataset::Horizons;
@@ -63,20 +62,7 @@ pub const LEROBOT_FINAL_GROUPS: usize = 8;
 /// Prefix of the U-Net's tensors in `model.safetensors`.
 pub const UNET_PREFIX: &str = "diffusion.unet.";
 
-/// Where an imported network came from (stored in [`PolicyMeta::imported`]).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ImportRecord {
-    /// `lerobot`.
-    pub source: String,
-    /// The checkpoint directory as given to the importer.
-    pub checkpoint: String,
-    /// SHA-256 of `model.safetensors`, hex.
-    pub model_sha256: String,
-    /// LeRobot's scheduler as configured (`DDPM` or `DDIM`).
-    pub noise_scheduler_type: String,
-    /// The checkpoint's `config.json`, verbatim.
-    pub config_json: String,
-}
+pub use super::recipe::ImportRecord;
 
 /// A refused or unreadable checkpoint: the file, and the field or tensor.
 #[derive(Debug, thiserror::Error)]

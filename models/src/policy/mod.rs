@@ -10,6 +10,8 @@
 //! - [`noise`]: the seeded Gaussian source (ChaCha8 + Box–Muller, no allocation).
 //! - [`ema`], [`lr`]: the weight average and learning-rate schedule of training.
 //! - [`init`]: seeded, order-independent weight initialisation.
+//! - [`recipe`]: how a policy was made (training, distillation and import
+//!   options and summaries), as its file records them.
 //! - [`train`]: DDPM training ([`train_dp`]).
 //! - [`distill`]: progressive distillation ([`distill()`]).
 //! - [`fit`]: the open-loop fit report (does the policy reproduce its own
@@ -33,6 +35,7 @@ pub mod lr;
 pub mod noise;
 pub mod normalizer;
 pub mod planner;
+pub mod recipe;
 pub mod reference;
 pub mod sampler;
 pub mod schedule;

@@ -15,7 +15,7 @@
 //! [−1, 1] when `clip_sample`) and of the noise ε̂, then either takes the
 //! deterministic DDIM step (η = 0) or the DDPM ancestral step. The update is
 //! written once here, on plain slices, and used by the allocation-free
-//! runtime sampler; [`super::reference`] writes the same rule in candle ops
+//! runtime sampler; `reference` writes the same rule in candle ops
 //! as an independent check.
 
 use serde::{Deserialize, Serialize};

@@ -3,7 +3,7 @@
 //! Time-major layout (channels contiguous) lets a stride-s convolution with
 //! kernel k read its input as a matrix whose row t starts at time `s·t` and
 //! runs `k·C` floats, i.e. `k` consecutive time rows: no im2col copy (see
-//! [`super::conv1d`]). The zero rows are that convolution's padding.
+//! `conv1d`). The zero rows are that convolution's padding.
 
 /// Capacity is fixed at construction; [`Act::set_shape`] picks the live
 /// `T×C` view and re-zeroes its padding rows (a buffer is reused for

@@ -1,7 +1,7 @@
 //! FiLM: per-channel `out = scale · x + bias` on a `[T][C]` buffer.
 //!
 //! The U-Net fuses this into the GroupNorm → Mish pass (see
-//! [`super::group_norm`]); the row function is shared so both agree.
+//! `group_norm`); the row function is shared so both agree.
 
 /// One time step (a row of `C` channels).
 #[inline(always)]

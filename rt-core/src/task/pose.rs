@@ -8,7 +8,7 @@ use core::f64::consts::{PI, TAU};
 ///
 /// For the Push-T block the origin is the reference's body origin (the middle
 /// of the bar's outer edge), not its centre of gravity; see
-/// [`crate::task::pusht`].
+/// `task::pusht`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose2 {
     /// Origin x in the table frame, m.

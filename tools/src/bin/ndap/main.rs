@@ -200,6 +200,8 @@ enum TrainCmd {
         seed: u64,
         #[arg(long)]
         tiny: bool,
+        #[command(flatten)]
+        engine: train::EngineArgs,
     },
     /// Store the state tube of its demonstrations in a policy file trained
     /// before the tube existed (NDAP needs it; docs/planner.md).
@@ -442,6 +444,7 @@ fn main() {
             hidden,
             seed,
             tiny,
+            engine,
         }) => train::dynamics(&train::DynamicsArgs {
             data: &data,
             held_out: held_out.as_deref(),
@@ -451,6 +454,7 @@ fn main() {
             hidden,
             seed,
             tiny,
+            engine,
         }),
         Cmd::Train(TrainCmd::Distill {
             teacher,

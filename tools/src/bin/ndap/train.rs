@@ -370,9 +370,8 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
     if let Some(b) = a.batch {
         opts.optim.batch_size = b;
     }
-    if a.engine.checkpoint.is_some() {
-        bail!("--checkpoint: distillation rounds do not checkpoint yet");
-    }
+    // With --checkpoint, each round's student is also written next to it
+    // (`<checkpoint>.roundN.safetensors`), which --resume reads back.
     let run = a.engine.run()?;
     let mut rounds = distill_rounds_on(&teacher, &opts, &set, true, run.as_ref())?;
     let region = teacher.meta.support_region.clone();
@@ -412,13 +411,14 @@ pub struct DynamicsArgs<'a> {
     pub hidden: Option<Vec<usize>>,
     pub seed: u64,
     pub tiny: bool,
+    pub engine: EngineArgs,
 }
 
 /// The dynamics MLP on random interactions; reports the 1- and 10-step
 /// open-loop errors on held-out episodes next to zero motion.
 pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
     use ndap_models::dynamics::eval::evaluate;
-    use ndap_models::dynamics::train::{TrainOptions as DynOptions, train_dynamics};
+    use ndap_models::dynamics::train::{TrainOptions as DynOptions, train_dynamics_on};
     let set = load_set(a.data, "interactions")?;
     let mut opts = DynOptions::default();
     if a.tiny {
@@ -437,15 +437,24 @@ pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
         opts.hidden = h.clone();
     }
     opts.seed = a.seed;
+    if a.engine.checkpoint.is_some() {
+        bail!("--checkpoint: the dynamics trainer does not checkpoint (a run takes minutes)");
+    }
+    let run = a.engine.run()?;
     println!(
-        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}",
+        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}, {}",
         set.episodes.len(),
         set.total_actions(),
         opts.hidden,
         opts.steps,
-        opts.batch
+        opts.batch,
+        run.as_ref().map_or("candle".to_string(), |r| format!(
+            "engine: {} threads, {} kernels",
+            r.threads,
+            r.isa.name()
+        ))
     );
-    let (model, summary) = train_dynamics(&opts, &set, true)?;
+    let (model, summary) = train_dynamics_on(&opts, &set, true, run.as_ref())?;
     model.save(a.out)?;
     println!(
         "wrote {}: final train loss {:.4}, validation rollout loss {:.4} (zero motion {:.4}), {:.0} s",

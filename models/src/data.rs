@@ -217,13 +217,7 @@ impl TrajectorySet {
             path: p.clone(),
             what,
         };
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-        let meta: SetMeta = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| bad(format!("missing metadata key `{META_KEY}`")))
-            .and_then(|s| serde_json::from_str(s).map_err(|e| bad(format!("metadata: {e}"))))?;
+        let meta: SetMeta = crate::file_meta::metadata(&bytes, META_KEY).map_err(bad)?;
         if let Err(e) = crate::dart::validate_noise_mm(meta.dart_noise_mm) {
             return Err(bad(format!("metadata field `dart_noise_mm`: {e}")));
         }

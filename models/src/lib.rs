@@ -36,6 +36,7 @@ pub mod dart;
 pub mod data;
 pub mod dynamics;
 pub mod engine;
+mod file_meta;
 pub mod interaction;
 pub mod kernels;
 pub mod mppi;

@@ -214,13 +214,7 @@ impl DynamicsWeights {
             path: p.clone(),
             what,
         };
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
-        let meta: DynamicsMeta = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| bad(format!("missing metadata key `{META_KEY}`")))
-            .and_then(|s| serde_json::from_str(s).map_err(|e| bad(format!("metadata: {e}"))))?;
+        let meta: DynamicsMeta = crate::file_meta::metadata(&bytes, META_KEY).map_err(bad)?;
         check_meta(&meta, expect, &p)?;
         let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
         let sizes = &meta.layer_sizes;

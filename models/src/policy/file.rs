@@ -260,15 +260,9 @@ impl TrainedPolicy {
             field: field.to_string(),
             what,
         };
-        let (_, header) =
-            SafeTensors::read_metadata(&bytes).map_err(|e| format(format!("safetensors: {e}")))?;
-        let json = header
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get(META_KEY))
-            .ok_or_else(|| format(format!("no metadata key `{META_KEY}`")))?;
+        let json = crate::file_meta::metadata_json(&bytes, META_KEY).map_err(format)?;
         let value: serde_json::Value =
-            serde_json::from_str(json).map_err(|e| field(META_KEY, format!("not JSON: {e}")))?;
+            serde_json::from_str(&json).map_err(|e| field(META_KEY, format!("not JSON: {e}")))?;
         // Check the version before the layout, so a newer file says so
         // instead of failing on a field this build does not know.
         match value.get("format_version").and_then(|v| v.as_u64()) {

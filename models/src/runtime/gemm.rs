@@ -24,26 +24,8 @@ pub fn sgemm(
     c: &mut [f32],
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    // SAFETY: the asserts above keep every access in bounds for the
-    // row-major strides passed (row stride = columns, column stride = 1).
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            n as isize,
-            1,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
+    // B row-major: row stride n, column stride 1.
+    row_major_a_c(m, k, n, alpha, a, (b, n, 1), beta, c);
 }
 
 /// `c[m×n] = a[m×k] · bᵀ` where `b` is stored `[n×k]` row-major: the layout
@@ -60,7 +42,26 @@ pub fn sgemm_bt(
     c: &mut [f32],
 ) {
     assert!(a.len() >= m * k && b_nk.len() >= n * k && c.len() >= m * n);
-    // SAFETY: as in `sgemm`; bᵀ is read through swapped strides.
+    // bᵀ is read through swapped strides.
+    row_major_a_c(m, k, n, alpha, a, (b_nk, 1, k), beta, c);
+}
+
+/// `matrixmultiply::sgemm` with `a` and `c` row-major and dense and `b`
+/// read as `b[p·rsb + j·csb]`; the callers checked the lengths.
+#[allow(clippy::too_many_arguments)]
+fn row_major_a_c(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f32,
+    a: &[f32],
+    (b, rsb, csb): (&[f32], usize, usize),
+    beta: f32,
+    c: &mut [f32],
+) {
+    // SAFETY: the callers' asserts keep every access in bounds for these
+    // strides (a and c: row stride = columns, column stride = 1; b: a
+    // [k×n] or [n×k] array read by its own strides).
     unsafe {
         matrixmultiply::sgemm(
             m,
@@ -70,9 +71,9 @@ pub fn sgemm_bt(
             a.as_ptr(),
             k as isize,
             1,
-            b_nk.as_ptr(),
-            1,
-            k as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
             beta,
             c.as_mut_ptr(),
             n as isize,

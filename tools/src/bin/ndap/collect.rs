@@ -4,81 +4,14 @@
 
 use anyhow::{Context, Result, bail};
 use ndap_config::perturb::PerturbSpec;
-use ndap_config::{Config, RegionConfig, ResetDistribution, TaskConfig};
+use ndap_config::{Config, ResetDistribution};
 use ndap_models::data::{SetMeta, TrajectorySet};
-use ndap_sim::episode::{InitialState, sample_initial_state};
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use crate::planners::ExpertPlanner;
-
-/// Where initial block poses come from: `config` ([task.region] of the
-/// config), `reference` (the full Push-T reset distribution), or an
-/// explicit box `X,Y,THETA,HX,HY,HTHETA` (mm, mm, deg, half widths).
-pub fn parse_region(spec: &str, config: &Config) -> Result<TaskConfig> {
-    let mut task = config.task.clone();
-    match spec {
-        "config" => task.reset = ResetDistribution::Region,
-        "reference" | "full" => task.reset = ResetDistribution::Reference,
-        box_spec => {
-            let v: Vec<f64> = box_spec
-                .split(',')
-                .map(|x| x.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .ok()
-                .filter(|v: &Vec<f64>| v.len() == 6)
-                .with_context(|| {
-                    format!(
-                        "--region {box_spec:?}: expected `config`, `reference`, or six numbers \
-                         X_MM,Y_MM,THETA_DEG,HALF_X_MM,HALF_Y_MM,HALF_THETA_DEG"
-                    )
-                })?;
-            task.reset = ResetDistribution::Region;
-            task.region = RegionConfig {
-                x_mm: v[0],
-                y_mm: v[1],
-                theta_deg: v[2],
-                half_width_x_mm: v[3],
-                half_width_y_mm: v[4],
-                half_width_theta_deg: v[5],
-            };
-            let mut check = config.clone();
-            check.task = task.clone();
-            if let Err(problems) = check.validate() {
-                let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
-                bail!("--region {box_spec:?}: {}", list.join("; "));
-            }
-        }
-    }
-    Ok(task)
-}
-
-/// A short description of a reset distribution, stored in the set's metadata.
-pub fn describe_reset(task: &TaskConfig) -> String {
-    match task.reset {
-        ResetDistribution::Reference => "reference".into(),
-        ResetDistribution::Region => {
-            let r = &task.region;
-            format!(
-                "region {},{},{},{},{},{}",
-                r.x_mm,
-                r.y_mm,
-                r.theta_deg,
-                r.half_width_x_mm,
-                r.half_width_y_mm,
-                r.half_width_theta_deg
-            )
-        }
-    }
-}
-
-/// Initial states for seeds `seed..seed+n`.
-pub fn initial_states(task: &TaskConfig, seed: u64, n: usize) -> Vec<(u64, InitialState)> {
-    (0..n as u64)
-        .map(|i| (seed + i, sample_initial_state(task, seed + i)))
-        .collect()
-}
+use crate::starts::{describe_reset, initial_states, parse_region, support_initial_states};
 
 /// `--task`: see [`Config::select_task`]; an unknown name lists the valid ones.
 pub fn select_task(task: &str, config: &mut Config) -> Result<()> {
@@ -221,8 +154,7 @@ pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
         .context("practice starts are drawn from the policy's support region")?;
     let load = || ndap_daemon::planning::load_planner_on(&config, None, None);
     load().context("cannot load the policy")?;
-    let (starts, _) =
-        crate::eval::support_initial_states(&config.task, &region, o.seed, o.episodes)?;
+    let (starts, _) = support_initial_states(&config.task, &region, o.seed, o.episodes)?;
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(

@@ -15,9 +15,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::collect::{describe_reset, initial_states, parse_region};
+use crate::starts::{describe_reset, initial_states, parse_region, support_initial_states};
 pub use crate::summary::{EvalSummary, SupportDraws};
-use ndap_sim::episode::{InitialState, initial_state_with_block};
 
 pub struct EvalOptions<'a> {
     pub config: Config,
@@ -43,30 +42,6 @@ pub struct EvalOptions<'a> {
     pub perturb: Option<PerturbSpec>,
     /// Write one MCAP per episode here (`<label>-seed<seed>.mcap`).
     pub record_mcap: Option<&'a Path>,
-}
-
-/// Rejections allowed per start before R is called unsampleable.
-const MAX_SUPPORT_DRAWS: usize = 100_000;
-
-/// Initial states for seeds `seed..seed+n` with the block uniform in `r`
-/// (the policy's R, hull + margin) and the pusher from the task's reset
-/// distribution; also the total number of rejected block draws.
-pub fn support_initial_states(
-    task: &ndap_config::TaskConfig,
-    r: &ndap_models::region::SupportRegion,
-    seed: u64,
-    n: usize,
-) -> Result<(Vec<(u64, InitialState)>, usize)> {
-    let mut rejected = 0;
-    let mut out = Vec::with_capacity(n);
-    for s in seed..seed + n as u64 {
-        let (block, rej) = r.sample_seeded(s, MAX_SUPPORT_DRAWS).with_context(|| {
-            format!("seed {s}: no draw of {MAX_SUPPORT_DRAWS} landed in the support region")
-        })?;
-        rejected += rej;
-        out.push((s, initial_state_with_block(task, block, s)));
-    }
-    Ok((out, rejected))
 }
 
 /// One method's results: the JSON of `ndap eval --json` for one method, and

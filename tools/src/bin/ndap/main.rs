@@ -17,6 +17,7 @@ mod plots;
 mod replay;
 mod sched_trace;
 mod soak;
+mod starts;
 mod summary;
 mod trace_gaps;
 mod train;

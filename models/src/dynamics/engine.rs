@@ -189,6 +189,12 @@ impl RolloutLoss {
         scale_mm2: f64,
     ) -> Result<Self, EngineError> {
         let n = &model.meta.normaliser;
+        // The normaliser's own check: column counts, finite, positive std.
+        n.validate()
+            .map_err(|why| EngineError::shape("normaliser", why))?;
+        fn row<const N: usize>(v: &[f32]) -> [f32; N] {
+            v.try_into().expect("validated column count")
+        }
         if steps == 0 {
             return Err(EngineError::shape(
                 "rollout_steps",
@@ -198,10 +204,10 @@ impl RolloutLoss {
         Ok(Self {
             layout: MlpLayout::of(model),
             steps,
-            in_mean: finite_row(&n.in_mean, "normaliser.in_mean")?,
-            in_std: finite_row(&n.in_std, "normaliser.in_std")?,
-            out_mean: finite_row(&n.out_mean, "normaliser.out_mean")?,
-            out_std: finite_row(&n.out_std, "normaliser.out_std")?,
+            in_mean: row(&n.in_mean),
+            in_std: row(&n.in_std),
+            out_mean: row(&n.out_mean),
+            out_std: row(&n.out_std),
             pusher_weight: pusher_weight as f32,
             inv_scale: (1.0 / scale_mm2) as f32,
         })
@@ -481,18 +487,6 @@ impl RolloutLoss {
             }
         }
         loss
-    }
-}
-
-/// `v` as `N` finite values, or an error naming `field`.
-fn finite_row<const N: usize>(v: &[f32], field: &str) -> Result<[f32; N], EngineError> {
-    let row: [f32; N] = v
-        .try_into()
-        .map_err(|_| EngineError::shape(field, format!("{} values, the model has {N}", v.len())))?;
-    if row.iter().all(|x| x.is_finite()) {
-        Ok(row)
-    } else {
-        Err(EngineError::shape(field, "not finite".into()))
     }
 }
 

@@ -53,6 +53,24 @@ fn gantry2_path() -> String {
         .to_string()
 }
 
+/// Starts `ndap-sim --config CONFIG --instance INSTANCE MODE --max-ticks N`
+/// (MODE: `--realtime` or `--lockstep`).
+fn spawn_sim(config: &str, instance: &str, mode: &str, max_ticks: u64) -> Proc {
+    let max = max_ticks.to_string();
+    Proc::spawn(
+        NDAP_SIM,
+        &[
+            "--config",
+            config,
+            "--instance",
+            instance,
+            mode,
+            "--max-ticks",
+            &max,
+        ],
+    )
+}
+
 /// A simulator process and the test's ports on its instance, with the
 /// bookkeeping of a daemon: command numbering and the last state answered.
 struct Client {
@@ -373,18 +391,7 @@ fn a_malformed_config_is_refused_by_name_and_creates_no_service() {
     for (path, expected) in cases {
         let instance = common::unique_instance();
         let config = path.display().to_string();
-        let mut p = Proc::spawn(
-            NDAP_SIM,
-            &[
-                "--config",
-                &config,
-                "--instance",
-                &instance,
-                "--lockstep",
-                "--max-ticks",
-                "100",
-            ],
-        );
+        let mut p = spawn_sim(&config, &instance, "--lockstep", 100);
         let status = p.expect_exit(WAIT);
         let stderr = p.stderr();
         assert!(
@@ -406,18 +413,7 @@ fn a_malformed_config_is_refused_by_name_and_creates_no_service() {
     // The existence check does see a simulator's services when one runs.
     let instance = common::unique_instance();
     let good = gantry2_path();
-    let mut p = Proc::spawn(
-        NDAP_SIM,
-        &[
-            "--config",
-            &good,
-            "--instance",
-            &instance,
-            "--realtime",
-            "--max-ticks",
-            "60000",
-        ],
-    );
+    let mut p = spawn_sim(&good, &instance, "--realtime", 60000);
     let all: Vec<&str> = common::SIM_SERVICES.iter().map(|(leaf, _)| *leaf).collect();
     common::wait_until(WAIT, "the simulator's services", || {
         let running = p.try_status().is_none();
@@ -661,18 +657,7 @@ fn the_realtime_simulator_stops_the_arm_after_20_missed_commands() {
 fn max_ticks_bounds_the_process_in_both_modes() {
     let gantry = gantry2_path();
     let instance = common::unique_instance();
-    let mut p = Proc::spawn(
-        NDAP_SIM,
-        &[
-            "--config",
-            &gantry,
-            "--instance",
-            &instance,
-            "--realtime",
-            "--max-ticks",
-            "300",
-        ],
-    );
+    let mut p = spawn_sim(&gantry, &instance, "--realtime", 300);
     let status = p.expect_exit(WAIT);
     p.check(
         status.success(),
@@ -688,18 +673,7 @@ fn max_ticks_bounds_the_process_in_both_modes() {
     let dir = TempDir::new();
     let config = lockstep_config(&dir, 5);
     let instance = common::unique_instance();
-    let mut p = Proc::spawn(
-        NDAP_SIM,
-        &[
-            "--config",
-            &config,
-            "--instance",
-            &instance,
-            "--lockstep",
-            "--max-ticks",
-            "50",
-        ],
-    );
+    let mut p = spawn_sim(&config, &instance, "--lockstep", 50);
     let status = p.expect_exit(WAIT);
     p.check(
         status.success(),
@@ -719,18 +693,7 @@ fn max_ticks_bounds_the_process_in_both_modes() {
 fn sigterm_stops_the_simulator_cleanly_and_drop_always_stops_it() {
     let gantry = gantry2_path();
     let instance = common::unique_instance();
-    let mut p = Proc::spawn(
-        NDAP_SIM,
-        &[
-            "--config",
-            &gantry,
-            "--instance",
-            &instance,
-            "--realtime",
-            "--max-ticks",
-            "600000",
-        ],
-    );
+    let mut p = spawn_sim(&gantry, &instance, "--realtime", 600000);
     let bus = Bus::new(&instance);
     let states = bus.states();
     let s = states.wait_for(WAIT, "a state", |_| true);
@@ -743,18 +706,7 @@ fn sigterm_stops_the_simulator_cleanly_and_drop_always_stops_it() {
     p.check(p.stderr().contains("stopped after"), "a graceful stop");
 
     // The guard's Drop stops a running process.
-    let p = Proc::spawn(
-        NDAP_SIM,
-        &[
-            "--config",
-            &gantry,
-            "--instance",
-            &common::unique_instance(),
-            "--realtime",
-            "--max-ticks",
-            "600000",
-        ],
-    );
+    let p = spawn_sim(&gantry, &common::unique_instance(), "--realtime", 600000);
     let pid = p.pid() as libc::pid_t;
     drop(p);
     // SAFETY: signal 0 only checks whether the pid exists.

@@ -3,8 +3,9 @@
 //! ([`sibling_binary`]) and never left behind.
 //!
 //! Between fork and exec each child gets ([`ChildSetup`]) a signal when its
-//! parent dies (PR_SET_PDEATHSIG), so no benchmark, demo or soak leaves a
-//! simulator or a daemon behind, even when killed; its own process group,
+//! parent dies (PR_SET_PDEATHSIG, and an immediate exit if the parent died
+//! before that was set), so no benchmark, demo, soak or end-to-end test
+//! leaves a simulator or a daemon behind, even when killed; its own process group,
 //! so a Ctrl-C on the terminal reaches only the tool, which then stops the
 //! children in order (the daemon first, so it brakes the arm while the
 //! simulator still answers); optional CPU pinning and optional SCHED_FIFO.
@@ -39,6 +40,7 @@ impl ChildSetup {
     /// in order.
     pub fn apply(self, cmd: &mut Command) {
         cmd.process_group(0);
+        let parent = std::process::id() as libc::pid_t;
         // SAFETY: only async-signal-safe calls (prctl, sched_*; `pin_raw`
         // allocates nothing) run between fork and exec, on data moved into
         // the closure before the fork.
@@ -46,6 +48,11 @@ impl ChildSetup {
             cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, self.death_signal) != 0 {
                     return Err(std::io::Error::last_os_error());
+                }
+                // The parent died between fork and prctl: nobody would
+                // ever send the death signal.
+                if libc::getppid() != parent {
+                    libc::_exit(1);
                 }
                 if let Some(cpus) = &self.cpus {
                     ndap_rt::cpus::pin_raw(cpus)?;
@@ -79,7 +86,8 @@ pub const STOP_TIMEOUT: Duration = Duration::from_secs(5);
 /// A child process; stops it on drop, so the tool never leaves processes
 /// behind.
 pub struct Proc {
-    pub name: &'static str,
+    /// Names the child in messages.
+    pub name: String,
     pub child: Child,
 }
 
@@ -122,7 +130,8 @@ impl std::fmt::Display for Stopped {
 impl Proc {
     /// Starts `cmd` (its program, arguments, environment and output as the
     /// caller set them, stdin null) with `setup`.
-    pub fn start(name: &'static str, mut cmd: Command, setup: ChildSetup) -> Result<Self> {
+    pub fn start(name: impl Into<String>, mut cmd: Command, setup: ChildSetup) -> Result<Self> {
+        let name = name.into();
         cmd.stdin(Stdio::null());
         setup.apply(&mut cmd);
         let child = cmd.spawn().with_context(|| {
@@ -200,19 +209,33 @@ impl Proc {
         }
     }
 
-    /// `signal`, then up to [`STOP_TIMEOUT`] for an exit, then SIGKILL.
-    pub fn stop_with(&mut self, signal: libc::c_int) -> Stopped {
+    /// Sends `signal` (e.g. `libc::SIGTERM`) unless the child has exited.
+    pub fn signal(&mut self, signal: libc::c_int) {
+        if self.exited().is_none() {
+            // SAFETY: plain syscall on our own child, which is not yet
+            // reaped, so its pid cannot have been reused.
+            unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
+        }
+    }
+
+    /// `signal`, then up to `grace` for an exit, then SIGKILL. After a
+    /// kill the child is reaped, so [`Self::exited`] reports how it died.
+    pub fn stop_within(&mut self, signal: libc::c_int, grace: Duration) -> Stopped {
         if let Some(status) = self.exited() {
             return Stopped::Exited(status);
         }
-        // SAFETY: plain syscall on our own child's pid (not yet reaped).
-        unsafe { libc::kill(self.child.id() as i32, signal) };
-        if let Some(status) = self.wait_for_exit(STOP_TIMEOUT) {
+        self.signal(signal);
+        if let Some(status) = self.wait_for_exit(grace) {
             return Stopped::Exited(status);
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
         Stopped::Killed
+    }
+
+    /// `signal`, then up to [`STOP_TIMEOUT`] for an exit, then SIGKILL.
+    pub fn stop_with(&mut self, signal: libc::c_int) -> Stopped {
+        self.stop_within(signal, STOP_TIMEOUT)
     }
 
     /// SIGTERM, wait up to [`STOP_TIMEOUT`], then SIGKILL.

@@ -7,7 +7,9 @@
 //! - every wait has a timeout and reports what it saw when it runs out;
 //! - every child is killed when its [`Proc`] guard drops (SIGTERM, then
 //!   SIGKILL after a grace period), and also if the test process dies
-//!   (`PR_SET_PDEATHSIG`), so no simulator or daemon outlives its test;
+//!   (`PR_SET_PDEATHSIG`), so no simulator or daemon outlives its test:
+//!   the guard is the one the `ndap` tool uses for its own children
+//!   (`tools/src/child_process.rs`), with the output captured on top;
 //! - every test uses its own iceoryx2 instance ([`unique_instance`]), so
 //!   tests run in parallel without seeing each other's services.
 //!
@@ -36,10 +38,11 @@ use ndap_rt::wire::{
     self, ControlRequest, ControlResponse, JointCommand, RobotState, SimRequest, SimResponse,
     sim_op,
 };
+use ndap_tools::child_process::{self, ChildSetup, Proc as ChildGuard};
 use std::collections::HashMap;
 use std::ffi::OsStr;
 use std::io::Read;
-use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -273,19 +276,23 @@ fn wait_child(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
 
 // -------------------------------------------------------------- processes
 
-/// A running workspace binary. Dropping it stops the process: SIGTERM, and
-/// SIGKILL if it has not exited within [`Proc::GRACE`].
+/// A running workspace binary with its output captured: the tools' own
+/// child guard ([`ChildGuard`]: pdeathsig, own process group, SIGTERM then
+/// SIGKILL on drop) plus the test-side needs, captured stdout and stderr
+/// and panics that carry them.
 pub struct Proc {
-    name: String,
-    child: Child,
+    inner: ChildGuard,
+    /// The exit status once seen, so `&self` readers know the pipes are
+    /// complete.
     status: Option<ExitStatus>,
     stdout: Collector,
     stderr: Collector,
 }
 
 impl Proc {
-    /// How long a process gets to exit after SIGTERM before SIGKILL.
-    pub const GRACE: Duration = Duration::from_secs(5);
+    /// How long a process gets to exit after SIGTERM before SIGKILL (what
+    /// the tools give their children, and what dropping a guard waits).
+    pub const GRACE: Duration = child_process::STOP_TIMEOUT;
 
     /// Builds (once) and starts `bin` with `args`; stdout and stderr are
     /// captured (see [`Proc::stderr`]).
@@ -294,12 +301,12 @@ impl Proc {
     }
 
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.inner.pid()
     }
 
     /// The command line, for messages.
     pub fn name(&self) -> &str {
-        &self.name
+        &self.inner.name
     }
 
     /// Everything the process wrote to stderr so far (all of it, once the
@@ -323,7 +330,7 @@ impl Proc {
     /// The exit status, if the process has exited.
     pub fn try_status(&mut self) -> Option<ExitStatus> {
         if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
+            self.status = self.inner.exited();
         }
         self.status
     }
@@ -335,7 +342,7 @@ impl Proc {
     /// Waits up to `timeout` for the process to exit by itself.
     pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
         if self.status.is_none() {
-            self.status = wait_child(&mut self.child, timeout);
+            self.status = self.inner.wait_for_exit(timeout);
         }
         self.status
     }
@@ -346,7 +353,7 @@ impl Proc {
             Some(status) => status,
             None => panic!(
                 "`{}` still runs after {timeout:?}\nstderr:\n{}",
-                self.name,
+                self.name(),
                 self.stderr()
             ),
         }
@@ -354,40 +361,21 @@ impl Proc {
 
     /// Sends `signal` (e.g. `libc::SIGTERM`) unless the process has exited.
     pub fn signal(&mut self, signal: libc::c_int) {
-        if self.is_running() {
-            // SAFETY: plain syscall on our own child, which is not yet
-            // reaped, so the pid cannot have been reused.
-            unsafe { libc::kill(self.child.id() as libc::pid_t, signal) };
-        }
+        self.inner.signal(signal);
     }
 
     /// SIGTERM, then SIGKILL after `grace`; returns the exit status.
     pub fn terminate(&mut self, grace: Duration) -> ExitStatus {
-        self.signal(libc::SIGTERM);
-        if let Some(status) = self.wait_exit(grace) {
-            return status;
-        }
-        self.signal(libc::SIGKILL);
-        self.wait_exit(WAIT)
-            .unwrap_or_else(|| panic!("`{}` survives SIGKILL", self.name))
+        let stopped = self.inner.stop_within(libc::SIGTERM, grace);
+        // A killed child has been reaped, so `exited` reports the signal.
+        self.status = stopped.status().or_else(|| self.inner.exited());
+        self.status
+            .unwrap_or_else(|| panic!("`{}` survives SIGKILL", self.name()))
     }
 
     /// Panics with the process's stderr attached if `ok` is false.
     pub fn check(&self, ok: bool, what: &str) {
-        assert!(ok, "{what}\n`{}` stderr:\n{}", self.name, self.stderr());
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if self.try_status().is_some() {
-            return;
-        }
-        self.signal(libc::SIGTERM);
-        if self.wait_exit(Self::GRACE).is_none() {
-            self.signal(libc::SIGKILL);
-            let _ = self.wait_exit(WAIT);
-        }
+        assert!(ok, "{what}\n`{}` stderr:\n{}", self.name(), self.stderr());
     }
 }
 
@@ -805,28 +793,8 @@ impl Proc {
         cmd.args(args)
             .envs(env.iter().copied())
             .current_dir(workspace_root())
-            .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: the closure runs in the forked child before exec and only
-        // makes async-signal-safe syscalls.
-        unsafe {
-            cmd.pre_exec(move || {
-                // Die with the test process (if the test thread that spawned
-                // us exits or the whole test binary is killed).
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let mut child = cmd
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()));
-        let stdout = collect(child.stdout.take());
-        let stderr = collect(child.stderr.take());
         let shown: Vec<_> = env
             .iter()
             .map(|(k, v)| format!("{k}={v}"))
@@ -835,9 +803,18 @@ impl Proc {
                     .map(|a| a.as_ref().to_string_lossy().into_owned()),
             )
             .collect();
+        // SIGKILL, not SIGTERM, when the test process dies: nobody is left
+        // to wait for a graceful stop.
+        let setup = ChildSetup {
+            death_signal: libc::SIGKILL,
+            ..ChildSetup::default()
+        };
+        let mut inner = ChildGuard::start(format!("{label} {}", shown.join(" ")), cmd, setup)
+            .unwrap_or_else(|e| panic!("{e:#}"));
+        let stdout = collect(inner.child.stdout.take());
+        let stderr = collect(inner.child.stderr.take());
         Proc {
-            name: format!("{label} {}", shown.join(" ")),
-            child,
+            inner,
             status: None,
             stdout,
             stderr,

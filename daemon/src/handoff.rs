@@ -163,6 +163,10 @@ pub struct PlannerInput {
     /// Counts entries into RUN: a new value means "start from scratch".
     pub run_id: u64,
     pub state: Option<TaskState>,
+    /// The controller's period clock when `state` was read
+    /// ([`Controller::period`]): a chunk planned from it carries it back,
+    /// so the servo loop knows how late the chunk is.
+    pub period: u64,
 }
 
 impl PlannerInput {
@@ -172,6 +176,7 @@ impl PlannerInput {
             running: controller.supervisor().state() == SupervisorState::Run,
             run_id: controller.run_id(),
             state: controller.task_state(),
+            period: controller.period(),
         }
     }
 }
@@ -181,6 +186,8 @@ impl PlannerInput {
 pub struct ChunkMsg {
     pub seq: u64,
     pub run_id: u64,
+    /// [`PlannerInput::period`] of the input it was planned from.
+    pub planned_period: u64,
     pub chunk: ActionChunk,
 }
 
@@ -204,7 +211,8 @@ impl ChunkInbox {
             return None;
         }
         self.last_seq = msg.seq;
-        (msg.run_id == controller.run_id()).then(|| controller.set_chunk(&msg.chunk))
+        let age = controller.period().saturating_sub(msg.planned_period);
+        (msg.run_id == controller.run_id()).then(|| controller.set_chunk(&msg.chunk, age))
     }
 }
 

@@ -61,8 +61,9 @@ impl Step {
 pub struct PlannerDriver<P = Box<dyn Planner>> {
     planner: P,
     run_id: Option<u64>,
-    /// The seed each new RUN begins with (`Planner::begin_episode`);
-    /// `None`: a plain reset (ndapd).
+    /// The seed every new RUN begins with (`Planner::begin_episode`): the
+    /// lockstep rig's episode seed. `None` (ndapd): each RUN begins the
+    /// episode numbered by its run id, so no two RUNs share a noise stream.
     episode_seed: Option<u64>,
     tick: u64,
     chunk: ActionChunk,
@@ -90,8 +91,8 @@ where
     }
 
     /// Every RUN from now on begins the planner's episode `seed`
-    /// (`Planner::begin_episode`) instead of a plain reset: seeded
-    /// evaluation episodes.
+    /// (`Planner::begin_episode`) instead of the episode its run id
+    /// numbers: seeded evaluation episodes.
     pub fn with_episode_seed(mut self, seed: u64) -> Self {
         self.episode_seed = Some(seed);
         self
@@ -136,10 +137,13 @@ where
             return None;
         }
         if self.run_id != Some(input.run_id) {
-            match self.episode_seed {
-                Some(seed) => self.planner.begin_episode(seed),
-                None => self.planner.reset(),
-            }
+            // Not a plain reset: that restarts every RUN on the same noise
+            // stream (episode 0), and one stream's luck then decides every
+            // episode. With NDAP's shipped weights, stream 0 for all 30
+            // episodes succeeded in 1 of them where each episode's own
+            // stream succeeded in 13 (docs/results.md, "One noise stream").
+            self.planner
+                .begin_episode(self.episode_seed.unwrap_or(input.run_id));
             self.run_id = Some(input.run_id);
             self.tick = 0;
         }
@@ -162,6 +166,7 @@ where
                 Ok(Some(ChunkMsg {
                     seq: self.seq,
                     run_id: input.run_id,
+                    planned_period: input.period,
                     chunk: self.chunk,
                 }))
             }
@@ -274,5 +279,71 @@ pub fn run_thread(end: &mut PlannerEnd, shared: &Shared, rate_hz: u32) {
         clock.wait();
         let input = shared.planner_input.read();
         end.period(&input, shared);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndap_rt::task::Pose2;
+
+    /// A planner that remembers the episode seeds it was begun with.
+    #[derive(Default)]
+    struct SeedLog {
+        seeds: Vec<u64>,
+    }
+
+    impl Planner for SeedLog {
+        fn name(&self) -> &'static str {
+            "seed-log"
+        }
+        fn reset(&mut self) {
+            self.seeds.push(u64::MAX);
+        }
+        fn begin_episode(&mut self, episode_seed: u64) {
+            self.seeds.push(episode_seed);
+        }
+        fn mode(&self) -> PlanMode {
+            PlanMode::Policy
+        }
+        fn step(
+            &mut self,
+            _input: &PlanInput,
+            _chunk: &mut ActionChunk,
+        ) -> Result<PlanOutcome, PlanError> {
+            Ok(PlanOutcome::Keep)
+        }
+    }
+
+    fn input(run_id: u64) -> PlannerInput {
+        PlannerInput {
+            running: true,
+            run_id,
+            state: Some(TaskState {
+                block: Pose2::new(0.2, 0.3, 0.0),
+                pusher_xy: [0.1, 0.1],
+            }),
+            period: 0,
+        }
+    }
+
+    #[test]
+    fn each_run_begins_its_own_noise_stream_unless_a_seed_is_given() {
+        let log = |d: &PlannerDriver<Box<SeedLog>>| d.planner().seeds.clone();
+        // ndapd: one begin per RUN, numbered by the RUN, never a reset.
+        let driver = {
+            let mut d = PlannerDriver::new(Box::new(SeedLog::default()));
+            for run in [1, 1, 2, 3, 3] {
+                d.on_period(&input(run));
+            }
+            d
+        };
+        assert_eq!(log(&driver), [1, 2, 3]);
+        // The lockstep rig: the episode's seed for every RUN.
+        let mut seeded = PlannerDriver::new(Box::new(SeedLog::default())).with_episode_seed(77);
+        for run in [4, 5] {
+            seeded.on_period(&input(run));
+        }
+        assert_eq!(log(&seeded), [77, 77]);
     }
 }

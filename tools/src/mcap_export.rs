@@ -422,6 +422,9 @@ struct ChunkMsg {
     result: &'static str,
     result_code: u32,
     len: u32,
+    /// Control periods between the state it was planned from and this
+    /// cycle: its step 0 was due that many periods ago.
+    age_periods: u32,
     targets: Vec<Xy>,
 }
 
@@ -898,7 +901,7 @@ fn channels(planner: bool) -> Vec<(&'static str, &'static str, Value)> {
                 "An action chunk offered to the controller: pusher targets (table frame, m), one per planner period",
                 json!({"timestamp": time_schema(), "cycle": int(),
                     "result": {"type": "string", "enum": ["taken", "not in RUN", "invalid"]},
-                    "result_code": int(), "len": int(),
+                    "result_code": int(), "len": int(), "age_periods": int(),
                     "targets": {"type": "array", "items": xy_schema()}}),
             ),
         ),
@@ -1251,11 +1254,15 @@ pub fn write_mcap<W: Write + Seek>(
                     result,
                     result_code: r.chunk_result,
                     len: r.chunk_len,
+                    age_periods: r.chunk_age,
                     targets: r.chunk_targets_m[..len].iter().map(|&p| xy(p)).collect(),
                 },
             )?;
             if r.chunk_result == outcome::OK {
-                chunk = Some((r.chunk_targets_m, len.max(1), period));
+                // Its step 0 was due at the period of the state it was
+                // planned from (as the controller schedules it).
+                let started = period.saturating_sub(u64::from(r.chunk_age));
+                chunk = Some((r.chunk_targets_m, len.max(1), started));
                 sink.put(
                     topic::CHUNK_PATH,
                     t,

@@ -242,6 +242,9 @@ fn the_rig_and_the_daemons_lockstep_hand_off_give_the_same_commands() {
         );
         if offered(a) {
             assert_eq!(a.chunk_targets_m, b.chunk_targets_m, "cycle {}", a.cycle);
+            // In lockstep the planner reads the state of the cycle just
+            // before the one that takes its chunk: no chunk is late.
+            assert_eq!((a.chunk_age, b.chunk_age), (0, 0), "cycle {}", a.cycle);
             chunks += 1;
         }
         assert_eq!(a.command, b.command, "cycle {}", a.cycle);

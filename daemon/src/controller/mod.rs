@@ -168,11 +168,14 @@ pub enum ChunkRefused {
 }
 
 /// The action chunk RUN executes: step `i` is the pusher target for the
-/// `i`-th planner period after the chunk was taken.
+/// `i`-th planner period after the state it was planned from.
 #[derive(Debug, Clone, Copy)]
 struct ChunkCursor {
     chunk: ActionChunk,
-    /// The controller period of the cycle that took the chunk (its step 0).
+    /// The controller period its step 0 is due at: the cycle after the
+    /// state the planner read, which is the cycle that took the chunk when
+    /// the planner stepped right before it (lockstep), and earlier when
+    /// the chunk arrived late (a planner thread that took 30 ms).
     started_period: u64,
     exhausted_reported: bool,
 }
@@ -231,8 +234,9 @@ pub struct Controller {
     /// the arm, extrapolating on its own clock, would feel as a jump back).
     period: u64,
     chunk: Option<ChunkCursor>,
-    /// A chunk was taken since the last cycle: that cycle is its step 0.
-    chunk_taken: bool,
+    /// A chunk was taken since the last cycle, planned from a state this
+    /// many periods old: the next cycle, less that age, is its step 0.
+    chunk_taken: Option<u64>,
     /// Entries into RUN so far: tags the planner's chunks with their RUN.
     run_id: u64,
     /// Flight recorder: the inputs collected since the last cycle (becomes
@@ -279,7 +283,7 @@ impl Controller {
                 .max(1),
             period: 0,
             chunk: None,
-            chunk_taken: false,
+            chunk_taken: None,
             run_id: 0,
             pending: CycleRecord::zeroed(),
             stage: InputStage::Requests,
@@ -368,7 +372,7 @@ impl Controller {
                 len: rec.chunk_len as usize,
                 targets_m: rec.chunk_targets_m,
             };
-            let _ = self.set_chunk(&chunk);
+            let _ = self.set_chunk(&chunk, u64::from(rec.chunk_age));
         }
         self.note_timing(rec.wake_ns, rec.latency_ns, rec.prev_compute_ns);
         self.note_periods(u64::from(rec.periods));
@@ -380,11 +384,24 @@ impl Controller {
     /// Hands RUN a new action chunk; it replaces the current one from this
     /// cycle on. Refused outside RUN and for a chunk that is not finite and
     /// on the table: a bad plan never reaches a command.
-    pub fn set_chunk(&mut self, chunk: &ActionChunk) -> Result<(), ChunkRefused> {
-        let result = self.take_chunk(chunk);
+    ///
+    /// `age_periods`: how many periods ago the planner read the state the
+    /// chunk was planned from ([`Self::period`] now, less the period of
+    /// that state). The chunk keeps the planner's schedule: its step 0 is
+    /// due at that state's next period, so a chunk that took the planner
+    /// 30 ms starts 30 ms into its first step, and steps whose time has
+    /// passed are skipped, as they are when the planner steps in lockstep
+    /// (age 0). Without it every late chunk would shift the whole plan by
+    /// the planner's latency, and the pusher would reach each of its
+    /// targets that much later than the plan assumed.
+    pub fn set_chunk(&mut self, chunk: &ActionChunk, age_periods: u64) -> Result<(), ChunkRefused> {
+        // The record keeps the age as u32; replay must see the same value.
+        let age = age_periods.min(u64::from(u32::MAX));
+        let result = self.take_chunk(chunk, age);
         self.input_stage(InputStage::Chunk);
         let p = &mut self.pending;
         p.flags |= rec_flags::CHUNK_OFFERED;
+        p.chunk_age = age as u32;
         p.chunk_len = u32::try_from(chunk.len).unwrap_or(u32::MAX);
         p.chunk_targets_m = chunk.targets_m;
         p.chunk_result = match result {
@@ -395,7 +412,7 @@ impl Controller {
         result
     }
 
-    fn take_chunk(&mut self, chunk: &ActionChunk) -> Result<(), ChunkRefused> {
+    fn take_chunk(&mut self, chunk: &ActionChunk, age: u64) -> Result<(), ChunkRefused> {
         if self.supervisor.state() != SupervisorState::Run {
             return Err(ChunkRefused::NotRunning);
         }
@@ -404,10 +421,11 @@ impl Controller {
         }
         self.chunk = Some(ChunkCursor {
             chunk: *chunk,
+            // Set by the next cycle, from its period less `age`.
             started_period: self.period,
             exhausted_reported: false,
         });
-        self.chunk_taken = true;
+        self.chunk_taken = Some(age);
         Ok(())
     }
 
@@ -438,6 +456,12 @@ impl Controller {
     }
 
     /// Entries into RUN so far (the current RUN's number while in RUN).
+    /// The controller's period clock (see the field): what a planner input
+    /// is stamped with, so a chunk's age can be told when it arrives.
+    pub fn period(&self) -> u64 {
+        self.period
+    }
+
     pub fn run_id(&self) -> u64 {
         self.run_id
     }
@@ -470,11 +494,11 @@ impl Controller {
     pub fn next_chunk_target(&self) -> Option<[f64; 2]> {
         let cursor = self.chunk.as_ref()?;
         let next = self.period + u64::from(self.pending.periods.max(1));
-        // A chunk taken since the last cycle starts with the next one.
-        let started = if self.chunk_taken {
-            next
-        } else {
-            cursor.started_period
+        // A chunk taken since the last cycle: its step 0 is the next
+        // cycle's period less its age.
+        let started = match self.chunk_taken {
+            Some(age) => next.saturating_sub(age),
+            None => cursor.started_period,
         };
         let step = (next.saturating_sub(started) / self.cycles_per_step) as usize;
         Some(cursor.chunk.targets_m[step.min(cursor.chunk.len - 1)])
@@ -664,10 +688,10 @@ impl Controller {
         self.counters.cycles += 1;
         let periods = u64::from(self.pending.periods.max(1));
         self.period += periods;
-        if core::mem::take(&mut self.chunk_taken)
+        if let Some(age) = self.chunk_taken.take()
             && let Some(cursor) = &mut self.chunk
         {
-            cursor.started_period = self.period;
+            cursor.started_period = self.period.saturating_sub(age);
         }
         // Periods the loop slept through, which the trajectory catches up on.
         let catch_up = (periods - 1).min(MAX_CATCH_UP_PERIODS);
@@ -1035,7 +1059,7 @@ mod tests {
             _ => {}
         }
         if (1510..2300).contains(&k) && k % 100 == 10 {
-            rig.controller.set_chunk(&chunk(k)).unwrap();
+            rig.controller.set_chunk(&chunk(k), 0).unwrap();
         }
         // Now and then the loop was held up: 2 to 7 periods in one cycle
         // (in GOTO, HOLD, RUN, braking and FAULT alike).
@@ -1279,7 +1303,7 @@ mod tests {
             len: 1,
             ..ActionChunk::default()
         };
-        rig.controller.set_chunk(&chunk).unwrap();
+        rig.controller.set_chunk(&chunk, 0).unwrap();
         rig.cycle(None);
         assert_eq!(rig.controller.run_blockers(), 0);
         // The pose lost mid-RUN: RUN stays, and the status says why it waits.
@@ -1312,7 +1336,7 @@ mod tests {
             len: 1,
             ..ActionChunk::default()
         };
-        let _ = rig.controller.set_chunk(&chunk);
+        let _ = rig.controller.set_chunk(&chunk, 0);
         rig.request(Request::Stop).unwrap();
         rig.cycle(None);
         let r = *rig.controller.last_record();
@@ -1340,7 +1364,7 @@ mod tests {
         for (i, t) in chunk.targets_m.iter_mut().enumerate().take(4) {
             *t = [0.1 + 0.05 * i as f64, 0.2];
         }
-        rig.controller.set_chunk(&chunk).unwrap();
+        rig.controller.set_chunk(&chunk, 0).unwrap();
         let seq0 = rig.cycle(None).unwrap().seq;
         assert_eq!(
             rig.controller.run_target(&mut |_| {}),
@@ -1366,6 +1390,58 @@ mod tests {
             Some(chunk.targets_m[2])
         );
         assert_eq!(rig.controller.last_record().periods, 1);
+    }
+
+    #[test]
+    fn a_late_chunk_keeps_the_planners_schedule() {
+        let mut rig = Rig::new();
+        rig.cycle(None);
+        rig.request(Request::Start).unwrap();
+        let per_step = rig.controller.cycles_per_step;
+        // Far enough into the RUN that every age below is a real one (a
+        // chunk cannot be older than the controller's clock).
+        for _ in 0..10 * per_step {
+            rig.cycle(None);
+        }
+        let mut chunk = ActionChunk {
+            len: 4,
+            ..ActionChunk::default()
+        };
+        for (i, t) in chunk.targets_m.iter_mut().enumerate().take(4) {
+            *t = [0.1 + 0.05 * i as f64, 0.2];
+        }
+        // Planned from a state 30 % of a step old: still step 0, and step 1
+        // comes that much sooner than for a chunk planned just now.
+        let age = per_step * 3 / 10;
+        rig.controller.set_chunk(&chunk, age).unwrap();
+        assert_eq!(rig.controller.next_chunk_target(), Some(chunk.targets_m[0]));
+        rig.cycle(None);
+        assert_eq!(rig.controller.last_record().chunk_age, age as u32);
+        let target = |rig: &mut Rig| rig.controller.run_target(&mut |_| {});
+        assert_eq!(target(&mut rig), Some(chunk.targets_m[0]));
+        for _ in 1..per_step - age {
+            rig.cycle(None);
+        }
+        assert_eq!(target(&mut rig), Some(chunk.targets_m[0]));
+        rig.cycle(None);
+        assert_eq!(target(&mut rig), Some(chunk.targets_m[1]));
+        // Planned 2.5 steps ago: its first two steps' time has passed.
+        rig.controller.set_chunk(&chunk, per_step * 5 / 2).unwrap();
+        rig.cycle(None);
+        assert_eq!(target(&mut rig), Some(chunk.targets_m[2]));
+        // Older than the whole chunk: it holds its last target at once, and
+        // says so.
+        let exhausted = |rig: &Rig| {
+            rig.events
+                .iter()
+                .filter(|e| matches!(e, Event::ChunkExhausted { .. }))
+                .count()
+        };
+        let before = exhausted(&rig);
+        rig.controller.set_chunk(&chunk, per_step * 9).unwrap();
+        rig.cycle(None);
+        assert_eq!(exhausted(&rig), before + 1);
+        assert_eq!(target(&mut rig), Some(chunk.targets_m[3]));
     }
 
     #[test]

@@ -14,8 +14,11 @@ pub const MAGIC: [u8; 8] = *b"NDAPFREC";
 /// (versions 1 and 2 are read with `periods` = 1); version 4 records a
 /// refused request's refusal code in its `result` (versions 1 to 3, which
 /// wrote 1 for every refusal, are read as
-/// [`outcome::REFUSED_UNRECORDED`]).
-pub const FORMAT_VERSION: u32 = 4;
+/// [`outcome::REFUSED_UNRECORDED`]); version 5 writes an offered chunk's
+/// `chunk_age` in what was the record's reserved word (older files read
+/// 0, which is what their controllers did: a chunk's step 0 was the cycle
+/// that took it).
+pub const FORMAT_VERSION: u32 = 5;
 /// Bytes of the fixed part of the header (the config text follows).
 pub const HEADER_FIXED_BYTES: usize = 104;
 /// Bytes of one encoded [`CycleRecord`].
@@ -437,7 +440,7 @@ pub fn encode_record(out: &mut Vec<u8>, r: &CycleRecord) {
     encode_state(out, &r.state);
     encode_command(out, &r.command);
     out.put_u32(r.periods);
-    out.put_u32(0);
+    out.put_u32(r.chunk_age);
     debug_assert_eq!(out.len() - start, RECORD_BYTES);
 }
 
@@ -514,7 +517,11 @@ fn decode_record(d: &mut Decoder<'_>, version: u32) -> CycleRecord {
     r.command = decode_command(d);
     if version >= 3 {
         r.periods = d.u32();
-        let _reserved = d.u32();
+        // Reserved (0) before version 5.
+        let chunk_age = d.u32();
+        if version >= 5 {
+            r.chunk_age = chunk_age;
+        }
     }
     r
 }
@@ -698,6 +705,27 @@ mod tests {
             Some(O::RefusedUnrecorded)
         );
         assert_eq!(back.records[1].requests[0].result, outcome::OK);
+    }
+
+    /// Version 5 keeps an offered chunk's age; in older files that word was
+    /// reserved, and reads as 0 (a chunk's step 0 was the cycle that took
+    /// it, which is what age 0 replays).
+    #[test]
+    fn chunk_ages_are_kept_and_older_files_read_zero() {
+        let records: Vec<_> = (1..4).map(record).collect();
+        assert!(records.iter().all(|r| r.chunk_age != 0));
+        let path = tmp("v5");
+        write_dump(&path, &header(), &records, &[]).unwrap();
+        let back = read_dump(&path).unwrap();
+        let ages: Vec<_> = back.records.iter().map(|r| r.chunk_age).collect();
+        assert_eq!(ages, [1, 2, 3]);
+        let mut b = std::fs::read(&path).unwrap();
+        b[8..12].copy_from_slice(&4u32.to_le_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let back = read_dump(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert!(back.records.iter().all(|r| r.chunk_age == 0));
+        assert_eq!(back.records[2].periods, records[2].periods);
     }
 
     #[test]

@@ -137,6 +137,11 @@ pub struct CycleRecord {
     /// chunk schedule and command numbering by this much. Version 1 and 2
     /// files, whose controllers always advanced by one, read as 1.
     pub periods: u32,
+    /// With [`flags::CHUNK_OFFERED`]: how many control periods before this
+    /// cycle the planner read the state the chunk was planned from (its
+    /// step 0 is due at that state's period; 0 when the planner stepped in
+    /// the cycle before, as in lockstep). Files before version 5 read 0.
+    pub chunk_age: u32,
 }
 
 impl CycleRecord {
@@ -162,6 +167,7 @@ impl CycleRecord {
             state: RobotState::zeroed(),
             command: JointCommand::zeroed(),
             periods: 1,
+            chunk_age: 0,
         }
     }
 
@@ -251,6 +257,7 @@ mod testing {
         r.n_requests = 1;
         r.chunk_targets_m[15] = [0.5, 0.1];
         r.periods = 1 + (cycle % 3) as u32;
+        r.chunk_age = (cycle % 41) as u32;
         r
     }
 

@@ -455,13 +455,13 @@ impl Controller {
         bits
     }
 
-    /// Entries into RUN so far (the current RUN's number while in RUN).
     /// The controller's period clock (see the field): what a planner input
     /// is stamped with, so a chunk's age can be told when it arrives.
     pub fn period(&self) -> u64 {
         self.period
     }
 
+    /// Entries into RUN so far (the current RUN's number while in RUN).
     pub fn run_id(&self) -> u64 {
         self.run_id
     }

@@ -6,6 +6,7 @@
 #   TASK=insert-t SECONDS_PER_EPISODE=45 OUT=rob_it scripts/robustness.sh
 #   EPISODES=20 METHODS=dp scripts/robustness.sh   # the policy alone, quickly
 #   POLICY=models/weights/pusht_fewshot_dart_teacher.safetensors scripts/robustness.sh
+#   DYNAMICS=dyn_dr.safetensors METHODS=ndap scripts/robustness.sh   # another dynamics model for MPPI
 #
 # Each setting runs, on the same seeds (so the same initial states in every
 # row; only the physics differs), the shipped policy of the task (the
@@ -26,6 +27,7 @@ METHODS=${METHODS:-dp ndap}
 TASK=${TASK:-push-t}
 SECONDS_PER_EPISODE=${SECONDS_PER_EPISODE:-30}
 POLICY=${POLICY:-}     # another policy file than the task's shipped one
+DYNAMICS=${DYNAMICS:-} # another dynamics file than the config's
 OUT=${OUT:-robustness}
 NDAP=${NDAP:-${CARGO_TARGET_DIR:-target}/release/ndap}
 mkdir -p "$OUT"
@@ -42,7 +44,7 @@ run() {
         echo "== $name $method $*"
         # shellcheck disable=SC2086 # $region is two or three words
         "$NDAP" eval --task "$TASK" --method "$method" --episodes "$EPISODES" --seed "$SEED" \
-            $region ${POLICY:+--policy "$POLICY"} --seconds "$SECONDS_PER_EPISODE" --threads "$THREADS" \
+            $region ${POLICY:+--policy "$POLICY"} ${DYNAMICS:+--dynamics "$DYNAMICS"} --seconds "$SECONDS_PER_EPISODE" --threads "$THREADS" \
             --label "$name-$method" --json "$OUT/$name-$method.json" "$@" \
             >"$OUT/$name-$method.txt" 2>"$OUT/$name-$method.log"
         # The summary table and the per-bucket rows.

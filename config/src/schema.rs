@@ -497,6 +497,13 @@ pub struct MppiConfig {
     /// block, then pushed (models/src/mppi/primitives.rs). The best one
     /// replaces the plan only when it beats every perturbed plan.
     pub primitives: u32,
+    /// Steps at the start of the warm-started plan that a replan keeps as
+    /// they are, 0..=4 (0: off). With 1, a replan leaves alone the step the
+    /// servo loop executes while the replan runs and plans from the step
+    /// after it, so a chunk that arrives late (a live planner's latency,
+    /// below one period) changes no target mid-step. The price is one
+    /// period of reaction. docs/planner.md, "Late chunks".
+    pub committed_steps: u32,
     /// Seed of the sampling noise (each episode mixes in its own seed).
     pub seed: u64,
 }
@@ -518,6 +525,7 @@ impl Default for MppiConfig {
             weight_behind: 1.0,
             warm_start: true,
             primitives: 32,
+            committed_steps: 0,
             seed: 0,
         }
     }

@@ -167,6 +167,17 @@ impl Config {
         c.range("mppi.weight_smooth", m.weight_smooth, 0.0..=1000.0);
         c.range("mppi.weight_center", m.weight_center, 0.0..=10.0);
         c.range("mppi.weight_behind", m.weight_behind, 0.0..=1000.0);
+        c.range("mppi.committed_steps", m.committed_steps, 0..=4);
+        if m.committed_steps != 0 && m.committed_steps >= m.horizon_steps {
+            c.problem(
+                "mppi.committed_steps",
+                m.committed_steps,
+                format!(
+                    "must be below mppi.horizon_steps ({}): a replan needs steps of its own to plan",
+                    m.horizon_steps
+                ),
+            );
+        }
         if m.primitives != 0 && m.primitives >= m.samples {
             c.problem(
                 "mppi.primitives",

@@ -70,6 +70,14 @@ fn cross_field_rule_names_both_fields() {
     let msgs = invalid("[sim]\nrate_hz = 100\nservo_bandwidth_hz = 20.0\n");
     assert_eq!(msgs.len(), 1);
     assert!(msgs[0].contains("sim.servo_bandwidth_hz") && msgs[0].contains("sim.rate_hz"));
+    // A replan that committed its whole horizon would plan nothing.
+    let msgs = invalid("[mppi]\nhorizon_steps = 3\ncommitted_steps = 3\n");
+    assert_eq!(msgs.len(), 1, "{msgs:#?}");
+    assert!(msgs[0].contains("mppi.committed_steps") && msgs[0].contains("mppi.horizon_steps"));
+    assert_eq!(
+        invalid("[mppi]\ncommitted_steps = 5\n"),
+        vec!["mppi.committed_steps = 5: must be in 0..=4"]
+    );
 }
 
 #[test]

@@ -244,6 +244,9 @@ pub struct Shared {
     pub chunk: SeqReader<'static, ChunkMsg>,
     /// Time per planner step (all network evaluations, or one MPPI replan).
     pub planner_latency: SharedHistogram,
+    /// The stepping thread's CPU time in the same steps: latency minus
+    /// this is time the planner spent preempted or waiting for a CPU.
+    pub planner_cpu: SharedHistogram,
     pub planner_mode: AtomicU32,
     pub planner_switches: AtomicU64,
     pub planner_handoffs: AtomicU64,
@@ -329,6 +332,7 @@ impl Shared {
         s.wakeup_latency = self.wakeup.snapshot().summary();
         s.cycle_time = self.cycle.snapshot().summary();
         s.planner_latency = self.planner_latency.snapshot().summary();
+        s.planner_cpu_time = self.planner_cpu.snapshot().summary();
         s.mode = self.planner_mode.load(Ordering::Relaxed);
         s.mode_switches = self.planner_switches.load(Ordering::Relaxed);
         s.handoffs = self.planner_handoffs.load(Ordering::Relaxed);
@@ -381,6 +385,7 @@ pub fn leak_new() -> Handoff {
         planner_input,
         chunk,
         planner_latency: SharedHistogram::new(),
+        planner_cpu: SharedHistogram::new(),
         planner_mode: AtomicU32::new(0),
         planner_switches: AtomicU64::new(0),
         planner_handoffs: AtomicU64::new(0),

@@ -22,7 +22,7 @@ use std::sync::atomic::Ordering;
 use ndap_models::planner::{PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 use ndap_rt::clock::PeriodicClock;
 use ndap_rt::plan::{ActionChunk, TaskState};
-use ndap_rt::wire::monotonic_ns;
+use ndap_rt::wire::{monotonic_ns, thread_cpu_ns};
 
 use crate::handoff::{ChunkMsg, PlannerInput, SeqWriter, Shared};
 
@@ -252,18 +252,23 @@ impl PlannerEnd {
     /// publish the counters.
     pub fn period(&mut self, input: &PlannerInput, shared: &Shared) {
         let started = monotonic_ns();
+        let cpu_started = thread_cpu_ns();
         let step = self.driver.on_period(input);
         // `ndapctl stats --reset`: whoever holds this end writes the
-        // planner's histogram, so it starts it over (at its next period).
+        // planner's histograms, so it starts them over (at its next period).
         let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
         if resets != self.stats_resets {
             self.stats_resets = resets;
             shared.planner_latency.reset();
+            shared.planner_cpu.reset();
         }
         if step.is_some() {
             shared
                 .planner_latency
                 .record(monotonic_ns().saturating_sub(started));
+            shared
+                .planner_cpu
+                .record(thread_cpu_ns().saturating_sub(cpu_started));
         }
         if let Some(msg) = step.as_ref().and_then(Step::chunk) {
             self.chunk.write(msg);

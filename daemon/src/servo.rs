@@ -378,6 +378,7 @@ pub fn run(
             shared.cycle.reset();
             if inline_planner.is_some() {
                 shared.planner_latency.reset();
+                shared.planner_cpu.reset();
             }
             stats.reset(resets, done_ns);
         }

@@ -57,6 +57,7 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "wakeup_latency": latency_json(&s.wakeup_latency),
         "cycle_time": latency_json(&s.cycle_time),
         "planner_latency": latency_json(&s.planner_latency),
+        "planner_cpu_time": latency_json(&s.planner_cpu_time),
         "overruns": s.overruns,
         "missed_cycles": s.missed_cycles,
         "rejected_states": s.rejected_states,
@@ -151,6 +152,9 @@ pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
         row("wake-up latency", &s.wakeup_latency),
         row("cycle time", &s.cycle_time),
         row("planner latency", &s.planner_latency),
+        // The same steps on the planner thread's own clock: latency minus
+        // CPU time is time spent waiting for a CPU.
+        row("planner CPU time", &s.planner_cpu_time),
         format!(
             "loop rate {:.1} of {:.0} Hz; {} overruns, {} cycles skipped",
             s.achieved_rate_hz, s.configured_rate_hz, s.overruns, s.missed_cycles
@@ -170,6 +174,7 @@ pub fn stats_json(s: &StatusSnapshot) -> Value {
         "wakeup_latency": latency_json(&s.wakeup_latency),
         "cycle_time": latency_json(&s.cycle_time),
         "planner_latency": latency_json(&s.planner_latency),
+        "planner_cpu_time": latency_json(&s.planner_cpu_time),
         "overruns": s.overruns,
         "missed_cycles": s.missed_cycles,
     })

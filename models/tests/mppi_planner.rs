@@ -189,6 +189,37 @@ fn the_warm_start_shifts_the_previous_plan() {
 }
 
 #[test]
+fn a_committed_step_is_kept_exactly_and_the_rest_is_replanned() {
+    let start = [180.0, 190.0, TARGET[2], 60.0, 120.0];
+    for primitives in [0, 16] {
+        let c = MppiConfig {
+            committed_steps: 1,
+            primitives,
+            seed: 5,
+            ..cfg()
+        };
+        let mut m = mppi(&c);
+        let (s, _) = run(&mut m, start, &TARGET, 6);
+        let plan = m.plan().to_vec();
+        let next = m.replan(&s, &TARGET).unwrap().to_vec();
+        // The step the servo executes while this replan runs: the previous
+        // plan's second, bit for bit, in every sample and so in the plan.
+        assert_eq!(next[0], plan[1], "primitives {primitives}");
+        // The steps after it are planned, not only shifted.
+        assert!(
+            (1..next.len() - 1).any(|t| next[t] != plan[t + 1]),
+            "primitives {primitives}: the replan changed nothing"
+        );
+    }
+    // Without the setting the first step is replanned too.
+    let mut m = mppi(&MppiConfig { seed: 5, ..cfg() });
+    let (s, _) = run(&mut m, start, &TARGET, 6);
+    let plan = m.plan().to_vec();
+    let next = m.replan(&s, &TARGET).unwrap().to_vec();
+    assert_ne!(next[0], plan[1]);
+}
+
+#[test]
 fn a_nan_rollout_discards_the_replan_keeps_the_plan_and_counts() {
     let mut m = mppi(&cfg());
     // Block right of the pusher, target further right: the good pushes
@@ -319,6 +350,15 @@ fn bad_configs_are_refused_by_field() {
             },
             "mppi.primitives",
             "256",
+        ),
+        // A replan that commits to its whole horizon plans nothing.
+        (
+            MppiConfig {
+                committed_steps: 12,
+                ..cfg()
+            },
+            "mppi.committed_steps",
+            "12",
         ),
     ];
     for (c, field, value) in cases {

@@ -114,7 +114,8 @@ fn code_layouts() -> Vec<Layout> {
             servo_minor_faults,
             servo_major_faults,
             stats_resets,
-            stats_window_ns
+            stats_window_ns,
+            planner_cpu_time
         }),
         layout!(ControlResponse {
             abi_version,

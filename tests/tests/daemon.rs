@@ -137,7 +137,7 @@ fn goto_reaches_targets_without_reflex_gantry2() {
 
 // ------------------------------------------------------------ 2. status
 
-const STATUS_FIELDS: [&str; 26] = [
+const STATUS_FIELDS: [&str; 27] = [
     "state",
     "state_code",
     "mode",
@@ -148,6 +148,7 @@ const STATUS_FIELDS: [&str; 26] = [
     "wakeup_latency",
     "cycle_time",
     "planner_latency",
+    "planner_cpu_time",
     "overruns",
     "missed_cycles",
     "rejected_states",
@@ -1054,6 +1055,17 @@ fn start_runs_the_shipped_policy_and_stop_brakes() {
     });
     assert!(
         f64_field(&running["planner_latency"], "p50_us") > 0.0,
+        "{running}"
+    );
+    // The planner's CPU time is taken over the same steps as its latency
+    // (the two histograms are read one after the other, so a step can fall
+    // between them), and no step works longer than it lasts.
+    let stepped = u64_field(&running["planner_latency"], "count");
+    let timed = u64_field(&running["planner_cpu_time"], "count");
+    assert!(stepped.abs_diff(timed) <= 1, "{running}");
+    let cpu_p50 = f64_field(&running["planner_cpu_time"], "p50_us");
+    assert!(
+        cpu_p50 > 0.0 && cpu_p50 <= f64_field(&running["planner_latency"], "p99_us"),
         "{running}"
     );
     let moved = states.wait_for(MOTION_BOUND, "the pusher to move", |s| {

@@ -50,3 +50,28 @@ fn eval_task_insert_t_runs_the_insert_t_shipped_policy() {
         "{weights}"
     );
 }
+
+#[test]
+fn a_chunk_delay_of_a_whole_planner_period_is_refused_by_its_flag() {
+    let mut eval = Proc::spawn(
+        NDAP,
+        &[
+            "eval",
+            "--method",
+            "dp",
+            "--episodes",
+            "1",
+            "--seconds",
+            "1",
+            "--chunk-delay-ms",
+            "100",
+        ],
+    );
+    let status = eval.expect_exit(Duration::from_secs(120));
+    assert!(!status.success(), "a 100 ms delay at 10 Hz was accepted");
+    let err = eval.stderr();
+    assert!(
+        err.contains("--chunk-delay-ms 100") && err.contains("shorter than one planner period"),
+        "{err}"
+    );
+}

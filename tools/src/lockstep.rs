@@ -30,7 +30,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use ndap_daemon::controller::{Controller, Event};
-use ndap_daemon::handoff::{ChunkInbox, PlannerInput};
+use ndap_daemon::handoff::{ChunkInbox, ChunkMsg, PlannerInput};
 use ndap_daemon::planner_task::{PlanClock, PlannerDriver};
 
 /// Servo cycles allowed for the daemon to accept its first state and start
@@ -113,6 +113,11 @@ pub struct LockstepRig {
     /// End an episode the moment the block is inside the watched region
     /// (reach-R measurements: what happens after is not measured).
     stop_in_region: bool,
+    /// Servo cycles between a planner step and the controller taking its
+    /// chunk (0: at once, as ndapd's servo thread does in lockstep). Stands
+    /// in for a live planner's latency: the chunk keeps its schedule (it is
+    /// taken with that age), and the previous chunk runs meanwhile.
+    chunk_delay_cycles: u64,
     /// With [`Self::record_episodes`]: the controller's flight recorder.
     recorder: Option<Arc<FlightRecorder>>,
 }
@@ -124,6 +129,7 @@ impl LockstepRig {
             sim: Simulator::new(config)?,
             controller: Controller::new(config),
             stop_in_region: false,
+            chunk_delay_cycles: 0,
             recorder: None,
         })
     }
@@ -145,6 +151,12 @@ impl LockstepRig {
     /// End each episode when the block enters the watched region.
     pub fn set_stop_in_region(&mut self, stop: bool) {
         self.stop_in_region = stop;
+    }
+
+    /// Hand every chunk to the controller `cycles` servo cycles after the
+    /// planner step that made it (see the field).
+    pub fn set_chunk_delay_cycles(&mut self, cycles: u64) {
+        self.chunk_delay_cycles = cycles;
     }
 
     pub fn config(&self) -> &Config {
@@ -223,6 +235,9 @@ impl LockstepRig {
         let mut driver = PlannerDriver::new(planner).with_episode_seed(seed);
         let mut clock = PlanClock::new(self.config.servo_loop.rate_hz, self.config.planner.rate_hz);
         let mut inbox = ChunkInbox::default();
+        // With a chunk delay: the newest chunk and the cycle it is due
+        // (a newer one replaces it, as the daemon's seqlock would).
+        let mut late: Option<(u64, ChunkMsg)> = None;
         let mut refused = 0u64;
         let mut reflex = false;
         let mut time_to_success = None;
@@ -243,6 +258,11 @@ impl LockstepRig {
                 }
                 if let Some(step) = driver.on_period(&input) {
                     let outcome = match &step.result {
+                        Ok(Some(msg)) if self.chunk_delay_cycles > 0 => {
+                            let due = self.controller.counters().cycles + self.chunk_delay_cycles;
+                            late = Some((due, *msg));
+                            StepOutcome::NewChunk
+                        }
                         Ok(Some(msg)) => match inbox.take(msg, &mut self.controller) {
                             Some(Ok(())) => StepOutcome::NewChunk,
                             _ => {
@@ -272,6 +292,14 @@ impl LockstepRig {
                             driver.planner().recorded_target_m().unwrap_or(executed),
                         ));
                     }
+                }
+            }
+            if let Some((due, msg)) = late
+                && self.controller.counters().cycles >= due
+            {
+                late = None;
+                if !matches!(inbox.take(&msg, &mut self.controller), Some(Ok(()))) {
+                    refused += 1;
                 }
             }
             let cmd = self
@@ -379,6 +407,9 @@ pub struct EpisodeBatch<'a> {
     pub perturb: Option<&'a PerturbSpec>,
     /// Write each episode as an MCAP file (see [`McapEpisodes`]).
     pub mcap: Option<McapEpisodes<'a>>,
+    /// Hand each chunk over this many servo cycles after its planner step
+    /// (a live planner's latency; see [`LockstepRig::set_chunk_delay_cycles`]).
+    pub chunk_delay_cycles: u64,
 }
 
 impl<'a> EpisodeBatch<'a> {
@@ -398,6 +429,7 @@ impl<'a> EpisodeBatch<'a> {
             stop_in_region: false,
             perturb: None,
             mcap: None,
+            chunk_delay_cycles: 0,
         }
     }
 }
@@ -475,6 +507,7 @@ where
         stop_in_region,
         perturb,
         mcap,
+        chunk_delay_cycles,
     } = *batch;
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -492,6 +525,7 @@ where
                     }
                 };
                 rig.set_stop_in_region(stop_in_region);
+                rig.set_chunk_delay_cycles(chunk_delay_cycles);
                 if mcap.is_some() {
                     rig.record_episodes();
                 }

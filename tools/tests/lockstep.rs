@@ -98,6 +98,7 @@ fn perturbed_batch(
         stop_in_region: false,
         perturb: spec,
         mcap: None,
+        chunk_delay_cycles: 0,
     };
     run_parallel(
         &batch,
@@ -259,5 +260,47 @@ fn the_rig_and_the_daemons_lockstep_hand_off_give_the_same_commands() {
         "{} cycles, {chunks} chunks, {} mode switches: identical",
         rig_records.len(),
         r.mode_switches
+    );
+}
+
+#[test]
+fn a_chunk_delay_hands_each_chunk_over_late_with_its_age() {
+    let config = config(RobotProfile::Gantry2);
+    let run = |delay: u64| {
+        let mut rig = LockstepRig::new(&config).unwrap();
+        rig.set_chunk_delay_cycles(delay);
+        let rec = FlightRecorder::new(20_000);
+        rig.controller_mut().attach_recorder(rec.writer().unwrap());
+        let r = rig
+            .run_episode(1, init(), &mut Square { chunks: 0 }, false, None)
+            .unwrap();
+        assert!(!r.reflex_stop && r.completed_in_run, "delay {delay}");
+        rec.snapshot().values
+    };
+    let at_once = run(0);
+    let late = run(30);
+    let offered = |records: &[CycleRecord]| -> Vec<(u64, u32)> {
+        records
+            .iter()
+            .filter(|r| r.has(flags::CHUNK_OFFERED))
+            .map(|r| (r.cycle, r.chunk_age))
+            .collect()
+    };
+    let (a, b) = (offered(&at_once), offered(&late));
+    // Square plans a chunk every 8 planner ticks: 5 in 4 s.
+    assert!(a.len() >= 4, "{} chunks in 4 s", a.len());
+    assert_eq!(a.len(), b.len(), "every chunk still arrives");
+    for ((cycle_a, age_a), (cycle_b, age_b)) in a.iter().zip(&b) {
+        assert_eq!((*age_a, *age_b), (0, 30), "cycle {cycle_a}");
+        assert_eq!(*cycle_b, cycle_a + 30, "offered 30 cycles later");
+    }
+    // The previous chunk runs meanwhile, so the commands differ (a delay
+    // that changed nothing would measure nothing).
+    assert!(
+        at_once
+            .iter()
+            .zip(&late)
+            .any(|(x, y)| x.command != y.command),
+        "the delay changed no command"
     );
 }

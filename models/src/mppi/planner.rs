@@ -79,6 +79,9 @@ pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
     primitives: usize,
     /// One primitive's H targets, before the step bound.
     primitive_buf: Vec<[f32; ACTION_DIM]>,
+    /// `mppi.committed_steps`: leading steps of a warm-started plan that a
+    /// replan keeps (the step being executed while it runs).
+    committed_steps: usize,
     /// The plan: H pusher targets, mm.
     u: Vec<[f32; ACTION_DIM]>,
     u_saved: Vec<[f32; ACTION_DIM]>,
@@ -114,6 +117,15 @@ fn check_cfg(cfg: &MppiConfig, capacity: usize) -> Result<(), MppiError> {
     }
     if cfg.iterations == 0 {
         return bad("mppi.iterations", "must be at least 1".into());
+    }
+    if cfg.committed_steps != 0 && cfg.committed_steps >= cfg.horizon_steps {
+        return bad(
+            "mppi.committed_steps",
+            format!(
+                "{} must be below mppi.horizon_steps ({}): a replan needs steps of its own",
+                cfg.committed_steps, cfg.horizon_steps
+            ),
+        );
     }
     if cfg.primitives != 0 && cfg.primitives >= cfg.samples {
         return bad(
@@ -196,6 +208,7 @@ impl<D: BatchDynamics> Mppi<D> {
             warm_start: cfg.warm_start,
             primitives: cfg.primitives as usize,
             primitive_buf: vec![[0.0; ACTION_DIM]; h],
+            committed_steps: cfg.committed_steps as usize,
             u: vec![[0.0; ACTION_DIM]; h],
             u_saved: vec![[0.0; ACTION_DIM]; h],
             prev_action: None,
@@ -322,13 +335,17 @@ impl<D: BatchDynamics> Mppi<D> {
         let stale = self.prev_action.is_some_and(|p| {
             (p[0] - pusher[0]).hypot(p[1] - pusher[1]) > STALE_STEPS * self.max_step
         });
-        if self.warm_start && self.prev_action.is_some() && !stale {
+        // Only a warm-started plan is being executed: a cold start commits
+        // to nothing.
+        let committed = if self.warm_start && self.prev_action.is_some() && !stale {
             self.shift_plan();
+            self.committed_steps
         } else {
             self.u.fill(pusher);
             self.prev_action = Some(pusher);
             self.stats.cold_starts += 1;
-        }
+            0
+        };
         let anchor = self.prev_action.expect("set above");
         // The shifted plan was bounded relative to the old first action;
         // project it again in case the anchor moved (e.g. after a reset).
@@ -339,7 +356,7 @@ impl<D: BatchDynamics> Mppi<D> {
         }
         let cost = CostModel::new(target, self.weights);
         for i in 0..self.iterations {
-            if let Err(e) = self.iterate(state, anchor, &cost, i == 0) {
+            if let Err(e) = self.iterate(state, anchor, committed, &cost, i == 0) {
                 self.u.copy_from_slice(&self.u_saved);
                 self.prev_action = self.prev_saved;
                 self.stats.non_finite += 1;
@@ -350,11 +367,13 @@ impl<D: BatchDynamics> Mppi<D> {
         Ok(&self.u)
     }
 
-    /// One sample–rollout–update round.
+    /// One sample–rollout–update round. The first `committed` steps of
+    /// `u` are the same in every sample and are left as they are.
     fn iterate(
         &mut self,
         state: &[f32; STATE_DIM],
         anchor: [f32; 2],
+        committed: usize,
         cost: &CostModel,
         first: bool,
     ) -> Result<(), MppiError> {
@@ -363,17 +382,24 @@ impl<D: BatchDynamics> Mppi<D> {
         for t in 0..h {
             self.noise[t * k] = [0.0; 2];
         }
-        // Samples 1..=n are push primitives in the first iteration.
+        // The committed steps carry no noise, so every sample keeps them.
+        self.noise[..committed * k].fill([0.0; 2]);
+        // Samples 1..=n are push primitives in the first iteration; with
+        // committed steps, each starts where those end.
         let n_prim = if first { self.primitives } else { 0 };
         if n_prim > 0 {
             let block = [state[0], state[1], state[2]];
             let offset = 0.5 + 0.5 * self.gauss.sample().clamp(-1.0, 1.0);
+            let start = committed.checked_sub(1).map_or(anchor, |t| self.u[t]);
             for j in 1..=n_prim {
                 let p = primitives::draw(block, j - 1, n_prim, offset, &mut self.gauss);
-                p.targets(block, anchor, self.max_step, &mut self.primitive_buf);
-                let mut prev = anchor;
-                for t in 0..h {
-                    let a = bound(self.primitive_buf[t], prev, self.max_step);
+                p.targets(block, start, self.max_step, &mut self.primitive_buf);
+                for t in 0..committed {
+                    self.samples[t * k + j] = self.u[t];
+                }
+                let mut prev = start;
+                for t in committed..h {
+                    let a = bound(self.primitive_buf[t - committed], prev, self.max_step);
                     self.samples[t * k + j] = a;
                     prev = a;
                 }
@@ -459,7 +485,9 @@ impl<D: BatchDynamics> Mppi<D> {
             ess_den += self.weight[j] * self.weight[j];
             mean += self.weight[j] * self.cost[j];
         }
-        for t in 0..h {
+        // The committed steps are every sample's: their average is
+        // themselves, kept exact.
+        for t in committed..h {
             let mut acc = [0.0f32; 2];
             for j in 0..k {
                 let (w, a) = (self.weight[j], self.samples[t * k + j]);

@@ -7,8 +7,9 @@ use iceoryx2::prelude::ZeroCopySend;
 /// streams carry: a change between ndapctl and ndapd does not make every
 /// robot driver change too. Version 2 adds the refusal code, the
 /// rejected states by reason, the servo thread's allocation and page-fault
-/// counters and the statistics window (docs/wire.md).
-pub const CONTROL_ABI_VERSION: u32 = 2;
+/// counters and the statistics window; version 3 the planner's CPU time
+/// per step (docs/wire.md).
+pub const CONTROL_ABI_VERSION: u32 = 3;
 
 /// What a [`ControlRequest`] asks the daemon to do.
 pub mod control_op {
@@ -149,6 +150,11 @@ pub struct StatusSnapshot {
     /// how long the current window is, ns (the uptime until a reset).
     pub stats_resets: u64,
     pub stats_window_ns: u64,
+    /// The planner thread's own CPU time per step
+    /// (`CLOCK_THREAD_CPUTIME_ID`), beside `planner_latency`'s wall time
+    /// of the same steps: where the two differ, the planner was waiting
+    /// for the CPU, not working.
+    pub planner_cpu_time: LatencySummary,
 }
 
 /// Bits of [`StatusSnapshot::run_blockers`]: a precondition of RUN that the

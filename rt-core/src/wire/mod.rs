@@ -58,11 +58,22 @@ pub mod service {
 /// Reads CLOCK_MONOTONIC in nanoseconds: the timestamp every message carries.
 /// `clock_gettime` is a vDSO call: no syscall, no allocation.
 pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+/// CPU time the calling thread has run so far, ns
+/// (`CLOCK_THREAD_CPUTIME_ID`: a system call, no allocation, no I/O).
+/// Beside a wall-clock interval it tells working from waiting for the CPU.
+pub fn thread_cpu_ns() -> u64 {
+    clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
+}
+
+fn clock_ns(clock: libc::clockid_t) -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    unsafe { libc::clock_gettime(clock, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }

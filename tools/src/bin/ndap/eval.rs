@@ -42,6 +42,25 @@ pub struct EvalOptions<'a> {
     pub perturb: Option<PerturbSpec>,
     /// Write one MCAP per episode here (`<label>-seed<seed>.mcap`).
     pub record_mcap: Option<&'a Path>,
+    /// Hand each chunk to the controller this many ms after its planner
+    /// step (`--chunk-delay-ms`: a live planner's latency, in lockstep).
+    pub chunk_delay_ms: u32,
+}
+
+/// `--chunk-delay-ms` in servo cycles; refused unless shorter than one
+/// planner period (a later chunk would miss its own first step entirely).
+fn chunk_delay_cycles(config: &Config, ms: u32) -> Result<u64> {
+    let servo_hz = u64::from(config.servo_loop.rate_hz);
+    let cycles = u64::from(ms) * servo_hz / 1000;
+    let period = servo_hz / u64::from(config.planner.rate_hz.max(1));
+    if cycles >= period {
+        bail!(
+            "--chunk-delay-ms {ms}: valid delays are shorter than one planner period ({} ms at planner.rate_hz = {})",
+            1000 / config.planner.rate_hz.max(1),
+            config.planner.rate_hz
+        );
+    }
+    Ok(cycles)
 }
 
 /// One method's results: the JSON of `ndap eval --json` for one method, and
@@ -252,6 +271,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
             stop_in_region: o.stop_in_region,
             perturb: o.perturb.as_ref(),
             mcap,
+            chunk_delay_cycles: chunk_delay_cycles(&config, o.chunk_delay_ms)?,
         },
         || make().expect("loaded once already"),
         &|_, r: &EpisodeResult| {

@@ -315,6 +315,12 @@ enum Cmd {
         /// the planner's steps; open in Foxglove, docs/flight-recorder.md).
         #[arg(long)]
         record_mcap: Option<PathBuf>,
+        /// Hand each chunk to the controller this many ms after the planner
+        /// step that made it, as a live planner's latency does (the chunk
+        /// keeps its schedule; the previous one runs meanwhile). 0: at once,
+        /// as in ndapd's lockstep. Less than one planner period.
+        #[arg(long, default_value_t = 0)]
+        chunk_delay_ms: u32,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -498,6 +504,7 @@ fn main() {
             json,
             plot,
             record_mcap,
+            chunk_delay_ms,
             config,
             stop_in_region,
         } => (|| {
@@ -541,6 +548,7 @@ fn main() {
                 stop_in_region,
                 perturb,
                 record_mcap: record_mcap.as_deref(),
+                chunk_delay_ms,
             })
             .map(|_| ())
         })(),

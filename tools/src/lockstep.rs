@@ -258,6 +258,8 @@ impl LockstepRig {
                 }
                 if let Some(step) = driver.on_period(&input) {
                     let outcome = match &step.result {
+                        // Held for its delay; a refusal on delivery is
+                        // counted then (the step's record says it planned).
                         Ok(Some(msg)) if self.chunk_delay_cycles > 0 => {
                             let due = self.controller.counters().cycles + self.chunk_delay_cycles;
                             late = Some((due, *msg));

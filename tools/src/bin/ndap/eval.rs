@@ -93,6 +93,8 @@ extern "C" fn on_sigint(_: libc::c_int) {
 /// Every method of `o`, one after the other on the same seeds, then the
 /// combined table, the JSON and the figures.
 pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
+    // A bad flag is refused before any planner is loaded.
+    let chunk_delay = chunk_delay_cycles(&o.config, o.chunk_delay_ms)?;
     let mut runs = Vec::new();
     for &method in &o.methods {
         if INTERRUPTED.load(Ordering::SeqCst) {
@@ -101,7 +103,7 @@ pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
         if o.methods.len() > 1 {
             eprintln!("== {}", method.name());
         }
-        runs.push(eval_one(&o, method)?);
+        runs.push(eval_one(&o, method, chunk_delay)?);
     }
     let summaries: Vec<EvalSummary> = runs.iter().map(|r| r.summary.clone()).collect();
     print_summary(&summaries);
@@ -170,7 +172,7 @@ fn slug(label: &str) -> String {
         .collect()
 }
 
-fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
+fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay_cycles: u64) -> Result<MethodRun> {
     let mut config = o.config.clone();
     config.planner.method = method;
     let support = o.region == "support";
@@ -271,7 +273,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod) -> Result<MethodRun> {
             stop_in_region: o.stop_in_region,
             perturb: o.perturb.as_ref(),
             mcap,
-            chunk_delay_cycles: chunk_delay_cycles(&config, o.chunk_delay_ms)?,
+            chunk_delay_cycles,
         },
         || make().expect("loaded once already"),
         &|_, r: &EpisodeResult| {

@@ -434,6 +434,9 @@ pub struct PlannerConfig {
     /// rolled out on the dynamics model (`dynamics_weights`) and the one
     /// ending nearest the goal is executed. 1 runs the policy alone.
     pub policy_candidates: u32,
+    /// NDAP: planner ticks the block may stay outside the demonstrations'
+    /// state tube (and outside R) before MPPI takes back over, 1..=600.
+    pub fallback_ticks: u32,
 }
 
 impl PlannerConfig {
@@ -454,6 +457,7 @@ impl Default for PlannerConfig {
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,
             policy_candidates: 1,
+            fallback_ticks: 15,
         }
     }
 }

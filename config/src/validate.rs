@@ -153,6 +153,7 @@ impl Config {
         // loader checks that once the file is read.
         c.range("planner.policy_replan_steps", p.policy_replan_steps, 0..=64);
         c.range("planner.policy_candidates", p.policy_candidates, 1..=64);
+        c.range("planner.fallback_ticks", p.fallback_ticks, 1..=600);
 
         let m = &self.mppi;
         c.range("mppi.samples", m.samples, 8..=8192);

@@ -14,7 +14,7 @@ use ndap_models::dynamics::file::{DynamicsSpec, DynamicsWeights};
 use ndap_models::dynamics::runtime::DynamicsRuntime;
 use ndap_models::mppi::budget::{ReplanBudget, check_fits};
 use ndap_models::mppi::{Mppi, MppiPlanner, RegionGoal};
-use ndap_models::ndap::{DEFAULT_EXIT_TICKS, NdapPlanner, Premise};
+use ndap_models::ndap::{NdapPlanner, Premise};
 use ndap_models::planner::Planner;
 use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::planner::DiffusionPlanner;
@@ -244,7 +244,7 @@ pub fn load_planner_on(
                 policy,
                 mppi,
                 premise,
-                DEFAULT_EXIT_TICKS,
+                p.fallback_ticks,
             )))
         }
     }

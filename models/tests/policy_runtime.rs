@@ -2,7 +2,9 @@
 //! behaviour: when it replans, what it writes, and its error paths.
 
 use candle_core::{Device, Tensor};
-use ndap_models::obs::{OBS_DIM, TaskState, observation};
+use ndap_models::obs::{
+    OBS_DIM, ObsFrame, TaskState, action_from_frame, observation, observation_in,
+};
 use ndap_models::planner::{ActionChunk, PlanError, PlanInput, PlanOutcome, Planner};
 use ndap_models::policy::noise::GaussianRng;
 use ndap_models::policy::reference;
@@ -91,6 +93,18 @@ fn input(tick: u64, pusher: [f64; 2]) -> PlanInput {
     }
 }
 
+/// The sequence (mm, unnormalised) the policy samples with noise `seed`
+/// for a first window: `obs` repeated, as a planner's first tick has it.
+fn first_sequence(p: &TrainedPolicy, obs: &[f32; OBS_DIM], seed: u64) -> Vec<f32> {
+    let mut cond: Vec<f32> = obs.iter().chain(obs).copied().collect();
+    p.meta.normalizer.obs.normalize(&mut cond);
+    let mut rt = RuntimeSampler::new(p).unwrap();
+    let mut seq = vec![0.0; rt.sample_len()];
+    rt.sample(&cond, &mut GaussianRng::new(seed), &mut seq);
+    p.meta.normalizer.action.unnormalize(&mut seq);
+    seq
+}
+
 #[test]
 fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
     let p = policy();
@@ -119,12 +133,7 @@ fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
     // the first observation, unnormalised and in metres.
     let mut obs = [0.0f32; OBS_DIM];
     observation(&input(0, [0.1, 0.3]).state, &mut obs);
-    let mut cond: Vec<f32> = obs.iter().chain(&obs).copied().collect();
-    p.meta.normalizer.obs.normalize(&mut cond);
-    let mut rt = RuntimeSampler::new(&p).unwrap();
-    let mut seq = vec![0.0; rt.sample_len()];
-    rt.sample(&cond, &mut GaussianRng::new(5), &mut seq);
-    p.meta.normalizer.action.unnormalize(&mut seq);
+    let seq = first_sequence(&p, &obs, 5);
     for i in 0..8 {
         let want = [
             f64::from(seq[2 * (i + 1)]) * 1e-3,
@@ -150,6 +159,49 @@ fn the_planner_replans_every_action_horizon_and_writes_the_executed_slice() {
         planner.step(&input(0, [0.1, 0.3]), &mut again).unwrap(),
         PlanOutcome::NewChunk
     );
+}
+
+#[test]
+fn a_block_frame_policy_sees_from_the_block_and_writes_table_targets() {
+    let mut o = TrainOptions::tiny();
+    o.optim.length = TrainLength::Steps(5);
+    o.optim.batch_size = 16;
+    o.frame = ObsFrame::Block;
+    let p = train_dp(&o, &synthetic_demos(3, 20, 1), false).unwrap();
+    assert_eq!(p.meta.frame(), ObsFrame::Block);
+    let mut planner = DiffusionPlanner::new(&p, 5).unwrap();
+    let mut chunk = ActionChunk::default();
+    let at = input(0, [0.1, 0.3]);
+    planner.step(&at, &mut chunk).unwrap();
+
+    // What the network was given: the goal and the pusher from the block,
+    // so not the table observation; its targets come back through the
+    // newest block pose.
+    let mut obs = [0.0f32; OBS_DIM];
+    observation_in(ObsFrame::Block, &at.state, &mut obs);
+    let mut table = [0.0f32; OBS_DIM];
+    observation(&at.state, &mut table);
+    assert_ne!(obs, table);
+    let seq = first_sequence(&p, &obs, 5);
+    for i in 0..8 {
+        let a = [seq[2 * (i + 1)], seq[2 * (i + 1) + 1]];
+        let want = action_from_frame(ObsFrame::Block, &at.state, a);
+        for (got, want) in chunk.targets_m[i].iter().zip(want) {
+            assert!((got - f64::from(want) * 1e-3).abs() < 1e-9, "step {i}");
+        }
+    }
+
+    // The file keeps the frame: a reloaded policy plans the same chunk.
+    let path = std::env::temp_dir().join(format!(
+        "ndap-block-frame-{}.safetensors",
+        std::process::id()
+    ));
+    p.save(&path).unwrap();
+    let mut reloaded = DiffusionPlanner::load(&path, 5).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    let mut again = ActionChunk::default();
+    reloaded.step(&at, &mut again).unwrap();
+    assert_eq!(again, chunk);
 }
 
 #[test]

@@ -16,7 +16,7 @@ const N_EVAL: usize = 48;
 /// The demonstrator's executed slices (mm) for the windows
 /// `sample_windows` evaluates, one row of `n_action · 2` per window.
 fn true_slices(set: &TrajectorySet, h: Horizons) -> Vec<Vec<f32>> {
-    let w = Windows::new(set, h).unwrap();
+    let w = Windows::new(set, h, ndap_models::obs::ObsFrame::Table).unwrap();
     let n = N_EVAL.min(w.len());
     let (lo, hi) = (
         (h.n_obs_steps - 1) * 2,

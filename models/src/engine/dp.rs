@@ -98,8 +98,8 @@ pub fn train_dp_engine(
     opts.validate()?;
     data.meta.trainable_rate().map_err(PolicyError::Data)?;
     let started = Instant::now();
-    let normalizer = fit_normalizer(data);
-    let batches = Batches::new(data, opts.horizons, &normalizer)?;
+    let normalizer = fit_normalizer(data, opts.horizons, opts.frame)?;
+    let batches = Batches::new(data, opts.horizons, opts.frame, &normalizer)?;
     let o = &opts.optim;
     let windows = batches.windows.len();
     let steps = o.length.steps(windows, o.batch_size);

@@ -14,7 +14,9 @@
 //! rather than `t − 1` would make the executed slice one tick late.)
 
 use crate::data::{Trajectory, TrajectorySet};
-use crate::obs::{ACTION_DIM, OBS_DIM, STATE_DIM, TaskState, observation};
+use crate::obs::{
+    ACTION_DIM, OBS_DIM, ObsFrame, STATE_DIM, TaskState, action_to_frame, observation_in,
+};
 
 use super::PolicyError;
 use super::normalizer::{MinMaxNormalizer, PolicyNormalizer};
@@ -60,13 +62,13 @@ impl Horizons {
     }
 }
 
-/// The per-step observations of an episode (one per action).
-pub fn episode_observations(ep: &Trajectory) -> Vec<[f32; OBS_DIM]> {
+/// The per-step observations of an episode (one per action) in `frame`.
+pub fn episode_observations(ep: &Trajectory, frame: ObsFrame) -> Vec<[f32; OBS_DIM]> {
     ep.states[..ep.actions.len()]
         .iter()
         .map(|row: &[f32; STATE_DIM]| {
             let mut o = [0.0; OBS_DIM];
-            observation(&TaskState::from_row(row), &mut o);
+            observation_in(frame, &TaskState::from_row(row), &mut o);
             o
         })
         .collect()
@@ -74,44 +76,66 @@ pub fn episode_observations(ep: &Trajectory) -> Vec<[f32; OBS_DIM]> {
 
 /// Fits the normalisers over every step's observation and action (the
 /// states the windows can use: each episode's final state has no action).
-pub fn fit_normalizer(set: &TrajectorySet) -> PolicyNormalizer {
-    let obs: Vec<[f32; OBS_DIM]> = set.episodes.iter().flat_map(episode_observations).collect();
-    PolicyNormalizer {
-        obs: MinMaxNormalizer::fit(OBS_DIM, obs.iter().map(|o| &o[..])),
-        action: MinMaxNormalizer::fit(
+/// In the block frame an action's numbers depend on the window it is seen
+/// from, so the action range is taken over the windows' actions.
+pub fn fit_normalizer(
+    set: &TrajectorySet,
+    h: Horizons,
+    frame: ObsFrame,
+) -> Result<PolicyNormalizer, PolicyError> {
+    let obs: Vec<[f32; OBS_DIM]> = set
+        .episodes
+        .iter()
+        .flat_map(|e| episode_observations(e, frame))
+        .collect();
+    let obs = MinMaxNormalizer::fit(OBS_DIM, obs.iter().map(|o| &o[..]));
+    let action = match frame {
+        ObsFrame::Table => MinMaxNormalizer::fit(
             ACTION_DIM,
             set.episodes
                 .iter()
                 .flat_map(|e| e.actions.iter().map(|a| &a[..])),
         ),
-    }
+        ObsFrame::Block | ObsFrame::Pusher => {
+            let w = Windows::new(set, h, frame)?;
+            MinMaxNormalizer::fit(ACTION_DIM, w.actions.chunks_exact(ACTION_DIM))
+        }
+    };
+    Ok(PolicyNormalizer { obs, action })
 }
 
 /// Every window of a set, flattened row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Windows {
     pub horizons: Horizons,
+    /// The frame of the observations and actions.
+    pub frame: ObsFrame,
     /// `[len][n_obs_steps · OBS_DIM]`: the conditioning observations.
     pub cond: Vec<f32>,
     /// `[len][horizon · ACTION_DIM]`: the action sequence.
     pub actions: Vec<f32>,
     /// `(episode, current tick t)` of each window.
     pub origin: Vec<(usize, usize)>,
+    /// The state of each window's newest observation: what its actions
+    /// are seen from in the block and pusher frames.
+    pub seen_from: Vec<TaskState>,
 }
 
 impl Windows {
-    /// Raw (mm) windows of `set`. Errors if no episode is long enough for
-    /// one window (`horizon − (n_obs_steps − 1) − (n_action_steps − 1)`
-    /// actions, 8 with the defaults).
-    pub fn new(set: &TrajectorySet, h: Horizons) -> Result<Self, PolicyError> {
+    /// Raw (mm) windows of `set`, seen in `frame`. Errors if no episode is
+    /// long enough for one window (`horizon − (n_obs_steps − 1) −
+    /// (n_action_steps − 1)` actions, 8 with the defaults).
+    pub fn new(set: &TrajectorySet, h: Horizons, frame: ObsFrame) -> Result<Self, PolicyError> {
         if let Err((field, what)) = h.validate() {
             return Err(PolicyError::options(field, what));
         }
         let mut w = Windows {
             horizons: h,
+            frame,
             cond: Vec::new(),
             actions: Vec::new(),
             origin: Vec::new(),
+            seen_from: Vec::new(),
         };
         let pad_before = h.n_obs_steps as i64 - 1;
         let pad_after = h.n_action_steps as i64 - 1;
@@ -120,16 +144,20 @@ impl Windows {
             if l == 0 || ep.states.len() != ep.actions.len() + 1 {
                 continue;
             }
-            let obs = episode_observations(ep);
+            let obs = episode_observations(ep, frame);
             let clamp = |k: i64| k.clamp(0, l - 1) as usize;
             for start in -pad_before..=(l - h.horizon as i64 + pad_after) {
                 for j in 0..h.n_obs_steps as i64 {
                     w.cond.extend_from_slice(&obs[clamp(start + j)]);
                 }
+                let newest = clamp(start + pad_before);
+                let from = TaskState::from_row(&ep.states[newest]);
                 for j in 0..h.horizon as i64 {
-                    w.actions.extend_from_slice(&ep.actions[clamp(start + j)]);
+                    let a = action_to_frame(frame, &from, ep.actions[clamp(start + j)]);
+                    w.actions.extend_from_slice(&a);
                 }
                 w.origin.push((e, (start + pad_before) as usize));
+                w.seen_from.push(from);
             }
         }
         if w.origin.is_empty() {
@@ -214,7 +242,7 @@ mod tests {
         // 20 actions: starts −1 ..= 20 − 16 + 7 = 11, i.e. 13 windows; 5
         // actions: too short for one (needs 8); 8 actions: exactly one.
         let set = set_of(&[20, 5, 8]);
-        let w = Windows::new(&set, h).unwrap();
+        let w = Windows::new(&set, h, ObsFrame::Table).unwrap();
         assert_eq!(w.len(), 13 + 1);
         let pusher_x = |row: &[f32], k: usize| row[k * OBS_DIM + 18];
         let act_x = |row: &[f32]| -> Vec<f32> { row.chunks(2).map(|a| a[0]).collect() };
@@ -253,18 +281,62 @@ mod tests {
         assert_eq!(a[15], 207.0);
 
         assert!(matches!(
-            Windows::new(&set_of(&[3]), h),
+            Windows::new(&set_of(&[3]), h, ObsFrame::Table),
             Err(PolicyError::Data(_))
         ));
     }
 
     #[test]
+    fn windows_in_a_frame_hold_the_same_actions_seen_from_their_newest_state() {
+        // Blocks that turn and move along the episode, so every window has
+        // its own frame.
+        let mut set = set_of(&[20, 9]);
+        for ep in &mut set.episodes {
+            for (i, s) in ep.states.iter_mut().enumerate() {
+                s[0] += 3.0 * i as f32;
+                s[2] = 0.2 * i as f32 - 1.0;
+            }
+        }
+        let h = Horizons::default();
+        let table = Windows::new(&set, h, ObsFrame::Table).unwrap();
+        for frame in [ObsFrame::Block, ObsFrame::Pusher] {
+            let seen = Windows::new(&set, h, frame).unwrap();
+            assert_eq!(table.origin, seen.origin);
+            for i in 0..table.len() {
+                let (e, t) = seen.origin[i];
+                let ep = &set.episodes[e];
+                let newest = TaskState::from_row(&ep.states[t.min(ep.actions.len() - 1)]);
+                assert_eq!(seen.seen_from[i], newest);
+                for (a, b) in table
+                    .action_row(i)
+                    .chunks_exact(2)
+                    .zip(seen.action_row(i).chunks_exact(2))
+                {
+                    let back =
+                        crate::obs::action_from_frame(frame, &seen.seen_from[i], [b[0], b[1]]);
+                    assert!((back[0] - a[0]).abs() < 1e-3 && (back[1] - a[1]).abs() < 1e-3);
+                }
+            }
+            // The normaliser covers the frame's own numbers.
+            let n = fit_normalizer(&set, h, frame).unwrap();
+            let mut w = seen.clone();
+            w.normalize(&n);
+            let worst = w
+                .cond
+                .iter()
+                .chain(&w.actions)
+                .fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(worst <= 1.0 + 1e-5, "{frame:?}: a normalised value {worst}");
+        }
+    }
+
+    #[test]
     fn the_normaliser_is_fitted_on_observations_and_actions() {
         let set = set_of(&[20, 9]);
-        let n = fit_normalizer(&set);
+        let n = fit_normalizer(&set, Horizons::default(), ObsFrame::Table).unwrap();
         assert_eq!((n.action.min[0], n.action.max[0]), (0.0, 108.0));
         assert_eq!((n.obs.min[18], n.obs.max[18]), (0.0, 108.0));
-        let mut w = Windows::new(&set, Horizons::default()).unwrap();
+        let mut w = Windows::new(&set, Horizons::default(), ObsFrame::Table).unwrap();
         w.normalize(&n);
         assert!(
             w.cond

@@ -121,7 +121,12 @@ pub fn distill_rounds_on(
         ));
     }
     let schedule = teacher.meta.noise_schedule();
-    let mut batches = Batches::new(data, teacher.meta.horizons, &teacher.meta.normalizer)?;
+    let mut batches = Batches::new(
+        data,
+        teacher.meta.horizons,
+        teacher.meta.frame(),
+        &teacher.meta.normalizer,
+    )?;
     let mut record = DistillRecord {
         options: opts.clone(),
         teacher_sampler: start.clone(),
@@ -417,7 +422,7 @@ pub fn sample_windows(
     seed: u64,
 ) -> Result<Vec<f32>, PolicyError> {
     let m = &p.meta;
-    let mut w = super::dataset::Windows::new(data, m.horizons)?;
+    let mut w = super::dataset::Windows::new(data, m.horizons, m.frame())?;
     w.normalize(&m.normalizer);
     let n = n.min(w.len()).max(1);
     let idx: Vec<usize> = (0..n).map(|k| k * w.len() / n).collect();

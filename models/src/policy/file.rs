@@ -84,6 +84,12 @@ pub struct PolicyMeta {
 }
 
 impl PolicyMeta {
+    /// The frame the network sees and writes in (its training's; a
+    /// student's is its teacher's, an imported network's the table).
+    pub fn frame(&self) -> crate::obs::ObsFrame {
+        self.training.frame
+    }
+
     /// The first inconsistency, as (field path, why).
     pub fn validate(&self) -> Result<(), (String, String)> {
         let f = |field: &str, what: String| Err((field.to_string(), what));

@@ -24,7 +24,7 @@ use super::file::TrainedPolicy;
 use super::noise::GaussianRng;
 use super::sampler::RuntimeSampler;
 use crate::data::TrajectorySet;
-use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::obs::{ACTION_DIM, OBS_DIM, ObsFrame, action_from_frame};
 
 /// Error distribution of one predictor over every executed target of every
 /// window, mm.
@@ -88,7 +88,10 @@ pub fn open_loop_fit(
     seed: u64,
 ) -> Result<OpenLoopFit, PolicyError> {
     let h = policy.meta.horizons;
-    let raw = Windows::new(data, h)?;
+    // Errors and the trivial predictors are measured on the table; the
+    // network is conditioned in its own frame and its targets brought back.
+    let raw = Windows::new(data, h, ObsFrame::Table)?;
+    let seen = Windows::new(data, h, policy.meta.frame())?;
     let mut sampler = RuntimeSampler::new(policy)?;
     let norm = &policy.meta.normalizer;
     let mut rng = GaussianRng::new(seed);
@@ -103,7 +106,7 @@ pub fn open_loop_fit(
     let mut cv = Vec::with_capacity(raw.len() * n_exec);
     let mut per_window = Vec::with_capacity(raw.len());
     for i in 0..raw.len() {
-        cond.copy_from_slice(raw.cond_row(i));
+        cond.copy_from_slice(seen.cond_row(i));
         norm.obs.normalize(&mut cond);
         sampler.sample(&cond, &mut rng, &mut out);
         if out.iter().any(|v| !v.is_finite()) {
@@ -113,6 +116,10 @@ pub fn open_loop_fit(
             )));
         }
         norm.action.unnormalize(&mut out);
+        for a in out.chunks_exact_mut(ACTION_DIM) {
+            let t = action_from_frame(seen.frame, &seen.seen_from[i], [a[0], a[1]]);
+            a.copy_from_slice(&t);
+        }
         let want = raw.action_row(i);
         // The pusher is the observation's last two values (obs layout in
         // `crate::obs`): newest and previous observation.

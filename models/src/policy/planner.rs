@@ -21,13 +21,16 @@ use super::noise::GaussianRng;
 use super::normalizer::PolicyNormalizer;
 use super::sampler::RuntimeSampler;
 use super::select::{ChunkSelector, SelectStats};
-use crate::obs::{ACTION_DIM, OBS_DIM, action_to_m, observation};
+use crate::obs::{ACTION_DIM, OBS_DIM, ObsFrame, action_from_frame, action_to_m, observation_in};
 use crate::planner::{ActionChunk, PlanError, PlanInput, PlanMode, PlanOutcome, Planner};
 
 pub struct DiffusionPlanner {
     sampler: RuntimeSampler,
     normalizer: PolicyNormalizer,
     horizons: Horizons,
+    /// The frame the network sees and writes in; targets go back to the
+    /// table with the newest observation's block pose.
+    frame: ObsFrame,
     seed: u64,
     rng: GaussianRng,
     /// The last `n_obs` observations, oldest first (raw, mm).
@@ -82,6 +85,7 @@ impl DiffusionPlanner {
             actions: vec![0.0; sampler.sample_len()],
             sampler,
             horizons: h,
+            frame: policy.meta.frame(),
             seed,
             rng: GaussianRng::new(seed),
             planned_at: None,
@@ -178,7 +182,7 @@ impl Planner for DiffusionPlanner {
         let tick = input.tick;
         let restart = tick == 0 || self.planned_at.is_some_and(|p| tick < p);
         let mut obs = [0.0f32; OBS_DIM];
-        observation(&input.state, &mut obs);
+        observation_in(self.frame, &input.state, &mut obs);
         self.push_observation(&obs, restart);
         let due = match self.planned_at {
             None => true,
@@ -193,18 +197,26 @@ impl Planner for DiffusionPlanner {
         // One draw: sample, refuse NaN, back to mm. On an error `planned_at`
         // is left alone: the next tick tries again while the servo loop
         // keeps executing the previous chunk.
-        let (sampler, rng, normalizer, cond) = (
+        let (sampler, rng, normalizer, cond, frame) = (
             &mut self.sampler,
             &mut self.rng,
             &self.normalizer,
             &self.cond,
+            self.frame,
         );
+        let from = input.state;
         let mut draw = |seq: &mut [f32]| {
             sampler.sample(cond, rng, seq);
             if seq.iter().any(|v| !v.is_finite()) {
                 return Err(PlanError::NonFinite);
             }
             normalizer.action.unnormalize(seq);
+            if frame != ObsFrame::Table {
+                for a in seq.chunks_exact_mut(ACTION_DIM) {
+                    let t = action_from_frame(frame, &from, [a[0], a[1]]);
+                    a.copy_from_slice(&t);
+                }
+            }
             Ok(())
         };
         match &mut self.selector {

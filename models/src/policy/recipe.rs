@@ -10,7 +10,7 @@ use super::PolicyError;
 use super::dataset::Horizons;
 use super::schedule::{Parameterisation, SamplerSpec, ScheduleSpec};
 use crate::nn::unet::UnetConfig;
-use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::obs::{ACTION_DIM, OBS_DIM, ObsFrame};
 
 /// How long to train.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -114,6 +114,10 @@ pub struct TrainOptions {
     /// Steps of the DDIM sampler written into the file (DP: 8). The network
     /// can also be run by DDPM (`TrainedPolicy::with_sampler`).
     pub ddim_steps: usize,
+    /// The frame the network sees and writes in (`crate::obs::ObsFrame`);
+    /// distilled students run in their teacher's. Older files: the table.
+    #[serde(default)]
+    pub frame: ObsFrame,
 }
 
 impl Default for TrainOptions {
@@ -125,6 +129,7 @@ impl Default for TrainOptions {
             schedule: ScheduleSpec::default(),
             optim: OptimOptions::default(),
             ddim_steps: 8,
+            frame: ObsFrame::Table,
         }
     }
 }

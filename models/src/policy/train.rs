@@ -27,7 +27,7 @@ use super::normalizer::PolicyNormalizer;
 use super::reference::{CoefTensors, diffuse};
 use super::schedule::{NoiseSchedule, SamplerSpec};
 use crate::data::TrajectorySet;
-use crate::obs::{ACTION_DIM, OBS_DIM};
+use crate::obs::{ACTION_DIM, OBS_DIM, ObsFrame};
 use crate::progress::Progress;
 
 pub use super::recipe::{OptimOptions, TrainLength, TrainOptions, TrainSummary};
@@ -54,9 +54,10 @@ impl Batches {
     pub fn new(
         data: &TrajectorySet,
         h: Horizons,
+        frame: ObsFrame,
         n: &PolicyNormalizer,
     ) -> Result<Self, PolicyError> {
-        let mut windows = Windows::new(data, h)?;
+        let mut windows = Windows::new(data, h, frame)?;
         windows.normalize(n);
         let order = (0..windows.len()).collect();
         Ok(Self {
@@ -199,8 +200,8 @@ pub fn train_dp(
     opts.validate()?;
     data.meta.trainable_rate().map_err(PolicyError::Data)?;
     let started = Instant::now();
-    let normalizer = fit_normalizer(data);
-    let mut batches = Batches::new(data, opts.horizons, &normalizer)?;
+    let normalizer = fit_normalizer(data, opts.horizons, opts.frame)?;
+    let mut batches = Batches::new(data, opts.horizons, opts.frame, &normalizer)?;
     let schedule = NoiseSchedule::new(&opts.schedule);
     let o = &opts.optim;
     let steps = o.length.steps(batches.windows.len(), o.batch_size);

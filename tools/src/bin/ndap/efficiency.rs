@@ -48,6 +48,9 @@ pub struct EfficiencyArgs {
     /// does (`mirror`); R stays the hull of the n expert starts.
     #[arg(long, value_delimiter = ',', value_parser = ndap_models::augment::Augmentation::parse)]
     pub augment: Vec<ndap_models::augment::Augmentation>,
+    /// The policies' frame, as `ndap train dp --frame`.
+    #[arg(long, default_value = "table", value_parser = ndap_models::obs::ObsFrame::parse)]
+    pub frame: ndap_models::obs::ObsFrame,
     /// Sampler for the policies (default: the file's own, DDPM for a teacher).
     #[arg(long)]
     pub sampler: Option<ndap_daemon::planning::SamplerChoice>,
@@ -136,6 +139,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 demos: Some(n),
                 augment: o.augment.clone(),
                 practice: &[],
+                frame: o.frame,
                 engine: train::EngineArgs::default(),
             })
             .with_context(|| format!("training on {n} demonstrations"))?;

@@ -27,6 +27,7 @@ use clap::{Parser, Subcommand};
 use ndap_config::Config;
 use ndap_config::perturb::PerturbSpec;
 use ndap_models::augment::Augmentation;
+use ndap_models::obs::ObsFrame;
 use std::path::{Path, PathBuf};
 
 // The same allocator as ndapd, so `ndap bench loop` measures the servo loop
@@ -177,6 +178,12 @@ enum TrainCmd {
         /// separate with commas. R stays the expert's.
         #[arg(long, value_delimiter = ',')]
         practice: Vec<PathBuf>,
+        /// The frame the policy sees and writes in: `table` (the reference
+        /// Push-T's keypoints and targets) or `block` (the goal and the
+        /// pusher seen from the block, targets in the block's frame;
+        /// models/src/obs.rs).
+        #[arg(long, default_value = "table", value_parser = ObsFrame::parse)]
+        frame: ObsFrame,
         #[command(flatten)]
         engine: train::EngineArgs,
     },
@@ -412,6 +419,7 @@ fn main() {
             demos,
             augment,
             practice,
+            frame,
             engine,
         }) => train::dp(&train::DpArgs {
             data: &data,
@@ -428,6 +436,7 @@ fn main() {
             demos,
             augment,
             practice: &practice,
+            frame,
             engine,
         })
         .map(|_| ()),

@@ -122,6 +122,8 @@ pub struct DpArgs<'a> {
     /// Applied to the (possibly truncated) demonstrations and the practice
     /// before training.
     pub augment: Vec<Augmentation>,
+    /// The frame the policy sees and writes in.
+    pub frame: ndap_models::obs::ObsFrame,
     pub engine: EngineArgs,
 }
 
@@ -160,6 +162,7 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
         opts.unet.down_dims = d.clone();
     }
     opts.optim.seed = a.seed;
+    opts.frame = a.frame;
     // R stays the hull of the expert's own starts: the region the policy is
     // evaluated in does not grow with the augmentation. The tube (NDAP's
     // fallback test) covers every state trained on.
@@ -168,11 +171,12 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     let (set, practice) = add_practice(&set, a.practice)?;
     let set = augmented(&set, &a.augment).map_err(|e| anyhow::anyhow!("--augment: {e}"))?;
     println!(
-        "train dp: {} demos{}{}, {} steps of data, U-Net {:?} ({} parameters), {:?} at batch {}",
+        "train dp: {} demos{}{}, {} steps of data, {} frame, U-Net {:?} ({} parameters), {:?} at batch {}",
         n_expert,
         practice_note(&practice),
         augment_note(&a.augment, set.episodes.len()),
         set.total_actions(),
+        opts.frame.name(),
         opts.unet.down_dims,
         opts.unet.n_params(),
         opts.optim.length,

@@ -457,7 +457,9 @@ impl Default for PlannerConfig {
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,
             policy_candidates: 1,
-            fallback_ticks: 15,
+            // models/src/ndap/handoff.rs DEFAULT_EXIT_TICKS (docs/results.md,
+            // "Falling back sooner").
+            fallback_ticks: 5,
         }
     }
 }

@@ -384,3 +384,17 @@ fn load_premise_parts(
     let tube = StateTube::from_json(json).map_err(|e| err(format!("field `state_tube`: {e}")))?;
     Ok((region, Some(tube)))
 }
+
+#[cfg(test)]
+mod tests {
+    /// The config crate cannot name the models' constant; this keeps the
+    /// shipped `planner.fallback_ticks` and the hand-off rule's default one
+    /// number.
+    #[test]
+    fn the_configured_fallback_default_is_the_hand_off_rules() {
+        assert_eq!(
+            ndap_config::PlannerConfig::default().fallback_ticks,
+            ndap_models::ndap::DEFAULT_EXIT_TICKS
+        );
+    }
+}

@@ -154,6 +154,20 @@ impl StateTube {
     pub fn contains(&self, pose: &Pose2) -> bool {
         self.distance_mm(pose) <= self.margin_mm
     }
+
+    /// The margin that would hold `share` (0..=1) of `poses`: the
+    /// `share`-quantile of their distances to the nearest demo path
+    /// (scaled mm), for fitting a tube to where a policy is seen to
+    /// succeed. `None` without poses or with a share outside 0..=1.
+    pub fn margin_covering(&self, poses: &[Pose2], share: f64) -> Option<f64> {
+        if poses.is_empty() || !(0.0..=1.0).contains(&share) {
+            return None;
+        }
+        let mut d: Vec<f64> = poses.iter().map(|p| self.distance_mm(p)).collect();
+        d.sort_by(f64::total_cmp);
+        let i = ((share * d.len() as f64).ceil() as usize).clamp(1, d.len()) - 1;
+        Some(d[i])
+    }
 }
 
 /// Scaled distance between two `[x mm, y mm, θ rad]` poses.
@@ -192,6 +206,22 @@ mod tests {
 
     fn pose(x_mm: f64, y_mm: f64, deg: f64) -> Pose2 {
         Pose2::new(x_mm * 1e-3, y_mm * 1e-3, deg.to_radians())
+    }
+
+    #[test]
+    fn the_covering_margin_is_a_quantile_of_the_distances() {
+        let line = vec![pose(100.0, 100.0, 0.0), pose(300.0, 100.0, 0.0)];
+        let t = StateTube::from_paths(&[line], 0.0).unwrap();
+        // Poses 1, 2, …, 100 mm beside the line.
+        let poses: Vec<Pose2> = (1..=100)
+            .map(|k| pose(200.0, 100.0 + f64::from(k), 0.0))
+            .collect();
+        let m = |share| t.margin_covering(&poses, share).unwrap();
+        assert!((m(0.9) - 90.0).abs() < 1e-9);
+        assert!((m(1.0) - 100.0).abs() < 1e-9);
+        assert!((m(0.0) - 1.0).abs() < 1e-9);
+        assert_eq!(t.margin_covering(&[], 0.9), None);
+        assert_eq!(t.margin_covering(&poses, 1.5), None);
     }
 
     #[test]

@@ -168,3 +168,60 @@ fn practice_that_finishes_nothing_writes_nothing() {
     );
     assert!(!Path::new(&out_file).exists());
 }
+
+#[test]
+fn a_tube_fitted_to_episodes_is_just_wide_enough_for_them() {
+    let dir = Scratch::new("practice-margin");
+    let demos = dir.file("demos.safetensors");
+    write_set(&demos, 3, 7, "demos");
+    let policy = dir.file("dp.safetensors");
+    ok(&["train", "dp", "--data", &demos, "--out", &policy, "--tiny"]);
+    let tube = |from: &str, share: &str| {
+        ndap(&[
+            "train",
+            "tube",
+            "--policy",
+            &policy,
+            "--data",
+            &demos,
+            "--margin-from",
+            from,
+            "--margin-share",
+            share,
+        ])
+    };
+    // Episodes that retrace the demonstrations need no margin at all.
+    let same = dir.file("same.safetensors");
+    write_set(&same, 3, 7, PRACTICE_KIND);
+    let (success, out) = tube(&same, "1.0");
+    assert!(success, "{out}");
+    assert!(
+        out.contains("max 0.0 scaled mm") && out.contains("margin 0.0 mm"),
+        "{out}"
+    );
+    // Elsewhere on the table: a wider tube, the printed quantile.
+    let other = dir.file("other.safetensors");
+    write_set(&other, 4, 99, PRACTICE_KIND);
+    let (success, out) = tube(&other, "0.9");
+    assert!(success, "{out}");
+    let p90: f64 = out
+        .split("p90 ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no p90 in {out}"));
+    assert!(p90 > 1.0, "{out}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("wrote") && l.contains(&format!("margin {p90:.1} mm"))),
+        "{out}"
+    );
+    // Not practice, or a share outside 0..=1: refused, naming what.
+    let (success, out) = tube(&demos, "0.9");
+    assert!(
+        !success && out.contains("demos.safetensors") && out.contains("\"practice\""),
+        "{out}"
+    );
+    let (success, out) = tube(&other, "1.5");
+    assert!(!success && out.contains("--margin-share 1.5"), "{out}");
+}

@@ -224,6 +224,13 @@ enum TrainCmd {
         practice: Vec<PathBuf>,
         #[arg(long, default_value_t = train::DEFAULT_TUBE_MARGIN_MM)]
         margin_mm: f64,
+        /// Fit the margin instead: just wide enough to hold --margin-share
+        /// of the block states of these episodes (the policy's own
+        /// successes from its R, `ndap collect practice`).
+        #[arg(long, conflicts_with = "margin_mm")]
+        margin_from: Option<PathBuf>,
+        #[arg(long, default_value_t = train::DEFAULT_MARGIN_SHARE, requires = "margin_from")]
+        margin_share: f64,
     },
     /// Progressive distillation of a teacher to 2 and 1 network evaluations.
     Distill {
@@ -445,11 +452,19 @@ fn main() {
             data,
             practice,
             margin_mm,
+            margin_from,
+            margin_share,
         }) => train::tube(&train::TubeArgs {
             policy: &policy,
             data: &data,
             practice: &practice,
-            margin_mm,
+            margin: match margin_from {
+                Some(path) => train::TubeMargin::Fit {
+                    episodes: path,
+                    share: margin_share,
+                },
+                None => train::TubeMargin::Mm(margin_mm),
+            },
         }),
         Cmd::Train(TrainCmd::Dynamics {
             data,

@@ -314,8 +314,26 @@ pub struct TubeArgs<'a> {
     pub policy: &'a Path,
     pub data: &'a Path,
     pub practice: &'a [std::path::PathBuf],
-    pub margin_mm: f64,
+    pub margin: TubeMargin,
 }
+
+/// How wide `ndap train tube` makes the tube.
+pub enum TubeMargin {
+    /// This many scaled mm.
+    Mm(f64),
+    /// The `share`-quantile of the distances of `episodes`' block states
+    /// to the demonstrations' paths.
+    Fit {
+        episodes: std::path::PathBuf,
+        share: f64,
+    },
+}
+
+/// `--margin-share`'s default: the tube holds 99 % of the block states of
+/// the policy's own successful episodes (docs/results.md, "Falling back
+/// sooner": on push-t this gives the hand-set margin's success, on
+/// insert-t too narrow a tube).
+pub const DEFAULT_MARGIN_SHARE: f64 = 0.99;
 
 /// `ndap train tube`: stores the state tube of the demonstrations a policy
 /// was trained on in its file (for files trained before the tube existed).
@@ -323,18 +341,57 @@ pub struct TubeArgs<'a> {
 pub fn tube(a: &TubeArgs) -> Result<()> {
     let mut policy = TrainedPolicy::load(a.policy)?;
     let set = policy_training_set(&policy, a.policy, a.data, a.practice)?;
-    let tube = StateTube::from_demos(&set, a.margin_mm)?;
+    let margin_mm = match &a.margin {
+        TubeMargin::Mm(mm) => *mm,
+        TubeMargin::Fit { episodes, share } => fitted_margin(&set, episodes, *share)?,
+    };
+    let tube = StateTube::from_demos(&set, margin_mm)?;
     policy.meta.state_tube = Some(serde_json::to_string(&tube)?);
     policy.save(a.policy)?;
     println!(
-        "wrote {}: state tube of {} demos{} ({} poses), margin {} mm",
+        "wrote {}: state tube of {} demos{} ({} poses), margin {:.1} mm",
         a.policy.display(),
         policy.meta.n_demos,
         augment_note(&policy.meta.augmentation, set.episodes.len()),
         tube.len(),
-        a.margin_mm
+        margin_mm
     );
     Ok(())
+}
+
+/// The margin holding `share` of the block states of `episodes` (a
+/// practice file), with the distances' spread printed.
+fn fitted_margin(set: &TrajectorySet, episodes: &Path, share: f64) -> Result<f64> {
+    if !(0.0..=1.0).contains(&share) {
+        bail!("--margin-share {share}: must be in 0..=1");
+    }
+    let run = load_set(episodes, PRACTICE_KIND)?;
+    let core = StateTube::from_demos(set, 0.0)?;
+    let poses: Vec<_> = run
+        .episodes
+        .iter()
+        .flat_map(|e| e.states.iter().map(|s| TaskState::from_row(s).block))
+        .collect();
+    let q = |p: f64| core.margin_covering(&poses, p).unwrap_or(f64::NAN);
+    println!(
+        "{}: {} block states of {} episodes; distance to the demonstrations' paths p50 {:.1}, p90 {:.1}, p95 {:.1}, p99 {:.1}, max {:.1} scaled mm",
+        episodes.display(),
+        poses.len(),
+        run.episodes.len(),
+        q(0.5),
+        q(0.9),
+        q(0.95),
+        q(0.99),
+        q(1.0)
+    );
+    let m = q(share);
+    if !(0.0..=200.0).contains(&m) {
+        bail!(
+            "{}: the fitted margin {m:.1} mm is outside 0..=200 (are these the policy's episodes?)",
+            episodes.display()
+        );
+    }
+    Ok(m)
 }
 
 pub struct DistillArgs<'a> {

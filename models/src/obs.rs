@@ -39,12 +39,14 @@ pub fn observation(state: &TaskState, out: &mut [f32; OBS_DIM]) {
 
 /// The frame a policy sees the world and writes its targets in.
 ///
-/// Both hold the same information; they differ in what a network has to
-/// learn. In the table frame a push against a block turned by 20° looks
-/// nothing like the same push against an unturned one; in the block frame
-/// it is the same numbers, so ten demonstrations teach one contact skill
-/// instead of ten. The goal is fixed on the table, so the goal seen from
-/// the block still says where the block is.
+/// All three hold the same information; they differ in what a network has
+/// to learn. The idea of the block frame: in the table frame a push against
+/// a block turned by 20° looks nothing like the same push against an
+/// unturned one, in the block frame it is the same numbers (the goal is
+/// fixed on the table, so the goal seen from the block still says where
+/// the block is). Measured on the few-shot push-t data, neither other
+/// frame fits or succeeds better than the table's (docs/results.md, "Other
+/// frames for the policy"), which stays the default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ObsFrame {

@@ -155,16 +155,30 @@ impl StateTube {
         self.distance_mm(pose) <= self.margin_mm
     }
 
-    /// The margin that would hold `share` (0..=1) of `poses`: the
-    /// `share`-quantile of their distances to the nearest demo path
-    /// (scaled mm), for fitting a tube to where a policy is seen to
-    /// succeed. `None` without poses or with a share outside 0..=1.
-    pub fn margin_covering(&self, poses: &[Pose2], share: f64) -> Option<f64> {
-        if poses.is_empty() || !(0.0..=1.0).contains(&share) {
+    /// The distances of `poses` to the nearest demo path (scaled mm), for
+    /// fitting a tube to where a policy is seen to succeed: each quantile
+    /// of [`TubeDistances`] is the margin that would hold that share.
+    pub fn distances_of(&self, poses: &[Pose2]) -> TubeDistances {
+        let mut sorted: Vec<f64> = poses.iter().map(|p| self.distance_mm(p)).collect();
+        sorted.sort_by(f64::total_cmp);
+        TubeDistances { sorted }
+    }
+}
+
+/// Distances to a tube's paths, sorted (see [`StateTube::distances_of`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TubeDistances {
+    sorted: Vec<f64>,
+}
+
+impl TubeDistances {
+    /// The smallest margin holding `share` (0..=1) of the poses; `None`
+    /// without poses or with a share outside 0..=1.
+    pub fn quantile(&self, share: f64) -> Option<f64> {
+        let d = &self.sorted;
+        if d.is_empty() || !(0.0..=1.0).contains(&share) {
             return None;
         }
-        let mut d: Vec<f64> = poses.iter().map(|p| self.distance_mm(p)).collect();
-        d.sort_by(f64::total_cmp);
         let i = ((share * d.len() as f64).ceil() as usize).clamp(1, d.len()) - 1;
         Some(d[i])
     }
@@ -216,12 +230,13 @@ mod tests {
         let poses: Vec<Pose2> = (1..=100)
             .map(|k| pose(200.0, 100.0 + f64::from(k), 0.0))
             .collect();
-        let m = |share| t.margin_covering(&poses, share).unwrap();
+        let d = t.distances_of(&poses);
+        let m = |share| d.quantile(share).unwrap();
         assert!((m(0.9) - 90.0).abs() < 1e-9);
         assert!((m(1.0) - 100.0).abs() < 1e-9);
         assert!((m(0.0) - 1.0).abs() < 1e-9);
-        assert_eq!(t.margin_covering(&[], 0.9), None);
-        assert_eq!(t.margin_covering(&poses, 1.5), None);
+        assert_eq!(t.distances_of(&[]).quantile(0.9), None);
+        assert_eq!(d.quantile(1.5), None);
     }
 
     #[test]

@@ -22,9 +22,10 @@ use crate::planner::{HandoffCounts, PlanMode};
 
 /// Default allowed time outside the tube: 5 ticks, 0.5 s at 10 Hz, the
 /// default of `planner.fallback_ticks` (config/src/schema.rs; a daemon test
-/// keeps the two equal). With the shipped policies' tubes (10 mm on push-t,
-/// 30 on insert-t) this recovers a knocked-away block soonest without taking good pushes from
-/// the policy: docs/results.md, "Falling back sooner".
+/// keeps the two equal). With the shipped policies' tubes (10 mm on
+/// push-t, 30 on insert-t) this recovers a knocked-away block soonest
+/// without taking good pushes from the policy: docs/results.md, "Falling
+/// back sooner".
 pub const DEFAULT_EXIT_TICKS: u32 = 5;
 
 /// Where the block is this tick, as the rule needs it.

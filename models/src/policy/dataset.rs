@@ -76,8 +76,8 @@ pub fn episode_observations(ep: &Trajectory, frame: ObsFrame) -> Vec<[f32; OBS_D
 
 /// Fits the normalisers over every step's observation and action (the
 /// states the windows can use: each episode's final state has no action).
-/// In the block frame an action's numbers depend on the window it is seen
-/// from, so the action range is taken over the windows' actions.
+/// In the block and pusher frames an action's numbers depend on the window
+/// it is seen from, so the action range is taken over the windows' actions.
 pub fn fit_normalizer(
     set: &TrajectorySet,
     h: Horizons,

@@ -29,7 +29,7 @@ pub struct DiffusionPlanner {
     normalizer: PolicyNormalizer,
     horizons: Horizons,
     /// The frame the network sees and writes in; targets go back to the
-    /// table with the newest observation's block pose.
+    /// table from the newest observed state.
     frame: ObsFrame,
     seed: u64,
     rng: GaussianRng,

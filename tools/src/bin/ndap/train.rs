@@ -372,7 +372,8 @@ fn fitted_margin(set: &TrajectorySet, episodes: &Path, share: f64) -> Result<f64
         .iter()
         .flat_map(|e| e.states.iter().map(|s| TaskState::from_row(s).block))
         .collect();
-    let q = |p: f64| core.margin_covering(&poses, p).unwrap_or(f64::NAN);
+    let distances = core.distances_of(&poses);
+    let q = |p: f64| distances.quantile(p).unwrap_or(f64::NAN);
     println!(
         "{}: {} block states of {} episodes; distance to the demonstrations' paths p50 {:.1}, p90 {:.1}, p95 {:.1}, p99 {:.1}, max {:.1} scaled mm",
         episodes.display(),

@@ -668,8 +668,13 @@ proptest! {
         let r = lim.enforce(&mut q_cmd, &mut dq_cmd);
         for i in 0..n {
             let bit = 1u8 << i;
-            let inside = q_in[i] >= lim.q_lo()[i].min(last_q[i])
-                && q_in[i] <= lim.q_hi()[i].max(last_q[i]);
+            // The allowed box as `enforce` documents it: widened to a
+            // re-synced `last` in the margin zone, plus POSITION_TOLERANCE,
+            // never past the hardware limits.
+            let inside = q_in[i]
+                >= (lim.q_lo()[i].min(last_q[i]) - POSITION_TOLERANCE).max(hw.q_min[i])
+                && q_in[i]
+                    <= (lim.q_hi()[i].max(last_q[i]) + POSITION_TOLERANCE).min(hw.q_max[i]);
             let slow = (q_in[i] - last_q[i]).abs() <= hw.dq_max[i] * DT
                 && dq_in[i].abs() <= hw.dq_max[i];
             if q_in[i].is_finite() && inside && slow {
@@ -682,11 +687,15 @@ proptest! {
             prop_assert!(q_cmd[i] >= hw.q_min[i] && q_cmd[i] <= hw.q_max[i]);
             prop_assert!((q_cmd[i] - last_q[i]).abs() <= hw.dq_max[i] * DT * (1.0 + 1e-12));
             prop_assert!(dq_cmd[i].abs() <= hw.dq_max[i]);
-            // Never further out of the box than the previous command.
+            // Never further out of the box than the previous command, up
+            // to the tolerance an untouched command may use.
             let out = |x: f64| (lim.q_lo()[i] - x).max(x - lim.q_hi()[i]).max(0.0);
             prop_assert!(out(q_cmd[i]) <= out(last_q[i]).max(out(q_in[i])) + 1e-15);
             if q_in[i].is_finite() {
-                prop_assert!(out(q_cmd[i]) <= out(last_q[i]) + 1e-15 || out(q_cmd[i]) == 0.0);
+                prop_assert!(
+                    out(q_cmd[i]) <= out(last_q[i]) + POSITION_TOLERANCE + 1e-15
+                        || out(q_cmd[i]) == 0.0
+                );
             }
         }
         for i in n..MAX_DOF {

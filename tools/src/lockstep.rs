@@ -16,7 +16,7 @@ use ndap_config::Config;
 use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_models::data::Trajectory;
 use ndap_models::obs::action_from_m;
-use ndap_models::planner::Planner;
+use ndap_models::planner::{PlanMode, Planner};
 use ndap_models::region::SupportRegion;
 use ndap_rt::plan::TaskState;
 use ndap_rt::recorder::{CycleRecord, Dump, FlightRecorder};
@@ -31,7 +31,7 @@ use std::sync::Arc;
 
 use ndap_daemon::controller::{Controller, Event};
 use ndap_daemon::handoff::{ChunkInbox, ChunkMsg, PlannerInput};
-use ndap_daemon::planner_task::{PlanClock, PlannerDriver};
+use ndap_daemon::planner_task::{PlanClock, PlannerDriver, mppi_lead_periods};
 
 /// Servo cycles allowed for the daemon to accept its first state and start
 /// RUN after a reset.
@@ -104,6 +104,35 @@ pub struct EpisodeRecording {
 /// cycles before RUN and the episode's last cycle).
 const RECORDING_SLACK_CYCLES: usize = START_CYCLES as usize + 100;
 
+/// Servo cycles between a planner step and the controller taking its
+/// chunk, by the mode that made it: a live ndapd's MPPI replan takes
+/// 10–25 ms, its policy step about 1 ms, so one delay for both would
+/// overstate the policy's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ChunkDelay {
+    pub mppi_cycles: u64,
+    pub policy_cycles: u64,
+}
+
+impl ChunkDelay {
+    /// The same delay for every chunk.
+    pub fn uniform(cycles: u64) -> Self {
+        Self {
+            mppi_cycles: cycles,
+            policy_cycles: cycles,
+        }
+    }
+
+    /// The delay of a chunk made in `mode` (a scripted planner's counts as
+    /// the policy's).
+    pub fn of(&self, mode: PlanMode) -> u64 {
+        match mode {
+            PlanMode::Mppi => self.mppi_cycles,
+            PlanMode::Policy | PlanMode::Scripted => self.policy_cycles,
+        }
+    }
+}
+
 /// A simulator and a controller that run episodes back to back, as the two
 /// processes would across `ndap-sim` resets.
 pub struct LockstepRig {
@@ -117,7 +146,7 @@ pub struct LockstepRig {
     /// chunk (0: at once, as ndapd's servo thread does in lockstep). Stands
     /// in for a live planner's latency: the chunk keeps its schedule (it is
     /// taken with that age), and the previous chunk runs meanwhile.
-    chunk_delay_cycles: u64,
+    chunk_delay: ChunkDelay,
     /// With [`Self::record_episodes`]: the controller's flight recorder.
     recorder: Option<Arc<FlightRecorder>>,
 }
@@ -129,7 +158,7 @@ impl LockstepRig {
             sim: Simulator::new(config)?,
             controller: Controller::new(config),
             stop_in_region: false,
-            chunk_delay_cycles: 0,
+            chunk_delay: ChunkDelay::default(),
             recorder: None,
         })
     }
@@ -153,10 +182,10 @@ impl LockstepRig {
         self.stop_in_region = stop;
     }
 
-    /// Hand every chunk to the controller `cycles` servo cycles after the
-    /// planner step that made it (see the field).
-    pub fn set_chunk_delay_cycles(&mut self, cycles: u64) {
-        self.chunk_delay_cycles = cycles;
+    /// Hand every chunk to the controller this long after the planner step
+    /// that made it (see the field).
+    pub fn set_chunk_delay(&mut self, delay: ChunkDelay) {
+        self.chunk_delay = delay;
     }
 
     pub fn config(&self) -> &Config {
@@ -232,7 +261,9 @@ impl LockstepRig {
         // thread steps it in lockstep: the same driver (RUN bookkeeping,
         // ticks, mode switches, chunk numbers), the same clock, the same
         // inbox (a chunk is taken once, and only for its RUN).
-        let mut driver = PlannerDriver::new(planner).with_episode_seed(seed);
+        let mut driver = PlannerDriver::new(planner)
+            .with_episode_seed(seed)
+            .with_mppi_lead(mppi_lead_periods(&self.config));
         let mut clock = PlanClock::new(self.config.servo_loop.rate_hz, self.config.planner.rate_hz);
         let mut inbox = ChunkInbox::default();
         // With a chunk delay: the newest chunk and the cycle it is due
@@ -260,8 +291,9 @@ impl LockstepRig {
                     let outcome = match &step.result {
                         // Held for its delay; a refusal on delivery is
                         // counted then (the step's record says it planned).
-                        Ok(Some(msg)) if self.chunk_delay_cycles > 0 => {
-                            let due = self.controller.counters().cycles + self.chunk_delay_cycles;
+                        Ok(Some(msg)) if self.chunk_delay.of(step.mode) > 0 => {
+                            let due =
+                                self.controller.counters().cycles + self.chunk_delay.of(step.mode);
                             late = Some((due, *msg));
                             StepOutcome::NewChunk
                         }
@@ -409,9 +441,9 @@ pub struct EpisodeBatch<'a> {
     pub perturb: Option<&'a PerturbSpec>,
     /// Write each episode as an MCAP file (see [`McapEpisodes`]).
     pub mcap: Option<McapEpisodes<'a>>,
-    /// Hand each chunk over this many servo cycles after its planner step
-    /// (a live planner's latency; see [`LockstepRig::set_chunk_delay_cycles`]).
-    pub chunk_delay_cycles: u64,
+    /// Hand each chunk over this long after its planner step (a live
+    /// planner's latency; see [`LockstepRig::set_chunk_delay`]).
+    pub chunk_delay: ChunkDelay,
 }
 
 impl<'a> EpisodeBatch<'a> {
@@ -431,7 +463,7 @@ impl<'a> EpisodeBatch<'a> {
             stop_in_region: false,
             perturb: None,
             mcap: None,
-            chunk_delay_cycles: 0,
+            chunk_delay: ChunkDelay::default(),
         }
     }
 }
@@ -509,7 +541,7 @@ where
         stop_in_region,
         perturb,
         mcap,
-        chunk_delay_cycles,
+        chunk_delay,
     } = *batch;
     use std::sync::Mutex;
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -527,7 +559,7 @@ where
                     }
                 };
                 rig.set_stop_in_region(stop_in_region);
-                rig.set_chunk_delay_cycles(chunk_delay_cycles);
+                rig.set_chunk_delay(chunk_delay);
                 if mcap.is_some() {
                     rig.record_episodes();
                 }

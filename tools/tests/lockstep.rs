@@ -5,12 +5,14 @@
 
 mod common;
 
-use common::Square;
+use common::{AsMppi, Square};
 use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_config::{Config, PlannerMethod, RobotProfile};
 use ndap_daemon::controller::Controller;
 use ndap_daemon::handoff::{self, ChunkInbox, PlannerInput};
-use ndap_daemon::planner_task::{PlanClock, PlannerCounters, PlannerDriver, PlannerEnd};
+use ndap_daemon::planner_task::{
+    PlanClock, PlannerCounters, PlannerDriver, PlannerEnd, mppi_lead_periods,
+};
 use ndap_daemon::planning::load_planner;
 use ndap_daemon::servo;
 use ndap_models::obs::action_to_m;
@@ -21,7 +23,7 @@ use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
 use ndap_sim::Simulator;
 use ndap_sim::episode::{InitialState, sample_initial_state};
-use ndap_tools::lockstep::{EpisodeBatch, LockstepRig, run_parallel};
+use ndap_tools::lockstep::{ChunkDelay, EpisodeBatch, LockstepRig, run_parallel};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 fn config(profile: RobotProfile) -> Config {
@@ -98,7 +100,7 @@ fn perturbed_batch(
         stop_in_region: false,
         perturb: spec,
         mcap: None,
-        chunk_delay_cycles: 0,
+        chunk_delay: ChunkDelay::default(),
     };
     run_parallel(
         &batch,
@@ -263,29 +265,75 @@ fn the_rig_and_the_daemons_lockstep_hand_off_give_the_same_commands() {
     );
 }
 
+/// The chunks a recording shows offered: (cycle, age).
+fn offered(records: &[CycleRecord]) -> Vec<(u64, u32)> {
+    records
+        .iter()
+        .filter(|r| r.has(flags::CHUNK_OFFERED))
+        .map(|r| (r.cycle, r.chunk_age))
+        .collect()
+}
+
+/// One 4 s episode of `planner` with `delay` on `config`: its cycles.
+fn delayed_run(config: &Config, planner: &mut dyn Planner, delay: ChunkDelay) -> Vec<CycleRecord> {
+    let mut rig = LockstepRig::new(config).unwrap();
+    rig.set_chunk_delay(delay);
+    let rec = FlightRecorder::new(20_000);
+    rig.controller_mut().attach_recorder(rec.writer().unwrap());
+    let r = rig.run_episode(1, init(), planner, false, None).unwrap();
+    assert!(!r.reflex_stop && r.completed_in_run, "{delay:?}");
+    rec.snapshot().values
+}
+
+#[test]
+fn a_per_mode_delay_and_the_mppi_lead_touch_mppi_chunks_only() {
+    let mut config = config(RobotProfile::Gantry2);
+    let mppi_late = ChunkDelay {
+        mppi_cycles: 30,
+        policy_cycles: 0,
+    };
+    let at_once = delayed_run(&config, &mut Square { chunks: 0 }, ChunkDelay::default());
+    // A scripted (policy-like) planner's chunks ignore MPPI's delay.
+    let scripted = delayed_run(&config, &mut Square { chunks: 0 }, mppi_late);
+    assert_eq!(offered(&scripted), offered(&at_once));
+    // MPPI's arrive 30 cycles later, 30 periods old.
+    let mppi = delayed_run(&config, &mut AsMppi(Square { chunks: 0 }), mppi_late);
+    let (a, m) = (offered(&at_once), offered(&mppi));
+    assert_eq!(a.len(), m.len());
+    assert!(a.len() >= 4, "{} chunks in 4 s", a.len());
+    for ((cycle_a, _), (cycle_m, age_m)) in a.iter().zip(&m) {
+        assert_eq!((*cycle_m, *age_m), (cycle_a + 30, 30));
+    }
+    // With a 30 ms lead, MPPI plans each chunk to start when it lands: the
+    // same late arrival, now with age 0, so its step 0 runs whole.
+    config.planner.mppi_lead_ms = 30;
+    assert_eq!(mppi_lead_periods(&config), 30);
+    let led = delayed_run(&config, &mut AsMppi(Square { chunks: 0 }), mppi_late);
+    let l = offered(&led);
+    assert_eq!(l.len(), m.len());
+    for ((cycle_m, _), (cycle_l, age_l)) in m.iter().zip(&l) {
+        assert_eq!((*cycle_l, *age_l), (*cycle_m, 0));
+    }
+    // Which moves the pusher differently from the late chunk without it
+    // (a lead that changed nothing would measure nothing), and does not
+    // touch the policy's chunks.
+    assert!(mppi.iter().zip(&led).any(|(x, y)| x.command != y.command));
+    let scripted_led = delayed_run(&config, &mut Square { chunks: 0 }, ChunkDelay::default());
+    assert_eq!(offered(&scripted_led), offered(&at_once));
+}
+
 #[test]
 fn a_chunk_delay_hands_each_chunk_over_late_with_its_age() {
     let config = config(RobotProfile::Gantry2);
     let run = |delay: u64| {
-        let mut rig = LockstepRig::new(&config).unwrap();
-        rig.set_chunk_delay_cycles(delay);
-        let rec = FlightRecorder::new(20_000);
-        rig.controller_mut().attach_recorder(rec.writer().unwrap());
-        let r = rig
-            .run_episode(1, init(), &mut Square { chunks: 0 }, false, None)
-            .unwrap();
-        assert!(!r.reflex_stop && r.completed_in_run, "delay {delay}");
-        rec.snapshot().values
+        delayed_run(
+            &config,
+            &mut Square { chunks: 0 },
+            ChunkDelay::uniform(delay),
+        )
     };
     let at_once = run(0);
     let late = run(30);
-    let offered = |records: &[CycleRecord]| -> Vec<(u64, u32)> {
-        records
-            .iter()
-            .filter(|r| r.has(flags::CHUNK_OFFERED))
-            .map(|r| (r.cycle, r.chunk_age))
-            .collect()
-    };
     let (a, b) = (offered(&at_once), offered(&late));
     // Square plans a chunk every 8 planner ticks: 5 in 4 s.
     assert!(a.len() >= 4, "{} chunks in 4 s", a.len());

@@ -676,7 +676,7 @@ fn eval_episodes_are_recorded_one_bounded_mcap_each_with_the_planner_steps() {
                 dir: &dir,
                 prefix: "square-",
             }),
-            chunk_delay_cycles: 0,
+            chunk_delay: ndap_tools::lockstep::ChunkDelay::default(),
         },
         || Box::new(Square { chunks: 0 }),
         &|_, _| {},

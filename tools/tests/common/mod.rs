@@ -47,3 +47,26 @@ impl Planner for Square {
         Ok(PlanOutcome::NewChunk)
     }
 }
+
+/// [`Square`] reporting itself as MPPI: for what the rig and the driver do
+/// by mode (a per-mode chunk delay, MPPI's lead).
+pub struct AsMppi(pub Square);
+
+impl Planner for AsMppi {
+    fn name(&self) -> &'static str {
+        "square-as-mppi"
+    }
+    fn reset(&mut self) {
+        self.0.reset();
+    }
+    fn mode(&self) -> PlanMode {
+        PlanMode::Mppi
+    }
+    fn step(
+        &mut self,
+        input: &PlanInput,
+        chunk: &mut ActionChunk,
+    ) -> Result<PlanOutcome, PlanError> {
+        self.0.step(input, chunk)
+    }
+}

@@ -163,7 +163,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
             stop_in_region: false,
             perturb: None,
             record_mcap: None,
-            chunk_delay_ms: 0,
+            chunk_delay_ms: "0",
         })?;
         let [dp, ndap]: [MethodRun; 2] = runs
             .try_into()

@@ -10,7 +10,7 @@ use ndap_daemon::planning::{Model, SamplerChoice, WeightsFile, load_planner_on, 
 use ndap_models::dynamics::BatchDynamics;
 use ndap_models::planner::Planner;
 use ndap_rt::task::pusht::SUCCESS_COVERAGE;
-use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
+use ndap_tools::lockstep::{ChunkDelay, EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,24 +43,46 @@ pub struct EvalOptions<'a> {
     /// Write one MCAP per episode here (`<label>-seed<seed>.mcap`).
     pub record_mcap: Option<&'a Path>,
     /// Hand each chunk to the controller this many ms after its planner
-    /// step (`--chunk-delay-ms`: a live planner's latency, in lockstep).
-    pub chunk_delay_ms: u32,
+    /// step (`--chunk-delay-ms`: a live planner's latency, in lockstep):
+    /// `D`, or `mppi=D1,policy=D2`.
+    pub chunk_delay_ms: &'a str,
 }
 
-/// `--chunk-delay-ms` in servo cycles; refused unless shorter than one
-/// planner period (a later chunk would miss its own first step entirely).
-fn chunk_delay_cycles(config: &Config, ms: u32) -> Result<u64> {
+/// `--chunk-delay-ms` (`D` for every chunk, or `mppi=D1,policy=D2`, a
+/// missing mode at 0) in servo cycles; each delay is refused unless
+/// shorter than one planner period (a later chunk would miss its own first
+/// step entirely).
+fn parse_chunk_delay(config: &Config, spec: &str) -> Result<ChunkDelay> {
     let servo_hz = u64::from(config.servo_loop.rate_hz);
-    let cycles = u64::from(ms) * servo_hz / 1000;
     let period = servo_hz / u64::from(config.planner.rate_hz.max(1));
-    if cycles >= period {
-        bail!(
-            "--chunk-delay-ms {ms}: valid delays are shorter than one planner period ({} ms at planner.rate_hz = {})",
-            1000 / config.planner.rate_hz.max(1),
-            config.planner.rate_hz
-        );
+    let cycles = |text: &str| -> Result<u64> {
+        let ms: u32 = text.trim().parse().with_context(|| {
+            format!("--chunk-delay-ms {spec}: {text:?} is not a whole number of ms (valid: D or mppi=D1,policy=D2)")
+        })?;
+        let cycles = u64::from(ms) * servo_hz / 1000;
+        if cycles >= period {
+            bail!(
+                "--chunk-delay-ms {spec}: valid delays are shorter than one planner period ({} ms at planner.rate_hz = {})",
+                1000 / config.planner.rate_hz.max(1),
+                config.planner.rate_hz
+            );
+        }
+        Ok(cycles)
+    };
+    if !spec.contains('=') {
+        return Ok(ChunkDelay::uniform(cycles(spec)?));
     }
-    Ok(cycles)
+    let mut delay = ChunkDelay::default();
+    for part in spec.split(',') {
+        match part.split_once('=').map(|(k, v)| (k.trim(), v)) {
+            Some(("mppi", v)) => delay.mppi_cycles = cycles(v)?,
+            Some(("policy", v)) => delay.policy_cycles = cycles(v)?,
+            _ => bail!(
+                "--chunk-delay-ms {spec}: {part:?} is not mppi=D or policy=D (valid: D or mppi=D1,policy=D2)"
+            ),
+        }
+    }
+    Ok(delay)
 }
 
 /// One method's results: the JSON of `ndap eval --json` for one method, and
@@ -94,7 +116,7 @@ extern "C" fn on_sigint(_: libc::c_int) {
 /// combined table, the JSON and the figures.
 pub fn eval(o: EvalOptions) -> Result<Vec<MethodRun>> {
     // A bad flag is refused before any planner is loaded.
-    let chunk_delay = chunk_delay_cycles(&o.config, o.chunk_delay_ms)?;
+    let chunk_delay = parse_chunk_delay(&o.config, o.chunk_delay_ms)?;
     let mut runs = Vec::new();
     for &method in &o.methods {
         if INTERRUPTED.load(Ordering::SeqCst) {
@@ -172,7 +194,7 @@ fn slug(label: &str) -> String {
         .collect()
 }
 
-fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay_cycles: u64) -> Result<MethodRun> {
+fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay: ChunkDelay) -> Result<MethodRun> {
     let mut config = o.config.clone();
     config.planner.method = method;
     let support = o.region == "support";
@@ -273,7 +295,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay_cycles: u64) -> 
             stop_in_region: o.stop_in_region,
             perturb: o.perturb.as_ref(),
             mcap,
-            chunk_delay_cycles,
+            chunk_delay,
         },
         || make().expect("loaded once already"),
         &|_, r: &EpisodeResult| {
@@ -500,7 +522,26 @@ pub fn print_summary(rows: &[EvalSummary]) {
 
 #[cfg(test)]
 mod tests {
-    use super::dp_score;
+    use super::{ChunkDelay, dp_score, parse_chunk_delay};
+    use ndap_config::Config;
+
+    #[test]
+    fn a_chunk_delay_is_one_for_all_or_one_per_mode() {
+        // The shipped config: 1 kHz servo, 10 Hz planner (100 cycles).
+        let c = Config::shipped_default();
+        assert_eq!(
+            parse_chunk_delay(&c, "13").unwrap(),
+            ChunkDelay::uniform(13)
+        );
+        let per_mode = parse_chunk_delay(&c, "mppi=13, policy=1").unwrap();
+        assert_eq!((per_mode.mppi_cycles, per_mode.policy_cycles), (13, 1));
+        // A mode not named is not delayed.
+        assert_eq!(parse_chunk_delay(&c, "mppi=20").unwrap().policy_cycles, 0);
+        let err = |spec: &str| parse_chunk_delay(&c, spec).unwrap_err().to_string();
+        assert!(err("mppi=100").contains("shorter than one planner period"));
+        assert!(err("dp=3").contains("\"dp=3\" is not mppi=D or policy=D"));
+        assert!(err("mppi=x").contains("not a whole number of ms"));
+    }
 
     #[test]
     fn the_dp_score_caps_each_episode_at_the_success_coverage() {

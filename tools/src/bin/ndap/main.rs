@@ -331,10 +331,11 @@ enum Cmd {
         record_mcap: Option<PathBuf>,
         /// Hand each chunk to the controller this many ms after the planner
         /// step that made it, as a live planner's latency does (the chunk
-        /// keeps its schedule; the previous one runs meanwhile). 0: at once,
-        /// as in ndapd's lockstep. Less than one planner period.
-        #[arg(long, default_value_t = 0)]
-        chunk_delay_ms: u32,
+        /// keeps its schedule; the previous one runs meanwhile): D for
+        /// every chunk, or `mppi=D1,policy=D2` by the mode that made it.
+        /// 0: at once, as in ndapd's lockstep. Less than one planner period.
+        #[arg(long, default_value = "0")]
+        chunk_delay_ms: String,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -572,7 +573,7 @@ fn main() {
                 stop_in_region,
                 perturb,
                 record_mcap: record_mcap.as_deref(),
-                chunk_delay_ms,
+                chunk_delay_ms: &chunk_delay_ms,
             })
             .map(|_| ())
         })(),

@@ -528,7 +528,7 @@ impl Default for MppiConfig {
             horizon_steps: 20,
             iterations: 2,
             temperature: 0.1,
-            noise_sigma_mm: 12.0,
+            noise_sigma_mm: 8.0,
             noise_correlation: 0.5,
             max_step_mm: 25.0,
             weight_pose: 1.0,

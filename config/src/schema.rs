@@ -437,12 +437,6 @@ pub struct PlannerConfig {
     /// NDAP: planner ticks the block may stay outside the demonstrations'
     /// state tube (and outside R) before MPPI takes back over, 1..=600.
     pub fallback_ticks: u32,
-    /// MPPI plans its chunk to start this many ms after the state it read
-    /// (0..the planner period): a live replan's latency, so that its chunk
-    /// lands on a step boundary instead of changing the target mid-step
-    /// (docs/planner.md, "Late chunks"). 0 in lockstep, where a chunk
-    /// arrives at once.
-    pub mppi_lead_ms: u32,
 }
 
 impl PlannerConfig {
@@ -466,7 +460,6 @@ impl Default for PlannerConfig {
             // models/src/ndap/handoff.rs DEFAULT_EXIT_TICKS (docs/results.md,
             // "Falling back sooner").
             fallback_ticks: 5,
-            mppi_lead_ms: 0,
         }
     }
 }

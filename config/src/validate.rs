@@ -154,14 +154,6 @@ impl Config {
         c.range("planner.policy_replan_steps", p.policy_replan_steps, 0..=64);
         c.range("planner.policy_candidates", p.policy_candidates, 1..=64);
         c.range("planner.fallback_ticks", p.fallback_ticks, 1..=600);
-        // A lead of a whole period would start each chunk on the next
-        // replan's state.
-        let period_ms = 1000 / p.rate_hz.max(1);
-        c.range(
-            "planner.mppi_lead_ms",
-            p.mppi_lead_ms,
-            0..=period_ms.saturating_sub(1),
-        );
 
         let m = &self.mppi;
         c.range("mppi.samples", m.samples, 8..=8192);

@@ -43,11 +43,6 @@ fn out_of_range_names_field_value_and_range() {
     );
     let msgs = invalid("[planner]\nfallback_ticks = 0\n");
     assert_eq!(msgs, vec!["planner.fallback_ticks = 0: must be in 1..=600"]);
-    // A lead is shorter than the planner period (100 ms at 10 Hz, 50 at 20).
-    let msgs = invalid("[planner]\nmppi_lead_ms = 100\n");
-    assert_eq!(msgs, vec!["planner.mppi_lead_ms = 100: must be in 0..=99"]);
-    let msgs = invalid("[loop]\nrate_hz = 1000\n[planner]\nrate_hz = 20\nmppi_lead_ms = 50\n");
-    assert_eq!(msgs, vec!["planner.mppi_lead_ms = 50: must be in 0..=49"]);
 }
 
 #[test]

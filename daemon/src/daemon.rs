@@ -45,8 +45,7 @@ pub fn run(options: DaemonOptions) -> Result<()> {
     // The planner first: a missing or mismatched model stops start-up
     // here, before any port or thread exists.
     let planner = crate::planning::load_planner(&config).context("cannot load the planner")?;
-    let mut driver =
-        PlannerDriver::new(planner).with_mppi_lead(planner_task::mppi_lead_periods(&config));
+    let mut driver = PlannerDriver::new(planner);
     driver.warm_up();
     tracing::info!(
         "planner: {} at {} Hz ({})",

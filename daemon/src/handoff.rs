@@ -186,10 +186,7 @@ impl PlannerInput {
 pub struct ChunkMsg {
     pub seq: u64,
     pub run_id: u64,
-    /// The period its step 0 is planned to follow: [`PlannerInput::period`]
-    /// of the input it was planned from, plus MPPI's lead
-    /// ([`crate::planner_task::PlannerDriver::with_mppi_lead`]). A chunk
-    /// taken before that period starts at once (its age is 0).
+    /// [`PlannerInput::period`] of the input it was planned from.
     pub planned_period: u64,
     pub chunk: ActionChunk,
 }

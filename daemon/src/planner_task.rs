@@ -70,9 +70,6 @@ pub struct PlannerDriver<P = Box<dyn Planner>> {
     seq: u64,
     mode: Option<PlanMode>,
     counters: PlannerCounters,
-    /// Servo periods between the state MPPI read and its chunk's step 0
-    /// (`planner.mppi_lead_ms`; see [`Self::with_mppi_lead`]).
-    mppi_lead_periods: u64,
 }
 
 impl<P> PlannerDriver<P>
@@ -90,19 +87,7 @@ where
             seq: 0,
             mode: None,
             counters: PlannerCounters::default(),
-            mppi_lead_periods: 0,
         }
-    }
-
-    /// MPPI's chunks start `periods` servo periods after the state they
-    /// were planned from, instead of at once: what a live replan of that
-    /// latency needs so that its chunk lands where the previous chunk's
-    /// step ends, rather than changing the target mid-step. A chunk that
-    /// arrives before its start is taken at once (the controller never
-    /// holds a chunk back), so the lead should not exceed the latency.
-    pub fn with_mppi_lead(mut self, periods: u64) -> Self {
-        self.mppi_lead_periods = periods;
-        self
     }
 
     /// Every RUN from now on begins the planner's episode `seed`
@@ -178,15 +163,10 @@ where
             Ok(PlanOutcome::NewChunk) => {
                 self.seq += 1;
                 self.counters.chunks += 1;
-                let lead = if mode == PlanMode::Mppi {
-                    self.mppi_lead_periods
-                } else {
-                    0
-                };
                 Ok(Some(ChunkMsg {
                     seq: self.seq,
                     run_id: input.run_id,
-                    planned_period: input.period + lead,
+                    planned_period: input.period,
                     chunk: self.chunk,
                 }))
             }
@@ -217,12 +197,6 @@ where
             .planner_errors
             .store(self.counters.errors, Ordering::Relaxed);
     }
-}
-
-/// `planner.mppi_lead_ms` in servo periods (what
-/// [`PlannerDriver::with_mppi_lead`] takes).
-pub fn mppi_lead_periods(config: &ndap_config::Config) -> u64 {
-    u64::from(config.planner.mppi_lead_ms) * u64::from(config.servo_loop.rate_hz) / 1000
 }
 
 /// When a planner stepped inline by the servo cycles runs: on the first

@@ -31,7 +31,7 @@ use std::sync::Arc;
 
 use ndap_daemon::controller::{Controller, Event};
 use ndap_daemon::handoff::{ChunkInbox, ChunkMsg, PlannerInput};
-use ndap_daemon::planner_task::{PlanClock, PlannerDriver, mppi_lead_periods};
+use ndap_daemon::planner_task::{PlanClock, PlannerDriver};
 
 /// Servo cycles allowed for the daemon to accept its first state and start
 /// RUN after a reset.
@@ -261,9 +261,7 @@ impl LockstepRig {
         // thread steps it in lockstep: the same driver (RUN bookkeeping,
         // ticks, mode switches, chunk numbers), the same clock, the same
         // inbox (a chunk is taken once, and only for its RUN).
-        let mut driver = PlannerDriver::new(planner)
-            .with_episode_seed(seed)
-            .with_mppi_lead(mppi_lead_periods(&self.config));
+        let mut driver = PlannerDriver::new(planner).with_episode_seed(seed);
         let mut clock = PlanClock::new(self.config.servo_loop.rate_hz, self.config.planner.rate_hz);
         let mut inbox = ChunkInbox::default();
         // With a chunk delay: the newest chunk and the cycle it is due
@@ -288,12 +286,12 @@ impl LockstepRig {
                     entered_region = Some((self.sim.episode().ticks - start_tick) as f64 * dt);
                 }
                 if let Some(step) = driver.on_period(&input) {
+                    let delay = self.chunk_delay.of(step.mode);
                     let outcome = match &step.result {
                         // Held for its delay; a refusal on delivery is
                         // counted then (the step's record says it planned).
-                        Ok(Some(msg)) if self.chunk_delay.of(step.mode) > 0 => {
-                            let due =
-                                self.controller.counters().cycles + self.chunk_delay.of(step.mode);
+                        Ok(Some(msg)) if delay > 0 => {
+                            let due = self.controller.counters().cycles + delay;
                             late = Some((due, *msg));
                             StepOutcome::NewChunk
                         }

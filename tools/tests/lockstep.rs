@@ -10,9 +10,7 @@ use ndap_config::perturb::{PerturbSpec, Perturbation};
 use ndap_config::{Config, PlannerMethod, RobotProfile};
 use ndap_daemon::controller::Controller;
 use ndap_daemon::handoff::{self, ChunkInbox, PlannerInput};
-use ndap_daemon::planner_task::{
-    PlanClock, PlannerCounters, PlannerDriver, PlannerEnd, mppi_lead_periods,
-};
+use ndap_daemon::planner_task::{PlanClock, PlannerCounters, PlannerDriver, PlannerEnd};
 use ndap_daemon::planning::load_planner;
 use ndap_daemon::servo;
 use ndap_models::obs::action_to_m;
@@ -286,8 +284,8 @@ fn delayed_run(config: &Config, planner: &mut dyn Planner, delay: ChunkDelay) ->
 }
 
 #[test]
-fn a_per_mode_delay_and_the_mppi_lead_touch_mppi_chunks_only() {
-    let mut config = config(RobotProfile::Gantry2);
+fn a_per_mode_delay_touches_only_the_chunks_of_its_mode() {
+    let config = config(RobotProfile::Gantry2);
     let mppi_late = ChunkDelay {
         mppi_cycles: 30,
         policy_cycles: 0,
@@ -304,22 +302,6 @@ fn a_per_mode_delay_and_the_mppi_lead_touch_mppi_chunks_only() {
     for ((cycle_a, _), (cycle_m, age_m)) in a.iter().zip(&m) {
         assert_eq!((*cycle_m, *age_m), (cycle_a + 30, 30));
     }
-    // With a 30 ms lead, MPPI plans each chunk to start when it lands: the
-    // same late arrival, now with age 0, so its step 0 runs whole.
-    config.planner.mppi_lead_ms = 30;
-    assert_eq!(mppi_lead_periods(&config), 30);
-    let led = delayed_run(&config, &mut AsMppi(Square { chunks: 0 }), mppi_late);
-    let l = offered(&led);
-    assert_eq!(l.len(), m.len());
-    for ((cycle_m, _), (cycle_l, age_l)) in m.iter().zip(&l) {
-        assert_eq!((*cycle_l, *age_l), (*cycle_m, 0));
-    }
-    // Which moves the pusher differently from the late chunk without it
-    // (a lead that changed nothing would measure nothing), and does not
-    // touch the policy's chunks.
-    assert!(mppi.iter().zip(&led).any(|(x, y)| x.command != y.command));
-    let scripted_led = delayed_run(&config, &mut Square { chunks: 0 }, ChunkDelay::default());
-    assert_eq!(offered(&scripted_led), offered(&at_once));
 }
 
 #[test]

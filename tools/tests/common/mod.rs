@@ -48,8 +48,8 @@ impl Planner for Square {
     }
 }
 
-/// [`Square`] reporting itself as MPPI: for what the rig and the driver do
-/// by mode (a per-mode chunk delay, MPPI's lead).
+/// [`Square`] reporting itself as MPPI: for what the rig does by mode (a
+/// per-mode chunk delay).
 pub struct AsMppi(pub Square);
 
 impl Planner for AsMppi {

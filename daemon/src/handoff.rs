@@ -228,6 +228,10 @@ pub struct Shared {
     /// cycle, read by the control thread: no copy, no lock.
     pub wakeup: SharedHistogram,
     pub cycle: SharedHistogram,
+    /// The cycle time of the cycles in which ruckig computed a new
+    /// trajectory (a subset of `cycle`): a cycle's tail is mostly these
+    /// (docs/performance.md, "Which cycles are the tail").
+    pub cycle_recalculating: SharedHistogram,
     pub exit: AtomicBool,
     /// Set once the first cycle with an accepted state has run.
     pub first_good_cycle: AtomicBool,
@@ -378,6 +382,7 @@ pub fn leak_new() -> Handoff {
         status,
         wakeup: SharedHistogram::new(),
         cycle: SharedHistogram::new(),
+        cycle_recalculating: SharedHistogram::new(),
         exit: AtomicBool::new(false),
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),

@@ -338,6 +338,7 @@ pub fn run(
         controller.note_timing(wake_ns, latency, prev_compute);
         controller.note_periods(periods);
         let before_rejected = controller.counters().rejected_states;
+        let before_recalculations = controller.smoother_counters().recalculations;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
             .copied();
@@ -369,6 +370,7 @@ pub fn run(
         }
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
+        let recalculated = controller.smoother_counters().recalculations != before_recalculations;
         prev_compute = compute;
         let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
         if resets != stats.resets {
@@ -376,6 +378,7 @@ pub fn run(
             // planner's): it starts them over, between two records.
             shared.wakeup.reset();
             shared.cycle.reset();
+            shared.cycle_recalculating.reset();
             if inline_planner.is_some() {
                 shared.planner_latency.reset();
                 shared.planner_cpu.reset();
@@ -384,6 +387,9 @@ pub fn run(
         }
         shared.wakeup.record(latency);
         shared.cycle.record(compute);
+        if recalculated {
+            shared.cycle_recalculating.record(compute);
+        }
         shared.servo_memory.record(alloc_base);
         stats.tick_rate(done_ns);
         cycles += 1;

@@ -237,6 +237,9 @@ pub fn phase(o: &PhaseOptions, trigger: Trigger) -> Result<PhaseResult> {
     // stop the motion this benchmark needs. Stale events are still counted
     // and reported.
     config.safety.stale_cycles = o.rate_hz.clamp(1, 10_000);
+    // The config is written to the phase's work directory, so its weights
+    // paths must not stay relative to the shipped config's.
+    config.pin_weights_paths();
     config
         .validate()
         .map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;

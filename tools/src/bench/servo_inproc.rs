@@ -111,6 +111,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     let ServoResult {
         wakeup,
         cycle,
+        recalculating,
         overruns,
         missed,
         stages,
@@ -197,6 +198,17 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         "p50", "p99", "p99.9", "max"
     );
     row("whole cycle", &cyc);
+    row("  ruckig recalculated", &recalculating.summary());
+    let tail = tail_attribution(&cycle, &recalculating);
+    for t in &tail {
+        println!(
+            "  cycles above the whole cycle's {} ({:.1} µs): {}, of which {} recalculated a trajectory",
+            t.quantile,
+            t.threshold_ns as f64 / 1e3,
+            t.cycles,
+            t.recalculating
+        );
+    }
     for (name, h) in &stages {
         row(name, &h.summary());
     }
@@ -235,6 +247,11 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         "cyclictest_over_period": match &cyclic_result { Some(Ok(r)) => json!(r.over_period), _ => Value::Null },
         "missed_cycles": missed,
         "cycle_compute": summary_json(&cyc),
+        "cycle_compute_recalculating": summary_json(&recalculating.summary()),
+        "cycle_tail": tail.iter().map(|t| json!({
+            "quantile": t.quantile, "threshold_ns": t.threshold_ns,
+            "cycles": t.cycles, "recalculating": t.recalculating,
+        })).collect::<Vec<_>>(),
         "stages": stages.iter().map(|(n, h)| (n.to_string(), summary_json(&h.summary()))).collect::<serde_json::Map<_, _>>(),
         "steady_state": { "system_allocations": allocs, "pool_allocations": pool, "minor_faults": faults.0, "major_faults": faults.1 },
         "robot_fault": robot_fault,
@@ -249,9 +266,38 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     })
 }
 
+/// How many of the cycles above a quantile of the whole cycle's time
+/// recalculated a trajectory: whether the tail is ruckig's.
+struct TailShare {
+    quantile: &'static str,
+    threshold_ns: u64,
+    cycles: u64,
+    recalculating: u64,
+}
+
+fn tail_attribution(cycle: &Histogram, recalculating: &Histogram) -> Vec<TailShare> {
+    // Both histograms share the bucket layout, so "above the threshold"
+    // means the same buckets in each.
+    let above = |h: &Histogram, v: u64| h.buckets().filter(|&(u, _)| u > v).map(|(_, c)| c).sum();
+    [("p99", 0.99), ("p99.9", 0.999)]
+        .into_iter()
+        .map(|(quantile, q)| {
+            let threshold_ns = cycle.quantile(q);
+            TailShare {
+                quantile,
+                threshold_ns,
+                cycles: above(cycle, threshold_ns),
+                recalculating: above(recalculating, threshold_ns),
+            }
+        })
+        .collect()
+}
+
 struct ServoResult {
     wakeup: Histogram,
     cycle: Histogram,
+    /// The cycles of `cycle` in which ruckig computed a new trajectory.
+    recalculating: Histogram,
     overruns: u64,
     missed: u64,
     stages: Vec<(&'static str, Histogram)>,
@@ -312,6 +358,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     // Measure from here on: the warm-up's samples are discarded.
     shared.wakeup.reset();
     shared.cycle.reset();
+    shared.cycle_recalculating.reset();
     let mut stats = LoopStats::new();
     let chunk = (rate * 3 / 4).max(1);
     let total = (seconds * rate as f64) as u64;
@@ -359,6 +406,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     // the machine's (interrupts, VM exits), not the controller's.
     let wakeup = shared.wakeup.snapshot();
     let cycle = shared.cycle.snapshot();
+    let recalculating = shared.cycle_recalculating.snapshot();
     let target_ns = cycle.quantile(0.5).max(500);
     let spin = |iters: u64| {
         let mut x = 1.0f64;
@@ -424,6 +472,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     Ok(ServoResult {
         wakeup,
         cycle,
+        recalculating,
         overruns: stats.overruns,
         missed: stats.missed_cycles,
         stages: vec![

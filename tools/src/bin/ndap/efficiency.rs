@@ -48,6 +48,12 @@ pub struct EfficiencyArgs {
     /// does (`mirror`); R stays the hull of the n expert starts.
     #[arg(long, value_delimiter = ',', value_parser = ndap_models::augment::Augmentation::parse)]
     pub augment: Vec<ndap_models::augment::Augmentation>,
+    /// Width of each policy's state tube (scaled mm), as `ndap train dp
+    /// --tube-margin-mm`: NDAP falls back to MPPI this far from every
+    /// demonstrated block state. The shipped push-t policy uses 10
+    /// (docs/results.md, "Falling back sooner").
+    #[arg(long, default_value_t = train::DEFAULT_TUBE_MARGIN_MM)]
+    pub tube_margin_mm: f64,
     /// The policies' frame, as `ndap train dp --frame`.
     #[arg(long, default_value = "table", value_parser = ndap_models::obs::ObsFrame::parse)]
     pub frame: ndap_models::obs::ObsFrame,
@@ -82,6 +88,7 @@ struct EfficiencyJson<'a> {
     command: String,
     demos_file: String,
     train_steps: usize,
+    tube_margin_mm: f64,
     /// The augmentation every count was trained with (`mirror`, or none).
     augment: Vec<&'static str>,
     rows: &'a [EfficiencyRow],
@@ -121,6 +128,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
     for &n in &o.demos {
         let policy = policy_path(&o.out, n);
         if policy.exists() {
+            check_reused_tube(&policy, o.tube_margin_mm)?;
             eprintln!("== {n} demonstrations: reusing {}", policy.display());
         } else {
             eprintln!("== {n} demonstrations: training {}", policy.display());
@@ -135,7 +143,7 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
                 tiny: o.tiny,
                 down_dims: o.down_dims.clone(),
                 region_margin_mm: 5.0,
-                tube_margin_mm: train::DEFAULT_TUBE_MARGIN_MM,
+                tube_margin_mm: o.tube_margin_mm,
                 demos: Some(n),
                 augment: o.augment.clone(),
                 practice: &[],
@@ -187,6 +195,7 @@ fn write_outputs(o: &EfficiencyArgs, config: &Config, rows: &[EfficiencyRow]) ->
         command: std::env::args().collect::<Vec<_>>().join(" "),
         demos_file: o.data.display().to_string(),
         train_steps: o.steps,
+        tube_margin_mm: o.tube_margin_mm,
         augment: o.augment.iter().map(|a| a.name()).collect(),
         rows,
     };
@@ -231,6 +240,30 @@ fn print_table(rows: &[EfficiencyRow]) {
                 .map_or("-".into(), |x| format!("{x:.3}"))
         );
     }
+}
+
+/// A policy left in the output directory by an earlier run is reused only
+/// if its state tube is the one asked for: NDAP's fallback depends on it.
+fn check_reused_tube(policy: &Path, margin_mm: f64) -> Result<()> {
+    let file = ndap_models::policy::file::TrainedPolicy::load(policy)
+        .with_context(|| format!("cannot reuse {}", policy.display()))?;
+    let stored = file
+        .meta
+        .state_tube
+        .as_deref()
+        .map(serde_json::from_str::<ndap_models::tube::StateTube>)
+        .transpose()
+        .with_context(|| format!("{}: unreadable state_tube", policy.display()))?
+        .map(|t| t.margin_mm);
+    if stored.is_some_and(|m| (m - margin_mm).abs() > 1e-9) || stored.is_none() {
+        bail!(
+            "{}: trained with a state tube of {} mm, not --tube-margin-mm {margin_mm}; \
+             remove it (or the output directory) to retrain, or pass the margin it was trained with",
+            policy.display(),
+            stored.map_or("no".into(), |m| format!("{m}"))
+        );
+    }
+    Ok(())
 }
 
 /// The policy file efficiency trains for `n` demonstrations in `dir`.

@@ -241,6 +241,7 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
     assert_eq!(rows.len(), 1);
     assert_eq!(rows[0]["demos"], 3);
     assert_eq!(json["augment"], serde_json::json!(["mirror"]), "{out}");
+    assert_eq!(json["tube_margin_mm"], 30.0, "{out}");
     assert!(out.contains("3 demos (+ mirror: 6 episodes)"), "{out}");
     assert_eq!(rows[0]["ndap"]["method"], "ndap");
     assert!(eff.join("dp_3demos.safetensors").exists());
@@ -248,6 +249,23 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         std::fs::read_to_string(eff.join("data_efficiency.svg"))
             .unwrap()
             .starts_with("<svg")
+    );
+    // The policy left by that run has the default 30 mm tube: a rerun that
+    // asks for another tube must not reuse it silently.
+    let (success, out) = ndap(&[
+        "efficiency",
+        "--data",
+        &s(&demos),
+        "--demos",
+        "3",
+        "--tube-margin-mm",
+        "10",
+        "--out",
+        &s(&eff),
+    ]);
+    assert!(
+        !success && out.contains("state tube of 30 mm") && out.contains("--tube-margin-mm 10"),
+        "{out}"
     );
     let (success, out) = ndap(&[
         "efficiency",

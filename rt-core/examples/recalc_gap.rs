@@ -5,7 +5,11 @@
 //! sleeps, as the loop does. docs/performance.md, "Which cycles are the
 //! tail", reads the numbers. No pass/fail: timing is the machine's.
 //!
-//! `taskset -c 1 cargo run --release -p ndap-rt --example recalc_gap`
+//! `taskset -c 1 cargo run --release -p ndap-rt --example recalc_gap [-- --cpu-dma-latency-0]`
+//!
+//! With `--cpu-dma-latency-0` the run holds `/dev/cpu_dma_latency` at 0
+//! (root only), which keeps the CPUs out of deep idle states, as
+//! cyclictest does by default.
 
 use ndap_config::RobotProfile;
 use ndap_rt::limits::JointSmoother;
@@ -68,6 +72,19 @@ fn measure(gap: Gap) -> (Vec<u64>, Vec<u64>) {
 }
 
 fn main() {
+    // Held open for the whole run: the request lasts while the file is open.
+    let _latency_request = std::env::args()
+        .any(|a| a == "--cpu-dma-latency-0")
+        .then(|| {
+            use std::io::Write;
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/cpu_dma_latency")
+                .expect("/dev/cpu_dma_latency (needs root)");
+            f.write_all(&0i32.to_ne_bytes()).expect("write 0");
+            println!("holding /dev/cpu_dma_latency at 0");
+            f
+        });
     println!(
         "{:<22} {:>8} {:>12} {:>12} {:>12} {:>14}",
         "gap between calls", "recalcs", "recalc p50", "recalc p99", "recalc max", "tracking p50"

@@ -1,6 +1,7 @@
 //! In-process lockstep episodes: the simulator core and the servo-cycle
 //! controller, stepped one tick each, with a planner stepped every planner
-//! period. Nothing here touches a clock or a port, so an episode is a pure
+//! period. Nothing here reads a port, and the only clock read (timing each
+//! planner step, [`PlannerTimes`]) never feeds back, so an episode is a pure
 //! function of (config, initial state, planner seed), which is what makes
 //! data collection and evaluation reproducible.
 //!
@@ -20,9 +21,10 @@ use ndap_models::planner::{PlanMode, Planner};
 use ndap_models::region::SupportRegion;
 use ndap_rt::plan::TaskState;
 use ndap_rt::recorder::{CycleRecord, Dump, FlightRecorder};
+use ndap_rt::stats::Histogram;
 use ndap_rt::supervisor::{Request, SupervisorState};
 use ndap_rt::task::Pose2;
-use ndap_rt::wire::status;
+use ndap_rt::wire::{monotonic_ns, status, thread_cpu_ns};
 use ndap_sim::Simulator;
 use ndap_sim::episode::InitialState;
 use serde::Serialize;
@@ -88,6 +90,42 @@ pub struct EpisodeResult {
     /// episode and every planner step.
     #[serde(skip)]
     pub recording: Option<EpisodeRecording>,
+    /// How long each planner step took on this machine (not part of the
+    /// outcome, so not written: the same seeds give the same episode, not
+    /// the same times).
+    #[serde(skip)]
+    pub planner_times: PlannerTimes,
+}
+
+/// The planner's steps of an episode timed as ndapd times them
+/// (`daemon/src/planner_task.rs`: every period that stepped, its wall time
+/// and the thread's CPU time), and the CPU time split by the mode that
+/// stepped: the work ndapd's planner thread does, on the states of a real
+/// episode, without the daemon around it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PlannerTimes {
+    pub wall: Histogram,
+    pub cpu: Histogram,
+    pub cpu_mppi: Histogram,
+    pub cpu_policy: Histogram,
+}
+
+impl PlannerTimes {
+    fn record(&mut self, mode: PlanMode, wall_ns: u64, cpu_ns: u64) {
+        self.wall.record(wall_ns);
+        self.cpu.record(cpu_ns);
+        match mode {
+            PlanMode::Mppi => self.cpu_mppi.record(cpu_ns),
+            PlanMode::Policy | PlanMode::Scripted => self.cpu_policy.record(cpu_ns),
+        }
+    }
+
+    pub fn merge(&mut self, other: &PlannerTimes) {
+        self.wall.merge(&other.wall);
+        self.cpu.merge(&other.cpu);
+        self.cpu_mppi.merge(&other.cpu_mppi);
+        self.cpu_policy.merge(&other.cpu_policy);
+    }
 }
 
 /// One episode's servo cycles (from the simulator's reset to the end) and
@@ -271,6 +309,7 @@ impl LockstepRig {
         let mut reflex = false;
         let mut time_to_success = None;
         let mut entered_region = None;
+        let mut planner_times = PlannerTimes::default();
         let dt = self.sim.tick_dt();
         loop {
             let input = PlannerInput::of(&self.controller);
@@ -285,7 +324,14 @@ impl LockstepRig {
                 {
                     entered_region = Some((self.sim.episode().ticks - start_tick) as f64 * dt);
                 }
-                if let Some(step) = driver.on_period(&input) {
+                let (wall0, cpu0) = (monotonic_ns(), thread_cpu_ns());
+                let stepped = driver.on_period(&input);
+                let (wall, cpu) = (
+                    monotonic_ns().saturating_sub(wall0),
+                    thread_cpu_ns().saturating_sub(cpu0),
+                );
+                if let Some(step) = stepped {
+                    planner_times.record(step.mode, wall, cpu);
                     let delay = self.chunk_delay.of(step.mode);
                     let outcome = match &step.result {
                         // Held for its delay; a refusal on delivery is
@@ -398,6 +444,7 @@ impl LockstepRig {
             mcap: None,
             trajectory: traj,
             recording,
+            planner_times,
         })
     }
 }

@@ -256,6 +256,16 @@ fn the_rig_and_the_daemons_lockstep_hand_off_give_the_same_commands() {
     assert_eq!(switches, counters.mode_switches);
     assert_eq!(counters.chunks, chunks);
     assert_eq!(counters.errors, 0);
+    // The rig times every step the driver took, as ndapd's planner thread
+    // does, and files each under the mode that made it.
+    let t = &r.planner_times;
+    assert_eq!(t.cpu.count(), counters.steps);
+    assert_eq!(t.wall.count(), counters.steps);
+    assert_eq!(t.cpu_mppi.count() + t.cpu_policy.count(), counters.steps);
+    // It starts outside R, so MPPI steps first; the policy steps only
+    // after a hand-over.
+    assert!(t.cpu_mppi.count() > 0, "{t:?}");
+    assert_eq!(t.cpu_policy.count() == 0, r.mode_switches == 0, "{t:?}");
     println!(
         "{} cycles, {chunks} chunks, {} mode switches: identical",
         rig_records.len(),

@@ -16,6 +16,11 @@ pub enum BenchCmd {
         dynamics: Option<String>,
         #[arg(long, default_value_t = 200)]
         iters: usize,
+        /// Then NDAP episodes on the lockstep rig, each planner step timed
+        /// as ndapd times its own: the daemon's work on real states
+        /// (0: none).
+        #[arg(long, default_value_t = 0)]
+        episodes: usize,
         #[arg(long)]
         json: Option<PathBuf>,
         /// Write the replan latency histogram here (SVG).
@@ -108,6 +113,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         BenchCmd::Mppi {
             dynamics,
             iters,
+            episodes,
             json,
             plot,
             config,
@@ -116,7 +122,14 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 Some(d) => ndap_config::cli_path(d).into(),
                 None => c.resolve_path(&c.planner.dynamics_weights),
             };
-            bench_models::mppi(&c, &path, iters.max(10), json.as_deref(), plot.as_deref())
+            bench_models::mppi(
+                &c,
+                &path,
+                iters.max(10),
+                episodes,
+                json.as_deref(),
+                plot.as_deref(),
+            )
         }),
         BenchCmd::Inference {
             policy,

@@ -146,6 +146,7 @@ pub fn mppi(
     config: &ndap_config::Config,
     path: &Path,
     iters: usize,
+    episodes: usize,
     json: Option<&Path>,
     plot: Option<&Path>,
 ) -> Result<()> {
@@ -192,10 +193,54 @@ pub fn mppi(
             histogram_of(report.replan_samples_ms.iter().map(|ms| (ms * 1e6) as u64)),
         )],
     )?;
+    let rig = rig_planner_times(config, path, episodes)?;
+    if let (Some(t), Some(bench)) = (&rig, &report.replan_into_region) {
+        if let Some(m) = t.cpu_mppi {
+            println!(
+                "NDAP's MPPI steps on real episodes (CPU time) p99 {:.2} ms = {:.2}× the bench's replan into R p99 {:.2} ms",
+                m.p99_ms,
+                m.p99_ms / bench.p99_ms,
+                bench.p99_ms
+            );
+        }
+        if let Some(all) = t.wall {
+            println!(
+                "ndapd's `planner latency` p99 compares with the rig's wall time p99 {:.2} ms (same steps, no daemon)",
+                all.p99_ms
+            );
+        }
+    }
     if let Some(p) = json {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+        let mut value = serde_json::to_value(&report)?;
+        value["rig_planner_times"] = serde_json::to_value(rig)?;
+        std::fs::write(p, serde_json::to_string_pretty(&value)?)
             .with_context(|| format!("cannot write {}", p.display()))?;
         println!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// `--episodes N`: N NDAP episodes of the lockstep rig on this (pinned)
+/// thread, from the full reset distribution (seeds 1000…), with the
+/// bench's dynamics: the planner's steps on the states ndapd's planner
+/// sees, timed as ndapd times them. The synthetic loops above start far
+/// from R; a real episode spends its MPPI steps near R, where the
+/// distance to the hull costs more.
+fn rig_planner_times(
+    config: &ndap_config::Config,
+    dynamics: &Path,
+    episodes: usize,
+) -> Result<Option<crate::eval::PlannerTimesSummary>> {
+    if episodes == 0 {
+        return Ok(None);
+    }
+    let mut config = config.clone();
+    config.planner.dynamics_weights = std::path::absolute(dynamics)?.display().to_string();
+    println!("\nNDAP on the lockstep rig: {episodes} episodes, seeds 1000…, one thread");
+    let runs = crate::eval::eval(crate::eval::EvalOptions {
+        episodes,
+        label: Some("rig".into()),
+        ..crate::eval::EvalOptions::new(config, vec![ndap_config::PlannerMethod::Ndap], "reference")
+    })?;
+    Ok(runs.first().and_then(|r| r.summary.planner_times))
 }

@@ -155,23 +155,19 @@ pub fn run(o: EfficiencyArgs) -> Result<()> {
         let mut with_policy = config.clone();
         with_policy.planner.policy_weights = ndap_config::cli_path(&policy);
         let runs = crate::eval::eval(EvalOptions {
-            config: with_policy,
-            methods: vec![PlannerMethod::Dp, PlannerMethod::Ndap],
             episodes: o.episodes,
             seed: o.seed + 1000,
-            region: &o.region,
             threads: o.threads,
             json: Some(&o.out.join(format!("eval_{n}demos.json"))),
             label: Some(format!("{n} demos")),
             sampler: o.sampler,
             watch_region: true,
             seconds: o.seconds,
-            plot_dir: None,
-            oracle: false,
-            stop_in_region: false,
-            perturb: None,
-            record_mcap: None,
-            chunk_delay_ms: "0",
+            ..EvalOptions::new(
+                with_policy,
+                vec![PlannerMethod::Dp, PlannerMethod::Ndap],
+                &o.region,
+            )
         })?;
         let [dp, ndap]: [MethodRun; 2] = runs
             .try_into()

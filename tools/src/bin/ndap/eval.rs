@@ -10,13 +10,15 @@ use ndap_daemon::planning::{Model, SamplerChoice, WeightsFile, load_planner_on, 
 use ndap_models::dynamics::BatchDynamics;
 use ndap_models::planner::Planner;
 use ndap_rt::task::pusht::SUCCESS_COVERAGE;
-use ndap_tools::lockstep::{ChunkDelay, EpisodeBatch, EpisodeResult, McapEpisodes, run_parallel};
+use ndap_tools::lockstep::{
+    ChunkDelay, EpisodeBatch, EpisodeResult, McapEpisodes, PlannerTimes, run_parallel,
+};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::starts::{describe_reset, initial_states, parse_region, support_initial_states};
-pub use crate::summary::{EvalSummary, SupportDraws};
+pub use crate::summary::{EvalSummary, PlannerTimesSummary, SupportDraws};
 
 pub struct EvalOptions<'a> {
     pub config: Config,
@@ -46,6 +48,33 @@ pub struct EvalOptions<'a> {
     /// step (`--chunk-delay-ms`: a live planner's latency, in lockstep):
     /// `D`, or `mppi=D1,policy=D2`.
     pub chunk_delay_ms: &'a str,
+}
+
+impl<'a> EvalOptions<'a> {
+    /// `methods` on `config` from the `region` reset, with every other
+    /// option as `ndap eval` defaults it: 100 episodes from seed 1000 on
+    /// one thread, nothing watched, written or perturbed.
+    pub fn new(config: Config, methods: Vec<PlannerMethod>, region: &'a str) -> Self {
+        Self {
+            config,
+            methods,
+            episodes: 100,
+            seed: 1000,
+            region,
+            threads: 1,
+            json: None,
+            label: None,
+            sampler: None,
+            watch_region: false,
+            seconds: None,
+            plot_dir: None,
+            oracle: false,
+            stop_in_region: false,
+            perturb: None,
+            record_mcap: None,
+            chunk_delay_ms: "0",
+        }
+    }
 }
 
 /// `--chunk-delay-ms` (`D` for every chunk, or `mppi=D1,policy=D2`, a
@@ -389,6 +418,13 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay: ChunkDelay) -> 
             .as_ref()
             .map(|p| p.bucket_table(&outcomes(&done)))
             .unwrap_or_default(),
+        planner_times: Some(PlannerTimesSummary::of(&done.iter().fold(
+            PlannerTimes::default(),
+            |mut all, r| {
+                all.merge(&r.planner_times);
+                all
+            },
+        ))),
     };
     Ok(MethodRun {
         summary,
@@ -515,6 +551,29 @@ pub fn print_summary(rows: &[EvalSummary]) {
                 s.inside_region_at_end_rate.unwrap_or(0.0),
                 s.mean_time_to_region_s
                     .map_or("-".into(), |t| format!("{t:.1} s"))
+            );
+        }
+        if let Some(t) = &s.planner_times {
+            print_planner_times(t);
+        }
+    }
+}
+
+/// The rig's planner step times, as ndapd's `planner latency` and
+/// `planner CPU time` rows report its own (this machine, not fixed by the
+/// seeds).
+fn print_planner_times(t: &PlannerTimesSummary) {
+    let rows = [
+        ("wall time", t.wall),
+        ("CPU time", t.cpu),
+        ("CPU time, MPPI's steps", t.cpu_mppi),
+        ("CPU time, the policy's", t.cpu_policy),
+    ];
+    for (name, times) in rows {
+        if let Some(x) = times {
+            println!(
+                "{:<24} planner step {name:<23} {:>6} steps  p50 {:>7.2}  p99 {:>7.2}  p99.9 {:>7.2}  max {:>7.2} ms",
+                "", x.steps, x.p50_ms, x.p99_ms, x.p999_ms, x.max_ms
             );
         }
     }

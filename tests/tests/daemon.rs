@@ -422,7 +422,7 @@ fn simulator_crash_faults_silences_commands_and_reset_recovers() {
         s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
     });
     assert_eq!(s["state"], "FAULT", "no auto-recovery was configured: {s}");
-    let out = rig.ctl_on_fresh_state(&["reset"]);
+    let out = rig.ctl(&["reset"]);
     assert_eq!(out.code, 0, "reset:\n{}{}", out.text(), rig.logs());
     assert!(out.stdout.contains("IDLE"), "{}", out.text());
     let s = rig.status();

@@ -718,7 +718,7 @@ fn auto_recover_leaves_a_stale_fault_by_itself() {
         s["state"], "FAULT",
         "auto-recovered onto a stopped arm: {s}"
     );
-    let out = rig.ctl_on_fresh_state(&["reset"]);
+    let out = rig.ctl(&["reset"]);
     assert!(
         out.code != 0 && out.text().contains("communication stop"),
         "reset of a stopped arm: {}",

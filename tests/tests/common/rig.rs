@@ -268,39 +268,29 @@ impl Rig {
     /// just have been off its CPU, and a refusal then would test the
     /// machine, not the daemon.
     pub fn reset(&mut self) {
-        let out = self.ctl_on_fresh_state(&["reset"]);
-        assert_eq!(out.code, 0, "ndapctl reset:\n{}{}", out.text(), self.logs());
-        assert!(out.stdout.contains("IDLE"), "{}", out.text());
-    }
-
-    /// `ndapctl ARGS…` for a request that needs fresh state (reset), sent
-    /// once the status shows fresh state; what it answered.
-    ///
-    /// On this VM the simulator can stall between the status that showed
-    /// fresh state and the request (seen twice in full suites), and the
-    /// daemon then refuses, rightly, naming the stale state. Such a refusal
-    /// is retried at the next fresh state, at most a few times; every other
-    /// answer is returned for the test to judge, and a stale refusal that
-    /// persists fails here.
-    pub fn ctl_on_fresh_state(&mut self, args: &[&str]) -> CtlOutput {
+        // The daemon refuses a reset without fresh state. On a loaded
+        // machine the simulator can stall between the status that showed
+        // fresh state and the request (seen once in a full suite beside a
+        // training run), and that refusal names the stale state; the next
+        // fresh state lets it through. Any other refusal, or a stale one
+        // that persists over a few fresh states, fails the test.
         const ATTEMPTS: usize = 5;
         for attempt in 1..=ATTEMPTS {
-            self.wait_status("fresh state before the request", |s| {
+            self.wait_status("fresh state before RESET", |s| {
                 s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
             });
-            let out = self.ctl(args);
-            if out.code == 0 || !out.text().contains("state_stale") {
-                return out;
+            let out = self.ctl(&["reset"]);
+            if out.code == 0 {
+                assert!(out.stdout.contains("IDLE"), "{}", out.text());
+                return;
             }
             assert!(
-                attempt < ATTEMPTS,
-                "ndapctl {} refused for stale state {ATTEMPTS} times:\n{}{}",
-                args.join(" "),
+                attempt < ATTEMPTS && out.text().contains("state_stale"),
+                "ndapctl reset (attempt {attempt}):\n{}{}",
                 out.text(),
                 self.logs()
             );
         }
-        unreachable!("the last attempt returns or fails")
     }
 
     /// The hardware bounds the simulator's arm checks commands against.

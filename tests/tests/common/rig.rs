@@ -268,29 +268,11 @@ impl Rig {
     /// just have been off its CPU, and a refusal then would test the
     /// machine, not the daemon.
     pub fn reset(&mut self) {
-        // The daemon refuses a reset without fresh state. On a loaded
-        // machine the simulator can stall between the status that showed
-        // fresh state and the request (seen once in a full suite beside a
-        // training run), and that refusal names the stale state; the next
-        // fresh state lets it through. Any other refusal, or a stale one
-        // that persists over a few fresh states, fails the test.
-        const ATTEMPTS: usize = 5;
-        for attempt in 1..=ATTEMPTS {
-            self.wait_status("fresh state before RESET", |s| {
-                s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
-            });
-            let out = self.ctl(&["reset"]);
-            if out.code == 0 {
-                assert!(out.stdout.contains("IDLE"), "{}", out.text());
-                return;
-            }
-            assert!(
-                attempt < ATTEMPTS && out.text().contains("state_stale"),
-                "ndapctl reset (attempt {attempt}):\n{}{}",
-                out.text(),
-                self.logs()
-            );
-        }
+        self.wait_status("fresh state before RESET", |s| {
+            s["state_age_ms"].as_f64().is_some_and(|a| a < 20.0)
+        });
+        let out = self.ctl_ok(&["reset"]);
+        assert!(out.stdout.contains("IDLE"), "{}", out.text());
     }
 
     /// The hardware bounds the simulator's arm checks commands against.

@@ -223,9 +223,10 @@ pub fn mppi(
 /// `--episodes N`: N NDAP episodes of the lockstep rig on this (pinned)
 /// thread, from the full reset distribution (seeds 1000…), with the
 /// bench's dynamics: the planner's steps on the states ndapd's planner
-/// sees, timed as ndapd times them. The synthetic loops above start far
-/// from R; a real episode spends its MPPI steps near R, where the
-/// distance to the hull costs more.
+/// sees, timed as ndapd times them, beside the synthetic loops above (which
+/// start 180 mm from R), so ndapd's `planner latency` has a reference of
+/// the same work (docs/performance.md, "The daemon's planner against the
+/// rig's").
 fn rig_planner_times(
     config: &ndap_config::Config,
     dynamics: &Path,

@@ -237,7 +237,9 @@ pub struct Shared {
     pub first_good_cycle: AtomicBool,
     /// Events dropped because the ring was full.
     pub events_dropped: AtomicU64,
-    /// CLOCK_MONOTONIC of the newest accepted state's arrival.
+    /// CLOCK_MONOTONIC of the cycle that received the newest *fresh* state
+    /// (a new sequence number that passed validation; a repeated sample
+    /// does not count), the supervisor's own notion of fresh.
     pub last_state_ns: AtomicU64,
     /// Servo → planner: the newest task state and whether RUN is on.
     /// Written by the servo thread ([`ServoChannels::planner_input`]).

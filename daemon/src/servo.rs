@@ -337,12 +337,15 @@ pub fn run(
         // Update and write.
         controller.note_timing(wake_ns, latency, prev_compute);
         controller.note_periods(periods);
-        let before_rejected = controller.counters().rejected_states;
         let before_recalculations = controller.smoother_counters().recalculations;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
             .copied();
-        if received.is_some() && controller.counters().rejected_states == before_rejected {
+        // The status's state age is the supervisor's freshness: a new
+        // sequence number that passed validation. A repeated sample (a
+        // frozen publisher) does not make the state younger, so `ndapctl
+        // status` and RESET's stale check judge by the same fact.
+        if received.is_some() && controller.supervisor().cycles_since_fresh() == 0 {
             shared.last_state_ns.store(wake_ns, Ordering::Relaxed);
         }
         if let Some(c) = command {

@@ -41,6 +41,9 @@ pub struct FaultInjector {
     crash: bool,
     /// Faults take effect from this tick on (for CLI flags).
     start_tick: u64,
+    /// The tick of the previous [`FaultInjector::apply`], to count the
+    /// ticks the simulator ticked late (without publishing) in between.
+    last_tick: Option<u64>,
 }
 
 /// Ticks a `DELAY` fault lasts.
@@ -109,7 +112,22 @@ impl FaultInjector {
     }
 
     /// Applies the armed faults to this tick's state.
+    ///
+    /// The faults documented "for N ticks" (freeze, NaN, Inf, out of range,
+    /// bad ABI, replay) last N simulator ticks, not N publications: ticks
+    /// the simulator caught up on late (it publishes only the newest) use
+    /// them up too. Otherwise a starved simulator stretched a freeze past
+    /// the tick a test waited for, and the test read a still-frozen stream
+    /// as a thawed one.
     pub fn apply(&mut self, tick: u64, state: &RobotState) -> Outgoing {
+        // Ticks skipped since the last call, from the faults' start tick on.
+        let late = self.last_tick.map_or(0, |last| {
+            tick.saturating_sub((last + 1).max(self.start_tick))
+        });
+        self.last_tick = Some(tick);
+        if late > 0 {
+            self.spend_late_ticks(late);
+        }
         if tick < self.start_tick {
             return Outgoing::Publish(*state);
         }
@@ -158,6 +176,22 @@ impl FaultInjector {
             s.abi_version = s.abi_version.wrapping_add(1000);
         }
         Outgoing::Publish(s)
+    }
+
+    /// Counts `late` unpublished ticks against the tick-long faults.
+    fn spend_late_ticks(&mut self, late: u64) {
+        for n in [
+            &mut self.freeze,
+            &mut self.nan,
+            &mut self.inf,
+            &mut self.out_of_range,
+            &mut self.bad_abi,
+        ] {
+            *n = n.saturating_sub(late);
+        }
+        let warm = self.replay_warmup.min(late);
+        self.replay_warmup -= warm;
+        self.replay = self.replay.saturating_sub(late - warm);
     }
 }
 
@@ -210,6 +244,36 @@ mod tests {
         assert_eq!(f.apply(11, &st(11)), Outgoing::Crash);
         assert!(!f.arm(99, 0));
         assert!(!f.arm(sim_fault::LAST + 1, 0));
+    }
+
+    /// A starved simulator ticks late without publishing; a freeze of N
+    /// ticks still ends N ticks after it began, as do the other tick-long
+    /// faults, and a replay's warm-up is used up before its replays.
+    #[test]
+    fn tick_long_faults_end_on_time_when_ticks_are_skipped() {
+        let mut f = FaultInjector::new();
+        f.arm(sim_fault::FREEZE, 10);
+        assert_eq!(f.apply(0, &st(0)), Outgoing::Publish(st(0)));
+        assert_eq!(f.apply(1, &st(1)), Outgoing::Publish(st(0)));
+        // Ticks 2..=8 ticked late: tick 9 is the freeze's last.
+        assert_eq!(f.apply(9, &st(9)), Outgoing::Publish(st(0)));
+        assert_eq!(f.apply(10, &st(10)), Outgoing::Publish(st(10)));
+
+        f.arm(sim_fault::NAN, 5);
+        let Outgoing::Publish(s) = f.apply(11, &st(11)) else {
+            panic!()
+        };
+        assert!(s.q[0].is_nan());
+        assert_eq!(f.apply(20, &st(20)), Outgoing::Publish(st(20)));
+
+        f.arm(sim_fault::REPLAY, 3);
+        let warmup = sim_fault::REPLAY_WARMUP;
+        assert_eq!(f.apply(21, &st(21)), Outgoing::Publish(st(21)));
+        // The warm-up ends late, and one of the 3 replays was skipped.
+        let t = 22 + warmup;
+        assert_eq!(f.apply(t, &st(t)), Outgoing::Publish(st(21)));
+        assert_eq!(f.apply(t + 1, &st(t + 1)), Outgoing::Publish(st(21)));
+        assert_eq!(f.apply(t + 2, &st(t + 2)), Outgoing::Publish(st(t + 2)));
     }
 
     #[test]

@@ -680,6 +680,14 @@ fn a_frozen_stream_faults_only_beyond_the_stale_window_and_reset_recovers() {
         faulted["rejected_states"], before["rejected_states"],
         "a repeated state is not corrupt: {faulted}"
     );
+    // The status ages by the supervisor's freshness: the repeated samples
+    // keep arriving, yet the newest fresh state is a stale window old
+    // (STALE_CYCLES cycles of at least one period each).
+    let age = faulted["state_age_ms"].as_f64().unwrap_or(0.0);
+    assert!(
+        age >= 0.9 * STALE_CYCLES as f64,
+        "state_age_ms {age} of a frozen stream at its stale FAULT: {faulted}"
+    );
     wait_until_tick(&mut sim, armed + LONG + 20);
     let s = rig.wait_status("fresh state after the thaw", |s| {
         s["state_age_ms"].as_f64().is_some_and(|a| a < 50.0)

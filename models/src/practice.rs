@@ -18,7 +18,8 @@
 //! ([`PracticeRecord`]), so `ndap train distill` and `ndap train tube` can
 //! rebuild exactly the set it was trained on.
 
-use crate::data::TrajectorySet;
+use crate::data::{Trajectory, TrajectorySet};
+use crate::planner::PlanMode;
 use serde::{Deserialize, Serialize};
 
 /// `SetMeta::kind` of a practice file.
@@ -77,10 +78,63 @@ pub fn with_practice(
     Ok(out)
 }
 
+/// The policy's last stretch of an NDAP episode: from the last hand-over
+/// (MPPI to the policy) to the end. `modes[i]` is the planner mode
+/// that made `episode.actions[i]`. `None` when the episode did not end
+/// under the policy, or its stretch is shorter than `min_actions`.
+///
+/// Why: NDAP hands the policy states no demonstration started from (the
+/// block at R's edge and moving, the pusher where MPPI left it). A
+/// successful stretch from such a hand-over is practice on exactly the
+/// states that decide NDAP, with the policy's own actions (no expert).
+pub fn final_policy_segment(
+    episode: &Trajectory,
+    modes: &[PlanMode],
+    min_actions: usize,
+) -> Option<Trajectory> {
+    if modes.len() != episode.actions.len() || modes.last() != Some(&PlanMode::Policy) {
+        return None;
+    }
+    let start = modes
+        .iter()
+        .rposition(|m| *m != PlanMode::Policy)
+        .map_or(0, |i| i + 1);
+    if episode.actions.len() - start < min_actions {
+        return None;
+    }
+    Some(Trajectory {
+        states: episode.states[start..].to_vec(),
+        actions: episode.actions[start..].to_vec(),
+        success: episode.success,
+        max_coverage: episode.max_coverage,
+        seed: episode.seed,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::policy::synthetic::synthetic_demos;
+
+    #[test]
+    fn the_final_policy_segment_starts_at_the_last_hand_over() {
+        let e = synthetic_demos(1, 10, 3).episodes.remove(0);
+        assert_eq!(e.states.len(), e.actions.len() + 1);
+        let (m, p) = (PlanMode::Mppi, PlanMode::Policy);
+        let modes = [m, m, p, p, m, m, p, p, p, p];
+        let seg = final_policy_segment(&e, &modes, 4).unwrap();
+        assert_eq!(seg.actions, e.actions[6..]);
+        assert_eq!(seg.states, e.states[6..], "the final state closes it");
+        assert!(final_policy_segment(&e, &modes, 5).is_none(), "too short");
+        let ends_in_mppi = [p, p, p, p, p, p, p, p, p, m];
+        assert!(final_policy_segment(&e, &ends_in_mppi, 1).is_none());
+        let all_policy = [p; 10];
+        assert_eq!(final_policy_segment(&e, &all_policy, 1).unwrap(), e);
+        assert!(
+            final_policy_segment(&e, &all_policy[..9], 1).is_none(),
+            "misaligned"
+        );
+    }
 
     fn practice(n: usize, seed: u64) -> TrajectorySet {
         let mut p = synthetic_demos(n, 20, seed);

@@ -86,6 +86,10 @@ pub struct EpisodeResult {
     pub mcap: Option<String>,
     #[serde(skip)]
     pub trajectory: Option<Trajectory>,
+    /// With a trajectory: the planner mode that made each of its actions
+    /// (NDAP alternates MPPI and the policy).
+    #[serde(skip)]
+    pub trajectory_modes: Vec<PlanMode>,
     /// With [`LockstepRig::record_episodes`]: every servo cycle of the
     /// episode and every planner step.
     #[serde(skip)]
@@ -288,6 +292,7 @@ impl LockstepRig {
         // it (IDLE holds the arm still) do count against the episode limit.
         let start_tick = self.sim.episode().ticks;
 
+        let mut modes = Vec::new();
         let mut traj = record.then(|| Trajectory {
             states: Vec::new(),
             actions: Vec::new(),
@@ -364,6 +369,7 @@ impl LockstepRig {
                         (traj.as_mut(), self.controller.next_chunk_target())
                     {
                         t.states.push(state.to_row());
+                        modes.push(step.mode);
                         // A DART demonstrator executes a perturbed target and
                         // labels the step with the one it intended.
                         t.actions.push(action_from_m(
@@ -443,6 +449,7 @@ impl LockstepRig {
             physics: None,
             mcap: None,
             trajectory: traj,
+            trajectory_modes: modes,
             recording,
             planner_times,
         })

@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use ndap_models::policy::file::TrainedPolicy;
 use ndap_models::policy::synthetic::synthetic_demos;
 use ndap_models::practice::PRACTICE_KIND;
 
@@ -94,6 +95,15 @@ fn a_policy_trained_with_practice_keeps_the_experts_region_and_needs_the_same_fi
     );
     // R is the expert's: 3 starts, not 5 or 10.
     assert!(out.contains("support region of 3 demos"), "{out}");
+    // So is the state tube: the 3 demonstrations and their reflections,
+    // not the practice episodes.
+    let tube_paths = |file: &str| {
+        let p = TrainedPolicy::load(Path::new(file)).unwrap();
+        let tube: serde_json::Value =
+            serde_json::from_str(p.meta.state_tube.as_deref().unwrap()).unwrap();
+        tube["paths"].as_array().unwrap().len()
+    };
+    assert_eq!(tube_paths(&teacher), 6);
 
     // The distiller rebuilds the teacher's set from the same two files.
     let out = ok(&[
@@ -137,7 +147,11 @@ fn a_policy_trained_with_practice_keeps_the_experts_region_and_needs_the_same_fi
     );
     let (success, out) = tube(Some(&practice));
     assert!(success, "{out}");
-    assert!(out.contains("state tube of 3 demos"), "{out}");
+    assert!(
+        out.contains("state tube of 3 demos (+ mirror: 6 episodes)"),
+        "{out}"
+    );
+    assert_eq!(tube_paths(&teacher), 6);
 }
 
 #[test]
@@ -149,24 +163,32 @@ fn practice_that_finishes_nothing_writes_nothing() {
     ok(&["train", "dp", "--data", &demos, "--out", &policy, "--tiny"]);
     let out_file = dir.file("practice.safetensors");
     // A tiny network trained for seconds on synthetic motions does not
-    // solve push-t.
-    let (success, out) = ndap(&[
-        "collect",
-        "practice",
-        "--policy",
-        &policy,
-        "--episodes",
-        "2",
-        "--threads",
-        "2",
-        "--out",
-        &out_file,
-    ]);
-    assert!(
-        !success && out.contains("finished none of its 2 practice episodes"),
-        "{out}"
-    );
-    assert!(!Path::new(&out_file).exists());
+    // solve push-t, alone from R or after NDAP's hand-overs (MPPI on the
+    // shipped dynamics model).
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/ndap.toml");
+    for from in ["support", "handover"] {
+        let (success, out) = ndap(&[
+            "collect",
+            "practice",
+            "--config",
+            config,
+            "--from",
+            from,
+            "--policy",
+            &policy,
+            "--episodes",
+            "2",
+            "--threads",
+            "2",
+            "--out",
+            &out_file,
+        ]);
+        assert!(
+            !success && out.contains("finished none of its 2 practice episodes"),
+            "--from {from}: {out}"
+        );
+        assert!(!Path::new(&out_file).exists());
+    }
 }
 
 #[test]

@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use ndap_config::perturb::PerturbSpec;
 use ndap_config::{Config, ResetDistribution};
 use ndap_models::data::{SetMeta, TrajectorySet};
+use ndap_models::practice::final_policy_segment;
 use ndap_tools::lockstep::{EpisodeBatch, EpisodeResult, run_parallel};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -130,10 +131,27 @@ pub fn demos(o: &DemoOptions) -> Result<TrajectorySet> {
     Ok(set)
 }
 
+/// Where practice episodes start, and what of them is kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PracticeFrom {
+    /// The policy alone from starts uniform in its support region; whole
+    /// finished episodes are kept.
+    Support,
+    /// NDAP from the task's reset distribution (MPPI into R, then the
+    /// policy); of each finished episode, the policy's stretch from the
+    /// last hand-over on is kept (`ndap_models::practice::final_policy_segment`).
+    Handover,
+}
+
+/// A kept hand-over stretch has at least this many planner steps (one
+/// observation horizon and one executed chunk, 0.8 s at 10 Hz).
+const MIN_HANDOVER_ACTIONS: usize = 8;
+
 pub struct PracticeOptions<'a> {
     /// The policy practises as `planner.policy_weights` names it, on this
     /// config's task and success test.
     pub config: &'a Config,
+    pub from: PracticeFrom,
     /// Episodes attempted (every one from its own start in R).
     pub episodes: usize,
     pub seed: u64,
@@ -148,13 +166,32 @@ pub struct PracticeOptions<'a> {
 /// evaluation start is a practice start.
 pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
     let mut config = o.config.clone();
-    config.planner.method = ndap_config::PlannerMethod::Dp;
+    config.planner.method = match o.from {
+        PracticeFrom::Support => ndap_config::PlannerMethod::Dp,
+        PracticeFrom::Handover => ndap_config::PlannerMethod::Ndap,
+    };
     let file = ndap_daemon::planning::WeightsFile::policy(&config);
     let region = ndap_daemon::planning::load_region(&file)
         .context("practice starts are drawn from the policy's support region")?;
     let load = || ndap_daemon::planning::load_planner_on(&config, None, None);
-    load().context("cannot load the policy")?;
-    let (starts, _) = support_initial_states(&config.task, &region, o.seed, o.episodes)?;
+    load().context("cannot load the planner")?;
+    let (starts, reset) = match o.from {
+        PracticeFrom::Support => (
+            support_initial_states(&config.task, &region, o.seed, o.episodes)?.0,
+            format!(
+                "support region of {} ({} starts)",
+                file.resolved.display(),
+                region.len()
+            ),
+        ),
+        PracticeFrom::Handover => (
+            initial_states(&config.task, o.seed, o.episodes),
+            format!(
+                "NDAP hand-overs from {}; the policy's final stretch",
+                describe_reset(&config.task)
+            ),
+        ),
+    };
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(
@@ -171,21 +208,24 @@ pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
         &stop,
     )?;
     let attempted = results.len();
-    let kept: Vec<_> = results
+    let finished = results
         .into_iter()
         .flatten()
-        .filter(|r| r.success && !r.reflex_stop)
-        .filter_map(|r| r.trajectory)
-        .collect();
+        .filter(|r| r.success && !r.reflex_stop);
+    let kept: Vec<_> = match o.from {
+        PracticeFrom::Support => finished.filter_map(|r| r.trajectory).collect(),
+        PracticeFrom::Handover => finished
+            .filter_map(|r| {
+                let t = r.trajectory.as_ref()?;
+                final_policy_segment(t, &r.trajectory_modes, MIN_HANDOVER_ACTIONS)
+            })
+            .collect(),
+    };
     let set = TrajectorySet {
         meta: SetMeta {
             kind: ndap_models::practice::PRACTICE_KIND.into(),
             task: config.task.name.name().into(),
-            reset: format!(
-                "support region of {} ({} starts)",
-                file.resolved.display(),
-                region.len()
-            ),
+            reset,
             seed: o.seed,
             planner_rate_hz: config.planner.rate_hz,
             profile: config.robot.profile.name().into(),

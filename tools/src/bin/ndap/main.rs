@@ -85,12 +85,17 @@ enum CollectCmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Self-practice: the policy alone from starts drawn uniformly in its
-    /// own support region; the episodes it finishes are kept, for `ndap
-    /// train dp --practice` (models/src/practice.rs).
+    /// Self-practice: the policy's own finished episodes (alone from starts
+    /// in its support region, or its stretches after NDAP's hand-overs),
+    /// for `ndap train dp --practice` (models/src/practice.rs).
     Practice {
         #[arg(long, default_value = "push-t")]
         task: String,
+        /// `support`: the policy alone from starts in its R, whole episodes
+        /// kept; `handover`: NDAP from the task's reset distribution, the
+        /// policy's stretch from its last hand-over kept.
+        #[arg(long, value_enum, default_value = "support")]
+        from: collect::PracticeFrom,
         /// The practising policy (default: planner.policy_weights).
         #[arg(long)]
         policy: Option<PathBuf>,
@@ -664,6 +669,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
         }
         CollectCmd::Practice {
             task,
+            from,
             policy,
             episodes,
             seed,
@@ -681,6 +687,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             }
             collect::practice(&collect::PracticeOptions {
                 config: &config,
+                from,
                 episodes,
                 seed,
                 threads,

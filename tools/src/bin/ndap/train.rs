@@ -165,8 +165,9 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     opts.frame = a.frame;
     // R stays the hull of the expert's own starts: the region the policy is
     // evaluated in does not grow with the augmentation. The tube (NDAP's
-    // fallback test) covers every state trained on.
+    // fallback test) is the demonstrations' (see `tube_source`).
     let region = support_region(&set, a.region_margin_mm)?;
+    let tube = state_tube_json(&tube_source(&set, &a.augment)?, a.tube_margin_mm)?;
     let n_expert = set.episodes.len();
     let (set, practice) = add_practice(&set, a.practice)?;
     let set = augmented(&set, &a.augment).map_err(|e| anyhow::anyhow!("--augment: {e}"))?;
@@ -197,7 +198,7 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     policy.meta.augmentation = a.augment.clone();
     policy.meta.practice = practice;
     policy.meta.support_region = Some(serde_json::to_string(&region)?);
-    policy.meta.state_tube = Some(state_tube_json(&set, a.tube_margin_mm)?);
+    policy.meta.state_tube = Some(tube);
     policy.save(a.out)?;
     let s = &policy.meta.training_summary;
     println!(
@@ -259,11 +260,8 @@ pub fn policy_training_set(
     data_path: &Path,
     practice: &[std::path::PathBuf],
 ) -> Result<TrajectorySet> {
-    let mut set = load_set(data_path, "demos")?;
+    let set = expert_episodes(policy, data_path)?;
     let m = &policy.meta;
-    if m.n_demos < set.episodes.len() {
-        set.episodes.truncate(m.n_demos);
-    }
     if practice.len() != m.practice.len() {
         bail!(
             "{} was trained with {} practice file(s); pass them with --practice, in order (got {})",
@@ -297,6 +295,24 @@ pub fn policy_training_set(
         );
     }
     Ok(set)
+}
+
+/// The expert's episodes a policy was trained on: the first `n_demos` of
+/// `data_path` (not checked; [`policy_training_set`] checks the whole set).
+fn expert_episodes(policy: &TrainedPolicy, data_path: &Path) -> Result<TrajectorySet> {
+    let mut set = load_set(data_path, "demos")?;
+    set.episodes.truncate(policy.meta.n_demos);
+    Ok(set)
+}
+
+/// The episodes a state tube covers: the expert's demonstrations and their
+/// augmentation, not the policy's practice. NDAP falls back when the block
+/// leaves the *demonstrations'* states (issue 16); practice episodes start
+/// at MPPI's hand-overs, and a tube around them let the block wander
+/// further before a fallback and succeeded less (docs/results.md,
+/// "Practice from NDAP's hand-overs").
+fn tube_source(demos: &TrajectorySet, augment: &[Augmentation]) -> Result<TrajectorySet> {
+    augmented(demos, augment).map_err(|e| anyhow::anyhow!("--augment: {e}"))
 }
 
 /// Default width of the demonstrations' state tube (scaled mm): NDAP's
@@ -340,7 +356,12 @@ pub const DEFAULT_MARGIN_SHARE: f64 = 0.99;
 /// Refuses demonstrations other than the policy's own (by content hash).
 pub fn tube(a: &TubeArgs) -> Result<()> {
     let mut policy = TrainedPolicy::load(a.policy)?;
-    let set = policy_training_set(&policy, a.policy, a.data, a.practice)?;
+    // Checks that these are the policy's data and practice files.
+    policy_training_set(&policy, a.policy, a.data, a.practice)?;
+    let set = tube_source(
+        &expert_episodes(&policy, a.data)?,
+        &policy.meta.augmentation,
+    )?;
     let margin_mm = match &a.margin {
         TubeMargin::Mm(mm) => *mm,
         TubeMargin::Fit { episodes, share } => fitted_margin(&set, episodes, *share)?,

@@ -234,7 +234,7 @@ impl TaskName {
     pub fn shipped_policy(self) -> &'static str {
         match self {
             TaskName::PushT => "pusht_fewshot_handover_2step.safetensors",
-            TaskName::InsertT => "insertt_fewshot_mirror_2step.safetensors",
+            TaskName::InsertT => "insertt_fewshot_handover_2step.safetensors",
         }
     }
 

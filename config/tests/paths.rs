@@ -81,7 +81,7 @@ fn selecting_another_task_selects_its_shipped_policy_next_to_the_configured_one(
     let insert_t = c.resolve_path(&c.planner.policy_weights);
     assert_eq!(
         std::fs::canonicalize(&insert_t).unwrap(),
-        repo().join("models/weights/insertt_fewshot_mirror_2step.safetensors")
+        repo().join("models/weights/insertt_fewshot_handover_2step.safetensors")
     );
     // The dynamics model is both tasks'.
     assert!(

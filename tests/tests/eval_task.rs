@@ -46,7 +46,7 @@ fn eval_task_insert_t_runs_the_insert_t_shipped_policy() {
         .as_str()
         .expect("the summary names the weights");
     assert!(
-        weights.ends_with("models/weights/insertt_fewshot_mirror_2step.safetensors"),
+        weights.ends_with("models/weights/insertt_fewshot_handover_2step.safetensors"),
         "{weights}"
     );
 }

@@ -152,7 +152,7 @@ pub struct PracticeOptions<'a> {
     /// config's task and success test.
     pub config: &'a Config,
     pub from: PracticeFrom,
-    /// Episodes attempted (every one from its own start in R).
+    /// Episodes attempted, each from its own seeded start.
     pub episodes: usize,
     pub seed: u64,
     pub threads: usize,
@@ -160,9 +160,8 @@ pub struct PracticeOptions<'a> {
     pub command: String,
 }
 
-/// The policy alone (`dp`) from starts drawn uniformly in its own support
-/// region, seeds `seed..seed + episodes`; keeps the episodes it finished
-/// (`models/src/practice.rs`). Use seeds apart from the evaluation's, so no
+/// Practice episodes for seeds `seed..seed + episodes`, started and kept
+/// as [`PracticeFrom`] says (`models/src/practice.rs`). Use seeds apart from the evaluation's, so no
 /// evaluation start is a practice start.
 pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
     let mut config = o.config.clone();

@@ -67,7 +67,7 @@ fn a_resumed_run_ends_bit_for_bit_where_a_straight_run_does() {
         stop_after: Some(20),
         ..run(2)
     };
-    let _ = train_dp_engine(&o, &data, &first_half, false).unwrap();
+    let first = train_dp_engine(&o, &data, &first_half, false).unwrap();
     let second_half = EngineRun {
         resume: Some(ck.clone()),
         ..run(2)
@@ -80,6 +80,15 @@ fn a_resumed_run_ends_bit_for_bit_where_a_straight_run_does() {
         weights_by_name(&resumed.weights).unwrap(),
     );
     assert_eq!(a, b, "final EMA weights differ");
+    // The resumed run's wall time covers both sittings, not the last one.
+    let (t1, t2) = (
+        first.meta.training_summary.seconds,
+        resumed.meta.training_summary.seconds,
+    );
+    assert!(
+        t2 > t1,
+        "resumed run reports {t2} s, its first sitting {t1} s"
+    );
 }
 
 #[test]

@@ -130,6 +130,9 @@ struct Header {
     pos: usize,
     n_params: usize,
     n_losses: usize,
+    /// Training wall time up to this checkpoint (s); 0 in older files.
+    #[serde(default)]
+    trained_seconds: f64,
 }
 
 /// A captured training state.
@@ -169,6 +172,7 @@ impl Checkpoint {
                 pos,
                 n_params: params.len(),
                 n_losses: t.losses.len(),
+                trained_seconds: t.trained_seconds(),
             },
             params,
             m: t.adam.m.clone(),
@@ -302,6 +306,8 @@ impl Checkpoint {
             e.updates = updates;
         }
         t.step = h.step;
+        t.seconds_before = h.trained_seconds;
+        t.sitting_started = std::time::Instant::now();
         t.losses.clear();
         t.losses.extend_from_slice(&self.losses);
         Ok(())

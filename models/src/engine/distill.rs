@@ -144,7 +144,8 @@ pub(crate) struct RoundCheckpoint<'a> {
 }
 
 /// Trains the student of one round for `steps` steps; returns its
-/// inference weights (EMA if on) and the losses, or `None` when `budget`
+/// inference weights (EMA if on), the losses and the round's training
+/// time over every sitting (s), or `None` when `budget`
 /// (the steps left for this sitting, `EngineRun::stop_after`) ran out
 /// first: the checkpoint then holds the state to continue from.
 #[allow(clippy::too_many_arguments)]
@@ -161,7 +162,7 @@ pub(crate) fn engine_round(
     run: &EngineRun,
     mut ck: Option<RoundCheckpoint>,
     budget: &mut Option<usize>,
-) -> Result<Option<(VarMap, Vec<f32>)>, PolicyError> {
+) -> Result<Option<(VarMap, Vec<f32>, f64)>, PolicyError> {
     let layout = ParamLayout::new(cfg);
     let net = Net::new(cfg)?;
     let s = net.sample_len();
@@ -214,5 +215,9 @@ pub(crate) fn engine_round(
     // this noise stream and batch order.
     save(&trainer, rng, batches)?;
     let weights = layout.to_varmap(&trainer.inference_params())?;
-    Ok(Some((weights, trainer.losses().to_vec())))
+    Ok(Some((
+        weights,
+        trainer.losses().to_vec(),
+        trainer.trained_seconds(),
+    )))
 }

@@ -97,7 +97,6 @@ pub fn train_dp_engine(
 ) -> Result<TrainedPolicy, PolicyError> {
     opts.validate()?;
     data.meta.trainable_rate().map_err(PolicyError::Data)?;
-    let started = Instant::now();
     let normalizer = fit_normalizer(data, opts.horizons, opts.frame)?;
     let batches = Batches::new(data, opts.horizons, opts.frame, &normalizer)?;
     let o = &opts.optim;
@@ -166,6 +165,7 @@ pub fn train_dp_engine(
         windows,
         weights,
         trainer.losses().to_vec(),
-        started.elapsed().as_secs_f64(),
+        // Every sitting's time: a resumed run reports the whole run.
+        trainer.trained_seconds(),
     ))
 }

@@ -3,6 +3,7 @@
 //! vectors. [`Trainer::step`] allocates nothing.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 use super::EngineError;
 use super::net::Net;
@@ -24,6 +25,10 @@ pub struct Trainer {
     /// Loss per step taken (capacity for every step, so pushing never
     /// allocates).
     pub(crate) losses: Vec<f32>,
+    /// Training wall time of earlier sittings (restored from a checkpoint),
+    /// so a resumed run reports the whole run's time, not its last part.
+    pub(crate) seconds_before: f64,
+    pub(crate) sitting_started: Instant,
 }
 
 impl Trainer {
@@ -52,6 +57,8 @@ impl Trainer {
             total_steps,
             step: 0,
             losses: Vec::with_capacity(total_steps),
+            seconds_before: 0.0,
+            sitting_started: Instant::now(),
         })
     }
 
@@ -70,6 +77,11 @@ impl Trainer {
 
     pub fn total_steps(&self) -> usize {
         self.total_steps
+    }
+
+    /// Wall time spent training, over every sitting of the run.
+    pub fn trained_seconds(&self) -> f64 {
+        self.seconds_before + self.sitting_started.elapsed().as_secs_f64()
     }
 
     pub fn losses(&self) -> &[f32] {

@@ -135,6 +135,28 @@ impl Default for TrainOptions {
 }
 
 impl TrainOptions {
+    /// The recipe of the shipped few-shot policies (docs/results.md,
+    /// "Practice from NDAP's hand-overs"): the U-Net [32, 64, 128] (1.2 M
+    /// parameters, fast enough for issue 17's 1 ms chunk), 12 000 steps at
+    /// batch 128 and lr 1e-3. `default()` stays the Diffusion Policy
+    /// paper's (a wider net, lr 1e-4), which ten demonstrations do not
+    /// repay (docs/results.md, "A wider network").
+    pub fn few_shot() -> Self {
+        Self {
+            unet: UnetConfig {
+                down_dims: vec![32, 64, 128],
+                ..UnetConfig::default()
+            },
+            optim: OptimOptions {
+                length: TrainLength::Steps(12_000),
+                batch_size: 128,
+                lr: 1e-3,
+                ..OptimOptions::default()
+            },
+            ..Self::default()
+        }
+    }
+
     /// A configuration for CI and tests: a two-level U-Net of 16/32
     /// channels, 100 steps at batch 32 and a high learning rate — seconds
     /// on one core (a tiny net tolerates lr 3e-3; DP's 1e-4 suits 65 M

@@ -141,6 +141,9 @@ enum CollectCmd {
 #[derive(Subcommand, Debug)]
 enum TrainCmd {
     /// The diffusion policy (DDPM teacher; its file also runs DDIM).
+    /// Unset, the network and optimiser are the shipped few-shot recipe:
+    /// U-Net 32,64,128, 12000 steps at batch 128, lr 1e-3 (the shipped
+    /// policies also pass `--augment mirror --tube-margin-mm 10`).
     Dp {
         /// Demonstrations from `ndap collect demos`.
         #[arg(long)]

@@ -143,7 +143,7 @@ pub fn dp(a: &DpArgs) -> Result<TrainedPolicy> {
     let mut opts = if a.tiny {
         TrainOptions::tiny()
     } else {
-        TrainOptions::default()
+        TrainOptions::few_shot()
     };
     opts.task = set.meta.task.clone();
     if let Some(s) = a.steps {

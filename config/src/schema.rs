@@ -63,6 +63,12 @@ pub struct LoopConfig {
     pub control_cpus: Vec<u32>,
     /// Refuse to start when mlockall, SCHED_FIFO or the affinity cannot be had.
     pub require_rt: bool,
+    /// After publishing a cycle's command, compute the next cycle's ruckig
+    /// trajectory ahead when the next cycle's input is already known (on
+    /// the servo thread, off the receive → publish path); the commands are
+    /// bit for bit the same either way (docs/performance.md, "Which cycles
+    /// are the tail").
+    pub stage_trajectories: bool,
 }
 
 impl Default for LoopConfig {
@@ -74,6 +80,7 @@ impl Default for LoopConfig {
             cpu: None,
             control_cpus: Vec::new(),
             require_rt: false,
+            stage_trajectories: true,
         }
     }
 }

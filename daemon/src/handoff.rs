@@ -229,9 +229,22 @@ pub struct Shared {
     pub wakeup: SharedHistogram,
     pub cycle: SharedHistogram,
     /// The cycle time of the cycles in which ruckig computed a new
-    /// trajectory (a subset of `cycle`): a cycle's tail is mostly these
-    /// (docs/performance.md, "Which cycles are the tail").
+    /// trajectory in the cycle (a subset of `cycle`): a cycle's tail is
+    /// mostly these (docs/performance.md, "Which cycles are the tail").
+    /// A cycle that used a trajectory staged after the previous cycle is
+    /// in `cycle_staged` instead.
     pub cycle_recalculating: SharedHistogram,
+    /// The cycle time of the cycles that used a trajectory computed ahead,
+    /// after the previous cycle's publish (`loop.stage_trajectories`).
+    pub cycle_staged: SharedHistogram,
+    /// The servo thread's work after a cycle's compute time ends (its
+    /// command published, its requests applied): the status hand-off and
+    /// the staging of the next cycle's trajectory. Not on the receive →
+    /// publish path, but part of every period's work all the same.
+    pub after_publish: SharedHistogram,
+    /// A cycle and its after-publish work together: all the servo thread
+    /// does in one period.
+    pub period_work: SharedHistogram,
     pub exit: AtomicBool,
     /// Set once the first cycle with an accepted state has run.
     pub first_good_cycle: AtomicBool,
@@ -337,6 +350,7 @@ impl Shared {
         // so their counts may run a cycle or two ahead of `cycles`.
         s.wakeup_latency = self.wakeup.snapshot().summary();
         s.cycle_time = self.cycle.snapshot().summary();
+        s.after_publish_time = self.after_publish.snapshot().summary();
         s.planner_latency = self.planner_latency.snapshot().summary();
         s.planner_cpu_time = self.planner_cpu.snapshot().summary();
         s.mode = self.planner_mode.load(Ordering::Relaxed);
@@ -385,6 +399,9 @@ pub fn leak_new() -> Handoff {
         wakeup: SharedHistogram::new(),
         cycle: SharedHistogram::new(),
         cycle_recalculating: SharedHistogram::new(),
+        cycle_staged: SharedHistogram::new(),
+        after_publish: SharedHistogram::new(),
+        period_work: SharedHistogram::new(),
         exit: AtomicBool::new(false),
         first_good_cycle: AtomicBool::new(false),
         events_dropped: AtomicU64::new(0),

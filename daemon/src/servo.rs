@@ -220,6 +220,11 @@ pub fn snapshot(
     s.object_invalid_states = stream.object_invalid_states;
     s.episode_changes = stream.episode_changes;
     s.rejected_by_reason = stream.rejected_by_reason;
+    s.ruckig_recalculations = controller.smoother_counters().recalculations;
+    let staging = controller.staging_counters();
+    s.staged_trajectories = staging.staged;
+    s.staged_hits = staging.hits;
+    s.staged_misses = staging.misses;
     s.stats_resets = stats.resets;
     s.stats_window_ns = now_ns.saturating_sub(stats.window_ns);
     // Filled in by the reader (`ServoMemory::fill_status`).
@@ -338,6 +343,7 @@ pub fn run(
         controller.note_timing(wake_ns, latency, prev_compute);
         controller.note_periods(periods);
         let before_recalculations = controller.smoother_counters().recalculations;
+        let before_staged_hits = controller.staging_counters().hits;
         let command = controller
             .cycle(received.as_ref().map(|(s, _)| s), &mut event)
             .copied();
@@ -373,7 +379,11 @@ pub fn run(
         }
         let done_ns = monotonic_ns();
         let compute = done_ns.saturating_sub(wake_ns);
-        let recalculated = controller.smoother_counters().recalculations != before_recalculations;
+        // ruckig computed a trajectory in this cycle, beyond any it took
+        // ready-made from the staging after the previous cycle.
+        let recalculations = controller.smoother_counters().recalculations - before_recalculations;
+        let staged_hits = controller.staging_counters().hits - before_staged_hits;
+        let recalculated = recalculations > staged_hits;
         prev_compute = compute;
         let resets = shared.stats_reset_requests.load(Ordering::Relaxed);
         if resets != stats.resets {
@@ -382,6 +392,9 @@ pub fn run(
             shared.wakeup.reset();
             shared.cycle.reset();
             shared.cycle_recalculating.reset();
+            shared.cycle_staged.reset();
+            shared.after_publish.reset();
+            shared.period_work.reset();
             if inline_planner.is_some() {
                 shared.planner_latency.reset();
                 shared.planner_cpu.reset();
@@ -392,6 +405,9 @@ pub fn run(
         shared.cycle.record(compute);
         if recalculated {
             shared.cycle_recalculating.record(compute);
+        }
+        if staged_hits > 0 {
+            shared.cycle_staged.record(compute);
         }
         shared.servo_memory.record(alloc_base);
         stats.tick_rate(done_ns);
@@ -407,6 +423,14 @@ pub fn run(
         for reply in replies {
             let _ = channels.replies.enqueue(reply);
         }
+        // The next cycle's ruckig trajectory, if that cycle's input is
+        // known by now and needs a new one: computed here, after the
+        // publish, instead of on the next cycle's receive → publish path.
+        // Still this thread's work in this period, so it is timed too.
+        controller.stage_next_cycle();
+        let end_ns = monotonic_ns();
+        shared.after_publish.record(end_ns.saturating_sub(done_ns));
+        shared.period_work.record(end_ns.saturating_sub(wake_ns));
         // After braking to rest for an exit, keep publishing the rest
         // position for a few more cycles, so the robot (and any logger) has
         // surely received an at-rest command before the publisher goes away.

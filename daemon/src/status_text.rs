@@ -58,6 +58,8 @@ pub fn to_json(s: &StatusSnapshot) -> Value {
         "cycle_time": latency_json(&s.cycle_time),
         "planner_latency": latency_json(&s.planner_latency),
         "planner_cpu_time": latency_json(&s.planner_cpu_time),
+        "after_publish_time": latency_json(&s.after_publish_time),
+        "ruckig": ruckig_json(s),
         "overruns": s.overruns,
         "missed_cycles": s.missed_cycles,
         "rejected_states": s.rejected_states,
@@ -110,6 +112,24 @@ fn servo_thread_text(s: &StatusSnapshot) -> String {
     )
 }
 
+/// ruckig's recalculations and the staging of the next cycle's
+/// trajectory after the publish, since start-up.
+fn ruckig_json(s: &StatusSnapshot) -> Value {
+    json!({
+        "recalculations": s.ruckig_recalculations,
+        "staged": s.staged_trajectories,
+        "staged_used": s.staged_hits,
+        "staged_discarded": s.staged_misses,
+    })
+}
+
+fn ruckig_text(s: &StatusSnapshot) -> String {
+    format!(
+        "ruckig: {} new trajectories since start-up; {} computed ahead after a publish ({} used by the next cycle, {} discarded)",
+        s.ruckig_recalculations, s.staged_trajectories, s.staged_hits, s.staged_misses
+    )
+}
+
 /// How long the timing statistics cover, e.g. "12.0 s" or "3.5 s since
 /// the last reset".
 fn window_text(s: &StatusSnapshot) -> String {
@@ -151,6 +171,9 @@ pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
         ),
         row("wake-up latency", &s.wakeup_latency),
         row("cycle time", &s.cycle_time),
+        // The servo thread's work after the publish (the next cycle's
+        // staged trajectory): off the latency path, inside the period.
+        row("after publish", &s.after_publish_time),
         row("planner latency", &s.planner_latency),
         // The same steps on the planner thread's own clock: latency minus
         // CPU time is time spent waiting for a CPU.
@@ -159,6 +182,7 @@ pub fn stats_text(instance: &str, s: &StatusSnapshot) -> String {
             "loop rate {:.1} of {:.0} Hz; {} overruns, {} cycles skipped",
             s.achieved_rate_hz, s.configured_rate_hz, s.overruns, s.missed_cycles
         ),
+        ruckig_text(s),
     ]
     .join("\n")
 }
@@ -175,6 +199,8 @@ pub fn stats_json(s: &StatusSnapshot) -> Value {
         "cycle_time": latency_json(&s.cycle_time),
         "planner_latency": latency_json(&s.planner_latency),
         "planner_cpu_time": latency_json(&s.planner_cpu_time),
+        "after_publish_time": latency_json(&s.after_publish_time),
+        "ruckig": ruckig_json(s),
         "overruns": s.overruns,
         "missed_cycles": s.missed_cycles,
     })

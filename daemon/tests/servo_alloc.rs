@@ -4,7 +4,10 @@
 //! The test runs the real servo loop (`servo::run`: iceoryx2 ports, clock,
 //! validation, supervisor, IK, ruckig, limits, publish) in-process against a
 //! fake robot thread, warms it up, then measures 10 000 more cycles in GOTO
-//! (so IK and smoothing do real work every cycle). The flight recorder is
+//! (so IK and smoothing do real work every cycle), with a new GOTO target
+//! every 1000 cycles, so that ruckig's new trajectories are computed ahead
+//! after the publish and swapped in (`loop.stage_trajectories`, on by
+//! default): the staged path is measured too. The flight recorder is
 //! attached, as in ndapd, so its per-cycle write is measured too.
 
 use ndap_config::{Config, RobotProfile};
@@ -95,40 +98,45 @@ fn run_case(profile: RobotProfile) {
     let mut stats = LoopStats::new();
     rt_setup::prefault_stack(512 * 1024);
     rt_alloc::enter_rt_pool();
+    // `$cycles` cycles of the loop.
+    macro_rules! run {
+        ($cycles:expr) => {
+            servo::run(
+                &config,
+                &mut ports,
+                &mut controller,
+                shared,
+                &mut servo_ch,
+                &mut stats,
+                Some($cycles),
+                None,
+            )
+        };
+    }
+    // A GOTO request, then `$cycles` cycles (the first takes the request).
+    // The queues are preallocated: enqueuing allocates nothing either.
+    macro_rules! goto_then_run {
+        ($id:expr, $target:expr, $cycles:expr) => {{
+            control_ch
+                .requests
+                .enqueue(Tagged {
+                    id: $id,
+                    value: Request::Goto($target),
+                })
+                .unwrap();
+            run!($cycles);
+            while control_ch.replies.dequeue().is_some() {}
+        }};
+    }
 
     // Warm-up: reach IDLE, then start a GOTO.
-    servo::run(
-        &config,
-        &mut ports,
-        &mut controller,
-        shared,
-        &mut servo_ch,
-        &mut stats,
-        Some(2000),
-        None,
-    );
+    run!(2000);
     assert_eq!(
         controller.supervisor().state().name(),
         "IDLE",
         "the loop never went IDLE"
     );
-    control_ch
-        .requests
-        .enqueue(Tagged {
-            id: 1,
-            value: Request::Goto([0.35, 0.3]),
-        })
-        .unwrap();
-    servo::run(
-        &config,
-        &mut ports,
-        &mut controller,
-        shared,
-        &mut servo_ch,
-        &mut stats,
-        Some(1000),
-        None,
-    );
+    goto_then_run!(1, [0.35, 0.3], 1000);
     while control_ch.events.dequeue().is_some() {}
 
     let (in_use_before, _, _) = rt_alloc::pool_usage();
@@ -137,16 +145,12 @@ fn run_case(profile: RobotProfile) {
     let (minor_before, major_before) = rt_setup::thread_page_faults();
     let published_before = controller.counters().commands_published;
     let recorded_before = recorder.written();
-    servo::run(
-        &config,
-        &mut ports,
-        &mut controller,
-        shared,
-        &mut servo_ch,
-        &mut stats,
-        Some(10_000),
-        None,
-    );
+    let staging_before = controller.staging_counters();
+    let targets = [[0.1, 0.4], [0.4, 0.1], [0.3, 0.3], [0.12, 0.15]];
+    for (id, target) in (2..).zip(targets.iter().cycle().take(10)) {
+        goto_then_run!(id, *target, 1_000);
+    }
+    let staging = controller.staging_counters();
     let sys = rt_alloc::thread_system_allocations() - sys_before;
     let pool = rt_alloc::thread_pool_allocations() - pool_before;
     let (minor, major) = rt_setup::thread_page_faults();
@@ -158,11 +162,16 @@ fn run_case(profile: RobotProfile) {
     robot.join().unwrap();
 
     let (_, high_water, exhausted) = rt_alloc::pool_usage();
+    let staged_hits = staging.hits - staging_before.hits;
     println!(
-        "{}: 10000 cycles, {published} commands: system allocations {sys}, pool allocations {pool} (high water {high_water} blocks), page faults {} minor {} major",
+        "{}: 10000 cycles, {published} commands, {staged_hits} staged trajectories used: system allocations {sys}, pool allocations {pool} (high water {high_water} blocks), page faults {} minor {} major",
         profile.name(),
         minor - minor_before,
         major - major_before
+    );
+    assert!(
+        staged_hits >= 10,
+        "the staged path was not exercised: {staging:?}"
     );
     assert_eq!(published, 10_000, "every cycle publishes in GOTO");
     assert_eq!(recorded, 10_000, "every cycle is recorded");

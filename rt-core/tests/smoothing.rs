@@ -4,7 +4,8 @@
 
 use ndap_rt::alloc_count::{CountingAllocator, thread_allocations};
 use ndap_rt::smoothing::{
-    Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput, SmoothingStatus, SupportedDofs,
+    Dofs, Smoother, SmoothingCall, SmoothingError, SmoothingInput, SmoothingOutput,
+    SmoothingStatus, Stage, SupportedDofs,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -309,6 +310,66 @@ fn zero_allocations_per_update() {
         after.1 - before.1,
         0,
         "malloc calls (C++ included) during updates"
+    );
+}
+
+#[test]
+fn zero_allocations_on_the_staged_path() {
+    // The servo loop's order: a cycle's call (from a staged trajectory
+    // when it is this call's, swapping the two instances), then the next
+    // cycle's call staged ahead. Every 100 cycles a new target, staged
+    // right (a hit) or wrong (a miss); stretches of braking, staged too.
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED ^ 0x57A6E);
+    let mut live = Smoother::<7>::new(0.001).unwrap();
+    let mut stage = Stage::<7>::new(0.001).unwrap();
+    let targets: Vec<SmoothingInput<7>> = (0..64).map(|_| random_input(&mut rng)).collect();
+    let mut input = targets[0];
+    input.target_velocity = [0.0; 7];
+    input.target_acceleration = [0.0; 7];
+    let mut out = SmoothingOutput::default();
+    let script = |k: usize, input: &mut SmoothingInput<7>| {
+        input.target_position = targets[(k / 100) % targets.len()].target_position;
+        if k % 1000 >= 900 {
+            SmoothingCall::Brake
+        } else {
+            SmoothingCall::Update
+        }
+    };
+    // Warm up both instances (the first calls may touch lazily initialised
+    // runtime state), then swap them once.
+    live.update(&input, &mut out).unwrap();
+    stage.prepare(&live, SmoothingCall::Brake, &input);
+    stage
+        .call(&mut live, SmoothingCall::Brake, &input, &mut out)
+        .unwrap();
+
+    let cycles = 12_000;
+    let before = alloc_counters();
+    for k in 0..cycles {
+        let call = script(k, &mut input);
+        stage.call(&mut live, call, &input, &mut out).unwrap();
+        out.pass_to_input(&mut input);
+        let mut next = input;
+        let next_call = script(k + 1, &mut next);
+        if (k + 1) % 300 == 0 {
+            // Foreseen wrong: this one is thrown away.
+            next.target_position[0] += 0.01;
+        }
+        stage.prepare(&live, next_call, &next);
+    }
+    let after = alloc_counters();
+    let c = *stage.counters();
+    println!(
+        "{cycles} staged cycles ({c:?}): {} Rust allocations, {} malloc calls",
+        after.0 - before.0,
+        after.1 - before.1
+    );
+    assert!(c.hits > 60 && c.misses > 30, "{c:?}");
+    assert_eq!(after.0 - before.0, 0, "Rust allocations on the staged path");
+    assert_eq!(
+        after.1 - before.1,
+        0,
+        "malloc calls (C++ included) on the staged path"
     );
 }
 

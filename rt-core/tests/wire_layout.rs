@@ -115,7 +115,12 @@ fn code_layouts() -> Vec<Layout> {
             servo_major_faults,
             stats_resets,
             stats_window_ns,
-            planner_cpu_time
+            planner_cpu_time,
+            after_publish_time,
+            ruckig_recalculations,
+            staged_trajectories,
+            staged_hits,
+            staged_misses
         }),
         layout!(ControlResponse {
             abi_version,

@@ -50,13 +50,23 @@ fn the_latency_bench_runs_both_phases_and_attributes_its_tail() {
     let recalculating = servo["cycle_compute_recalculating"]["count"]
         .as_u64()
         .expect("recalculating count");
+    let staged = servo["cycle_compute_staged"]["count"]
+        .as_u64()
+        .expect("staged count");
     assert!(cycles >= 900, "{cycles} cycles in a 1 s phase at 1 kHz");
     // The phase sweeps GOTO targets across the table: every new target is
-    // at least one new trajectory.
+    // at least one new trajectory, computed in its cycle or staged after
+    // the cycle before (a GOTO is applied after a publish, so its first
+    // trajectory is staged).
     assert!(
-        (1..cycles).contains(&recalculating),
-        "{recalculating} recalculating cycles of {cycles}"
+        (1..cycles).contains(&(recalculating + staged)) && staged >= 1,
+        "{recalculating} recalculating and {staged} staged cycles of {cycles}"
     );
+    assert_eq!(servo["staging"]["enabled"], true, "{servo}");
+    // The work after the publish is timed every cycle, next to the cycle.
+    for key in ["after_publish", "cycle_and_after_publish"] {
+        assert_eq!(servo[key]["count"].as_u64(), Some(cycles), "{key}: {servo}");
+    }
     let tail = servo["cycle_tail"].as_array().expect("cycle_tail");
     assert_eq!(tail.len(), 2, "{tail:?}");
     for t in tail {

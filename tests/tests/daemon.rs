@@ -108,6 +108,19 @@ fn goto_scenario(profile: RobotProfile, targets: &[[f64; 2]]) {
     assert_eq!(s["rejected_states"], 0, "{s}");
     assert_eq!(s["stale_events"], 0, "{s}");
     assert_eq!(s["last_fault"], 0, "{s}");
+    // Each GOTO was applied after a cycle's publish, so its first new
+    // trajectory was computed right then (`loop.stage_trajectories`) and
+    // used by the next cycle.
+    let ruckig = &s["ruckig"];
+    let (staged, used) = (
+        u64_field(ruckig, "staged"),
+        u64_field(ruckig, "staged_used"),
+    );
+    assert!(
+        used >= targets.len() as u64 && used <= staged,
+        "staged trajectories used: {s}"
+    );
+    assert!(u64_field(ruckig, "recalculations") >= used, "{s}");
     rig.assert_no_arm_stop(&states);
     let log = states.log();
     assert!(
@@ -137,7 +150,7 @@ fn goto_reaches_targets_without_reflex_gantry2() {
 
 // ------------------------------------------------------------ 2. status
 
-const STATUS_FIELDS: [&str; 27] = [
+const STATUS_FIELDS: [&str; 29] = [
     "state",
     "state_code",
     "mode",
@@ -149,6 +162,8 @@ const STATUS_FIELDS: [&str; 27] = [
     "cycle_time",
     "planner_latency",
     "planner_cpu_time",
+    "after_publish_time",
+    "ruckig",
     "overruns",
     "missed_cycles",
     "rejected_states",
@@ -227,6 +242,8 @@ fn status_json_is_complete_and_sane() {
     assert_eq!(s1["mode"], "none", "no chunk planned outside RUN: {s1}");
     check_latency(&s1, "wakeup_latency", cycles1);
     check_latency(&s1, "cycle_time", cycles1);
+    // The work after each publish (the next cycle's staged trajectory).
+    check_latency(&s1, "after_publish_time", cycles1);
     for f in LATENCY_FIELDS {
         assert!(s1["planner_latency"].get(f).is_some(), "{s1}");
     }

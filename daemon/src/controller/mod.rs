@@ -30,7 +30,7 @@ use ndap_rt::recorder::{
     Checkpoint, CycleRecord, MAX_REQUESTS, RecordWriter, RecordedRequest, flags as rec_flags,
     outcome,
 };
-use ndap_rt::smoothing::SmoothingStatus;
+use ndap_rt::smoothing::{SmoothingStatus, StagingCounters};
 use ndap_rt::supervisor::{
     CommandMode, CycleFacts, Refusal, Request, Supervisor, SupervisorConfig, SupervisorState,
     Transition,
@@ -255,9 +255,15 @@ impl Controller {
         let dt = 1.0 / f64::from(config.servo_loop.rate_hz);
         let kin = kinematics_for(&config.robot);
         let n_joints = kin.n_joints();
+        let mut smoother = JointSmoother::new(limits, config.robot.limit_scale, dt)
+            .expect("limit_scale and rate_hz are validated by the config");
+        if config.servo_loop.stage_trajectories {
+            smoother
+                .enable_staging()
+                .expect("a second ruckig instance (out of memory?)");
+        }
         Self {
-            smoother: JointSmoother::new(limits, config.robot.limit_scale, dt)
-                .expect("limit_scale and rate_hz are validated by the config"),
+            smoother,
             supervisor: Supervisor::new(SupervisorConfig::from(&config.safety)),
             bounds: joint_bounds(limits, config.safety.state_velocity_tolerance),
             n_joints,
@@ -529,6 +535,11 @@ impl Controller {
     pub fn smoother_counters(&self) -> &ndap_rt::limits::SmootherCounters {
         self.smoother.counters()
     }
+    /// What [`Self::stage_next_cycle`] did: trajectories staged, used,
+    /// discarded (all zero with `loop.stage_trajectories = false`).
+    pub fn staging_counters(&self) -> StagingCounters {
+        self.smoother.staging_counters()
+    }
     pub fn last_state(&self) -> Option<&RobotState> {
         self.have_state.then_some(&self.state)
     }
@@ -724,25 +735,10 @@ impl Controller {
                 }
             }
         }
-        // A reflex stop is a robot fault; a communication stop is not (it
-        // is what an arm shows before any controller has commanded it).
-        let robot_fault = if fresh && self.state.has(status::REFLEX_STOP) {
-            self.state.fault_code.max(1)
-        } else {
-            0
-        };
-
         // 2. Supervisor.
-        let facts = CycleFacts {
-            state_fresh: fresh,
-            state_rejected: rejected,
-            robot_fault,
-            robot_stopped: fresh && self.state.has(status::COMMUNICATION_STOP),
-            smoothing_error: core::mem::take(&mut self.smoothing_failed),
-            goal_reached: core::mem::take(&mut self.goal_reached),
-            stopped: core::mem::take(&mut self.stopped),
-            terminate: self.exit_requested,
-        };
+        let facts = self.facts(fresh, rejected);
+        // Learned from the previous command; this cycle's learns them anew.
+        (self.smoothing_failed, self.goal_reached, self.stopped) = (false, false, false);
         let transition = self.supervisor.step(&facts);
         if transition.is_event() {
             events(Event::Transition { transition, cycle });
@@ -779,7 +775,7 @@ impl Controller {
                     // term nudge the joints every cycle, which makes ruckig
                     // replan every cycle (~8 µs) instead of sampling its
                     // trajectory (~0.2 µs).
-                    if !(self.ik_converged && target == self.ik_target) {
+                    if !self.ik_settled(target) {
                         let mut ik_out = self.ik_q;
                         let report = self.kin.solve(&self.ik_q, target, &mut ik_out);
                         if report.input_valid {
@@ -839,6 +835,90 @@ impl Controller {
         c.mode_flags = flags;
         self.counters.commands_published += 1;
         true
+    }
+
+    /// The supervisor's facts for a cycle whose state was `fresh` (a new,
+    /// valid one, now `self.state`) or `rejected`; the rest was learned
+    /// while computing the previous command.
+    fn facts(&self, fresh: bool, rejected: bool) -> CycleFacts {
+        // A reflex stop is a robot fault; a communication stop is not (it
+        // is what an arm shows before any controller has commanded it).
+        let robot_fault = if fresh && self.state.has(status::REFLEX_STOP) {
+            self.state.fault_code.max(1)
+        } else {
+            0
+        };
+        CycleFacts {
+            state_fresh: fresh,
+            state_rejected: rejected,
+            robot_fault,
+            robot_stopped: fresh && self.state.has(status::COMMUNICATION_STOP),
+            smoothing_error: self.smoothing_failed,
+            goal_reached: self.goal_reached,
+            stopped: self.stopped,
+            terminate: self.exit_requested,
+        }
+    }
+
+    /// IK has converged on `target`: its answer stands.
+    fn ik_settled(&self, target: [f64; 2]) -> bool {
+        self.ik_converged && target == self.ik_target
+    }
+
+    /// Between cycles, after this cycle's command is published and the
+    /// requests that followed it are applied: if the next cycle's smoother
+    /// call is already known and would make ruckig compute a new
+    /// trajectory, computes that trajectory now, on the smoother's staging
+    /// instance ([`JointSmoother::stage_track`]). This is the servo
+    /// thread's work after the publish, off the receive → publish path.
+    ///
+    /// The next cycle is foreseen as the usual one: on time, with a fresh
+    /// state like the last accepted one. Then the supervisor's step is
+    /// known (a copy of it takes that step here: GOTO → HOLD on arrival, a
+    /// STOP's braking), and so is the target it tracks: the GOTO target
+    /// just requested, or the chunk step due next period; and the IK
+    /// answer for it (IK is a function of its seed and target). What it
+    /// cannot foresee (a chunk taken at the start of the next cycle, a
+    /// late cycle, a stale or faulted state, a re-sync) makes the next
+    /// cycle's input differ, and that cycle computes its own trajectory,
+    /// as it always did. Either way the commands are bit for bit those of
+    /// a controller that never stages: only the smoother's staging
+    /// instance and [`Self::staging_counters`] change here, nothing that a
+    /// command, a record or a checkpoint depends on.
+    pub fn stage_next_cycle(&mut self) {
+        if !self.smoother.staging_enabled() || !self.have_state {
+            return;
+        }
+        let mut supervisor = self.supervisor;
+        let transition = supervisor.step(&self.facts(true, false));
+        if transition.requires_resync() {
+            return;
+        }
+        let target = match supervisor.command_mode() {
+            CommandMode::Track if supervisor.state() == SupervisorState::Run => {
+                self.next_chunk_target()
+            }
+            CommandMode::Track => supervisor.goto_target(),
+            CommandMode::Brake if supervisor.state() != SupervisorState::Fault => None,
+            // Nothing is smoothed (FAULT, INIT, following the arm).
+            _ => return,
+        };
+        match target {
+            Some(target) => {
+                let mut q = self.ik_q;
+                if !self.ik_settled(target) {
+                    let report = self.kin.solve(&self.ik_q, target, &mut q);
+                    if !report.input_valid {
+                        q = self.ik_q;
+                    }
+                }
+                self.smoother.stage_track(&q);
+            }
+            // Braking or holding, or RUN before its first chunk.
+            None => {
+                self.smoother.stage_brake();
+            }
+        }
     }
 
     /// Runs the smoother for `motion` over `catch_up` periods the loop
@@ -911,23 +991,31 @@ mod tests {
     use ndap_config::RobotProfile;
     use ndap_rt::profile::settle_ik;
 
-    /// A gantry2 controller and a perfect robot that follows every command.
+    /// A controller (gantry2 unless told) and a perfect robot that
+    /// follows every command.
     struct Rig {
         config: Config,
         controller: Controller,
         state: RobotState,
         events: Vec<Event>,
+        kin: Kinematics,
     }
 
     impl Rig {
         fn new() -> Self {
+            Self::with(RobotProfile::Gantry2, true)
+        }
+
+        /// For `profile`, with `loop.stage_trajectories = stage`.
+        fn with(profile: RobotProfile, stage: bool) -> Self {
             let mut config = Config::shipped_default();
-            config.robot.profile = RobotProfile::Gantry2;
+            config.robot.profile = profile;
+            config.servo_loop.stage_trajectories = stage;
             let mut kin = kinematics_for(&config.robot);
             let mut state = RobotState::zeroed();
-            state.n_joints = 2;
+            state.n_joints = kin.n_joints() as u32;
             state.q = settle_ik(&mut kin, [0.2, 0.2]).unwrap();
-            state.ee_xy = [state.q[0], state.q[1]];
+            state.ee_xy = kin.ee_xy_table(&state.q);
             // A tracked object, as RUN needs (`Refusal::NoObjectPose`).
             state.object_valid = 1;
             state.object_pose = [0.3, 0.3, 0.5];
@@ -936,6 +1024,7 @@ mod tests {
                 config,
                 state,
                 events: Vec::new(),
+                kin,
             }
         }
 
@@ -954,7 +1043,7 @@ mod tests {
             if let Some(c) = c {
                 self.state.q = c.q;
                 self.state.dq = c.dq;
-                self.state.ee_xy = [c.q[0], c.q[1]];
+                self.state.ee_xy = self.kin.ee_xy_table(&c.q);
             }
             c
         }
@@ -1061,17 +1150,153 @@ mod tests {
         if (1510..2300).contains(&k) && k % 100 == 10 {
             rig.controller.set_chunk(&chunk(k), 0).unwrap();
         }
-        // Now and then the loop was held up: 2 to 7 periods in one cycle
-        // (in GOTO, HOLD, RUN, braking and FAULT alike).
+        scripted_cycle(rig, k, 2600..2800, 3300);
+    }
+
+    /// The cycle of a scripted step: now and then the loop was held up, 2
+    /// to 7 periods in one cycle (in GOTO, HOLD, RUN, braking and FAULT
+    /// alike); no state in the cycles of `silent` (a stale stream); a
+    /// rejected state in cycle `bad`; a good one otherwise.
+    fn scripted_cycle(rig: &mut Rig, k: u64, silent: std::ops::Range<u64>, bad: u64) {
         if k % 97 == 5 {
             rig.controller.note_periods(2 + k % 6);
         }
-        if (2600..2800).contains(&k) {
+        if silent.contains(&k) {
             rig.silent_cycle();
-        } else if k == 3300 {
+        } else if k == bad {
             rig.cycle(Some(|s| s.q[0] = f64::NAN));
         } else {
             rig.cycle(None);
+        }
+    }
+
+    /// Cycle `k` of a run for the staging test: the inputs between cycles
+    /// first (requests, the robot's state changes), then `between` (where
+    /// the servo loop stages the next cycle's trajectory: after the
+    /// requests, before the next cycle's chunk hand-off), then the cycle
+    /// with its chunk. GOTO targets given while moving and while holding,
+    /// a HOLD mid-motion, RUN on chunks that keep their schedule for a few
+    /// steps and chunks that replace them early (planned 0 to 45 periods
+    /// ago), STOP, a stale stream into FAULT, RESET, late cycles, a new
+    /// episode (a re-sync), a rejected state, and the exit's braking.
+    fn staging_run_step(rig: &mut Rig, k: u64, between: impl FnOnce(&mut Rig)) {
+        let chunk = |k: u64| {
+            let mut c = ActionChunk {
+                len: 8,
+                ..ActionChunk::default()
+            };
+            for (i, t) in c.targets_m.iter_mut().enumerate().take(8) {
+                let a = (k + 3 * i as u64) as f64 * 0.013;
+                *t = [0.26 + 0.06 * a.cos(), 0.24 + 0.05 * a.sin()];
+            }
+            c
+        };
+        match k {
+            10 => rig.request(Request::Goto([0.35, 0.3])).unwrap(),
+            // A new target while moving toward the first.
+            150 => rig.request(Request::Goto([0.3, 0.22])).unwrap(),
+            400 => rig.request(Request::Hold).unwrap(),
+            700 => rig.request(Request::Goto([0.15, 0.2])).unwrap(),
+            1100 => rig.request(Request::Goto([0.2, 0.3])).unwrap(),
+            1450 => rig.request(Request::Hold).unwrap(),
+            1500 => rig.request(Request::Start).unwrap(),
+            2600 => rig.request(Request::Stop).unwrap(),
+            3150 => rig.request(Request::Reset).unwrap(),
+            3200 => rig.request(Request::Goto([0.3, 0.35])).unwrap(),
+            3500 => rig.state.episode += 1,
+            3700 => rig.request(Request::Goto([0.25, 0.25])).unwrap(),
+            3900 => rig.controller.request_exit(),
+            _ => {}
+        }
+        between(rig);
+        // Chunks at uneven times: some run through several of their
+        // 100-cycle steps, some are replaced within their first.
+        const CHUNKS: [(u64, u64); 7] = [
+            (1510, 0),
+            (1870, 12),
+            (1905, 45),
+            (2240, 3),
+            (2300, 30),
+            (2301, 0),
+            (2444, 7),
+        ];
+        if let Some(&(_, age)) = CHUNKS.iter().find(|(at, _)| *at == k) {
+            rig.controller.set_chunk(&chunk(k), age).unwrap();
+        }
+        // And a chunk just when the current one's next step is due: the
+        // trajectory staged for that step is thrown away.
+        let c = &rig.controller;
+        if (2000..2200).contains(&k) && c.next_chunk_target() != Some(c.last_target) {
+            rig.controller.set_chunk(&chunk(k + 500), 0).unwrap();
+        }
+        scripted_cycle(rig, k, 2900..3100, 3600);
+    }
+
+    #[test]
+    fn staging_the_next_trajectory_changes_no_command_record_or_checkpoint() {
+        for profile in [RobotProfile::Gantry2, RobotProfile::Panda7] {
+            let mut staged = Rig::with(profile, true);
+            let mut plain = Rig::with(profile, false);
+            let (mut a, mut b) = (
+                Box::new(Checkpoint::zeroed()),
+                Box::new(Checkpoint::zeroed()),
+            );
+            let mut in_cycle = 0u64;
+            for k in 0..4000u64 {
+                // Between cycles, the checkpoint a recorder would take.
+                staged.controller.save_checkpoint(&mut a).unwrap();
+                plain.controller.save_checkpoint(&mut b).unwrap();
+                assert!(
+                    a.payload() == b.payload(),
+                    "{profile:?}: checkpoint before cycle {k}"
+                );
+                let hits = staged.controller.staging_counters().hits;
+                let recalculations = staged.controller.smoother_counters().recalculations;
+                staging_run_step(&mut staged, k, |r| r.controller.stage_next_cycle());
+                staging_run_step(&mut plain, k, |r| r.controller.stage_next_cycle());
+                let (rs, rp) = (
+                    staged.controller.last_record(),
+                    plain.controller.last_record(),
+                );
+                if let Some(m) = crate::recording::compare(rp, rs) {
+                    panic!("{profile:?}: {m}");
+                }
+                assert!(
+                    rs.command == rp.command,
+                    "{profile:?}: command of cycle {k}"
+                );
+                for j in 0..MAX_DOF {
+                    assert_eq!(rs.command.q[j].to_bits(), rp.command.q[j].to_bits());
+                    assert_eq!(rs.command.dq[j].to_bits(), rp.command.dq[j].to_bits());
+                }
+                let staged_hits = staged.controller.staging_counters().hits - hits;
+                let recalculated =
+                    staged.controller.smoother_counters().recalculations - recalculations;
+                in_cycle += recalculated.saturating_sub(staged_hits);
+            }
+            assert_eq!(
+                staged.controller.smoother_counters(),
+                plain.controller.smoother_counters(),
+                "{profile:?}"
+            );
+            assert_eq!(
+                plain.controller.staging_counters(),
+                StagingCounters::default()
+            );
+            let c = staged.controller.staging_counters();
+            let recalculations = staged.controller.smoother_counters().recalculations;
+            println!(
+                "{profile:?}: {recalculations} recalculations, {in_cycle} of them in the cycle; staging {c:?}"
+            );
+            // Every state was visited, the exit braked to rest.
+            assert!(staged.controller.wants_exit(), "{profile:?}");
+            // At most one staged trajectory is still waiting.
+            assert!(c.staged - c.hits - c.misses <= 1, "{profile:?}: {c:?}");
+            assert_eq!(c.hits + in_cycle, recalculations, "{profile:?}");
+            // Most recalculations came staged; the unforeseen ones (new
+            // chunks, the re-sync, late cycles) were computed in the cycle.
+            assert!(c.hits > recalculations / 2, "{profile:?}: {c:?}");
+            assert!(c.misses > 0 && in_cycle > 0, "{profile:?}: {c:?}");
         }
     }
 

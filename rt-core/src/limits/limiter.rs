@@ -255,6 +255,16 @@ impl CommandLimiter {
     /// is then unchanged and must not be used). Entries past `n_joints` are
     /// zeroed.
     pub fn clamp_target(&mut self, target: &mut [f64; MAX_DOF]) -> Result<u8, NonFiniteJoint> {
+        let mask = self.clamped_target(target)?;
+        if mask != 0 {
+            self.target_clamps += 1;
+        }
+        Ok(mask)
+    }
+
+    /// [`Self::clamp_target`] without counting the clamp: what a target
+    /// would become, for a cycle still to come.
+    pub fn clamped_target(&self, target: &mut [f64; MAX_DOF]) -> Result<u8, NonFiniteJoint> {
         let n = self.hw.n_joints;
         if let Some(j) = target[..n].iter().position(|v| !v.is_finite()) {
             return Err(NonFiniteJoint(j));
@@ -268,9 +278,6 @@ impl CommandLimiter {
             }
         }
         target[n..].fill(0.0);
-        if mask != 0 {
-            self.target_clamps += 1;
-        }
         Ok(mask)
     }
 

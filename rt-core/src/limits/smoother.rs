@@ -9,8 +9,8 @@ use super::{
 use crate::codec::{Decoder, RestoreError, Sink, restore_bool};
 use crate::kinematics::{JointLimits, MAX_DOF};
 use crate::smoothing::{
-    CachedTrajectory, Dofs, Smoother, SmoothingError, SmoothingInput, SmoothingOutput,
-    SmoothingStatus, SupportedDofs,
+    CachedTrajectory, Dofs, Smoother, SmoothingCall, SmoothingError, SmoothingInput,
+    SmoothingOutput, SmoothingStatus, Stage, StagingCounters, SupportedDofs,
 };
 
 /// What one [`JointSmoother::track`] or [`JointSmoother::brake`] did.
@@ -66,18 +66,71 @@ pub struct SmootherCounters {
     pub recalculations: u64,
 }
 
-/// One ruckig instance for either profile, held by value.
+/// The ruckig instance for either profile, held by value, with its
+/// optional [`Stage`] (the second instance the next cycle's trajectory is
+/// computed ahead on; see [`JointSmoother::stage_track`]).
 // One per process: the few hundred bytes the 2-DoF variant wastes (its
 // cached input is smaller) are worth not chasing a Box on every cycle.
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Engine {
-    Seven(Smoother<7>),
-    Two(Smoother<2>),
+    Seven(Ruckig<7>),
+    Two(Ruckig<2>),
+}
+
+/// `$body` with `$e` bound to the [`Ruckig`] of either variant.
+macro_rules! on_engine {
+    ($engine:expr, $e:ident => $body:expr) => {
+        match $engine {
+            Engine::Seven($e) => $body,
+            Engine::Two($e) => $body,
+        }
+    };
+}
+
+#[derive(Debug)]
+struct Ruckig<const N: usize>
+where
+    Dofs<N>: SupportedDofs,
+{
+    live: Smoother<N>,
+    stage: Option<Stage<N>>,
+}
+
+impl<const N: usize> Ruckig<N>
+where
+    Dofs<N>: SupportedDofs,
+{
+    fn new(dt: f64) -> Result<Self, SmoothingError> {
+        Ok(Self {
+            live: Smoother::new(dt)?,
+            stage: None,
+        })
+    }
+
+    /// The cycle's call: from the staged result if it is this call's.
+    fn call(
+        &mut self,
+        call: SmoothingCall,
+        input: &SmoothingInput<N>,
+        output: &mut SmoothingOutput<N>,
+    ) -> Result<SmoothingStatus, SmoothingError> {
+        match &mut self.stage {
+            Some(stage) => stage.call(&mut self.live, call, input, output),
+            None => self.live.call(call, input, output),
+        }
+    }
+
+    fn prepare(&mut self, call: SmoothingCall, input: &SmoothingInput<N>) -> bool {
+        self.stage
+            .as_mut()
+            .is_some_and(|stage| stage.prepare(&self.live, call, input))
+    }
 }
 
 /// Smoothing plus limits for the servo loop: one per process, built at
-/// start-up (the only allocation: the C++ ruckig object).
+/// start-up (the only allocations: the C++ ruckig object, and a second one
+/// for staging, [`Self::enable_staging`]).
 ///
 /// It owns the *commanded* joint state (position, velocity, acceleration),
 /// which is what ruckig continues from every cycle; the measured state only
@@ -106,8 +159,8 @@ impl JointSmoother {
     /// A smoother around a configured limiter (e.g. another margin).
     pub fn from_limiter(limiter: CommandLimiter) -> Result<Self, LimitsError> {
         let engine = match limiter.n_joints() {
-            7 => Engine::Seven(Smoother::new(limiter.dt())?),
-            2 => Engine::Two(Smoother::new(limiter.dt())?),
+            7 => Engine::Seven(Ruckig::new(limiter.dt())?),
+            2 => Engine::Two(Ruckig::new(limiter.dt())?),
             n => return Err(LimitsError::UnsupportedJoints(n)),
         };
         Ok(Self {
@@ -132,6 +185,61 @@ impl JointSmoother {
 
     pub fn counters(&self) -> &SmootherCounters {
         &self.counters
+    }
+
+    /// Adds the second ruckig instance that [`Self::stage_track`] and
+    /// [`Self::stage_brake`] compute on. Start-up only: it allocates the
+    /// C++ object. Without it, staging does nothing.
+    pub fn enable_staging(&mut self) -> Result<(), LimitsError> {
+        let dt = self.limiter.dt();
+        on_engine!(&mut self.engine, e => {
+            if e.stage.is_none() {
+                e.stage = Some(Stage::new(dt)?);
+            }
+        });
+        Ok(())
+    }
+
+    /// [`Self::enable_staging`] has been called.
+    pub fn staging_enabled(&self) -> bool {
+        on_engine!(&self.engine, e => e.stage.is_some())
+    }
+
+    /// What the staging did (all zero without it). Not in the checkpoint.
+    pub fn staging_counters(&self) -> StagingCounters {
+        on_engine!(&self.engine, e => e.stage.as_ref().map(|s| *s.counters()).unwrap_or_default())
+    }
+
+    /// Ahead of the next cycle (after this one's command is out): if
+    /// [`Self::track`] toward `q_target` would make ruckig compute a new
+    /// trajectory, computes it now on the staging instance, from exactly
+    /// the input that call will build (the commanded state, the clamped
+    /// target, the planning limits). The call then uses it if its input
+    /// is bit for bit the same, and computes its own otherwise, so the
+    /// commands are the same either way. Changes nothing the commands or a
+    /// checkpoint depend on. Returns whether a trajectory was staged.
+    pub fn stage_track(&mut self, q_target: &[f64; MAX_DOF]) -> bool {
+        let mut target = *q_target;
+        if !self.synced || self.limiter.clamped_target(&mut target).is_err() {
+            return false;
+        }
+        let lim = self.limiter.planning();
+        let (q, dq, ddq) = (&self.q, &self.dq, &self.ddq);
+        on_engine!(&mut self.engine, e => {
+            e.prepare(SmoothingCall::Update, &ruckig_input(lim, q, dq, ddq, &target))
+        })
+    }
+
+    /// [`Self::stage_track`] for a [`Self::brake`] next cycle.
+    pub fn stage_brake(&mut self) -> bool {
+        if !self.synced {
+            return false;
+        }
+        let lim = self.limiter.planning();
+        let (q, dq, ddq) = (&self.q, &self.dq, &self.ddq);
+        on_engine!(&mut self.engine, e => {
+            e.prepare(SmoothingCall::Brake, &ruckig_input(lim, q, dq, ddq, q))
+        })
     }
 
     /// [`Self::sync_to`] has been called.
@@ -188,10 +296,7 @@ impl JointSmoother {
         self.dq = [0.0; MAX_DOF];
         self.ddq = [0.0; MAX_DOF];
         self.limiter.reset(&q);
-        match &mut self.engine {
-            Engine::Seven(s) => s.reset(),
-            Engine::Two(s) => s.reset(),
-        }
+        on_engine!(&mut self.engine, e => e.live.reset());
         self.synced = true;
         self.counters.syncs += 1;
         Ok(mask)
@@ -237,24 +342,15 @@ impl JointSmoother {
         };
         let planning = *self.limiter.planning();
         let (q0, dq0, ddq0) = (self.q, self.dq, self.ddq);
-        let result = match &mut self.engine {
-            Engine::Seven(s) => step_update(
-                s,
-                &planning,
-                &mut self.q,
-                &mut self.dq,
-                &mut self.ddq,
-                &target,
-            ),
-            Engine::Two(s) => step_update(
-                s,
-                &planning,
-                &mut self.q,
-                &mut self.dq,
-                &mut self.ddq,
-                &target,
-            ),
-        };
+        let result = on_engine!(&mut self.engine, e => step(
+            e,
+            SmoothingCall::Update,
+            &planning,
+            &mut self.q,
+            &mut self.dq,
+            &mut self.ddq,
+            &target,
+        ));
         match result {
             Ok(status) => {
                 self.count_recalculation();
@@ -294,10 +390,7 @@ impl JointSmoother {
             Err(e) => {
                 self.counters.smoothing_errors += 1;
                 self.consecutive_failures += 1;
-                match &mut self.engine {
-                    Engine::Seven(s) => s.reset(),
-                    Engine::Two(s) => s.reset(),
-                }
+                on_engine!(&mut self.engine, e => e.live.reset());
                 // ruckig's synchronisation (step 2) fails now and then on
                 // valid input. Braking this cycle is a smooth continuation,
                 // and the next cycle starts from another state; only a
@@ -353,10 +446,16 @@ impl JointSmoother {
         out_dq: &mut [f64; MAX_DOF],
     ) -> (Result<SmoothingStatus, SmoothingError>, ClampReport) {
         let planning = *self.limiter.planning();
-        let result = match &mut self.engine {
-            Engine::Seven(s) => step_brake(s, &planning, &mut self.q, &mut self.dq, &mut self.ddq),
-            Engine::Two(s) => step_brake(s, &planning, &mut self.q, &mut self.dq, &mut self.ddq),
-        };
+        let here = self.q;
+        let result = on_engine!(&mut self.engine, e => step(
+            e,
+            SmoothingCall::Brake,
+            &planning,
+            &mut self.q,
+            &mut self.dq,
+            &mut self.ddq,
+            &here,
+        ));
         if result.is_err() {
             self.counters.smoothing_errors += 1;
             self.dq = [0.0; MAX_DOF];
@@ -370,10 +469,7 @@ impl JointSmoother {
 
     /// After a successful ruckig call: it computed a new trajectory.
     fn count_recalculation(&mut self) {
-        let calls = match &self.engine {
-            Engine::Seven(s) => s.cached().map(|c| c.calls),
-            Engine::Two(s) => s.cached().map(|c| c.calls),
-        };
+        let calls = on_engine!(&self.engine, e => e.live.cached().map(|c| c.calls));
         if calls == Some(1) {
             self.counters.recalculations += 1;
         }
@@ -426,10 +522,7 @@ impl JointSmoother {
             out.put_u64(v);
         }
         self.limiter.save_state(out);
-        match &self.engine {
-            Engine::Seven(s) => save_cache(out, s.cached()),
-            Engine::Two(s) => save_cache(out, s.cached()),
-        }
+        on_engine!(&self.engine, e => save_cache(out, e.live.cached()));
     }
 
     /// Puts back what [`Self::save_state`] wrote, on a smoother built from
@@ -471,10 +564,7 @@ impl JointSmoother {
             *v = d.u64();
         }
         self.limiter.restore_state(d, PART)?;
-        let rebuilt = match &mut self.engine {
-            Engine::Seven(s) => restore_cache(d, s, max_calls)?,
-            Engine::Two(s) => restore_cache(d, s, max_calls)?,
-        };
+        let rebuilt = on_engine!(&mut self.engine, e => restore_cache(d, &mut e.live, max_calls)?);
         rebuilt.map_err(|e| RestoreError::new(PART, e.to_string()))
     }
 }
@@ -535,18 +625,17 @@ fn put<const N: usize>(dst: &mut [f64; MAX_DOF], src: &[f64; N]) {
     dst[N..].fill(0.0);
 }
 
-fn step_update<const N: usize>(
-    s: &mut Smoother<N>,
+/// The input [`JointSmoother::track`] gives ruckig toward `target`, and
+/// [`JointSmoother::brake`] with `target` the current position (a brake
+/// reads only the current state and the acceleration and jerk limits).
+fn ruckig_input<const N: usize>(
     lim: &PlanningLimits,
-    q: &mut [f64; MAX_DOF],
-    dq: &mut [f64; MAX_DOF],
-    ddq: &mut [f64; MAX_DOF],
+    q: &[f64; MAX_DOF],
+    dq: &[f64; MAX_DOF],
+    ddq: &[f64; MAX_DOF],
     target: &[f64; MAX_DOF],
-) -> Result<SmoothingStatus, SmoothingError>
-where
-    Dofs<N>: SupportedDofs,
-{
-    let input = SmoothingInput::<N> {
+) -> SmoothingInput<N> {
+    SmoothingInput::<N> {
         current_position: head(q),
         current_velocity: head(dq),
         current_acceleration: head(ddq),
@@ -558,38 +647,26 @@ where
         max_jerk: head(&lim.max_jerk),
         min_velocity: None,
         min_acceleration: None,
-    };
-    let mut out = SmoothingOutput::<N>::default();
-    let status = s.update(&input, &mut out)?;
-    put(q, &out.new_position);
-    put(dq, &out.new_velocity);
-    put(ddq, &out.new_acceleration);
-    Ok(status)
+    }
 }
 
-fn step_brake<const N: usize>(
-    s: &mut Smoother<N>,
+/// One ruckig `call` from the commanded state toward `target` (see
+/// [`ruckig_input`]); on success its output becomes the commanded state.
+fn step<const N: usize>(
+    e: &mut Ruckig<N>,
+    call: SmoothingCall,
     lim: &PlanningLimits,
     q: &mut [f64; MAX_DOF],
     dq: &mut [f64; MAX_DOF],
     ddq: &mut [f64; MAX_DOF],
+    target: &[f64; MAX_DOF],
 ) -> Result<SmoothingStatus, SmoothingError>
 where
     Dofs<N>: SupportedDofs,
 {
-    let pos = head(q);
-    let input = SmoothingInput::<N> {
-        current_velocity: head(dq),
-        current_acceleration: head(ddq),
-        ..SmoothingInput::at_rest(
-            pos,
-            head(&lim.max_velocity),
-            head(&lim.max_acceleration),
-            head(&lim.max_jerk),
-        )
-    };
+    let input = ruckig_input(lim, q, dq, ddq, target);
     let mut out = SmoothingOutput::<N>::default();
-    let status = s.brake(&input, &mut out)?;
+    let status = e.call(call, &input, &mut out)?;
     put(q, &out.new_position);
     put(dq, &out.new_velocity);
     put(ddq, &out.new_acceleration);
@@ -711,6 +788,74 @@ mod tests {
         let r = s.track(&q2(hi, 0.2), &mut q, &mut dq).unwrap();
         assert_eq!(r.guarded, 0);
         assert!(s.acceleration()[0] > 0.0);
+    }
+
+    #[test]
+    fn staging_changes_no_command_and_no_saved_state() {
+        let new = || JointSmoother::new(&JointLimits::GANTRY2, 1.0, DT).unwrap();
+        let (mut plain, mut staged) = (new(), new());
+        staged.enable_staging().unwrap();
+        assert!(staged.staging_enabled() && !plain.staging_enabled());
+        let hi = plain.limiter().q_hi()[0];
+        // The joint target of cycle `k` (None: a brake): clamped targets,
+        // targets on the box edge, a non-finite one, brake stretches.
+        let script = |k: u64| -> Option<[f64; MAX_DOF]> {
+            let targets = [q2(0.3, 1.0), q2(hi, 0.2), q2(0.1, 0.1), q2(hi - 0.002, 0.4)];
+            let mut t = targets[(k / 150) as usize % targets.len()];
+            if k == 777 {
+                t[1] = f64::NAN;
+            }
+            ((k / 400) % 3 != 2).then_some(t)
+        };
+        for s in [&mut plain, &mut staged] {
+            s.sync_to(&q2(0.2, 0.2)).unwrap();
+        }
+        let mut saved = (Vec::new(), Vec::new());
+        for k in 0..2400u64 {
+            if k == 1300 {
+                // A state that cannot stop before the edge: the guard brakes.
+                for s in [&mut plain, &mut staged] {
+                    s.q[0] = hi - 0.001;
+                    s.dq[0] = 0.5;
+                    let planted = s.q;
+                    s.limiter.reset(&planted);
+                }
+            }
+            let mut outs = [([0.0; MAX_DOF], [0.0; MAX_DOF]); 2];
+            let mut results = Vec::new();
+            for (s, (q, dq)) in [&mut plain, &mut staged].into_iter().zip(&mut outs) {
+                results.push(match script(k) {
+                    Some(t) => s.track(&t, q, dq),
+                    None => s.brake(q, dq),
+                });
+            }
+            assert_eq!(results[0], results[1], "cycle {k}");
+            for j in 0..MAX_DOF {
+                assert_eq!(outs[0].0[j].to_bits(), outs[1].0[j].to_bits(), "cycle {k}");
+                assert_eq!(outs[0].1[j].to_bits(), outs[1].1[j].to_bits(), "cycle {k}");
+            }
+            saved.0.clear();
+            saved.1.clear();
+            plain.save_state(&mut saved.0);
+            staged.save_state(&mut saved.1);
+            assert!(saved.0 == saved.1, "saved state after cycle {k}");
+            // After the cycle: stage the next one (wrong now and then).
+            match script(k + 1) {
+                Some(t) if k % 450 != 449 => staged.stage_track(&t),
+                Some(_) => staged.stage_track(&q2(0.25, 0.25)),
+                None => staged.stage_brake(),
+            };
+        }
+        let c = staged.staging_counters();
+        println!("{:?}; staging {c:?}", plain.counters());
+        assert!(plain.counters().guard_brakes > 0 && plain.counters().rejected_targets > 0);
+        assert!(plain.limiter().target_clamps() > 0);
+        assert_eq!(
+            plain.limiter().target_clamps(),
+            staged.limiter().target_clamps()
+        );
+        assert!(c.hits >= 10 && c.misses >= 1, "{c:?}");
+        assert_eq!(plain.staging_counters(), StagingCounters::default());
     }
 
     #[test]

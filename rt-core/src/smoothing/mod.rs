@@ -56,11 +56,25 @@
 //! it every cycle, feeding its output back, until it returns
 //! [`SmoothingStatus::Finished`] (velocity and acceleration are then zero).
 //!
+//! # Staging: the next call's trajectory, computed ahead
+//! [`Stage`] holds a second instance on which the trajectory of the *next*
+//! call can be computed before that call is made (the servo loop does it
+//! after publishing a cycle's command, when it already knows the next
+//! cycle's input). The next call uses that result only if its input is
+//! bit for bit the staged one and the live instance would have computed a
+//! new trajectory for it ([`Smoother::would_recalculate`]); it then swaps
+//! the two instances, so the live one holds exactly what it would have
+//! computed itself, its [`CachedTrajectory`] included. Otherwise the staged
+//! result is discarded and the call runs as always. See `staged.rs`.
+//!
 //! # Threads
 //! [`Smoother`] is `Send` (the C++ object has no thread affinity) but not
 //! `Sync` (an update mutates it); it is owned by the servo thread.
 
 mod ffi;
+mod staged;
+
+pub use staged::{Stage, StagingCounters};
 
 use crate::codec::{Decoder, Sink};
 use std::ptr::NonNull;
@@ -168,6 +182,32 @@ impl<const N: usize> SmoothingInput<N> {
             negative_limit("min_acceleration", a)?;
         }
         Ok(())
+    }
+
+    /// Every field equal bit for bit (`0.0` and `-0.0` differ, unlike
+    /// `==`): inputs for which ruckig computes the same trajectory.
+    pub fn bits_eq(&self, other: &Self) -> bool {
+        fn same<const N: usize>(a: &[f64; N], b: &[f64; N]) -> bool {
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        }
+        fn same_opt<const N: usize>(a: &Option<[f64; N]>, b: &Option<[f64; N]>) -> bool {
+            match (a, b) {
+                (None, None) => true,
+                (Some(a), Some(b)) => same(a, b),
+                _ => false,
+            }
+        }
+        same(&self.current_position, &other.current_position)
+            && same(&self.current_velocity, &other.current_velocity)
+            && same(&self.current_acceleration, &other.current_acceleration)
+            && same(&self.target_position, &other.target_position)
+            && same(&self.target_velocity, &other.target_velocity)
+            && same(&self.target_acceleration, &other.target_acceleration)
+            && same(&self.max_velocity, &other.max_velocity)
+            && same(&self.max_acceleration, &other.max_acceleration)
+            && same(&self.max_jerk, &other.max_jerk)
+            && same_opt(&self.min_velocity, &other.min_velocity)
+            && same_opt(&self.min_acceleration, &other.min_acceleration)
     }
 }
 
@@ -452,6 +492,11 @@ where
     delta_time: f64,
     /// What the C++ object has cached (None: nothing, or forgotten).
     cache: Option<CachedTrajectory<N>>,
+    /// The state of the last successful call's output (position,
+    /// velocity, acceleration): ruckig's cached input carries it as its
+    /// current state (`OutputParameter::pass_to_input`), so a call hits
+    /// the cache only if it presents this state.
+    fed_back: [[f64; N]; 3],
 }
 
 /// The `panda7` arm.
@@ -484,6 +529,7 @@ where
             handle,
             delta_time,
             cache: None,
+            fed_back: [[0.0; N]; 3],
         })
     }
 
@@ -503,6 +549,60 @@ where
     /// What ruckig has cached, as a checkpoint stores it.
     pub fn cached(&self) -> Option<&CachedTrajectory<N>> {
         self.cache.as_ref()
+    }
+
+    /// Whether `call` on `input` would compute a new trajectory rather
+    /// than sample the cached one. This is ruckig's own test
+    /// (`Ruckig::update`: nothing cached, or an input unequal to the
+    /// cached one, whose current state is the last output) on the fields
+    /// the shim passes for `call` (a brake passes only the current state
+    /// and the acceleration and jerk limits, and keeps the rest constant),
+    /// with C++'s floating-point equality (`0.0 == -0.0`). Exact, so a
+    /// caller may rely on it either way ([`Stage`] does).
+    pub fn would_recalculate(&self, call: SmoothingCall, input: &SmoothingInput<N>) -> bool {
+        let Some(c) = &self.cache else {
+            return true;
+        };
+        if c.call != call {
+            // The shim switches the control interface: the inputs differ.
+            return true;
+        }
+        let [p, v, a] = &self.fed_back;
+        let state = input.current_position == *p
+            && input.current_velocity == *v
+            && input.current_acceleration == *a;
+        let c = &c.input;
+        let rest = match call {
+            SmoothingCall::Update => {
+                input.target_position == c.target_position
+                    && input.target_velocity == c.target_velocity
+                    && input.target_acceleration == c.target_acceleration
+                    && input.max_velocity == c.max_velocity
+                    && input.max_acceleration == c.max_acceleration
+                    && input.max_jerk == c.max_jerk
+                    && input.min_velocity == c.min_velocity
+                    && input.min_acceleration == c.min_acceleration
+            }
+            SmoothingCall::Brake => {
+                input.max_acceleration == c.max_acceleration
+                    && input.max_jerk == c.max_jerk
+                    && input.min_acceleration == c.min_acceleration
+            }
+        };
+        !(state && rest)
+    }
+
+    /// [`Self::update`] or [`Self::brake`], as `call` says.
+    pub fn call(
+        &mut self,
+        call: SmoothingCall,
+        input: &SmoothingInput<N>,
+        output: &mut SmoothingOutput<N>,
+    ) -> Result<SmoothingStatus, SmoothingError> {
+        match call {
+            SmoothingCall::Update => self.update(input, output),
+            SmoothingCall::Brake => self.brake(input, output),
+        }
     }
 
     /// Rebuilds ruckig's cache as `cached` describes it: recomputes the
@@ -525,10 +625,7 @@ where
         let mut input = c.input;
         let mut output = SmoothingOutput::default();
         for k in 0..c.calls {
-            match c.call {
-                SmoothingCall::Update => self.update(&input, &mut output)?,
-                SmoothingCall::Brake => self.brake(&input, &mut output)?,
-            };
+            self.call(c.call, &input, &mut output)?;
             if output.new_calculation != (k == 0) {
                 self.reset();
                 return Err(SmoothingError::CacheRebuild {
@@ -553,6 +650,11 @@ where
         match status_from_code(code) {
             Ok(status) => {
                 output.apply_info(info);
+                self.fed_back = [
+                    output.new_position,
+                    output.new_velocity,
+                    output.new_acceleration,
+                ];
                 if output.new_calculation {
                     self.cache = Some(CachedTrajectory {
                         call,
@@ -806,10 +908,7 @@ mod tests {
         i: &SmoothingInput<7>,
         o: &mut SmoothingOutput<7>,
     ) {
-        match c {
-            SmoothingCall::Update => s.update(i, o).unwrap(),
-            SmoothingCall::Brake => s.brake(i, o).unwrap(),
-        };
+        s.call(c, i, o).unwrap();
     }
 
     #[test]

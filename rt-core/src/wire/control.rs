@@ -8,8 +8,9 @@ use iceoryx2::prelude::ZeroCopySend;
 /// robot driver change too. Version 2 adds the refusal code, the
 /// rejected states by reason, the servo thread's allocation and page-fault
 /// counters and the statistics window; version 3 the planner's CPU time
-/// per step (docs/wire.md).
-pub const CONTROL_ABI_VERSION: u32 = 3;
+/// per step; version 4 the servo thread's work after the publish and the
+/// ruckig recalculation and staging counters (docs/wire.md).
+pub const CONTROL_ABI_VERSION: u32 = 4;
 
 /// What a [`ControlRequest`] asks the daemon to do.
 pub mod control_op {
@@ -155,6 +156,18 @@ pub struct StatusSnapshot {
     /// of the same steps: where the two differ, the planner was waiting
     /// for the CPU, not working.
     pub planner_cpu_time: LatencySummary,
+    /// The servo thread's work after each cycle's compute time (command
+    /// published, requests applied): the status hand-off and the staging
+    /// of the next cycle's ruckig trajectory (`loop.stage_trajectories`).
+    pub after_publish_time: LatencySummary,
+    /// ruckig calls that computed a new trajectory since start-up, in a
+    /// cycle or staged after one.
+    pub ruckig_recalculations: u64,
+    /// Trajectories computed ahead after a cycle's publish, of which used
+    /// by the next cycle (hits) and thrown away (misses), since start-up.
+    pub staged_trajectories: u64,
+    pub staged_hits: u64,
+    pub staged_misses: u64,
 }
 
 /// Bits of [`StatusSnapshot::run_blockers`]: a precondition of RUN that the

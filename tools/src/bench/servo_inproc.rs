@@ -13,6 +13,11 @@
 //! Then, in the same thread, each stage is timed on its own. Timing on a
 //! shared VM is noisy: read the numbers as distributions and ratios
 //! measured together, not as absolute guarantees.
+//!
+//! The loop stages the next cycle's ruckig trajectory after each publish
+//! (`loop.stage_trajectories`), so the report shows that work too, next to
+//! the whole cycle: moved off the receive → publish path is not removed
+//! from the period. `NDAP_BENCH_NO_STAGING=1` runs the phase without it.
 
 use super::children::{self, output_to};
 use super::cyclictest::{Cyclictest, INSTALL_HINT};
@@ -67,6 +72,9 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     config.servo_loop.priority = opts.priority;
     config.servo_loop.cpu = opts.cpu;
     config.sim.rate_hz = opts.rate_hz.max(100);
+    if std::env::var_os("NDAP_BENCH_NO_STAGING").is_some() {
+        config.servo_loop.stage_trajectories = false;
+    }
     config
         .validate()
         .map_err(|p| anyhow::anyhow!("invalid bench config: {p:?}"))?;
@@ -112,6 +120,9 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         wakeup,
         cycle,
         recalculating,
+        staged_cycles,
+        after_publish,
+        period_work,
         overruns,
         missed,
         stages,
@@ -124,6 +135,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         published,
         final_state,
         smoothing,
+        staging,
     } = servo_result;
     println!(
         "servo loop: {published} commands published in total, final state {final_state}; smoothing: {} tracking, {} braking/holding cycles, {} guard brakes, {} ruckig errors, {} ruckig recalculations ({:.1} % of its calls)",
@@ -134,6 +146,14 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         smoothing.recalculations,
         100.0 * smoothing.recalculations as f64
             / (smoothing.tracks + smoothing.brakes).max(1) as f64
+    );
+    println!(
+        "staging (loop.stage_trajectories = {}): {} trajectories computed after a publish for the next cycle, {} used by it, {} discarded (its input differed); {} recalculations in the cycle itself",
+        config.servo_loop.stage_trajectories,
+        staging.staged,
+        staging.hits,
+        staging.misses,
+        smoothing.recalculations.saturating_sub(staging.hits)
     );
     let ours = wakeup.summary();
     let cyc = cycle.summary();
@@ -152,12 +172,12 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     );
     println!();
     println!(
-        "wake-up latency (µs)   {:>9} {:>9} {:>9} {:>9}",
+        "wake-up latency (µs)         {:>9} {:>9} {:>9} {:>9}",
         "p50", "p99", "p99.9", "max"
     );
     let row = |name: &str, s: &LatencySummary| {
         println!(
-            "  {name:<20} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            "  {name:<26} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
             s.p50_ns as f64 / 1e3,
             s.p99_ns as f64 / 1e3,
             s.p999_ns as f64 / 1e3,
@@ -194,11 +214,16 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
     );
     println!();
     println!(
-        "servo cycle compute (µs) {:>7} {:>9} {:>9} {:>9}",
+        "servo cycle compute (µs) {:>13} {:>9} {:>9} {:>9}",
         "p50", "p99", "p99.9", "max"
     );
     row("whole cycle", &cyc);
     row("  ruckig recalculated", &recalculating.summary());
+    row("  used a staged trajectory", &staged_cycles.summary());
+    // The work after the publish (the next cycle's staged trajectory) is
+    // off the latency path but inside the period: shown, not hidden.
+    row("after publish (staging)", &after_publish.summary());
+    row("cycle + after publish", &period_work.summary());
     let tail = tail_attribution(&cycle, &recalculating);
     for t in &tail {
         println!(
@@ -248,6 +273,14 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         "missed_cycles": missed,
         "cycle_compute": summary_json(&cyc),
         "cycle_compute_recalculating": summary_json(&recalculating.summary()),
+        "cycle_compute_staged": summary_json(&staged_cycles.summary()),
+        "after_publish": summary_json(&after_publish.summary()),
+        "cycle_and_after_publish": summary_json(&period_work.summary()),
+        "staging": {
+            "enabled": config.servo_loop.stage_trajectories,
+            "staged": staging.staged, "used": staging.hits, "discarded": staging.misses,
+            "recalculations": smoothing.recalculations,
+        },
         "cycle_tail": tail.iter().map(|t| json!({
             "quantile": t.quantile, "threshold_ns": t.threshold_ns,
             "cycles": t.cycles, "recalculating": t.recalculating,
@@ -296,8 +329,14 @@ fn tail_attribution(cycle: &Histogram, recalculating: &Histogram) -> Vec<TailSha
 struct ServoResult {
     wakeup: Histogram,
     cycle: Histogram,
-    /// The cycles of `cycle` in which ruckig computed a new trajectory.
+    /// The cycles of `cycle` in which ruckig computed a new trajectory
+    /// (in the cycle: not one staged after the previous cycle).
     recalculating: Histogram,
+    /// The cycles of `cycle` that used a staged trajectory.
+    staged_cycles: Histogram,
+    /// The loop's work after each cycle's publish, and the two together.
+    after_publish: Histogram,
+    period_work: Histogram,
     overruns: u64,
     missed: u64,
     stages: Vec<(&'static str, Histogram)>,
@@ -310,6 +349,7 @@ struct ServoResult {
     published: u64,
     final_state: &'static str,
     smoothing: ndap_rt::limits::SmootherCounters,
+    staging: ndap_rt::smoothing::StagingCounters,
 }
 
 fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoResult> {
@@ -359,6 +399,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     shared.wakeup.reset();
     shared.cycle.reset();
     shared.cycle_recalculating.reset();
+    shared.cycle_staged.reset();
+    shared.after_publish.reset();
+    shared.period_work.reset();
     let mut stats = LoopStats::new();
     let chunk = (rate * 3 / 4).max(1);
     let total = (seconds * rate as f64) as u64;
@@ -398,6 +441,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let robot_fault = controller.last_state().map_or(0, |s| s.fault_code);
     let published = controller.counters().commands_published;
     let smoothing = *controller.smoother_counters();
+    let staging = controller.staging_counters();
     let final_state = controller.supervisor().state().name();
 
     // The machine's own noise on a cycle of the same length: the same
@@ -407,6 +451,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let wakeup = shared.wakeup.snapshot();
     let cycle = shared.cycle.snapshot();
     let recalculating = shared.cycle_recalculating.snapshot();
+    let staged_cycles = shared.cycle_staged.snapshot();
+    let after_publish = shared.after_publish.snapshot();
+    let period_work = shared.period_work.snapshot();
     let target_ns = cycle.quantile(0.5).max(500);
     let spin = |iters: u64| {
         let mut x = 1.0f64;
@@ -473,6 +520,9 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         wakeup,
         cycle,
         recalculating,
+        staged_cycles,
+        after_publish,
+        period_work,
         overruns: stats.overruns,
         missed: stats.missed_cycles,
         stages: vec![
@@ -490,5 +540,6 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         published,
         final_state,
         smoothing,
+        staging,
     })
 }

@@ -158,12 +158,18 @@ pub struct PracticeOptions<'a> {
     pub threads: usize,
     pub out: &'a Path,
     pub command: String,
+    /// Domain randomisation: each episode's physics drawn from these (the
+    /// command line in the file's metadata records the spec).
+    pub perturb: Option<&'a PerturbSpec>,
 }
 
 /// Practice episodes for seeds `seed..seed + episodes`, started and kept
 /// as [`PracticeFrom`] says (`models/src/practice.rs`). Use seeds apart from the evaluation's, so no
 /// evaluation start is a practice start.
 pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
+    if let Some(p) = o.perturb {
+        p.check(o.config)?;
+    }
     let mut config = o.config.clone();
     config.planner.method = match o.from {
         PracticeFrom::Support => ndap_config::PlannerMethod::Dp,
@@ -194,7 +200,10 @@ pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(
-        &EpisodeBatch::recorded(&config, &starts, o.threads),
+        &EpisodeBatch {
+            perturb: o.perturb,
+            ..EpisodeBatch::recorded(&config, &starts, o.threads)
+        },
         || load().expect("loaded once already"),
         &|i, r: &EpisodeResult| {
             eprintln!(

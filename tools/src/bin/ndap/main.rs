@@ -110,6 +110,10 @@ enum CollectCmd {
         out: PathBuf,
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Domain randomisation of the practice: each episode's physics
+        /// drawn from the episode seed (the syntax of `eval --perturb`).
+        #[arg(long, value_parser = PerturbSpec::parse)]
+        perturb: Option<PerturbSpec>,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -678,6 +682,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             seed,
             out,
             threads,
+            perturb,
             config,
         } => {
             let mut config = load_config(config.as_deref())?;
@@ -696,6 +701,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
                 threads,
                 out: &out,
                 command: command_line(),
+                perturb: perturb.as_ref(),
             })
             .map(|_| ())
         }
@@ -786,13 +792,14 @@ mod tests {
     }
 
     #[test]
-    fn perturb_is_parsed_on_eval_and_both_collect_commands() {
+    fn perturb_is_parsed_on_eval_and_every_collect_command() {
         let spec = "friction=0:0.1,radius_mm=14:16";
         let parsed = |args: &[&str]| match Args::try_parse_from(args.iter().copied()) {
             Ok(Args {
                 command:
                     Cmd::Eval { perturb, .. }
                     | Cmd::Collect(CollectCmd::Demos { perturb, .. })
+                    | Cmd::Collect(CollectCmd::Practice { perturb, .. })
                     | Cmd::Collect(CollectCmd::Interactions { perturb, .. }),
             }) => perturb.map(|p| p.to_string()),
             other => panic!("{args:?}: {other:?}"),
@@ -817,7 +824,20 @@ mod tests {
             &spec_arg,
         ]
         .concat();
-        for args in [&eval, &demos, &inter] {
+        let practice = [
+            &[
+                "ndap",
+                "collect",
+                "practice",
+                "--episodes",
+                "1",
+                "--out",
+                "p",
+            ][..],
+            &spec_arg,
+        ]
+        .concat();
+        for args in [&eval, &demos, &inter, &practice] {
             assert_eq!(parsed(args).as_deref(), Some(spec), "{args:?}");
         }
         assert_eq!(parsed(&eval[..4]), None);

@@ -105,6 +105,40 @@ pub enum Event {
     },
 }
 
+/// An IK answer [`Controller::stage_next_cycle`] computed for the next
+/// cycle, with the inputs it was computed from. The solver's answer is a
+/// function of its seed and target only (the kinematics are fixed at
+/// start-up and `solve` changes none of their fields), so a cycle whose
+/// seed and target are bit for bit these takes `out` and `report` instead
+/// of solving again.
+#[derive(Debug, Clone, Copy)]
+struct StagedIk {
+    seed: [f64; MAX_DOF],
+    target: [f64; 2],
+    out: [f64; MAX_DOF],
+    report: IkReport,
+}
+
+impl StagedIk {
+    /// Solved from exactly `seed` and `target` (bit for bit: signed zeros
+    /// and NaN payloads included).
+    fn solved_from(&self, seed: &[f64; MAX_DOF], target: [f64; 2]) -> bool {
+        fn same(a: &[f64], b: &[f64]) -> bool {
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        }
+        same(&self.seed, seed) && same(&self.target, &target)
+    }
+}
+
+/// What the cycles did with the IK answers [`Controller::stage_next_cycle`]
+/// computed: answers staged, and answers a cycle used instead of solving
+/// (not in the checkpoint: no command depends on them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StagedIkCounters {
+    pub staged: u64,
+    pub used: u64,
+}
+
 /// Why a recorded cycle cannot be replayed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReplayRefusal {
@@ -225,6 +259,9 @@ pub struct Controller {
     /// The target `ik_q` solves, and whether it converged on it.
     ik_target: [f64; 2],
     ik_converged: bool,
+    /// The IK answer staged for the next cycle (taken by it, used or not).
+    staged_ik: Option<StagedIk>,
+    staged_ik_counters: StagedIkCounters,
     /// Servo cycles per planner period (one chunk step).
     cycles_per_step: u64,
     /// The controller's clock: control periods since start-up, the cycles
@@ -285,6 +322,8 @@ impl Controller {
             last_target: [f64::NAN; 2],
             ik_target: [f64::NAN; 2],
             ik_converged: false,
+            staged_ik: None,
+            staged_ik_counters: StagedIkCounters::default(),
             cycles_per_step: u64::from(config.servo_loop.rate_hz / config.planner.rate_hz.max(1))
                 .max(1),
             period: 0,
@@ -540,6 +579,11 @@ impl Controller {
     pub fn staging_counters(&self) -> StagingCounters {
         self.smoother.staging_counters()
     }
+    /// IK answers [`Self::stage_next_cycle`] computed, and those a cycle
+    /// used instead of solving (all zero without staging).
+    pub fn staged_ik_counters(&self) -> StagedIkCounters {
+        self.staged_ik_counters
+    }
     pub fn last_state(&self) -> Option<&RobotState> {
         self.have_state.then_some(&self.state)
     }
@@ -697,6 +741,8 @@ impl Controller {
     fn step(&mut self, received: Option<&RobotState>, events: &mut impl FnMut(Event)) -> bool {
         let cycle = self.counters.cycles;
         self.counters.cycles += 1;
+        // Staged for this cycle only: used below if its inputs match.
+        let staged_ik = self.staged_ik.take();
         let periods = u64::from(self.pending.periods.max(1));
         self.period += periods;
         if let Some(age) = self.chunk_taken.take()
@@ -777,7 +823,16 @@ impl Controller {
                     // trajectory (~0.2 µs).
                     if !self.ik_settled(target) {
                         let mut ik_out = self.ik_q;
-                        let report = self.kin.solve(&self.ik_q, target, &mut ik_out);
+                        // The staged answer, if it was solved from this very
+                        // seed and target: the same bits a solve would give.
+                        let report = match staged_ik {
+                            Some(s) if s.solved_from(&self.ik_q, target) => {
+                                self.staged_ik_counters.used += 1;
+                                ik_out = s.out;
+                                s.report
+                            }
+                            _ => self.kin.solve(&self.ik_q, target, &mut ik_out),
+                        };
                         if report.input_valid {
                             self.ik_q = ik_out;
                         }
@@ -877,7 +932,10 @@ impl Controller {
     /// known (a copy of it takes that step here: GOTO → HOLD on arrival, a
     /// STOP's braking), and so is the target it tracks: the GOTO target
     /// just requested, or the chunk step due next period; and the IK
-    /// answer for it (IK is a function of its seed and target). What it
+    /// answer for it (IK is a function of its seed and target), which is
+    /// kept for the next cycle: if that cycle solves from the same seed
+    /// toward the same target (bit for bit), it takes this answer instead
+    /// of solving again. What it
     /// cannot foresee (a chunk taken at the start of the next cycle, a
     /// late cycle, a stale or faulted state, a re-sync) makes the next
     /// cycle's input differ, and that cycle computes its own trajectory,
@@ -908,6 +966,15 @@ impl Controller {
                 let mut q = self.ik_q;
                 if !self.ik_settled(target) {
                     let report = self.kin.solve(&self.ik_q, target, &mut q);
+                    // Kept for the next cycle, which uses it if it solves
+                    // from the same seed toward the same target.
+                    self.staged_ik = Some(StagedIk {
+                        seed: self.ik_q,
+                        target,
+                        out: q,
+                        report,
+                    });
+                    self.staged_ik_counters.staged += 1;
                     if !report.input_valid {
                         q = self.ik_q;
                     }
@@ -1269,6 +1336,11 @@ mod tests {
                     assert_eq!(rs.command.q[j].to_bits(), rp.command.q[j].to_bits());
                     assert_eq!(rs.command.dq[j].to_bits(), rp.command.dq[j].to_bits());
                 }
+                // Events too (an IK failure's report among them).
+                assert!(
+                    staged.events == plain.events,
+                    "{profile:?}: events up to cycle {k}"
+                );
                 let staged_hits = staged.controller.staging_counters().hits - hits;
                 let recalculated =
                     staged.controller.smoother_counters().recalculations - recalculations;
@@ -1283,11 +1355,20 @@ mod tests {
                 plain.controller.staging_counters(),
                 StagingCounters::default()
             );
+            assert_eq!(
+                plain.controller.staged_ik_counters(),
+                StagedIkCounters::default()
+            );
             let c = staged.controller.staging_counters();
+            let ik = staged.controller.staged_ik_counters();
             let recalculations = staged.controller.smoother_counters().recalculations;
             println!(
-                "{profile:?}: {recalculations} recalculations, {in_cycle} of them in the cycle; staging {c:?}"
+                "{profile:?}: {recalculations} recalculations, {in_cycle} of them in the cycle; staging {c:?}; IK {ik:?}"
             );
+            // The cycles took staged IK answers (every cycle that used a
+            // staged trajectory toward a new target did), and some staged
+            // answers went unused (a chunk replaced, a re-sync, late cycles).
+            assert!(ik.used > 0 && ik.used < ik.staged, "{profile:?}: {ik:?}");
             // Every state was visited, the exit braked to rest.
             assert!(staged.controller.wants_exit(), "{profile:?}");
             // At most one staged trajectory is still waiting.

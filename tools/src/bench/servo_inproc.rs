@@ -136,6 +136,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
         final_state,
         smoothing,
         staging,
+        staged_ik,
     } = servo_result;
     println!(
         "servo loop: {published} commands published in total, final state {final_state}; smoothing: {} tracking, {} braking/holding cycles, {} guard brakes, {} ruckig errors, {} ruckig recalculations ({:.1} % of its calls)",
@@ -148,12 +149,14 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
             / (smoothing.tracks + smoothing.brakes).max(1) as f64
     );
     println!(
-        "staging (loop.stage_trajectories = {}): {} trajectories computed after a publish for the next cycle, {} used by it, {} discarded (its input differed); {} recalculations in the cycle itself",
+        "staging (loop.stage_trajectories = {}): {} trajectories computed after a publish for the next cycle, {} used by it, {} discarded (its input differed); {} recalculations in the cycle itself; IK answers staged {}, used by the next cycle instead of solving {}",
         config.servo_loop.stage_trajectories,
         staging.staged,
         staging.hits,
         staging.misses,
-        smoothing.recalculations.saturating_sub(staging.hits)
+        smoothing.recalculations.saturating_sub(staging.hits),
+        staged_ik.staged,
+        staged_ik.used
     );
     let ours = wakeup.summary();
     let cyc = cycle.summary();
@@ -280,6 +283,7 @@ pub fn loop_bench(opts: &LoopBenchOptions) -> Result<LoopBenchResult> {
             "enabled": config.servo_loop.stage_trajectories,
             "staged": staging.staged, "used": staging.hits, "discarded": staging.misses,
             "recalculations": smoothing.recalculations,
+            "ik_staged": staged_ik.staged, "ik_used": staged_ik.used,
         },
         "cycle_tail": tail.iter().map(|t| json!({
             "quantile": t.quantile, "threshold_ns": t.threshold_ns,
@@ -350,6 +354,7 @@ struct ServoResult {
     final_state: &'static str,
     smoothing: ndap_rt::limits::SmootherCounters,
     staging: ndap_rt::smoothing::StagingCounters,
+    staged_ik: ndap_daemon::controller::StagedIkCounters,
 }
 
 fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoResult> {
@@ -442,6 +447,7 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
     let published = controller.counters().commands_published;
     let smoothing = *controller.smoother_counters();
     let staging = controller.staging_counters();
+    let staged_ik = controller.staged_ik_counters();
     let final_state = controller.supervisor().state().name();
 
     // The machine's own noise on a cycle of the same length: the same
@@ -541,5 +547,6 @@ fn servo_side(config: &Config, seconds: f64, mut rt: RtReport) -> Result<ServoRe
         final_state,
         smoothing,
         staging,
+        staged_ik,
     })
 }

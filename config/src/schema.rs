@@ -245,6 +245,18 @@ impl TaskName {
         }
     }
 
+    /// The shipped `planner.policy_candidates` of the task. Push-T chooses
+    /// among 4 samples with the learned dynamics model (NDAP 0.60 → 0.68
+    /// over 300 episodes); Insert-T runs its policy alone, because that
+    /// model has never seen the slot's walls (0.94 → 0.89 with 4):
+    /// docs/results.md, "Choosing among the policy's samples again".
+    pub fn shipped_policy_candidates(self) -> u32 {
+        match self {
+            TaskName::PushT => 4,
+            TaskName::InsertT => 1,
+        }
+    }
+
     /// The task called `name`, or an error that lists the valid names.
     pub fn parse(name: &str) -> Result<TaskName, String> {
         Self::ALL
@@ -321,6 +333,7 @@ impl Config {
                 .with_file_name(task.shipped_policy())
                 .display()
                 .to_string();
+            self.planner.policy_candidates = task.shipped_policy_candidates();
         }
         Ok(())
     }
@@ -439,7 +452,9 @@ pub struct PlannerConfig {
     pub policy_replan_steps: u32,
     /// Chunks the policy samples per replan; with more than 1, each is
     /// rolled out on the dynamics model (`dynamics_weights`) and the one
-    /// ending nearest the goal is executed. 1 runs the policy alone.
+    /// ending nearest the goal is executed. 1 runs the policy alone; 4 is
+    /// the shipped default (docs/results.md, "Choosing among the policy's
+    /// samples again").
     pub policy_candidates: u32,
     /// NDAP: planner ticks the block may stay outside the demonstrations'
     /// state tube (and outside R) before MPPI takes back over, 1..=600.
@@ -463,7 +478,7 @@ impl Default for PlannerConfig {
             cpu: None,
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,
-            policy_candidates: 1,
+            policy_candidates: TaskName::PushT.shipped_policy_candidates(),
             // models/src/ndap/handoff.rs DEFAULT_EXIT_TICKS (docs/results.md,
             // "Falling back sooner").
             fallback_ticks: 5,

@@ -8,7 +8,9 @@
 //! file leaves out is taken from [`TaskConfig::defaults_for`] of the named
 //! task, field by field (a file that sets only `task.region.x_mm` keeps
 //! insert-t's other region values), and a missing `planner.policy_weights`
-//! names the task's shipped policy ([`TaskName::shipped_policy`]), the way
+//! names the task's shipped policy ([`TaskName::shipped_policy`]), and a
+//! missing `planner.policy_candidates` its shipped count
+//! ([`TaskName::shipped_policy_candidates`]), the way
 //! [`Config::select_task`] does for `--task`.
 
 use crate::schema::{Config, PlannerConfig, TaskConfig, TaskName};
@@ -35,6 +37,13 @@ pub(crate) fn fill(config: &mut Config, given: &toml::Table) -> Result<(), Strin
     );
     if !policy_given {
         config.planner.policy_weights = PlannerConfig::shipped_policy_path(task);
+    }
+    let candidates_given = matches!(
+        given.get("planner"),
+        Some(toml::Value::Table(p)) if p.contains_key("policy_candidates")
+    );
+    if !candidates_given {
+        config.planner.policy_candidates = task.shipped_policy_candidates();
     }
     Ok(())
 }

@@ -21,6 +21,13 @@ fn naming_insert_t_alone_gives_its_region_and_its_shipped_policy() {
         c.planner.policy_weights,
         PlannerConfig::shipped_policy_path(TaskName::InsertT)
     );
+    assert_eq!(
+        c.planner.policy_candidates, 1,
+        "insert-t's policy runs alone"
+    );
+    // A count the file gives is kept.
+    let own = parse("[task]\nname = \"insert-t\"\n[planner]\npolicy_candidates = 3\n");
+    assert_eq!(own.planner.policy_candidates, 3);
 }
 
 #[test]

@@ -276,48 +276,47 @@ pub fn distill_rounds_on(
                 None => return Ok(students),
             }
         } else {
-            let (weights, losses) =
-                optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
-                    let (x0, cond) = batches.next(o.batch_size, rng)?;
-                    let b = x0.dim(0)?;
-                    let i: Vec<usize> = (0..b)
-                        .map(|_| rng.uniform().random_range(0..student_ts.len()))
-                        .collect();
-                    let at = |j: usize| tts.get(j).copied();
-                    // Student step from τ[k·i] to τ[k·i + k]; the teacher's k steps
-                    // pass through the timesteps in between.
-                    let coefs = (0..k)
-                        .map(|j| {
-                            let c: Vec<_> = i
-                                .iter()
-                                .map(|&i| schedule.coef(tts[k * i + j], at(k * i + j + 1), false))
-                                .collect();
-                            CoefTensors::new(&c)
-                        })
-                        .collect::<candle_core::Result<Vec<_>>>()?;
-                    let (first, last) = (&coefs[0], &coefs[k - 1]);
-                    let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
-                    let z = diffuse(&x0, &eps, first)?;
-                    // Deterministic teacher steps (no gradient through them).
-                    let mut z_end = z.clone();
-                    for c in &coefs {
-                        let m = teacher_net.forward(&z_end, &c.timestep, &cond)?.detach();
-                        z_end = ddim_step(&z_end, &m, c, t_param, clip)?;
-                    }
-                    // The x̃ one DDIM step from z must predict to land on z_end:
-                    // α″, σ″ are the last step's target, α, σ the first step's start.
-                    let ratio = last.sqrt_1m_ab_prev.broadcast_div(&first.sqrt_1m_ab)?;
-                    let num = (&z_end - z.broadcast_mul(&ratio)?)?;
-                    let den = (&last.sqrt_ab_prev - ratio.broadcast_mul(&first.sqrt_ab)?)?;
-                    let x_t = num.broadcast_div(&den)?;
-                    let eps_t = (&z - x_t.broadcast_mul(&first.sqrt_ab)?)?
-                        .broadcast_div(&first.sqrt_1m_ab)?;
-                    let v_t = (eps_t.broadcast_mul(&first.sqrt_ab)?
-                        - x_t.broadcast_mul(&first.sqrt_1m_ab)?)?;
-                    let v = student_net.forward(&z, &first.timestep, &cond)?;
-                    (v - v_t.detach())?.sqr()?.mean_all()
-                })?;
-            (weights, losses, started.elapsed().as_secs_f64())
+            optimize(&student_weights, o, steps, &mut rng, &pb, |_, rng| {
+                let (x0, cond) = batches.next(o.batch_size, rng)?;
+                let b = x0.dim(0)?;
+                let i: Vec<usize> = (0..b)
+                    .map(|_| rng.uniform().random_range(0..student_ts.len()))
+                    .collect();
+                let at = |j: usize| tts.get(j).copied();
+                // Student step from τ[k·i] to τ[k·i + k]; the teacher's k steps
+                // pass through the timesteps in between.
+                let coefs = (0..k)
+                    .map(|j| {
+                        let c: Vec<_> = i
+                            .iter()
+                            .map(|&i| schedule.coef(tts[k * i + j], at(k * i + j + 1), false))
+                            .collect();
+                        CoefTensors::new(&c)
+                    })
+                    .collect::<candle_core::Result<Vec<_>>>()?;
+                let (first, last) = (&coefs[0], &coefs[k - 1]);
+                let eps = Tensor::from_vec(rng.vec(x0.elem_count()), x0.shape(), &Device::Cpu)?;
+                let z = diffuse(&x0, &eps, first)?;
+                // Deterministic teacher steps (no gradient through them).
+                let mut z_end = z.clone();
+                for c in &coefs {
+                    let m = teacher_net.forward(&z_end, &c.timestep, &cond)?.detach();
+                    z_end = ddim_step(&z_end, &m, c, t_param, clip)?;
+                }
+                // The x̃ one DDIM step from z must predict to land on z_end:
+                // α″, σ″ are the last step's target, α, σ the first step's start.
+                let ratio = last.sqrt_1m_ab_prev.broadcast_div(&first.sqrt_1m_ab)?;
+                let num = (&z_end - z.broadcast_mul(&ratio)?)?;
+                let den = (&last.sqrt_ab_prev - ratio.broadcast_mul(&first.sqrt_ab)?)?;
+                let x_t = num.broadcast_div(&den)?;
+                let eps_t =
+                    (&z - x_t.broadcast_mul(&first.sqrt_ab)?)?.broadcast_div(&first.sqrt_1m_ab)?;
+                let v_t = (eps_t.broadcast_mul(&first.sqrt_ab)?
+                    - x_t.broadcast_mul(&first.sqrt_1m_ab)?)?;
+                let v = student_net.forward(&z, &first.timestep, &cond)?;
+                (v - v_t.detach())?.sqr()?.mean_all()
+            })
+            .map(|(weights, losses)| (weights, losses, started.elapsed().as_secs_f64()))?
         };
         let student_sampler = SamplerSpec {
             kind: SamplerKind::Distilled,

@@ -27,7 +27,7 @@ fn relative_weights_paths_are_relative_to_the_config_files_directory() {
     let file = d.join("etc/ndap.toml");
     std::fs::write(
         &file,
-        "[planner]\npolicy_weights = \"../weights/p.safetensors\"\ndynamics_weights = \"/abs/d.safetensors\"\n",
+        "[planner]\npolicy_weights = \"../weights/p.safetensors\"\ndynamics_weights = \"/abs/d.safetensors\"\nselect_dynamics_weights = \"sel.safetensors\"\n",
     )
     .unwrap();
     let c = Config::load(&file).unwrap();
@@ -48,6 +48,13 @@ fn relative_weights_paths_are_relative_to_the_config_files_directory() {
         copy.resolve_path(&copy.planner.policy_weights),
         d.join("etc/../weights/p.safetensors")
     );
+    let select = copy.planner.select_dynamics_weights.as_deref().unwrap();
+    assert_eq!(copy.resolve_path(select), d.join("etc/sel.safetensors"));
+    // Unset, it stays unset (the selector then uses MPPI's model).
+    assert_eq!(
+        Config::shipped_default().planner.select_dynamics_weights,
+        None
+    );
     std::fs::remove_dir_all(&d).unwrap();
 }
 
@@ -55,7 +62,11 @@ fn relative_weights_paths_are_relative_to_the_config_files_directory() {
 fn the_shipped_configs_name_the_shipped_weights() {
     for name in ["ndap.toml", "gantry2.toml"] {
         let c = Config::load(repo().join("config").join(name)).unwrap();
-        for w in [&c.planner.policy_weights, &c.planner.dynamics_weights] {
+        let select = c.planner.select_dynamics_weights.iter();
+        for w in [&c.planner.policy_weights, &c.planner.dynamics_weights]
+            .into_iter()
+            .chain(select)
+        {
             let p = c.resolve_path(w);
             assert!(
                 p.is_file(),
@@ -130,7 +141,11 @@ fn the_installed_config_rewrite_covers_every_weights_path() {
     let text = std::fs::read_to_string(repo().join("config/ndap.toml")).unwrap();
     let rewritten = text.replace("\"../models/weights/", "\"/usr/local/share/ndap/weights/");
     let c = Config::from_toml_str(&rewritten, "installed ndap.toml").unwrap();
-    for w in [&c.planner.policy_weights, &c.planner.dynamics_weights] {
+    let select = c.planner.select_dynamics_weights.iter();
+    for w in [&c.planner.policy_weights, &c.planner.dynamics_weights]
+        .into_iter()
+        .chain(select)
+    {
         assert!(w.starts_with("/usr/local/share/ndap/weights/"), "{w}");
     }
     for doc in ["docs/operations.md", "daemon/systemd/ndapd.service"] {

@@ -41,6 +41,11 @@ fn out_of_range_names_field_value_and_range() {
         msgs,
         vec!["planner.policy_candidates = 0: must be in 1..=64"]
     );
+    let msgs = invalid("[planner]\nselect_dynamics_weights = \"\"\n");
+    assert_eq!(
+        msgs,
+        vec!["planner.select_dynamics_weights = \"\": must name a weights file"]
+    );
     let msgs = invalid("[planner]\nfallback_ticks = 0\n");
     assert_eq!(msgs, vec!["planner.fallback_ticks = 0: must be in 1..=600"]);
 }

@@ -99,6 +99,21 @@ impl WeightsFile {
         )
     }
 
+    /// The model the policy's chunk selector rolls out on:
+    /// `planner.select_dynamics_weights`, or MPPI's
+    /// `planner.dynamics_weights` when that is unset.
+    pub fn select_dynamics(config: &Config) -> Self {
+        match &config.planner.select_dynamics_weights {
+            Some(written) => Self::of(
+                config,
+                Model::Dynamics,
+                "planner.select_dynamics_weights",
+                written,
+            ),
+            None => Self::dynamics(config),
+        }
+    }
+
     /// A path given on the command line as `option` (relative to the
     /// working directory, as a shell user expects).
     pub fn cli(model: Model, option: &'static str, written: &str) -> Self {
@@ -270,7 +285,11 @@ fn configured_policy(
     if n > 1 {
         let dynamics = match select_on {
             Some(make) => make(n),
-            None => Box::new(load_dynamics(config, n)?),
+            None => Box::new(load_dynamics_from(
+                &WeightsFile::select_dynamics(config),
+                config,
+                n,
+            )?),
         };
         let selector = ChunkSelector::new(dynamics, n)
             .map_err(|detail| file.err(format!("planner.policy_candidates: {detail}")))?;
@@ -340,7 +359,15 @@ pub fn load_mppi(config: &Config) -> Result<Mppi, PlannerLoadError> {
 /// The dynamics model of `planner.dynamics_weights` for batches of
 /// `batch`, checked against `planner.rate_hz`.
 fn load_dynamics(config: &Config, batch: usize) -> Result<DynamicsRuntime, PlannerLoadError> {
-    let file = WeightsFile::dynamics(config);
+    load_dynamics_from(&WeightsFile::dynamics(config), config, batch)
+}
+
+/// The dynamics model of `file` for batches of `batch` states.
+fn load_dynamics_from(
+    file: &WeightsFile,
+    config: &Config,
+    batch: usize,
+) -> Result<DynamicsRuntime, PlannerLoadError> {
     let weights = DynamicsWeights::load(file.existing()?, &DynamicsSpec::current())
         .map_err(|e| file.err(e.to_string()))?;
     file.check_rate(weights.meta.planner_rate_hz, config)?;

@@ -136,3 +136,32 @@ fn a_planner_rate_the_models_were_not_trained_for_is_refused_naming_both() {
         ],
     );
 }
+
+#[test]
+fn the_chunk_selectors_own_model_loads_from_its_field() {
+    let inst = Installed::new("select");
+    let c = inst.config(|c| {
+        c.planner.policy_candidates = 4;
+        c.planner.select_dynamics_weights = Some("../weights/dynamics.safetensors".into());
+    });
+    load_planner(&c).expect("the selector's model resolves from etc/");
+    let err = inst.load_err(|c| {
+        c.planner.policy_candidates = 4;
+        c.planner.select_dynamics_weights = Some("sel.safetensors".into());
+    });
+    assert_has(
+        &err,
+        &[
+            "planner.select_dynamics_weights",
+            "\"sel.safetensors\"",
+            "no such file",
+            "ndap train dynamics",
+        ],
+    );
+    // A policy file is not a dynamics model: refused under the selector's field.
+    let err = inst.load_err(|c| {
+        c.planner.policy_candidates = 4;
+        c.planner.select_dynamics_weights = Some("../weights/policy.safetensors".into());
+    });
+    assert_has(&err, &["planner.select_dynamics_weights"]);
+}

@@ -305,6 +305,10 @@ enum Cmd {
         /// `oracle`: MPPI plans on the simulator's own physics (method mppi).
         #[arg(long)]
         dynamics: Option<String>,
+        /// Dynamics weights the policy's chunk selector rolls out on
+        /// (default: planner.select_dynamics_weights, else the MPPI model).
+        #[arg(long)]
+        select_dynamics: Option<String>,
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// End each episode when the block enters R (with --watch-region):
@@ -531,6 +535,7 @@ fn main() {
             region,
             policy,
             dynamics,
+            select_dynamics,
             threads,
             label,
             sampler,
@@ -557,6 +562,14 @@ fn main() {
             let oracle = dynamics.as_deref() == Some("oracle");
             if let Some(d) = dynamics.filter(|_| !oracle) {
                 config.planner.dynamics_weights = ndap_config::cli_path(d);
+            }
+            if let Some(d) = select_dynamics {
+                if oracle {
+                    bail!(
+                        "--select-dynamics with --dynamics oracle: the oracle already rolls the candidates out"
+                    );
+                }
+                config.planner.select_dynamics_weights = Some(ndap_config::cli_path(&d));
             }
             if let Some(t) = mppi_target {
                 config.planner.mppi_target = match t.as_str() {

@@ -159,6 +159,66 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
             assert_eq!(e["completed_in_run"], true, "{method}: {e}");
         }
     }
+    // The robot's own experience as interactions: NDAP pushing (its policy
+    // choosing among 2 samples on a selector model of its own), every
+    // episode kept, trained on together with the random pushes.
+    let own = dir.path().join("own.safetensors");
+    let own_config = dir.path().join("own.toml");
+    std::fs::write(
+        &own_config,
+        format!(
+            "[planner]\nmethod = \"ndap\"\npolicy_weights = {:?}\ndynamics_weights = {:?}\n\
+             policy_candidates = 2\nselect_dynamics_weights = {:?}\n",
+            s(&two),
+            s(&dynamics),
+            s(&dynamics)
+        ),
+    )
+    .unwrap();
+    let out = ok(&[
+        "collect",
+        "interactions",
+        "--agent",
+        "planner",
+        "--config",
+        &s(&own_config),
+        "--episodes",
+        "2",
+        "--seconds",
+        "3",
+        "--seed",
+        "100",
+        "--out",
+        &s(&own),
+    ]);
+    assert!(out.contains("2 episodes"), "{out}");
+    let both = format!("{},{}", s(&interactions), s(&own));
+    let out = ok(&[
+        "train",
+        "dynamics",
+        "--data",
+        &both,
+        "--out",
+        &s(&dir.path().join("dynamics_own.safetensors")),
+        "--tiny",
+    ]);
+    assert!(out.contains("train dynamics: 8 episodes"), "{out}");
+    // Demonstrations are not interactions (their actions are the expert's
+    // intended ones): refused, naming the file.
+    let (success, out) = ndap(&[
+        "train",
+        "dynamics",
+        "--data",
+        &format!("{},{}", s(&interactions), s(&demos)),
+        "--out",
+        &s(&dir.path().join("no.safetensors")),
+        "--tiny",
+    ]);
+    assert!(
+        !success && out.contains(&s(&demos)) && out.contains("\"demos\""),
+        "{out}"
+    );
+
     // Several methods on the same seeds, one JSON, the figures; then the
     // same figures again from the saved JSON.
     let plots = dir.path().join("plots");

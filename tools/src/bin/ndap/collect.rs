@@ -263,8 +263,22 @@ pub fn practice(o: &PracticeOptions) -> Result<TrajectorySet> {
     Ok(set)
 }
 
+/// Who pushes in `ndap collect interactions`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum InteractionAgent {
+    /// Task-agnostic random pushes (`ndap_models::interaction::RandomPusher`).
+    Random,
+    /// The configured planner itself (`planner.method` of the config, e.g.
+    /// NDAP with its policy): the robot's own experience, where the policy's
+    /// chunk selector has to rank pushes (docs/results.md, "A chunk
+    /// selector's own dynamics model"). Every episode is kept, failures too;
+    /// no expert is involved.
+    Planner,
+}
+
 pub struct InteractionOptions<'a> {
     pub config: &'a Config,
+    pub agent: InteractionAgent,
     pub episodes: usize,
     pub seconds: f64,
     pub seed: u64,
@@ -275,10 +289,11 @@ pub struct InteractionOptions<'a> {
     pub perturb: Option<&'a PerturbSpec>,
 }
 
-/// Random-push episodes from the full reset distribution, every one kept.
+/// Episodes of `agent` from the full reset distribution, every one kept.
 pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
     let InteractionOptions {
         config,
+        agent,
         episodes,
         seconds,
         seed,
@@ -297,6 +312,10 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
     // should cover the goal pose too.
     config.task.success_coverage = 1.0;
     let batch = initial_states(&config.task, seed, episodes);
+    let load = || ndap_daemon::planning::load_planner_on(&config, None, None);
+    if agent == InteractionAgent::Planner {
+        load().context("--agent planner: cannot load the configured planner")?;
+    }
     let stop = AtomicBool::new(false);
     let started = std::time::Instant::now();
     let results = run_parallel(
@@ -304,7 +323,10 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
             perturb,
             ..EpisodeBatch::recorded(&config, &batch, threads)
         },
-        || crate::planners::random_pusher(seed),
+        || match agent {
+            InteractionAgent::Random => crate::planners::random_pusher(seed),
+            InteractionAgent::Planner => load().expect("loaded once already"),
+        },
         &|i, _r: &EpisodeResult| {
             if (i + 1) % 10 == 0 {
                 eprintln!("  interactions: episode {} of {episodes}", i + 1);
@@ -322,11 +344,19 @@ pub fn interactions(o: InteractionOptions) -> Result<TrajectorySet> {
         }
         kept.extend(r.trajectory);
     }
+    let reset = match agent {
+        InteractionAgent::Random => describe_reset(&config.task),
+        InteractionAgent::Planner => format!(
+            "{}; pushed by planner.method = {}",
+            describe_reset(&config.task),
+            config.planner.method.name()
+        ),
+    };
     let set = TrajectorySet {
         meta: SetMeta {
             kind: "interactions".into(),
             task: config.task.name.name().into(),
-            reset: describe_reset(&config.task),
+            reset,
             seed,
             planner_rate_hz: config.planner.rate_hz,
             profile: config.robot.profile.name().into(),

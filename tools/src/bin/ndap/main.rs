@@ -137,6 +137,10 @@ enum CollectCmd {
         /// (key=value fixed, key=lo:hi uniform; docs/configuration.md).
         #[arg(long, value_parser = PerturbSpec::parse)]
         perturb: Option<PerturbSpec>,
+        /// Who pushes: `random` (task-agnostic pushes) or `planner` (the
+        /// config's planner, e.g. NDAP: the robot's own experience).
+        #[arg(long, value_enum, default_value = "random")]
+        agent: collect::InteractionAgent,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -201,9 +205,10 @@ enum TrainCmd {
     },
     /// The neural dynamics model, on random interactions.
     Dynamics {
-        /// Interactions from `ndap collect interactions`.
-        #[arg(long)]
-        data: PathBuf,
+        /// Interactions from `ndap collect interactions`; several files
+        /// separated by commas are trained on together (same task and rate).
+        #[arg(long, value_delimiter = ',', required = true)]
+        data: Vec<PathBuf>,
         /// Held-out interactions to report the open-loop errors on.
         #[arg(long)]
         held_out: Option<PathBuf>,
@@ -726,6 +731,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             out,
             threads,
             perturb,
+            agent,
             config,
         } => {
             let mut config = load_config(config.as_deref())?;
@@ -735,6 +741,7 @@ fn run_collect(c: CollectCmd) -> Result<()> {
             }
             collect::interactions(collect::InteractionOptions {
                 config: &config,
+                agent,
                 episodes,
                 seconds,
                 seed,

@@ -11,7 +11,7 @@ use ndap_models::policy::train::{TrainLength, TrainOptions, train_dp};
 use ndap_models::practice::{PRACTICE_KIND, PracticeRecord, with_practice};
 use ndap_models::region::SupportRegion;
 use ndap_models::tube::StateTube;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub fn load_set(path: &Path, kind: &str) -> Result<TrajectorySet> {
     let set = TrajectorySet::load(path)?;
@@ -24,6 +24,37 @@ pub fn load_set(path: &Path, kind: &str) -> Result<TrajectorySet> {
     }
     if set.episodes.is_empty() {
         bail!("{}: no episodes", path.display());
+    }
+    Ok(set)
+}
+
+/// Several sets of `kind` as one: the episodes of all, in order, under the
+/// first file's metadata. Every file must be of the first one's task and
+/// planner rate (a model of mixed rates or tasks would be meaningless).
+pub fn load_sets(paths: &[PathBuf], kind: &str) -> Result<TrajectorySet> {
+    let (first, rest) = paths
+        .split_first()
+        .context("--data: name at least one file")?;
+    let mut set = load_set(first, kind)?;
+    for path in rest {
+        let more = load_set(path, kind)?;
+        for (field, theirs, ours) in [
+            ("task", more.meta.task.clone(), set.meta.task.clone()),
+            (
+                "planner_rate_hz",
+                more.meta.planner_rate_hz.to_string(),
+                set.meta.planner_rate_hz.to_string(),
+            ),
+        ] {
+            if theirs != ours {
+                bail!(
+                    "{}: {field} = {theirs}, but {} has {field} = {ours}; train on sets of one {field}",
+                    path.display(),
+                    first.display()
+                );
+            }
+        }
+        set.episodes.extend(more.episodes);
     }
     Ok(set)
 }
@@ -486,7 +517,7 @@ pub fn distill(a: &DistillArgs) -> Result<()> {
 }
 
 pub struct DynamicsArgs<'a> {
-    pub data: &'a Path,
+    pub data: &'a [PathBuf],
     pub held_out: Option<&'a Path>,
     pub out: &'a Path,
     pub steps: Option<usize>,
@@ -502,7 +533,7 @@ pub struct DynamicsArgs<'a> {
 pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
     use ndap_models::dynamics::eval::evaluate;
     use ndap_models::dynamics::train::{TrainOptions as DynOptions, train_dynamics_on};
-    let set = load_set(a.data, "interactions")?;
+    let set = load_sets(a.data, "interactions")?;
     let mut opts = DynOptions::default();
     if a.tiny {
         opts.hidden = vec![32, 32];

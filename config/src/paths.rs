@@ -28,10 +28,8 @@ impl Config {
         let dynamics = self.resolve_path(&self.planner.dynamics_weights);
         self.planner.policy_weights = policy.display().to_string();
         self.planner.dynamics_weights = dynamics.display().to_string();
-        if let Some(select) = &self.planner.select_dynamics_weights {
-            let select = self.resolve_path(select);
-            self.planner.select_dynamics_weights = Some(select.display().to_string());
-        }
+        let select = self.resolve_path(&self.planner.select_dynamics_weights);
+        self.planner.select_dynamics_weights = select.display().to_string();
     }
 
     /// The directory a config file's relative paths are relative to.

@@ -444,11 +444,11 @@ pub struct PlannerConfig {
     /// Dynamics-model weights for MPPI.
     pub dynamics_weights: String,
     /// Dynamics-model weights the policy's chunk selector rolls its
-    /// candidates out on (`policy_candidates` > 1); unset: the same model
-    /// as MPPI. The selector rolls out a handful of sequences, not MPPI's
-    /// thousands, so it can afford a larger, more precise model.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub select_dynamics_weights: Option<String>,
+    /// candidates out on (read only with `policy_candidates` > 1; may name
+    /// the same file as `dynamics_weights`). The selector rolls out a
+    /// handful of sequences, not MPPI's thousands, so it can afford a
+    /// larger, more precise model.
+    pub select_dynamics_weights: String,
     /// CPU the planner thread is pinned to; `None` leaves placement to the kernel.
     pub cpu: Option<u32>,
     pub mppi_target: MppiTarget,
@@ -481,7 +481,7 @@ impl Default for PlannerConfig {
             rate_hz: 10,
             policy_weights: Self::shipped_policy_path(TaskName::PushT),
             dynamics_weights: "../models/weights/pusht_dynamics.safetensors".into(),
-            select_dynamics_weights: None,
+            select_dynamics_weights: "../models/weights/pusht_select_dynamics.safetensors".into(),
             cpu: None,
             mppi_target: MppiTarget::Goal,
             policy_replan_steps: 4,

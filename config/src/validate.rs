@@ -138,15 +138,14 @@ impl Config {
                 format!("must divide loop.rate_hz ({servo_hz})"),
             );
         }
-        let select = p.select_dynamics_weights.as_ref();
         for (path, value) in [
-            ("planner.policy_weights", Some(&p.policy_weights)),
-            ("planner.dynamics_weights", Some(&p.dynamics_weights)),
-            ("planner.select_dynamics_weights", select),
-        ]
-        .into_iter()
-        .filter_map(|(path, value)| value.map(|v| (path, v)))
-        {
+            ("planner.policy_weights", &p.policy_weights),
+            ("planner.dynamics_weights", &p.dynamics_weights),
+            (
+                "planner.select_dynamics_weights",
+                &p.select_dynamics_weights,
+            ),
+        ] {
             if value.is_empty() {
                 c.problem(path, "\"\"", "must name a weights file");
             }

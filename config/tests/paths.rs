@@ -48,12 +48,9 @@ fn relative_weights_paths_are_relative_to_the_config_files_directory() {
         copy.resolve_path(&copy.planner.policy_weights),
         d.join("etc/../weights/p.safetensors")
     );
-    let select = copy.planner.select_dynamics_weights.as_deref().unwrap();
-    assert_eq!(copy.resolve_path(select), d.join("etc/sel.safetensors"));
-    // Unset, it stays unset (the selector then uses MPPI's model).
     assert_eq!(
-        Config::shipped_default().planner.select_dynamics_weights,
-        None
+        copy.resolve_path(&copy.planner.select_dynamics_weights),
+        d.join("etc/sel.safetensors")
     );
     std::fs::remove_dir_all(&d).unwrap();
 }
@@ -62,11 +59,11 @@ fn relative_weights_paths_are_relative_to_the_config_files_directory() {
 fn the_shipped_configs_name_the_shipped_weights() {
     for name in ["ndap.toml", "gantry2.toml"] {
         let c = Config::load(repo().join("config").join(name)).unwrap();
-        let select = c.planner.select_dynamics_weights.iter();
-        for w in [&c.planner.policy_weights, &c.planner.dynamics_weights]
-            .into_iter()
-            .chain(select)
-        {
+        for w in [
+            &c.planner.policy_weights,
+            &c.planner.dynamics_weights,
+            &c.planner.select_dynamics_weights,
+        ] {
             let p = c.resolve_path(w);
             assert!(
                 p.is_file(),
@@ -141,11 +138,11 @@ fn the_installed_config_rewrite_covers_every_weights_path() {
     let text = std::fs::read_to_string(repo().join("config/ndap.toml")).unwrap();
     let rewritten = text.replace("\"../models/weights/", "\"/usr/local/share/ndap/weights/");
     let c = Config::from_toml_str(&rewritten, "installed ndap.toml").unwrap();
-    let select = c.planner.select_dynamics_weights.iter();
-    for w in [&c.planner.policy_weights, &c.planner.dynamics_weights]
-        .into_iter()
-        .chain(select)
-    {
+    for w in [
+        &c.planner.policy_weights,
+        &c.planner.dynamics_weights,
+        &c.planner.select_dynamics_weights,
+    ] {
         assert!(w.starts_with("/usr/local/share/ndap/weights/"), "{w}");
     }
     for doc in ["docs/operations.md", "daemon/systemd/ndapd.service"] {

@@ -99,19 +99,15 @@ impl WeightsFile {
         )
     }
 
-    /// The model the policy's chunk selector rolls out on:
-    /// `planner.select_dynamics_weights`, or MPPI's
-    /// `planner.dynamics_weights` when that is unset.
+    /// `planner.select_dynamics_weights` (the model the policy's chunk
+    /// selector rolls out on), resolved against the config's directory.
     pub fn select_dynamics(config: &Config) -> Self {
-        match &config.planner.select_dynamics_weights {
-            Some(written) => Self::of(
-                config,
-                Model::Dynamics,
-                "planner.select_dynamics_weights",
-                written,
-            ),
-            None => Self::dynamics(config),
-        }
+        Self::of(
+            config,
+            Model::Dynamics,
+            "planner.select_dynamics_weights",
+            &config.planner.select_dynamics_weights,
+        )
     }
 
     /// A path given on the command line as `option` (relative to the
@@ -241,7 +237,7 @@ pub type SelectDynamics<'a> = &'a dyn Fn(usize) -> Box<dyn BatchDynamics>;
 
 /// As [`load_planner_with`], with the policy's chunk selector
 /// (`planner.policy_candidates` > 1) rolling out on `select_on` instead of
-/// the learned model of `planner.dynamics_weights`.
+/// the learned model of `planner.select_dynamics_weights`.
 pub fn load_planner_on(
     config: &Config,
     sampler: Option<&SamplerChoice>,

@@ -15,7 +15,7 @@ fn shipped(file: &str) -> PathBuf {
 }
 
 /// `DIR/etc/ndap.toml` holding the shipped config with `[planner]` edited,
-/// and the shipped weights linked as `DIR/weights/{policy,dynamics}.safetensors`.
+/// and the shipped weights linked as `DIR/weights/{policy,dynamics,select}.safetensors`.
 struct Installed {
     dir: PathBuf,
 }
@@ -29,6 +29,7 @@ impl Installed {
         for (link, file) in [
             ("policy", "pusht_fewshot_handover_2step.safetensors"),
             ("dynamics", "pusht_dynamics.safetensors"),
+            ("select", "pusht_select_dynamics.safetensors"),
         ] {
             let target = std::fs::canonicalize(shipped(file)).unwrap();
             std::os::unix::fs::symlink(target, dir.join(format!("weights/{link}.safetensors")))
@@ -42,6 +43,7 @@ impl Installed {
         let mut c = Config::shipped_default();
         c.planner.policy_weights = "../weights/policy.safetensors".into();
         c.planner.dynamics_weights = "../weights/dynamics.safetensors".into();
+        c.planner.select_dynamics_weights = "../weights/select.safetensors".into();
         edit(&mut c);
         let file = self.dir.join("etc/ndap.toml");
         std::fs::write(&file, c.to_toml_string()).unwrap();
@@ -142,12 +144,12 @@ fn the_chunk_selectors_own_model_loads_from_its_field() {
     let inst = Installed::new("select");
     let c = inst.config(|c| {
         c.planner.policy_candidates = 4;
-        c.planner.select_dynamics_weights = Some("../weights/dynamics.safetensors".into());
+        c.planner.select_dynamics_weights = "../weights/dynamics.safetensors".into();
     });
     load_planner(&c).expect("the selector's model resolves from etc/");
     let err = inst.load_err(|c| {
         c.planner.policy_candidates = 4;
-        c.planner.select_dynamics_weights = Some("sel.safetensors".into());
+        c.planner.select_dynamics_weights = "sel.safetensors".into();
     });
     assert_has(
         &err,
@@ -161,7 +163,7 @@ fn the_chunk_selectors_own_model_loads_from_its_field() {
     // A policy file is not a dynamics model: refused under the selector's field.
     let err = inst.load_err(|c| {
         c.planner.policy_candidates = 4;
-        c.planner.select_dynamics_weights = Some("../weights/policy.safetensors".into());
+        c.planner.select_dynamics_weights = "../weights/policy.safetensors".into();
     });
     assert_has(&err, &["planner.select_dynamics_weights"]);
 }

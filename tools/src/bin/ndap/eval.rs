@@ -369,7 +369,7 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay: ChunkDelay) -> 
     }
     let n = done.len() as f64;
     let successes: Vec<f64> = done.iter().filter_map(|r| r.time_to_success_s).collect();
-    let weights = match method {
+    let mut weights = match method {
         PlannerMethod::Dp => config.planner.policy_weights.clone(),
         PlannerMethod::Mppi if o.oracle => "oracle (the simulator's physics)".into(),
         PlannerMethod::Mppi => config.planner.dynamics_weights.clone(),
@@ -378,6 +378,17 @@ fn eval_one(o: &EvalOptions, method: PlannerMethod, chunk_delay: ChunkDelay) -> 
             config.planner.policy_weights, config.planner.dynamics_weights
         ),
     };
+    if method != PlannerMethod::Mppi && config.planner.policy_candidates > 1 {
+        let on = if o.oracle {
+            "oracle (the simulator's physics)"
+        } else {
+            &config.planner.select_dynamics_weights
+        };
+        weights += &format!(
+            "; {} candidates chosen on {on}",
+            config.planner.policy_candidates
+        );
+    }
     let summary = EvalSummary {
         label,
         method: method.name().into(),

@@ -306,12 +306,13 @@ enum Cmd {
         /// Diffusion-policy weights (default: planner.policy_weights).
         #[arg(long)]
         policy: Option<String>,
-        /// Dynamics weights (default: planner.dynamics_weights), or
-        /// `oracle`: MPPI plans on the simulator's own physics (method mppi).
+        /// MPPI's dynamics weights (default: planner.dynamics_weights), or
+        /// `oracle`: MPPI (method mppi) or the policy's chunk selector
+        /// (candidates > 1) rolls out on the simulator's own physics.
         #[arg(long)]
         dynamics: Option<String>,
         /// Dynamics weights the policy's chunk selector rolls out on
-        /// (default: planner.select_dynamics_weights, else the MPPI model).
+        /// (default: planner.select_dynamics_weights).
         #[arg(long)]
         select_dynamics: Option<String>,
         #[arg(long, default_value_t = 2)]
@@ -574,7 +575,7 @@ fn main() {
                         "--select-dynamics with --dynamics oracle: the oracle already rolls the candidates out"
                     );
                 }
-                config.planner.select_dynamics_weights = Some(ndap_config::cli_path(&d));
+                config.planner.select_dynamics_weights = ndap_config::cli_path(&d);
             }
             if let Some(t) = mppi_target {
                 config.planner.mppi_target = match t.as_str() {

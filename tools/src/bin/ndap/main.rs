@@ -221,6 +221,11 @@ enum TrainCmd {
         /// Hidden widths, e.g. 256,256.
         #[arg(long, value_delimiter = ',')]
         hidden: Option<Vec<usize>>,
+        /// Open-loop steps of the rollout loss (default 10); a chunk
+        /// selector's model is rolled out over the policy's whole
+        /// prediction (about 15 steps).
+        #[arg(long)]
+        rollout_steps: Option<usize>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long)]
@@ -496,6 +501,7 @@ fn main() {
             steps,
             batch,
             hidden,
+            rollout_steps,
             seed,
             tiny,
             engine,
@@ -506,6 +512,7 @@ fn main() {
             steps,
             batch,
             hidden,
+            rollout_steps,
             seed,
             tiny,
             engine,

@@ -523,6 +523,7 @@ pub struct DynamicsArgs<'a> {
     pub steps: Option<usize>,
     pub batch: Option<usize>,
     pub hidden: Option<Vec<usize>>,
+    pub rollout_steps: Option<usize>,
     pub seed: u64,
     pub tiny: bool,
     pub engine: EngineArgs,
@@ -550,18 +551,22 @@ pub fn dynamics(a: &DynamicsArgs) -> Result<()> {
     if let Some(h) = &a.hidden {
         opts.hidden = h.clone();
     }
+    if let Some(r) = a.rollout_steps {
+        opts.rollout_steps = r;
+    }
     opts.seed = a.seed;
     if a.engine.checkpoint.is_some() {
         bail!("--checkpoint: the dynamics trainer does not checkpoint (a run takes minutes)");
     }
     let run = a.engine.run()?;
     println!(
-        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}, {}",
+        "train dynamics: {} episodes, {} steps of data, MLP {:?}, {} steps at batch {}, {}-step rollout loss, {}",
         set.episodes.len(),
         set.total_actions(),
         opts.hidden,
         opts.steps,
         opts.batch,
+        opts.rollout_steps,
         run.as_ref().map_or("candle".to_string(), |r| format!(
             "engine: {} threads, {} kernels",
             r.threads,

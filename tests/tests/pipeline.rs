@@ -201,8 +201,11 @@ fn collect_train_distill_and_evaluate_a_tiny_policy() {
         "--out",
         &s(&dir.path().join("dynamics_own.safetensors")),
         "--tiny",
+        "--rollout-steps",
+        "3",
     ]);
     assert!(out.contains("train dynamics: 8 episodes"), "{out}");
+    assert!(out.contains("3-step rollout loss"), "{out}");
     // Demonstrations are not interactions (their actions are the expert's
     // intended ones): refused, naming the file.
     let (success, out) = ndap(&[

@@ -246,10 +246,11 @@ impl TaskName {
     }
 
     /// The shipped `planner.policy_candidates` of the task. Push-T chooses
-    /// among 4 samples with the learned dynamics model (NDAP 0.60 → 0.68
-    /// over 300 episodes); Insert-T runs its policy alone, because that
-    /// model has never seen the slot's walls (0.94 → 0.89 with 4):
-    /// docs/results.md, "Choosing among the policy's samples again".
+    /// among 4 samples with a learned dynamics model (NDAP 0.60 → 0.76
+    /// over 300 episodes on the selector's own model); Insert-T runs its
+    /// policy alone, because the models have never seen the slot's walls
+    /// (0.94 → 0.89 with 4): docs/results.md, "Choosing among the policy's
+    /// samples again".
     pub fn shipped_policy_candidates(self) -> u32 {
         match self {
             TaskName::PushT => 4,
@@ -457,10 +458,11 @@ pub struct PlannerConfig {
     /// Fewer closes the loop sooner at the cost of more network runs.
     pub policy_replan_steps: u32,
     /// Chunks the policy samples per replan; with more than 1, each is
-    /// rolled out on the dynamics model (`dynamics_weights`) and the one
-    /// ending nearest the goal is executed. 1 runs the policy alone; 4 is
-    /// the shipped default (docs/results.md, "Choosing among the policy's
-    /// samples again").
+    /// rolled out on the selector's dynamics model
+    /// (`select_dynamics_weights`) and the one ending nearest the goal is
+    /// executed. 1 runs the policy alone; 4 is the shipped push-t default
+    /// (docs/results.md, "Choosing among the policy's samples again" and
+    /// "A chunk selector's own dynamics model").
     pub policy_candidates: u32,
     /// NDAP: planner ticks the block may stay outside the demonstrations'
     /// state tube (and outside R) before MPPI takes back over, 1..=600.

@@ -1,4 +1,5 @@
-//! Data augmentation of demonstration sets by the task's symmetries.
+//! Data augmentation of demonstration sets by the task's symmetries, and
+//! the one transform that takes data away: trimming pauses.
 //!
 //! Push-T and Insert-T are symmetric under reflection across the goal's
 //! stem axis (`rt-core/src/task/mirror.rs`): a reflected demonstration is a
@@ -19,12 +20,16 @@ use ndap_rt::task::mirror::{mirror_point, mirror_pose};
 pub enum Augmentation {
     /// Every episode also reflected across the goal's stem axis.
     Mirror,
+    /// Every pause (block and pusher at rest, [`pause_runs`]) longer than
+    /// [`PAUSE_KEEP_STEPS`] planner steps cut to that length.
+    TrimPauses,
 }
 
 impl Augmentation {
     pub fn name(self) -> &'static str {
         match self {
             Augmentation::Mirror => "mirror",
+            Augmentation::TrimPauses => "trim-pauses",
         }
     }
 
@@ -32,7 +37,10 @@ impl Augmentation {
     pub fn parse(name: &str) -> Result<Self, String> {
         match name {
             "mirror" => Ok(Augmentation::Mirror),
-            other => Err(format!("unknown augmentation {other:?}; valid: mirror")),
+            "trim-pauses" => Ok(Augmentation::TrimPauses),
+            other => Err(format!(
+                "unknown augmentation {other:?}; valid: mirror, trim-pauses"
+            )),
         }
     }
 }
@@ -79,9 +87,85 @@ pub fn augmented(set: &TrajectorySet, augs: &[Augmentation]) -> Result<Trajector
                 let reflected: Vec<_> = out.episodes.iter().map(mirror_episode).collect();
                 out.episodes.extend(reflected);
             }
+            Augmentation::TrimPauses => {
+                for ep in &mut out.episodes {
+                    *ep = trim_pauses(ep, PAUSE_KEEP_STEPS);
+                }
+            }
         }
     }
     Ok(out)
+}
+
+/// A pause: the block within this distance (mm) of where the pause began...
+pub const PAUSE_BLOCK_MM: f32 = 1.0;
+/// ...and within this angle (rad, 1°)...
+pub const PAUSE_BLOCK_RAD: f32 = 0.017_453_292;
+/// ...and the pusher within this distance (mm) of where it was. A pusher
+/// that dithers in place without touching the block is pausing; one that
+/// travels around the block to push from another side is not.
+pub const PAUSE_PUSHER_MM: f32 = 20.0;
+/// How much of a pause [`Augmentation::TrimPauses`] keeps: 3 planner steps
+/// (0.3 s at 10 Hz), a moment to settle.
+pub const PAUSE_KEEP_STEPS: usize = 3;
+
+/// Whether `s` is still at rest relative to `anchor`, the state a pause
+/// began in (the test of [`pause_runs`]).
+pub fn at_rest(anchor: &[f32; STATE_DIM], s: &[f32; STATE_DIM]) -> bool {
+    (s[0] - anchor[0]).hypot(s[1] - anchor[1]) <= PAUSE_BLOCK_MM
+        && (s[2] - anchor[2]).abs() <= PAUSE_BLOCK_RAD
+        && (s[3] - anchor[3]).hypot(s[4] - anchor[4]) <= PAUSE_PUSHER_MM
+}
+
+/// For each state of `states`, how many steps it is into the pause it
+/// belongs to (0: it starts one, or moves): a state is in a pause while it
+/// is [`at_rest`] relative to the pause's first state.
+pub fn pause_runs(states: &[[f32; STATE_DIM]]) -> Vec<usize> {
+    let mut out = Vec::with_capacity(states.len());
+    let mut anchor = match states.first() {
+        Some(s) => *s,
+        None => return out,
+    };
+    let mut run = 0;
+    for s in states {
+        if at_rest(&anchor, s) {
+            out.push(run);
+            run += 1;
+        } else {
+            anchor = *s;
+            out.push(0);
+            run = 1;
+        }
+    }
+    out
+}
+
+/// The episode with every pause cut to its first `keep` steps: the steps
+/// (state and the action taken in it) deeper into a pause are dropped, the
+/// final state is always kept.
+///
+/// Why: a policy that learns a pause at some state learns a fixed point.
+/// NDAP's push-t policy ended most of its near misses hovering 40–60 mm
+/// from an almost placed block for 10–20 s, until the episode ran out
+/// (docs/results.md, "Pauses"); its practice episodes, successes that
+/// paused on the way, and two of its demonstrations hold such pauses.
+pub fn trim_pauses(ep: &Trajectory, keep: usize) -> Trajectory {
+    let runs = pause_runs(&ep.states);
+    let n = ep.actions.len();
+    let mut states = Vec::with_capacity(ep.states.len());
+    let mut actions = Vec::with_capacity(n);
+    for i in 0..n {
+        if runs[i] <= keep {
+            states.push(ep.states[i]);
+            actions.push(ep.actions[i]);
+        }
+    }
+    states.push(ep.states[n]);
+    Trajectory {
+        states,
+        actions,
+        ..ep.clone()
+    }
 }
 
 #[cfg(test)]
@@ -107,6 +191,63 @@ mod tests {
             assert_eq!(m.actions.len(), e.actions.len());
             assert_eq!(m.success, e.success);
         }
+    }
+
+    /// A state row: block at (x, y) mm, θ rad, pusher at (px, py) mm.
+    fn row(x: f32, y: f32, th: f32, px: f32, py: f32) -> [f32; STATE_DIM] {
+        [x, y, th, px, py]
+    }
+
+    #[test]
+    fn a_long_pause_is_cut_and_moving_steps_are_kept() {
+        // 4 moving steps, a 10-step pause (the pusher dithering 5 mm), 3
+        // moving steps; 17 actions, 18 states.
+        let mut states = Vec::new();
+        for i in 0..4 {
+            states.push(row(
+                100.0 + 5.0 * i as f32,
+                200.0,
+                0.1,
+                60.0 + 5.0 * i as f32,
+                200.0,
+            ));
+        }
+        for i in 0..10 {
+            let d = if i % 2 == 0 { 5.0 } else { 0.0 };
+            states.push(row(120.0, 200.0, 0.1, 80.0 + d, 200.0));
+        }
+        for i in 0..4 {
+            states.push(row(
+                125.0 + 5.0 * i as f32,
+                200.0,
+                0.1,
+                85.0 + 5.0 * i as f32,
+                200.0,
+            ));
+        }
+        let actions: Vec<[f32; ACTION_DIM]> = (0..17).map(|i| [i as f32, 0.0]).collect();
+        let ep = Trajectory {
+            states: states.clone(),
+            actions,
+            success: true,
+            max_coverage: 0.97,
+            seed: 3,
+        };
+        let runs = pause_runs(&ep.states);
+        assert_eq!(&runs[4..14], &[0, 1, 2, 3, 4, 5, 6, 7, 8, 9]);
+        let t = trim_pauses(&ep, 3);
+        // Steps 8..=13 (pause steps 4..=9) go: 6 of 17.
+        assert_eq!(t.actions.len(), 11);
+        assert_eq!(t.states.len(), 12);
+        let kept: Vec<f32> = t.actions.iter().map(|a| a[0]).collect();
+        assert_eq!(kept, [0., 1., 2., 3., 4., 5., 6., 7., 14., 15., 16.]);
+        assert_eq!(*t.states.last().unwrap(), *states.last().unwrap());
+        assert!(t.success && t.seed == 3);
+        // A pusher that travels around a resting block is not a pause.
+        let travel: Vec<_> = (0..10)
+            .map(|i| row(120.0, 200.0, 0.1, 80.0 + 25.0 * i as f32, 200.0))
+            .collect();
+        assert!(pause_runs(&travel).iter().all(|r| *r == 0));
     }
 
     #[test]

@@ -45,7 +45,7 @@ pub struct EfficiencyArgs {
     #[arg(long)]
     pub tiny: bool,
     /// Augment each count's demonstrations as `ndap train dp --augment`
-    /// does (`mirror`); R stays the hull of the n expert starts.
+    /// does (`mirror`, `trim-pauses`); R stays the hull of the n expert starts.
     #[arg(long, value_delimiter = ',', value_parser = ndap_models::augment::Augmentation::parse)]
     pub augment: Vec<ndap_models::augment::Augmentation>,
     /// Width of each policy's state tube (scaled mm), as `ndap train dp

@@ -186,7 +186,10 @@ enum TrainCmd {
         demos: Option<usize>,
         /// Augment the demonstrations: `mirror` adds each one reflected
         /// across the goal's stem axis (the task's symmetry;
-        /// rt-core/src/task/mirror.rs). The region R stays the expert's.
+        /// rt-core/src/task/mirror.rs); `trim-pauses` cuts every pause
+        /// (block and pusher at rest) to 0.3 s, so the policy does not
+        /// learn to hover (models/src/augment.rs). The region R stays the
+        /// expert's.
         #[arg(long, value_delimiter = ',', value_parser = parse_augmentation)]
         augment: Vec<Augmentation>,
         /// Practice files from `ndap collect practice` (the policy's own

@@ -240,7 +240,7 @@ impl TaskName {
     /// dynamics model is the same for both tasks.
     pub fn shipped_policy(self) -> &'static str {
         match self {
-            TaskName::PushT => "pusht_fewshot_handover_2step.safetensors",
+            TaskName::PushT => "pusht_fewshot_trim_2step.safetensors",
             TaskName::InsertT => "insertt_fewshot_handover_2step.safetensors",
         }
     }

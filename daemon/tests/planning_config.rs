@@ -27,7 +27,7 @@ impl Installed {
         std::fs::create_dir_all(dir.join("etc")).unwrap();
         std::fs::create_dir_all(dir.join("weights")).unwrap();
         for (link, file) in [
-            ("policy", "pusht_fewshot_handover_2step.safetensors"),
+            ("policy", "pusht_fewshot_trim_2step.safetensors"),
             ("dynamics", "pusht_dynamics.safetensors"),
             ("select", "pusht_select_dynamics.safetensors"),
         ] {

@@ -1123,7 +1123,7 @@ fn a_bad_policy_file_names_field_and_file_and_starts_nothing() {
             // The shipped 10 Hz policy under a valid 20 Hz config.
             Box::new(|c| c.planner.rate_hz = 20),
             &[
-                "pusht_fewshot_handover_2step.safetensors",
+                "pusht_fewshot_trim_2step.safetensors",
                 "trained for a 10 Hz planner",
                 "planner.rate_hz = 20",
             ],

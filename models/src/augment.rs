@@ -154,10 +154,10 @@ pub fn trim_pauses(ep: &Trajectory, keep: usize) -> Trajectory {
     let n = ep.actions.len();
     let mut states = Vec::with_capacity(ep.states.len());
     let mut actions = Vec::with_capacity(n);
-    for i in 0..n {
-        if runs[i] <= keep {
-            states.push(ep.states[i]);
-            actions.push(ep.actions[i]);
+    for ((run, s), a) in runs.iter().zip(&ep.states).zip(&ep.actions) {
+        if *run <= keep {
+            states.push(*s);
+            actions.push(*a);
         }
     }
     states.push(ep.states[n]);

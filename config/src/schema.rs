@@ -246,14 +246,15 @@ impl TaskName {
     }
 
     /// The shipped `planner.policy_candidates` of the task. Push-T chooses
-    /// among 4 samples with a learned dynamics model (NDAP 0.60 → 0.76
-    /// over 300 episodes on the selector's own model); Insert-T runs its
+    /// among 8 samples with a learned dynamics model (NDAP 0.807 with 4,
+    /// 0.850 with 8 over 300 episodes with the trim-pauses policy on the
+    /// selector's own model: docs/results.md, "Pauses"); Insert-T runs its
     /// policy alone, because the models have never seen the slot's walls
     /// (0.94 → 0.89 with 4): docs/results.md, "Choosing among the policy's
     /// samples again".
     pub fn shipped_policy_candidates(self) -> u32 {
         match self {
-            TaskName::PushT => 4,
+            TaskName::PushT => 8,
             TaskName::InsertT => 1,
         }
     }

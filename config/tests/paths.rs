@@ -84,7 +84,7 @@ fn the_shipped_configs_name_the_shipped_weights() {
 #[test]
 fn selecting_another_task_selects_its_shipped_policy_next_to_the_configured_one() {
     let mut c = Config::load(repo().join("config/ndap.toml")).unwrap();
-    assert_eq!(c.planner.policy_candidates, 4, "push-t chooses among 4");
+    assert_eq!(c.planner.policy_candidates, 8, "push-t chooses among 8");
     c.select_task("insert-t").unwrap();
     assert_eq!(c.task.name, TaskName::InsertT);
     // Insert-T's policy runs alone: the dynamics model has no slot.
@@ -102,7 +102,7 @@ fn selecting_another_task_selects_its_shipped_policy_next_to_the_configured_one(
     );
     // And back.
     c.select_task("push-t").unwrap();
-    assert_eq!(c.planner.policy_candidates, 4);
+    assert_eq!(c.planner.policy_candidates, 8);
     assert!(
         c.planner
             .policy_weights

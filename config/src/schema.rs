@@ -461,9 +461,8 @@ pub struct PlannerConfig {
     /// Chunks the policy samples per replan; with more than 1, each is
     /// rolled out on the selector's dynamics model
     /// (`select_dynamics_weights`) and the one ending nearest the goal is
-    /// executed. 1 runs the policy alone; 4 is the shipped push-t default
-    /// (docs/results.md, "Choosing among the policy's samples again" and
-    /// "A chunk selector's own dynamics model").
+    /// executed. 1 runs the policy alone; 8 is the shipped push-t default
+    /// ([`TaskName::shipped_policy_candidates`]; docs/results.md, "Pauses").
     pub policy_candidates: u32,
     /// NDAP: planner ticks the block may stay outside the demonstrations'
     /// state tube (and outside R) before MPPI takes back over, 1..=600.

@@ -202,29 +202,16 @@ mod tests {
     fn a_long_pause_is_cut_and_moving_steps_are_kept() {
         // 4 moving steps, a 10-step pause (the pusher dithering 5 mm), 3
         // moving steps; 17 actions, 18 states.
-        let mut states = Vec::new();
-        for i in 0..4 {
-            states.push(row(
-                100.0 + 5.0 * i as f32,
-                200.0,
-                0.1,
-                60.0 + 5.0 * i as f32,
-                200.0,
-            ));
-        }
+        // Block and pusher both sliding 5 mm a step from (x, px).
+        let sliding = |x: f32, px: f32| {
+            (0..4).map(move |i| row(x + 5.0 * i as f32, 200.0, 0.1, px + 5.0 * i as f32, 200.0))
+        };
+        let mut states: Vec<_> = sliding(100.0, 60.0).collect();
         for i in 0..10 {
             let d = if i % 2 == 0 { 5.0 } else { 0.0 };
             states.push(row(120.0, 200.0, 0.1, 80.0 + d, 200.0));
         }
-        for i in 0..4 {
-            states.push(row(
-                125.0 + 5.0 * i as f32,
-                200.0,
-                0.1,
-                85.0 + 5.0 * i as f32,
-                200.0,
-            ));
-        }
+        states.extend(sliding(125.0, 85.0));
         let actions: Vec<[f32; ACTION_DIM]> = (0..17).map(|i| [i as f32, 0.0]).collect();
         let ep = Trajectory {
             states: states.clone(),

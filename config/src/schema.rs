@@ -515,8 +515,9 @@ pub struct MppiConfig {
     pub noise_correlation: f64,
     /// Largest pusher-target move per 10 Hz step, 1..=100 mm (the action bound).
     pub max_step_mm: f64,
-    /// Cost weights: object pose (keypoint) error, pusher distance to the
-    /// object, and action smoothness; each 0..=1000.
+    /// Cost weights: object pose (keypoint) error, the closest the pusher
+    /// comes to the object over the horizon, and action smoothness; each
+    /// 0..=1000.
     pub weight_pose: f64,
     pub weight_approach: f64,
     pub weight_smooth: f64,

@@ -523,3 +523,44 @@ fn push_primitives_take_the_pusher_around_the_block_to_the_far_side() {
         "primitives should get there first: {entered} ticks against {plain:?}"
     );
 }
+
+#[test]
+fn with_the_shipped_approach_weight_the_planner_goes_around_instead_of_hovering() {
+    // The block with R on each of its four sides, and the pusher next to
+    // each of six faces, the wrong ones included: from a face that points
+    // toward R hovering costs no approach at all, and R can only be
+    // reached after a detour. Charged at every step, the detour cost more
+    // than staying put, and MPPI took up to 57 ticks or never got there
+    // (2 of these 24 starts in 80 ticks); charged as the closest gap of the
+    // horizon, a detour that ends in a push costs nothing extra, and every
+    // start enters within 28 ticks.
+    let shipped = MppiConfig::default();
+    let cfg = MppiConfig {
+        horizon_steps: shipped.horizon_steps,
+        weight_approach: shipped.weight_approach,
+        primitives: shipped.primitives,
+        ..cfg()
+    };
+    let mut slow = Vec::new();
+    for r in [[330.0, 200.0], [200.0, 330.0], [80.0, 200.0], [200.0, 80.0]] {
+        let goal = point_region(r[0], r[1]);
+        for p in [
+            [262.0, 222.0],
+            [180.0, 140.0],
+            [140.0, 200.0],
+            [200.0, 280.0],
+            [240.0, 300.0],
+            [300.0, 200.0],
+        ] {
+            let start = [200.0, 200.0, std::f32::consts::FRAC_PI_4, p[0], p[1]];
+            let entered = ticks_into_region(&mut mppi(&cfg), &goal, start, 40);
+            if entered.is_none() {
+                slow.push((r, p));
+            }
+        }
+    }
+    assert!(
+        slow.is_empty(),
+        "not in R within 40 ticks (R's centre, pusher start): {slow:?}"
+    );
+}

@@ -12,9 +12,14 @@
 //!   needs: θ counts as much as position, and any point of R will do; the
 //!   keypoint distance to s_R is added with a small weight as a
 //!   tie-breaker, so among plans that reach R those that go deeper win;
-//! - approach: how far the pusher's edge is from the T (0 in contact), so
-//!   samples that wander off without touching the block lose, and the
-//!   planner comes back to the block when no push helps within the horizon;
+//! - approach: the closest the pusher's edge comes to the T over the
+//!   horizon (0 if it touches it at any step), charged once at its end, so
+//!   samples that never touch the block lose and the planner comes back to
+//!   the block when no push helps within the horizon. It is the closest gap
+//!   rather than the gap at every step because the way to a useful push
+//!   often leads *around* the block: charged per step, a detour to the far
+//!   face cost more than hovering next to the wrong one, and MPPI stalled
+//!   there for seconds (docs/results.md, "The approach term");
 //! - smoothness: squared step between consecutive targets;
 //! - terminal (R only): the pusher placed to continue, i.e. behind the
 //!   block relative to the way to R, so a horizon that ends short of R
@@ -190,12 +195,16 @@ impl<'a> CostModel<'a> {
         0.5 * (1.0 + cos) * (to_r / BEHIND_FADE_MM).min(1.0)
     }
 
-    /// The terminal cost of ending the horizon in `state`: the pose term
+    /// The terminal cost of ending the horizon in `state` after the
+    /// pusher came `closest` to the T ([`Self::closer`]): the pose term
     /// again (so plans that finish at the target win over plans that pass
-    /// by it), and the pusher's placement for the next push.
+    /// by it), the approach term, and the pusher's placement for the next
+    /// push.
     #[inline]
-    pub fn terminal(&self, state: &[f32; STATE_DIM]) -> f32 {
-        self.w.pose * self.goal(state) + self.w.behind * self.behind(state)
+    pub fn terminal(&self, state: &[f32; STATE_DIM], closest: f32) -> f32 {
+        self.w.pose * self.goal(state)
+            + self.w.approach * closest
+            + self.w.behind * self.behind(state)
     }
 
     /// Mean keypoint distance of the block in `state` to the target, in
@@ -210,6 +219,19 @@ impl<'a> CostModel<'a> {
             sum += (dx * dx + dy * dy).sqrt();
         }
         sum / (9.0 * COST_UNIT_MM)
+    }
+
+    /// `closest` after a step that ended in `state`: the smaller of the
+    /// two gaps ([`Self::approach`]), NaN if either is NaN so a blown-up
+    /// rollout is still caught.
+    #[inline]
+    pub fn closer(closest: f32, state: &[f32; STATE_DIM]) -> f32 {
+        let gap = Self::approach(state);
+        if gap.is_nan() || gap < closest {
+            gap
+        } else {
+            closest
+        }
     }
 
     /// Gap between the pusher disk and the T, cost units (0 in contact).
@@ -238,12 +260,11 @@ impl<'a> CostModel<'a> {
         (dx * dx + dy * dy) / (COST_UNIT_MM * COST_UNIT_MM)
     }
 
-    /// The running cost of arriving in `next` by `a` after `prev`.
+    /// The running cost of arriving in `next` by `a` after `prev` (the
+    /// approach term is the horizon's, in [`Self::terminal`]).
     #[inline]
     pub fn running(&self, next: &[f32; STATE_DIM], a: &[f32; 2], prev: &[f32; 2]) -> f32 {
-        self.w.pose * self.goal(next)
-            + self.w.approach * Self::approach(next)
-            + self.w.smooth * Self::smooth(a, prev)
+        self.w.pose * self.goal(next) + self.w.smooth * Self::smooth(a, prev)
     }
 }
 
@@ -271,6 +292,11 @@ mod tests {
         assert!((CostModel::smooth(&[30.0, 40.0], &[0.0, 0.0]) - 25.0).abs() < 1e-4);
         assert!(m.pose(&[f32::NAN, 0.0, 0.0, 0.0, 0.0]).is_nan());
         assert!(CostModel::approach(&[0.0, 0.0, 0.0, f32::NAN, 0.0]).is_nan());
+        // The horizon's closest gap: a touch anywhere makes it 0, a later
+        // step away does not undo that, and a NaN step is never hidden.
+        let closest = CostModel::closer(CostModel::closer(f32::INFINITY, &away), &touching);
+        assert_eq!(CostModel::closer(closest, &away), 0.0);
+        assert!(CostModel::closer(closest, &[0.0, 0.0, 0.0, f32::NAN, 0.0]).is_nan());
         assert_eq!(m.behind(&shifted), 0.0, "no placement term without R");
     }
 

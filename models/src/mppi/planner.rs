@@ -95,6 +95,8 @@ pub struct Mppi<D: BatchDynamics = DynamicsRuntime> {
     cur: Vec<[f32; STATE_DIM]>,
     next: Vec<[f32; STATE_DIM]>,
     cost: Vec<f32>,
+    /// Per sample, the closest the pusher came to the T so far (cost units).
+    closest: Vec<f32>,
     weight: Vec<f32>,
     gauss: Gaussian,
     seed: u64,
@@ -218,6 +220,7 @@ impl<D: BatchDynamics> Mppi<D> {
             cur: vec![[0.0; STATE_DIM]; k],
             next: vec![[0.0; STATE_DIM]; k],
             cost: vec![0.0; k],
+            closest: vec![0.0; k],
             weight: vec![0.0; k],
             gauss: Gaussian::new(cfg.seed),
             seed: cfg.seed,
@@ -419,6 +422,7 @@ impl<D: BatchDynamics> Mppi<D> {
         }
         self.cur.fill(*state);
         self.cost.fill(0.0);
+        self.closest.fill(f32::INFINITY);
         let inv_h = 1.0 / h as f32;
         for t in 0..h {
             let acts = &self.samples[t * k..(t + 1) * k];
@@ -430,16 +434,18 @@ impl<D: BatchDynamics> Mppi<D> {
                     self.samples[(t - 1) * k + j]
                 };
                 self.cost[j] += inv_h * cost.running(&self.next[j], a, &prev);
+                self.closest[j] = CostModel::closer(self.closest[j], &self.next[j]);
             }
             std::mem::swap(&mut self.cur, &mut self.next);
         }
         // Terminal: where the block ends up counts as much again as the
         // whole running average, so plans that finish at the target win
-        // over plans that pass by it; with R as the target, also where the
-        // pusher ends up (lined up for the next push).
+        // over plans that pass by it; then the closest the pusher came to
+        // the block; with R as the target, also where the pusher ends up
+        // (lined up for the next push).
         let (mut min, mut max) = (f32::INFINITY, f32::NEG_INFINITY);
         for j in 0..k {
-            self.cost[j] += cost.terminal(&self.cur[j]);
+            self.cost[j] += cost.terminal(&self.cur[j], self.closest[j]);
             if !self.cost[j].is_finite() {
                 return Err(MppiError::NonFinite);
             }
